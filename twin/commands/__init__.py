@@ -1,0 +1,1 @@
+"""One module per ``twin`` subcommand (see ``twin.cli.COMMANDS``)."""
