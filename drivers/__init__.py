@@ -1,4 +1,4 @@
-"""Drivers for the palletizer's three joints: one interface, a simulated and a Modbus implementation.
+"""Drivers for the palletizer's joints: one interface, a simulated and a Modbus implementation.
 
 This package imports nothing from ``twin`` or ``planner``; pybullet and pymodbus are imported
 only by the implementation that needs them, chosen with ``drivers.make(kind, ...)``.

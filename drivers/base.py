@@ -163,7 +163,9 @@ class Driver(ABC):
         """Refuse a command outside the joint limits (the last line of defence in the driver)."""
         q = np.asarray(command.position_rad, dtype=float)
         if q.shape != (len(self.joint_names),) or not np.all(np.isfinite(q)):
-            raise CommandRejected(f"command must be {len(self.joint_names)} finite angles, got {q!r}")
+            raise CommandRejected(
+                f"command must be {len(self.joint_names)} finite angles, got {q!r}"
+            )
         bad = (q < self.limits.lower_rad - 1e-9) | (q > self.limits.upper_rad + 1e-9)
         if np.any(bad):
             j = int(np.argmax(bad))
@@ -175,7 +177,9 @@ class Driver(ABC):
 
     def _require(self, expected: Lifecycle, call: str) -> None:
         if self.state is not expected:
-            raise LifecycleError(f"{call}() needs state {expected.value}, driver is {self.state.value}")
+            raise LifecycleError(
+                f"{call}() needs state {expected.value}, driver is {self.state.value}"
+            )
 
     @abstractmethod
     def _on_configure(self) -> None: ...

@@ -27,7 +27,7 @@ PAPER_L1_MM = 0.0
 
 @dataclass(frozen=True)
 class DHRow:
-    """One row of the D-H table (paper Table 1): link length a (the paper's q), twist α, offset d."""
+    """One D-H row (paper Table 1): link length a (the paper's q), twist α, offset d."""
 
     a_mm: float
     alpha_rad: float
@@ -43,7 +43,7 @@ class LinkShape:
     """
 
     name: str
-    frame: int  # D-H frame whose x axis the capsule lies on (its start is that frame's parent origin)
+    frame: int  # D-H frame whose x axis the capsule lies on, ending at that frame's origin
     length_mm: float
     radius_mm: float
     mass_kg: float
@@ -82,7 +82,7 @@ class Palletizer:
         )
 
     def link_shapes(self) -> tuple[LinkShape, LinkShape, LinkShape]:
-        """Moving links and their capsules: upper arm (shoulder→elbow), forearm (elbow→A), end effector."""
+        """Moving links' capsules: upper arm (shoulder→elbow), forearm (elbow→A), end effector."""
         return (
             LinkShape("upper_arm", 2, self.l2_mm, self.upper_arm_radius_mm, 60.0),
             LinkShape("forearm", 3, self.l3_mm, self.forearm_radius_mm, 40.0),
