@@ -1,0 +1,1 @@
+"""Built-in scenarios (TOML), loaded by ``twin.scenario``."""
