@@ -142,12 +142,16 @@ class Palletizer:
         return self.forward(np.radians(np.asarray(q_deg, dtype=float)))
 
     # ---------------------------------------------------------------- inverse kinematics
-    def inverse(self, p_mm: np.ndarray, tol_mm: float = 1e-6) -> list[np.ndarray]:
+    def inverse(
+        self, p_mm: np.ndarray, tol_mm: float = 1e-6, limit_tol_deg: float = 1e-3
+    ) -> list[np.ndarray]:
         """Every joint solution (degrees) inside the limits that puts point A at p_mm.
 
         Closed form: θ1 from the azimuth (either sign of the reach r), then the planar
         two-link problem in (r, z) for θ2 and θ3. Solutions are returned in a fixed order
-        (reach positive first) and each is checked by forward kinematics.
+        (reach positive first) and each is checked by forward kinematics. A solution up to
+        ``limit_tol_deg`` outside a limit (a target given in rounded mm on a bound, like the
+        paper's) is clamped onto the bound.
         """
         x, y, z = (float(v) for v in np.asarray(p_mm, dtype=float))
         rho = math.hypot(x, y)
@@ -165,17 +169,16 @@ class Palletizer:
                 t2 = math.atan2(zp, r) - math.atan2(
                     self.l3_mm * math.sin(t3), self.l2_mm + self.l3_mm * math.cos(t3)
                 )
-                q = self._wrap_into_limits(np.degrees([t1, t2, t3]))
-                if q is None:
+                exact = np.degrees([t1, t2, t3])
+                if np.linalg.norm(self.forward_deg(exact) - (x, y, z)) > tol_mm * max(1.0, rho):
                     continue
-                if np.linalg.norm(self.forward_deg(q) - (x, y, z)) > tol_mm * max(1.0, rho):
-                    continue
-                if not any(np.allclose(q, s, atol=1e-9) for s in solutions):
+                q = self._wrap_into_limits(exact, limit_tol_deg)
+                if q is not None and not any(np.allclose(q, s, atol=1e-9) for s in solutions):
                     solutions.append(q)
         return solutions
 
-    def _wrap_into_limits(self, q_deg: np.ndarray, tol_deg: float = 1e-9) -> np.ndarray | None:
-        """Shift each angle by whole turns into its range; None if some angle cannot fit."""
+    def _wrap_into_limits(self, q_deg: np.ndarray, tol_deg: float) -> np.ndarray | None:
+        """Shift each angle by whole turns into its range (clamping up to tol_deg past a bound)."""
         out = np.empty(3)
         for j in range(3):
             lo, hi = self.lower_deg[j], self.upper_deg[j]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 
 from twin.output import add_json_flag, print_json
 
@@ -79,7 +80,10 @@ def run(args: argparse.Namespace) -> int:
         _print_text(report)
     if broken:
         which = [k for k in ("start", "goal") if report["collision"][k]]
-        print(f"twin check: {' and '.join(which)} in collision under the {model} model")
+        print(
+            f"twin check: {' and '.join(which)} in collision under the {model} model",
+            file=sys.stderr,
+        )
         return 1
     return 0
 
