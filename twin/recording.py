@@ -1,0 +1,392 @@
+"""Reads a recording (``twin.recorder``'s MCAP) back into numpy arrays, needing nothing else.
+
+The per-cycle channels are read fast: chunks are decompressed and CRC-checked, their
+records scanned with ``struct``, and same-layout CDR messages decoded column-wise with
+numpy (checked: bytes outside the numeric fields must not vary, or the channel falls back
+to rosbags' decoder). The rest (metadata, events, the plan) goes through mcap's reader and
+rosbags. Times are run time ``t_s`` = (log_time − epoch_ns) / 1e9; lengths come back in mm.
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+import zlib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, BinaryIO
+
+import numpy as np
+from mcap.data_stream import ReadDataStream
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+from mcap.records import Chunk
+from mcap.summary import Summary
+
+from planner.kinematics import Palletizer
+from planner.obstacles import Box, Cylinder, Obstacle, Sphere
+from twin import rosmsg
+from twin.errors import UserError
+from twin.recorder import RESULT_METADATA, RUN_METADATA
+
+_RECORD = struct.Struct("<BQ")
+_MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+_MESSAGE_OPCODE = 0x05
+_DECODED_TOPICS = frozenset(
+    {
+        "/joint_states",
+        "/joint_commands",
+        "/ee_pose",
+        "/metrics/tracking_error_mm",
+        "/metrics/clearance_mm",
+        "/plan/joint_trajectory",
+        "/plan/ee_path",
+        "/events",
+    }
+)
+_OBSTACLES = {"sphere": Sphere, "box": Box, "cylinder": Cylinder}
+
+
+@dataclass
+class PlanTrace:
+    """The planned trajectory: waypoint run times, joint angles (deg) and end-effector path (mm)."""
+
+    times_s: np.ndarray
+    path_deg: np.ndarray
+    ee_path_mm: np.ndarray
+
+
+@dataclass
+class Event:
+    t_s: float
+    level: int
+    kind: str
+    fields: dict[str, Any]
+
+
+def _empty(cols: int) -> np.ndarray:
+    return np.zeros((0, cols))
+
+
+@dataclass
+class Recording:
+    """One recording as arrays; per-cycle arrays share ``t_s`` when the run wrote every cycle."""
+
+    path: Path
+    metadata: dict[str, Any]
+    result: dict[str, Any] | None
+    robot: Palletizer
+    obstacles: tuple[Obstacle, ...]
+    epoch_ns: int
+    joint_names: tuple[str, ...]
+    counts: dict[str, int]
+    attachments: dict[str, bytes]
+    t_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    measured_rad: np.ndarray = field(default_factory=lambda: _empty(3))
+    velocity_rad_s: np.ndarray | None = None
+    command_t_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    commanded_rad: np.ndarray = field(default_factory=lambda: _empty(3))
+    ee_t_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    ee_mm: np.ndarray = field(default_factory=lambda: _empty(3))
+    tracking_t_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    tracking_error_mm: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    clearance_t_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    clearance_mm: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    plan: PlanTrace | None = None
+    events: list[Event] = field(default_factory=list)
+
+    @property
+    def kind(self) -> str:
+        return str(self.metadata.get("kind", "run"))
+
+    @property
+    def has_obstacles(self) -> bool:
+        return bool(self.metadata.get("has_obstacles", bool(self.obstacles)))
+
+    @property
+    def margin_mm(self) -> float:
+        return float(self.metadata.get("margin_mm", 0.0))
+
+    @property
+    def target_mm(self) -> np.ndarray | None:
+        return _array_or_none(self.metadata.get("target_mm"))
+
+    @property
+    def start_mm(self) -> np.ndarray | None:
+        return _array_or_none(self.metadata.get("start_mm"))
+
+    @property
+    def label(self) -> str:
+        parts = [self.metadata.get(k) for k in ("scenario", "planner", "driver")]
+        return " / ".join(str(p) for p in parts if p) or self.path.stem
+
+
+def _array_or_none(value: Any) -> np.ndarray | None:
+    return None if value is None else np.asarray(value, dtype=float)
+
+
+def _decode_metadata(values: dict[str, str]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, text in values.items():
+        try:
+            out[key] = json.loads(text)
+        except ValueError:
+            out[key] = text
+    return out
+
+
+# ---------------------------------------------------------------- CDR layouts
+class _Cursor:
+    """Walks a little-endian CDR message to find where its fields start."""
+
+    def __init__(self, data: bytes) -> None:
+        self.data = data
+        self.pos = 4  # after the encapsulation header
+
+    def align(self, n: int) -> None:
+        self.pos += (-(self.pos - 4)) % n
+
+    def u32(self) -> int:
+        self.align(4)
+        (value,) = struct.unpack_from("<I", self.data, self.pos)
+        self.pos += 4
+        return value
+
+    def string(self) -> None:
+        length = self.u32()
+        self.pos += length
+
+    def header(self) -> None:
+        self.pos = 12  # builtin_interfaces/Time: int32 sec, uint32 nanosec
+        self.string()
+
+    def f64(self, count: int) -> tuple[int, int]:
+        if count:
+            self.align(8)
+        start = self.pos
+        self.pos += 8 * count
+        return start, count
+
+    def f64_sequence(self) -> tuple[int, int]:
+        return self.f64(self.u32())
+
+
+def _joint_state_regions(data: bytes) -> list[tuple[int, int]]:
+    c = _Cursor(data)
+    c.header()
+    for _ in range(c.u32()):
+        c.string()
+    return [c.f64_sequence(), c.f64_sequence(), c.f64_sequence()]
+
+
+def _pose_regions(data: bytes) -> list[tuple[int, int]]:
+    c = _Cursor(data)
+    c.header()
+    return [c.f64(3), c.f64(4)]
+
+
+def _float64_regions(data: bytes) -> list[tuple[int, int]]:
+    return [_Cursor(data).f64(1)]
+
+
+_STAMP_BYTES = (4, 12)
+
+
+def _decode_columns(payloads: list[bytes], regions_of: Any) -> list[np.ndarray] | None:
+    """Float64 regions of same-layout messages as (n, count) arrays, or None if layouts differ."""
+    if not payloads:
+        return None
+    size = len(payloads[0])
+    if any(len(p) != size for p in payloads):
+        return None
+    regions = regions_of(payloads[0])
+    raw = np.frombuffer(b"".join(payloads), dtype=np.uint8).reshape(len(payloads), size)
+    allowed = np.zeros(size, dtype=bool)
+    allowed[slice(*_STAMP_BYTES)] = True
+    for start, count in regions:
+        allowed[start : start + 8 * count] = True
+    if np.any(raw[:, ~allowed] != raw[0, ~allowed]):
+        return None
+    return [
+        np.ascontiguousarray(raw[:, start : start + 8 * count]).view("<f8").reshape(len(raw), count)
+        for start, count in regions
+    ]
+
+
+# ---------------------------------------------------------------- raw chunk scan
+def _chunk_data(stream: BinaryIO, offset: int) -> bytes:
+    stream.seek(offset + 1 + 8)
+    chunk = Chunk.read(ReadDataStream(stream))
+    if chunk.compression == "zstd":
+        import zstandard
+
+        data = zstandard.decompress(chunk.data, chunk.uncompressed_size)
+    elif chunk.compression == "lz4":
+        import lz4.frame
+
+        data = lz4.frame.decompress(chunk.data)
+    elif chunk.compression == "":
+        data = bytes(chunk.data)
+    else:
+        raise UserError(f"chunk compression {chunk.compression!r} not supported")
+    if chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc:
+        raise UserError(f"chunk at byte {offset}: CRC mismatch (file damaged)")
+    return data
+
+
+def _scan_messages(
+    stream: BinaryIO, summary: Summary, channel_ids: set[int]
+) -> dict[int, tuple[list[int], list[bytes]]]:
+    """log times and payloads of the chosen channels, from every chunk, in file order."""
+    out: dict[int, tuple[list[int], list[bytes]]] = {cid: ([], []) for cid in channel_ids}
+    unpack_record, unpack_head = _RECORD.unpack_from, _MESSAGE_HEAD.unpack_from
+    for index in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+        if not channel_ids & set(index.message_index_offsets):
+            continue
+        data = _chunk_data(stream, index.chunk_start_offset)
+        pos, end = 0, len(data)
+        while pos < end:
+            opcode, length = unpack_record(data, pos)
+            body = pos + 9
+            if opcode == _MESSAGE_OPCODE:
+                cid, _seq, log_time, _pub = unpack_head(data, body)
+                target = out.get(cid)
+                if target is not None:
+                    target[0].append(log_time)
+                    target[1].append(data[body + 22 : body + length])
+            pos = body + length
+    return out
+
+
+# ---------------------------------------------------------------- load
+def _obstacle(d: dict[str, Any]) -> Obstacle:
+    kind = _OBSTACLES[d.pop("type")]
+    return kind(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+
+
+def _robot(meta: dict[str, Any]) -> Palletizer:
+    params = meta.get("robot")
+    if not isinstance(params, dict):
+        return Palletizer()
+    return Palletizer(**{k: tuple(v) if isinstance(v, list) else v for k, v in params.items()})
+
+
+def load(path: Path | str) -> Recording:
+    """Read a finished recording; a file without a summary asks for ``twin log recover``."""
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(f"{path}: no such recording")
+    with open(path, "rb") as stream:
+        try:
+            reader = make_reader(stream, validate_crcs=True)
+            summary = reader.get_summary()
+            if summary is None:
+                raise McapError("no summary")
+            meta_records = {m.name: m.metadata for m in reader.iter_metadata()}
+            attachments = {a.name: bytes(a.data) for a in reader.iter_attachments()}
+        except (McapError, ValueError, struct.error, EOFError) as exc:
+            hint = f"try `twin log recover {path} FIXED`"
+            raise UserError(f"{path}: not a finished MCAP recording ({exc}); {hint}") from None
+        meta = _decode_metadata(meta_records.get(RUN_METADATA, {}))
+        result = meta_records.get(RESULT_METADATA)
+        by_topic = {ch.topic: cid for cid, ch in summary.channels.items()}
+        stats = summary.statistics
+        counts = {
+            ch.topic: (stats.channel_message_counts.get(cid, 0) if stats else 0)
+            for cid, ch in summary.channels.items()
+        }
+        wanted = {cid for name, cid in by_topic.items() if name in _DECODED_TOPICS}
+        scanned = _scan_messages(stream, summary, wanted)
+    epoch_ns = int(meta.get("epoch_ns", 0) or (stats.message_start_time if stats else 0))
+    rec = Recording(
+        path=path,
+        metadata=meta,
+        result=None if result is None else _decode_metadata(result),
+        robot=_robot(meta),
+        obstacles=tuple(_obstacle(dict(d)) for d in meta.get("obstacles", [])),
+        epoch_ns=epoch_ns,
+        joint_names=tuple(meta.get("joint_names", ("joint1", "joint2", "joint3"))),
+        counts=counts,
+        attachments=attachments,
+    )
+
+    def topic(name: str) -> tuple[np.ndarray, list[bytes]]:
+        times, payloads = scanned.get(by_topic.get(name, -1), ([], []))
+        return (np.asarray(times, dtype=np.int64) - epoch_ns) / 1e9, payloads
+
+    _fill_cycles(rec, topic)
+    _fill_plan(rec, topic)
+    t_ev, logs = topic("/events")
+    for t, raw in zip(t_ev, logs, strict=True):
+        msg = rosmsg.deserialize(raw, rosmsg.LOG)
+        body = _decode_metadata({"m": msg.msg})["m"]
+        body = body if isinstance(body, dict) else {"text": body}
+        body.pop("t_s", None)
+        rec.events.append(Event(float(t), int(msg.level), str(body.pop("kind", "")), body))
+    return rec
+
+
+def _joint_columns(payloads: list[bytes]) -> tuple[np.ndarray, np.ndarray | None]:
+    cols = _decode_columns(payloads, _joint_state_regions)
+    if cols is None:
+        msgs = [rosmsg.deserialize(p, rosmsg.JOINT_STATE) for p in payloads]
+        position = np.array([m.position for m in msgs], dtype=float).reshape(len(msgs), -1)
+        velocity = [m.velocity for m in msgs]
+        has_v = bool(msgs) and all(len(v) == position.shape[1] for v in velocity)
+        return position, (np.array(velocity, dtype=float) if has_v else None)
+    position, velocity, _effort = cols
+    return position, (velocity if velocity.shape[1] else None)
+
+
+def _float_column(payloads: list[bytes]) -> np.ndarray:
+    cols = _decode_columns(payloads, _float64_regions)
+    if cols is None:
+        return np.array([rosmsg.deserialize(p, rosmsg.FLOAT64).data for p in payloads], dtype=float)
+    return cols[0][:, 0]
+
+
+def _fill_cycles(rec: Recording, topic: Any) -> None:
+    t, payloads = topic("/joint_states")
+    if payloads:
+        rec.t_s = t
+        rec.measured_rad, rec.velocity_rad_s = _joint_columns(payloads)
+    t, payloads = topic("/joint_commands")
+    if payloads:
+        rec.command_t_s = t
+        rec.commanded_rad = _joint_columns(payloads)[0]
+    t, payloads = topic("/ee_pose")
+    if payloads:
+        cols = _decode_columns(payloads, _pose_regions)
+        if cols is None:
+            msgs = [rosmsg.deserialize(p, rosmsg.POSE_STAMPED).pose.position for p in payloads]
+            xyz_m = np.array([(p.x, p.y, p.z) for p in msgs], dtype=float)
+        else:
+            xyz_m = cols[0]
+        rec.ee_t_s, rec.ee_mm = t, xyz_m * 1000.0
+    t, payloads = topic("/metrics/tracking_error_mm")
+    rec.tracking_t_s, rec.tracking_error_mm = t, _float_column(payloads)
+    t, payloads = topic("/metrics/clearance_mm")
+    rec.clearance_t_s, rec.clearance_mm = t, _float_column(payloads)
+
+
+def _fill_plan(rec: Recording, topic: Any) -> None:
+    t, payloads = topic("/plan/joint_trajectory")
+    if not payloads:
+        return
+    traj = rosmsg.deserialize(payloads[-1], rosmsg.JOINT_TRAJECTORY)
+    times = np.array(
+        [p.time_from_start.sec + p.time_from_start.nanosec * 1e-9 for p in traj.points], dtype=float
+    ) + float(t[-1])
+    path_deg = np.degrees(np.array([p.positions for p in traj.points], dtype=float).reshape(-1, 3))
+    _, paths = topic("/plan/ee_path")
+    ee = np.zeros((0, 3))
+    if paths:
+        msg = rosmsg.deserialize(paths[-1], rosmsg.PATH)
+        ee = (
+            np.array(
+                [(p.pose.position.x, p.pose.position.y, p.pose.position.z) for p in msg.poses],
+                dtype=float,
+            ).reshape(-1, 3)
+            * 1000.0
+        )
+    rec.plan = PlanTrace(times_s=times, path_deg=path_deg, ee_path_mm=ee)
