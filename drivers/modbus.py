@@ -1,0 +1,355 @@
+"""``ModbusDriver``: three servo drives, one station per axis, over Modbus RTU or TCP.
+
+Lifecycle on the drives:
+
+- ``configure``: connect, FC08 echo check per station, read feedback (no writes).
+- ``activate``: only with ``armed=True`` (otherwise ``NotArmed`` and nothing is sent; an
+  unarmed driver is a read-only monitor: ``configure`` + ``read``). Refuses with
+  ``ConfigurationError`` while a signal or address is only the profile's guess. Writes the
+  watchdog time (PA2_95, if commissioned) and the immediate-value data (ABS, speed, accel),
+  pulses alarm reset, sets servo ON and waits for ready.
+- ``write``: streams the targets: per axis START OFF, immediate-value position, START ON
+  (the rising edge makes the drive take the new target).
+- ``read``: per axis feedback/command position and deviation (1006h..1008h) and the OUT word
+  (ready, in-position, alarm), every cycle; alarm, lost ready and a deviation above
+  ``max_following_error_deg`` raise.
+- ``deactivate``: hold (target = measured position), then servo OFF. Any ``DriverError``
+  during a cycle triggers the same safe stop first; after it the driver sends nothing more.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from drivers.base import (
+    CommandRejected,
+    ConfigurationError,
+    DriveAlarm,
+    Driver,
+    DriverError,
+    FollowingErrorExceeded,
+    JointCommand,
+    JointState,
+    Lifecycle,
+    LinkLost,
+    NotArmed,
+)
+from drivers.modbus_link import ModbusLink, SerialEndpoint, TcpEndpoint
+from drivers.profile import AxisScale, Binding, load_binding
+
+ECHO_BASE = 0x5A00
+IMMEDIATE_STATUS_ABS = 0x00FF0000  # status HH = 0 (bit0 = 0: ABS), M code HL = FFh (none)
+SPEED_MARGIN = 1.2
+VELOCITY_SLACK = 1.5
+
+
+@dataclass(frozen=True)
+class AxisReading:
+    """One axis's feedback in drive units and its OUT word."""
+
+    feedback_units: int
+    command_units: int
+    deviation_units: int
+    out_word: int
+
+
+@dataclass
+class ModbusDriver(Driver):
+    """Position streaming to Fuji ALPHA5 Smart drives (or the emulator) through the profile."""
+
+    profile: Path | None = None
+    commissioning: Path | None = None
+    host: str | None = None
+    port: int = 5020
+    serial: str | None = None
+    baud: int = 38400
+    parity: str | None = None
+    stopbits: int | None = None
+    armed: bool = False
+    timeout_s: float = 0.1
+    max_following_error_deg: float = 5.0
+    ready_timeout_s: float = 1.0
+    hold_time_s: float = 0.2
+    kind: str = field(default="modbus", init=False)
+    binding: Binding = field(init=False)
+    link: ModbusLink | None = field(default=None, init=False)
+    stopped_by: DriverError | None = field(default=None, init=False)
+    _last_command_rad: np.ndarray | None = field(default=None, init=False)
+    _last_feedback_units: list[int] = field(default_factory=list, init=False)
+
+    def __post_init__(self) -> None:
+        if (self.host is None) == (self.serial is None):
+            raise ConfigurationError(
+                "modbus driver: give exactly one of host (TCP) or serial (RTU)"
+            )
+        if not 0.001 <= self.timeout_s <= 2.0:
+            raise ConfigurationError(f"modbus driver: timeout_s {self.timeout_s} not in [0.001, 2]")
+        self.binding = load_binding(self.profile, self.commissioning)
+        p = self.binding.profile
+        if self.parity is None:
+            self.parity = p.parity
+        if self.stopbits is None:
+            self.stopbits = p.stopbits
+        if self.parity not in ("N", "E", "O") or self.stopbits not in (1, 2):
+            raise ConfigurationError(
+                f"modbus driver: parity {self.parity!r} (N, E, O) / stopbits {self.stopbits} (1, 2)"
+            )
+        if self.serial is not None and self.baud not in p.baudrates:
+            allowed = ", ".join(map(str, p.baudrates))
+            raise ConfigurationError(f"modbus driver: baud {self.baud} not one of {allowed}")
+        n_axes = len(self.binding.commissioning.axes)
+        if n_axes != len(self.joint_names):
+            raise ConfigurationError(
+                f"{self.binding.commissioning.path}: axes: {n_axes} axes for "
+                f"{len(self.joint_names)} joints {', '.join(self.joint_names)}"
+            )
+
+    @property
+    def axes(self) -> tuple[AxisScale, ...]:
+        return self.binding.commissioning.axes
+
+    def endpoint(self) -> TcpEndpoint | SerialEndpoint:
+        if self.host is not None:
+            return TcpEndpoint(self.host, self.port)
+        assert self.serial is not None and self.parity is not None and self.stopbits is not None
+        return SerialEndpoint(self.serial, self.baud, self.parity, self.stopbits)
+
+    # ------------------------------------------------------------------ lifecycle hooks
+
+    def _on_configure(self) -> None:
+        rtu = self.serial is not None
+        t2_s = self.binding.profile.t2_s(self.baud) if rtu else 0.0
+        self.link = ModbusLink(self.endpoint(), timeout_s=self.timeout_s, t2_s=t2_s)
+        self.stopped_by = None
+        try:
+            self.link.connect()
+            for axis in self.axes:
+                sent = ECHO_BASE + axis.station
+                got = self.link.echo(axis.station, sent)
+                if got != sent:
+                    raise LinkLost(
+                        f"{axis.name} (station {axis.station}): echo {got:04X}h != {sent:04X}h"
+                    )
+            self._read_all()
+        except DriverError:
+            self.link.close()
+            raise
+
+    def _on_activate(self) -> None:
+        if not self.armed:
+            raise NotArmed(
+                "modbus driver not armed: it only reads (configure + read); nothing was sent — "
+                "arm it (--arm) to switch the servos on"
+            )
+        self.binding.require_motion_ready()
+        self.stopped_by = None
+        self._last_command_rad = None
+        try:
+            readings = self._read_all()
+            for axis, reading in zip(self.axes, readings, strict=True):
+                self._prepare_axis(axis, reading.feedback_units)
+            self._wait_ready()
+        except DriverError as exc:
+            self._safe_stop(exc)
+            raise
+
+    def _on_read(self, time_s: float, period_s: float) -> JointState:
+        try:
+            readings = self._read_all()
+            if self.state is Lifecycle.ACTIVE:
+                self._supervise(readings)
+        except DriverError as exc:
+            if self.state is Lifecycle.ACTIVE:
+                self._safe_stop(exc)
+            raise
+        deg = [a.to_deg(r.feedback_units) for a, r in zip(self.axes, readings, strict=True)]
+        dev = [a.span_to_deg(r.deviation_units) for a, r in zip(self.axes, readings, strict=True)]
+        in_pos = self.binding.signals["in_position"]
+        return JointState(
+            position_rad=np.radians(deg),
+            stamp_s=time_s,
+            following_error_rad=np.radians(dev),
+            in_position=all(in_pos.is_on(r.out_word) for r in readings),
+        )
+
+    def _on_write(self, command: JointCommand, time_s: float, period_s: float) -> None:
+        self._check_not_stopped()
+        q = np.asarray(command.position_rad, dtype=float)
+        self._check_speed(q, period_s)
+        sig = self.binding.signals
+        on, start = sig["servo_on"].mask, sig["start"].mask
+        imm = self.binding.immediate.position
+        try:
+            for axis, angle_rad in zip(self.axes, q, strict=True):
+                units = axis.to_units(math.degrees(angle_rad))
+                self._write_item(axis.station, self._cont, on, signed=False)
+                self._write_item(axis.station, imm, units, signed=True)
+                self._write_item(axis.station, self._cont, on | start, signed=False)
+        except DriverError as exc:
+            self._safe_stop(exc)
+            raise
+        self._last_command_rad = q
+
+    def _on_deactivate(self) -> None:
+        if self.stopped_by is not None:
+            return
+        self._hold_all()
+        deadline = time.monotonic() + self.hold_time_s
+        in_pos = self.binding.signals["in_position"]
+        while time.monotonic() < deadline:
+            try:
+                if all(in_pos.is_on(r.out_word) for r in self._read_all()):
+                    break
+            except DriverError:
+                break
+        self._servo_off_all()
+
+    def _on_cleanup(self) -> None:
+        if self.link is not None:
+            self.link.close()
+            self.link = None
+
+    # ------------------------------------------------------------------ steps
+
+    @property
+    def _cont(self) -> int:
+        return self.binding.profile.item("comm_cont").address
+
+    def _link(self) -> ModbusLink:
+        if self.link is None:
+            raise LinkLost("modbus driver: not connected")
+        return self.link
+
+    def _write_item(self, station: int, address: int, value: int, signed: bool) -> None:
+        regs = self.binding.profile.encode_item(value, signed)
+        self._link().write_registers(station, address, regs)
+
+    def _read_axis(self, axis: AxisScale) -> AxisReading:
+        p = self.binding.profile
+        link = self._link()
+        first = p.item("feedback_position").address
+        fb, cmd, dev = p.decode_items(link.read_registers(axis.station, first, 6), signed=True)
+        (out,) = p.decode_items(
+            link.read_registers(axis.station, p.item("comm_out").address, 2), False
+        )
+        return AxisReading(fb, cmd, dev, out)
+
+    def _read_all(self) -> list[AxisReading]:
+        readings = [self._read_axis(axis) for axis in self.axes]
+        self._last_feedback_units = [r.feedback_units for r in readings]
+        return readings
+
+    def _supervise(self, readings: list[AxisReading]) -> None:
+        sig = self.binding.signals
+        for axis, r in zip(self.axes, readings, strict=True):
+            where = f"{axis.name} (station {axis.station})"
+            if sig["alarm"].is_on(r.out_word):
+                raise DriveAlarm(f"{where}: drive alarm (OUT{sig['alarm'].number})")
+            if not sig["ready"].is_on(r.out_word):
+                raise DriveAlarm(
+                    f"{where}: drive no longer ready (servo dropped: watchdog or alarm)"
+                )
+            error_deg = abs(axis.span_to_deg(r.deviation_units))
+            if error_deg > self.max_following_error_deg:
+                raise FollowingErrorExceeded(
+                    f"{where}: following error {error_deg:.3f}° over the limit "
+                    f"{self.max_following_error_deg:.3f}°"
+                )
+
+    def _check_speed(self, q: np.ndarray, period_s: float) -> None:
+        if self._last_command_rad is not None and period_s > 0:
+            step = np.abs(q - self._last_command_rad)
+            allowed = VELOCITY_SLACK * self.limits.max_velocity_rad_s * period_s + 1e-6
+            reference = "previous command"
+        else:
+            measured = np.radians(
+                [a.to_deg(u) for a, u in zip(self.axes, self._last_feedback_units, strict=True)]
+            )
+            step = np.abs(q - measured)
+            allowed = np.full(len(q), math.radians(self.max_following_error_deg))
+            reference = "measured position"
+        if np.any(step > allowed):
+            j = int(np.argmax(step - allowed))
+            raise CommandRejected(
+                f"{self.joint_names[j]}: command jumps {math.degrees(step[j]):.3f}° from the "
+                f"{reference}, allowed {math.degrees(allowed[j]):.3f}° this cycle"
+            )
+
+    def _prepare_axis(self, axis: AxisScale, feedback_units: int) -> None:
+        """Watchdog time, immediate-value data (ABS, hold here), alarm reset, servo ON."""
+        c = self.binding.commissioning
+        sig = self.binding.signals
+        imm = self.binding.immediate
+        st = axis.station
+        if c.watchdog_timeout_s is not None and c.watchdog_address is not None:
+            self._write_item(st, c.watchdog_address, round(c.watchdog_timeout_s * 100), False)
+        max_vel_deg_s = math.degrees(float(np.max(self.limits.max_velocity_rad_s)))
+        rpm = min(axis.rpm_for(max_vel_deg_s) * SPEED_MARGIN, c.max_motor_speed_rpm)
+        accel = round(c.accel_time_ms * 10)
+        values = {
+            imm.status_mcode: (IMMEDIATE_STATUS_ABS, False),
+            imm.position: (feedback_units, True),
+            imm.speed: (round(rpm * 100), False),
+            imm.accel_time: (accel, False),
+            imm.decel_time: (accel, False),
+        }
+        for address, (value, signed) in values.items():
+            self._write_item(st, address, value, signed)
+        self._write_item(st, self._cont, sig["alarm_reset"].mask, False)
+        self._write_item(st, self._cont, 0, False)
+        self._write_item(st, self._cont, sig["servo_on"].mask, False)
+
+    def _wait_ready(self) -> None:
+        sig = self.binding.signals
+        deadline = time.monotonic() + self.ready_timeout_s
+        while True:
+            readings = self._read_all()
+            for axis, r in zip(self.axes, readings, strict=True):
+                if sig["alarm"].is_on(r.out_word):
+                    raise DriveAlarm(f"{axis.name} (station {axis.station}): alarm at servo ON")
+            if all(sig["ready"].is_on(r.out_word) for r in readings):
+                return
+            if time.monotonic() > deadline:
+                raise DriveAlarm(f"drives not ready {self.ready_timeout_s:.2f} s after servo ON")
+            time.sleep(0.01)
+
+    def _hold_all(self) -> None:
+        """Servo stop: each axis's target becomes its last measured position."""
+        sig = self.binding.signals
+        on, start = sig["servo_on"].mask, sig["start"].mask
+        imm = self.binding.immediate.position
+        for axis, units in zip(self.axes, self._last_feedback_units, strict=True):
+            try:
+                self._write_item(axis.station, self._cont, on, False)
+                self._write_item(axis.station, imm, units, True)
+                self._write_item(axis.station, self._cont, on | start, False)
+            except DriverError:
+                continue
+
+    def _servo_off_all(self) -> None:
+        """Servo OFF on every axis; gives up at a lost link (the drive's watchdog takes over)."""
+        for axis in self.axes:
+            try:
+                self._write_item(axis.station, self._cont, 0, False)
+            except LinkLost:
+                return
+            except DriverError:
+                continue
+
+    def _safe_stop(self, cause: DriverError) -> None:
+        """Best effort after a failure: hold, then servo OFF; afterwards nothing is sent."""
+        if self.stopped_by is not None:
+            return
+        if not isinstance(cause, LinkLost):
+            self._hold_all()
+        self._servo_off_all()
+        self.stopped_by = cause
+
+    def _check_not_stopped(self) -> None:
+        if self.stopped_by is not None:
+            raise type(self.stopped_by)(f"stopped after: {self.stopped_by}; nothing more is sent")

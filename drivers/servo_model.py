@@ -1,0 +1,110 @@
+"""One emulated servo axis: a position profile generator, a lagging motor, a quantising encoder.
+
+The drive's internal *command position* moves toward the latched target within a speed and an
+acceleration limit (time-optimal, brake-in-time profile). The motor follows the command
+position with a first-order lag, and the encoder reports the motor position quantised to whole
+encoder pulses and then to whole user units. ``advance(t_s)`` integrates in fixed steps up to a
+time, so the axis moves in real time when called with the wall clock and deterministically in
+tests. Positions are in drive units (floats inside, integers on the bus).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from drivers.profile import ServoModelParams
+
+STEP_S = 0.001
+
+
+@dataclass
+class ServoAxis:
+    """State of one axis. ``stalled`` freezes the motor (fault injection: following error)."""
+
+    params: ServoModelParams
+    units_per_motor_rev: int
+    time_s: float = 0.0
+    target_units: float = 0.0
+    command_units: float = 0.0
+    velocity_units_s: float = 0.0
+    motor_units: float = 0.0
+    servo_on: bool = False
+    stalled: bool = False
+    speed_units_s: float = 0.0
+    accel_units_s2: float = 0.0
+
+    def __post_init__(self) -> None:
+        self.speed_units_s = self.max_speed_units_s
+        self.accel_units_s2 = self.max_accel_units_s2
+
+    @property
+    def max_speed_units_s(self) -> float:
+        return self.params.max_speed_rpm / 60.0 * self.units_per_motor_rev
+
+    @property
+    def max_accel_units_s2(self) -> float:
+        return self.params.max_accel_rpm_s / 60.0 * self.units_per_motor_rev
+
+    def set_profile(self, speed_rpm: float, accel_time_s: float) -> None:
+        """Speed and acceleration of the next moves (bounded by the motor's limits)."""
+        speed = min(max(speed_rpm, 0.0) / 60.0 * self.units_per_motor_rev, self.max_speed_units_s)
+        self.speed_units_s = speed if speed > 0 else self.max_speed_units_s
+        accel = self.speed_units_s / accel_time_s if accel_time_s > 0 else math.inf
+        self.accel_units_s2 = min(accel, self.max_accel_units_s2)
+
+    def start(self, target_units: float) -> None:
+        """A START edge: move to a new absolute target (ignored while the servo is off)."""
+        if self.servo_on:
+            self.target_units = float(target_units)
+
+    def set_servo(self, on: bool) -> None:
+        """Servo OFF holds the motor where it is (brake); the command follows the motor."""
+        self.servo_on = on
+        if not on:
+            self.command_units = self.target_units = self.motor_units
+            self.velocity_units_s = 0.0
+
+    def advance(self, t_s: float) -> None:
+        """Integrate the axis up to time ``t_s`` in fixed steps."""
+        while self.time_s + STEP_S <= t_s:
+            self._step(STEP_S)
+            self.time_s += STEP_S
+
+    def _step(self, dt: float) -> None:
+        if not self.servo_on:
+            return
+        a = self.accel_units_s2
+        error = self.target_units - self.command_units
+        if abs(error) <= 0.5 * a * dt * dt and abs(self.velocity_units_s) <= a * dt:
+            self.command_units, self.velocity_units_s = self.target_units, 0.0
+        else:
+            braking = math.sqrt(2.0 * a * abs(error))
+            wanted = math.copysign(min(self.speed_units_s, braking), error)
+            dv = max(-a * dt, min(a * dt, wanted - self.velocity_units_s))
+            self.velocity_units_s += dv
+            self.command_units += self.velocity_units_s * dt
+        if not self.stalled:
+            alpha = 1.0 - math.exp(-dt / self.params.lag_time_constant_s)
+            self.motor_units += (self.command_units - self.motor_units) * alpha
+
+    @property
+    def feedback_units(self) -> int:
+        """The encoder reading: whole pulses, then whole user units."""
+        units_per_pulse = self.units_per_motor_rev / self.params.encoder_pulses_per_rev
+        pulses = math.floor(self.motor_units / units_per_pulse + 0.5)
+        return round(pulses * units_per_pulse)
+
+    @property
+    def command_position_units(self) -> int:
+        return round(self.command_units)
+
+    @property
+    def deviation_units(self) -> int:
+        return self.command_position_units - self.feedback_units
+
+    @property
+    def in_position(self) -> bool:
+        width = self.params.in_position_width_units
+        settled = self.command_units == self.target_units
+        return settled and abs(self.target_units - self.feedback_units) <= width
