@@ -1,0 +1,334 @@
+"""The flat MDP M^0 on the joint grid and value iteration (paper §2.1, §2.3 step 3, §4.2–4.4).
+
+Transition model (``problem.transitions``), the same for the flat MDP and every HMDP level:
+- ``deterministic``: the commanded move happens.
+- ``stochastic``: the commanded move happens with probability ``p_execute``; otherwise one of its
+  moving joints, chosen uniformly, lags and stays where it is (the other joints still move). A
+  single-joint move that lags leaves the arm in place. Table 2's probabilities are not used as
+  transition probabilities: the paper gives no formula for that (they read as move frequencies).
+
+Reward r(s, a, s') (paper eq. 9 plus the step cost):
+- the step cost: minus the end effector's chord length from s to s' in mm;
+- eq. 9's "+10 when the move brings A closer to the target", paid in proportion to the approach:
+  10 · (d(s) − d(s')) / d(start), with d the distance from A to the target. This is a potential
+  difference, so it sums to the same +10 on every path from start to goal and cannot change which
+  path is best (potential-based shaping): the optimal policy minimises end-effector path length,
+  which is this project's "path cost";
+- eq. 9's "−20 for hitting the obstacle": a move that would collide (or cross an obstacle, see
+  ``planner.collision.edge_ok``) is stopped by the safety check, the arm stays in s, reward −20.
+
+Value iteration: V(goal) = 0 (terminal), every other V starts at UNREACHED (−1e30) and is
+updated by V(s) ← max_a Σ_s' p(s'|s,a)[r + V(s')] until the largest change is below ε. Outcomes
+that leave the arm in s (a lag or a stopped move) are solved in closed form,
+Q = (Σ_{s'≠s} p (r + V(s')) + Σ_{s'=s} p r) / (1 − p_stay), which is the fixed point of
+retrying. Values rise monotonically from below, so states that cannot reach the goal keep
+UNREACHED and the iteration ends after about as many sweeps as the longest optimal path has moves.
+
+Two layouts of the same Bellman update: ``solve_dense`` sweeps the whole grid with shifted
+array views (the flat MDP baseline), ``solve_sparse`` works on an explicit list of states (the
+HMDP's levels and sub-MDPs, which never hold the whole grid).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from planner.collision import CollisionChecker, edge_ok
+from planner.grid import GridFields, JointGrid, action_moves, shift_slices
+from planner.problem import PlanningProblem
+
+CLOSER_REWARD = 10.0
+COLLISION_REWARD = -20.0
+UNREACHED = -1e30
+REACHED_ABOVE = -1e29
+
+
+@dataclass(frozen=True)
+class TransitionModel:
+    """Actions (A, 3) and, per action, outcomes: offsets (A, K, 3) with probabilities (A, K)."""
+
+    moves: np.ndarray
+    offsets: np.ndarray
+    probs: np.ndarray
+
+    @classmethod
+    def for_problem(cls, problem: PlanningProblem) -> TransitionModel:
+        moves = action_moves(problem.actions, problem.joint2_sense)
+        p = 1.0 if problem.transitions == "deterministic" else problem.p_execute
+        if problem.transitions not in ("deterministic", "stochastic"):
+            raise ValueError(f"unknown transition model {problem.transitions!r}")
+        k_max = 1 if p == 1.0 else 4
+        offsets = np.zeros((len(moves), k_max, 3), dtype=np.int64)
+        probs = np.zeros((len(moves), k_max))
+        for a, move in enumerate(moves):
+            offsets[a, 0], probs[a, 0] = move, p
+            if p < 1.0:
+                moving = np.flatnonzero(move)
+                for k, joint in enumerate(moving, start=1):
+                    lag = move.copy()
+                    lag[joint] = 0
+                    offsets[a, k], probs[a, k] = lag, (1.0 - p) / len(moving)
+        return cls(moves, offsets, probs)
+
+
+@dataclass(frozen=True)
+class Shaping:
+    """Eq. 9's approach reward as a potential: Φ(x) = −10·|x − target| / |start − target|."""
+
+    target_mm: np.ndarray
+    scale: float
+
+    @classmethod
+    def for_problem(cls, problem: PlanningProblem) -> Shaping:
+        start = problem.robot.forward_deg(problem.start_deg)
+        target = problem.robot.forward_deg(problem.goal_deg)
+        span = float(np.linalg.norm(start - target))
+        return cls(target, CLOSER_REWARD / span if span > 0 else 0.0)
+
+    def potential(self, ee_mm: np.ndarray) -> np.ndarray:
+        return -self.scale * np.linalg.norm(np.asarray(ee_mm) - self.target_mm, axis=-1)
+
+
+@dataclass
+class SparseMDP:
+    """An MDP over S explicit states: Q(s, a) = (const + Σ_k pv·V[dst]) / (1 − stay)."""
+
+    const: np.ndarray  # (S, A) Σ_k p_k r_k, or UNREACHED for an unavailable action
+    pv: np.ndarray  # (S, A, K) probabilities of outcomes that leave s (0 for the others)
+    dst: np.ndarray  # (S, A, K) successor state indices
+    stay: np.ndarray  # (S, A) probability of staying in s
+    goal: int
+
+    def q_values(self, v: np.ndarray, rows: slice | int = slice(None)) -> np.ndarray:
+        """Q(s, a) for the states ``rows`` under the value function v."""
+        expected = self.const[rows] + np.sum(self.pv[rows] * v[self.dst[rows]], axis=-1)
+        stay = self.stay[rows]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            q = expected / (1.0 - stay)
+        return np.where(stay < 1.0, q, UNREACHED)
+
+
+def build_sparse(
+    coords: np.ndarray,
+    config_deg: np.ndarray,
+    free: np.ndarray,
+    goal: int,
+    model: TransitionModel,
+    problem: PlanningProblem,
+    shaping: Shaping,
+    clearance: np.ndarray | None = None,
+    checker: CollisionChecker | None = None,
+) -> SparseMDP:
+    """The MDP over states with integer coordinates ``coords`` (S, 3) on one level.
+
+    ``config_deg`` is each state's representative configuration, ``free`` whether it may be
+    entered. With ``clearance`` (level 0) moves are certified by ``edge_ok``; without it (coarse
+    levels, optimistic) any move between free states is allowed.
+    """
+    coords = np.asarray(coords, dtype=np.int64)
+    s_count = len(coords)
+    lo = coords.min(axis=0) - 1
+    dims = coords.max(axis=0) - lo + 2
+    key = np.ravel_multi_index(tuple((coords - lo).T), dims)
+    order = np.argsort(key)
+    sorted_keys = key[order]
+    ee = problem.robot.forward_deg(config_deg)
+    phi = shaping.potential(ee)
+
+    def lookup(offset: np.ndarray) -> np.ndarray:
+        target = np.ravel_multi_index(tuple((coords + offset - lo).T), dims)
+        pos = np.minimum(np.searchsorted(sorted_keys, target), s_count - 1)
+        found = sorted_keys[pos] == target
+        return np.where(found, order[pos], -1)
+
+    a_count, k_count = model.probs.shape
+    const = np.zeros((s_count, a_count))
+    pv = np.zeros((s_count, a_count, k_count))
+    dst = np.zeros((s_count, a_count, k_count), dtype=np.int64)
+    stay = np.zeros((s_count, a_count))
+    cache: dict[tuple[int, int, int], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+    for a in range(a_count):
+        for k in range(k_count):
+            p = model.probs[a, k]
+            if p == 0.0:
+                continue
+            off = model.offsets[a, k]
+            if not off.any():
+                stay[:, a] += p
+                continue
+            t = tuple(int(v) for v in off)
+            if t not in cache:
+                j = lookup(off)
+                ok = (j >= 0) & free & free[np.maximum(j, 0)]
+                if clearance is not None and checker is not None:
+                    bound = checker.displacement_bound_mm(off * _step(problem))
+                    ok &= edge_ok(clearance, clearance[np.maximum(j, 0)], bound)
+                jj = np.maximum(j, 0)
+                reward = -np.linalg.norm(ee[jj] - ee, axis=-1) + (phi[jj] - phi)
+                cache[t] = (ok, jj, reward)
+            ok, jj, reward = cache[t]
+            if k == 0:
+                const[~ok, a] = UNREACHED
+            const[ok, a] += p * reward[ok]
+            pv[ok, a, k] = p
+            dst[:, a, k] = np.where(ok, jj, 0)
+            const[~ok, a] += p * COLLISION_REWARD
+            stay[~ok, a] += p
+    const[~free] = UNREACHED
+    return SparseMDP(const, pv, dst, stay, goal)
+
+
+def _step(problem: PlanningProblem) -> np.ndarray:
+    return JointGrid.for_robot(problem.robot, problem.resolution_deg).step_deg
+
+
+def solve_sparse(
+    mdp: SparseMDP, epsilon: float, max_sweeps: int = 100_000
+) -> tuple[np.ndarray, int]:
+    """Value iteration on a SparseMDP; returns (V, sweeps)."""
+    v = np.full(len(mdp.const), UNREACHED)
+    v[mdp.goal] = 0.0
+    for sweep in range(1, max_sweeps + 1):
+        new = np.maximum(mdp.q_values(v).max(axis=1), UNREACHED)
+        new[mdp.goal] = 0.0
+        delta = float(np.max(np.abs(new - v)))
+        v = new
+        if delta < epsilon:
+            return v, sweep
+    return v, max_sweeps
+
+
+def greedy_sparse(mdp: SparseMDP, v: np.ndarray, start: int, max_steps: int) -> list[int] | None:
+    """The greedy policy's path of state indices (intended outcomes), or None if it stalls."""
+    path = [start]
+    s = start
+    seen = {start}
+    while s != mdp.goal and len(path) <= max_steps:
+        q = mdp.q_values(v, s)
+        a = int(np.argmax(q))
+        if q[a] <= REACHED_ABOVE:
+            return None
+        s = int(mdp.dst[s, a, 0])
+        if s in seen:
+            return None
+        seen.add(s)
+        path.append(s)
+    return path if s == mdp.goal else None
+
+
+class DenseGridMDP:
+    """The flat MDP over the whole grid, swept with shifted views of a padded value array.
+
+    Per offset o (every one-step move, as actions or as lag outcomes) it stores, in float32,
+    the reward of s → s+o and whether that move is certified free; per action a the constant
+    part of Q and the staying probability. Memory is about 26 × 11 bytes per state.
+    """
+
+    def __init__(
+        self, problem: PlanningProblem, grid: JointGrid, checker: CollisionChecker
+    ) -> None:
+        self.grid = grid
+        self.model = TransitionModel.for_problem(problem)
+        shape = grid.shape
+        fields = GridFields(grid, problem.robot, checker)
+        self.clearance = fields.clearance
+        phi = Shaping.for_problem(problem).potential(fields.ee_mm)
+        phi_pad = np.pad(phi, 1, mode="edge")
+        self.ok: dict[tuple[int, int, int], np.ndarray] = {}
+        self.reward: dict[tuple[int, int, int], np.ndarray] = {}
+        for off in {tuple(int(v) for v in o) for o in self.model.offsets.reshape(-1, 3)}:
+            if not any(off):
+                continue
+            self.ok[off], chord = fields.move(off)
+            self.reward[off] = (phi_pad[shift_slices(off, shape)] - phi - chord).astype(np.float32)
+        self.const: list[np.ndarray] = []
+        self.inv_leave: list[np.ndarray] = []
+        for a in range(len(self.model.moves)):
+            const = np.zeros(shape, dtype=np.float32)
+            stay = np.zeros(shape, dtype=np.float32)
+            for off, p in self._outcomes(a):
+                if off is None:
+                    stay += p
+                    continue
+                ok = self.ok[off]
+                const += np.where(ok, p * self.reward[off], p * COLLISION_REWARD)
+                stay += np.where(ok, 0.0, p).astype(np.float32)
+            intended = self.ok[tuple(int(v) for v in self.model.moves[a])]
+            usable = intended & (stay < 1.0)
+            const[~usable] = UNREACHED
+            self.const.append(const)
+            self.inv_leave.append(np.where(usable, 1.0 / np.maximum(1.0 - stay, 1e-6), 1.0))
+        self.stochastic = self.model.probs.shape[1] > 1
+
+    def _outcomes(self, a: int) -> list[tuple[tuple[int, int, int] | None, float]]:
+        out = []
+        for off, p in zip(self.model.offsets[a], self.model.probs[a], strict=True):
+            if p > 0:
+                t = tuple(int(v) for v in off)
+                out.append((t if any(t) else None, float(p)))
+        return out
+
+    def solve(self, goal: tuple[int, int, int], epsilon: float) -> tuple[np.ndarray, int]:
+        """Value iteration over the whole grid; returns (V, sweeps)."""
+        shape = self.grid.shape
+        v_pad = np.full(tuple(n + 2 for n in shape), UNREACHED, dtype=np.float32)
+        v = v_pad[1:-1, 1:-1, 1:-1]
+        v[goal] = 0.0
+        best = np.empty(shape, dtype=np.float32)
+        tmp = np.empty(shape, dtype=np.float32)
+        views = {off: v_pad[shift_slices(off, shape)] for off in self.ok}
+        sweeps = 0
+        while True:
+            sweeps += 1
+            best.fill(UNREACHED)
+            for a in range(len(self.model.moves)):
+                if self.stochastic:
+                    q = self.const[a].copy()
+                    for off, p in self._outcomes(a):
+                        if off is not None:
+                            q += np.where(self.ok[off], p * views[off], 0.0).astype(np.float32)
+                    np.multiply(q, self.inv_leave[a], out=tmp)
+                else:
+                    off = tuple(int(x) for x in self.model.moves[a])
+                    np.add(self.const[a], views[off], out=tmp)
+                np.maximum(best, tmp, out=best)
+            np.maximum(best, UNREACHED, out=best)
+            best[goal] = 0.0
+            delta = float(np.max(best - v))
+            v[...] = best
+            if delta < epsilon:
+                return v.copy(), sweeps
+
+    def q_at(self, v: np.ndarray, s: tuple[int, int, int]) -> np.ndarray:
+        """Q(s, a) for every action at one state."""
+        q = np.full(len(self.model.moves), UNREACHED)
+        for a in range(len(q)):
+            if self.const[a][s] <= REACHED_ABOVE:
+                continue
+            total = float(self.const[a][s])
+            for off, p in self._outcomes(a):
+                if off is not None and self.ok[off][s]:
+                    total += p * float(v[tuple(np.add(s, off))])
+            q[a] = total * float(self.inv_leave[a][s])
+        return q
+
+    def greedy_path(
+        self, v: np.ndarray, start: tuple[int, int, int], goal: tuple[int, int, int]
+    ) -> np.ndarray | None:
+        """Grid indices (N, 3) of the greedy policy's intended moves from start, or None."""
+        if v[start] <= REACHED_ABOVE:
+            return None
+        path = [start]
+        s = start
+        for _ in range(self.grid.size):
+            if s == goal:
+                return np.array(path)
+            q = self.q_at(v, s)
+            a = int(np.argmax(q))
+            if q[a] <= REACHED_ABOVE:
+                return None
+            s = tuple(int(x) for x in np.add(s, self.model.moves[a]))
+            path.append(s)
+        return None
