@@ -1,0 +1,250 @@
+"""The servo emulator: golden frames of the fact sheet over a real pty, exceptions, broadcast,
+silence, the watchdog, the servo model, and Debian's mbpoll as an independent client."""
+
+from __future__ import annotations
+
+import math
+import shutil
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+import serial
+from conftest_modbus import emulator_binding, rtu_emulator, servo_sim, socat_pair
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from drivers.emulator import Emulator, Faults, crc16, request_length, rtu_frame
+from drivers.profile import ServoModelParams
+from drivers.servo_model import ServoAxis
+
+# Golden frames from the fact sheet §7 (query, reply), in the order they are sent.
+GOLDEN = [
+    ("01 10 41 12 00 02 04 00 03 0D 40 BA 49", "01 10 41 12 00 02 F5 F1"),  # PA2_19 = 200000
+    ("01 05 02 08 FF 00 0C 40", "01 05 02 08 FF 00 0C 40"),  # CONT9 ON
+    ("01 0F 02 15 00 03 01 06 03 74", "01 0F 02 15 00 03 05 B6"),  # CONT22..24 = OFF, ON, ON
+]
+
+
+def frame(hex_text: str) -> bytes:
+    return bytes.fromhex(hex_text)
+
+
+class Clock:
+    """A settable clock so the emulator's real-time model can be stepped exactly."""
+
+    def __init__(self) -> None:
+        self.t = 0.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def test_crc_matches_every_golden_frame() -> None:
+    frames = [q for q, _ in GOLDEN] + [r for _, r in GOLDEN]
+    frames += ["01 03 10 06 00 02 20 CA", "01 03 04 00 01 86 A0 C9 EB", "01 01 03 05 00 0A AC 48"]
+    frames += ["01 01 02 A5 02 43 6D", "01 10 00 00 00 02 41 C8", "01 03 10 06 00 04 A0 C8"]
+    for text in frames:
+        data = frame(text)
+        assert crc16(data[:-2]) == data[-2] | data[-1] << 8, text
+        assert rtu_frame(data[0], data[1:-2]) == data, text
+
+
+def test_request_length_delimits_frames() -> None:
+    assert request_length(frame("01 03 10 06 00 02 20 CA")) == 8
+    assert request_length(frame(GOLDEN[0][0])) == 13
+    assert request_length(frame("01 10 41")) is None
+
+
+@pytest.fixture
+def rtu_port(tmp_path: Path):
+    with socat_pair(tmp_path) as (server_end, client_end), rtu_emulator(server_end):
+        port = serial.Serial(client_end, 38400, timeout=0.3)
+        yield port
+        port.close()
+
+
+def transact(port: serial.Serial, query: bytes) -> bytes:
+    """Send one RTU query and read exactly one reply frame (sized from its header)."""
+    port.reset_input_buffer()
+    port.write(query)
+    head = port.read(3)
+    if len(head) < 3:
+        return head
+    if head[1] & 0x80:
+        rest = 2
+    elif head[1] in (0x01, 0x03, 0x17):
+        rest = head[2] + 2
+    else:
+        rest = 5
+    return head + port.read(rest)
+
+
+def test_golden_frames_over_a_real_pty(rtu_port) -> None:
+    port = rtu_port
+    for query, reply in GOLDEN:
+        assert transact(port, frame(query)).hex(" ").upper() == reply
+    # read PA2_19 back: the value of the manual's write example, as one 2-register item
+    assert transact(port, rtu_frame(1, frame("03 41 12 00 02"))) == rtu_frame(
+        1, frame("03 04 00 03 0D 40")
+    )
+    # CONT9 is servo ON here; ready (OUT6) and in-position (OUT7) follow, alarm (OUT8) stays off
+    assert transact(port, frame("01 01 03 05 00 0A AC 48")) == rtu_frame(1, frame("01 02 03 00"))
+    # the CONT word and the CONT coils are one state: CONT9, CONT23, CONT24 are ON
+    cont = transact(port, rtu_frame(1, frame("03 00 00 00 02")))
+    assert cont == rtu_frame(1, frame("03 04 00 00 C0 01"))
+    cont_off = rtu_frame(1, frame("10 00 00 00 02 04 00 00 00 00"))
+    assert transact(port, cont_off) == frame("01 10 00 00 00 02 41 C8")
+    echo = rtu_frame(2, frame("08 00 00 12 34"))
+    assert transact(port, echo) == echo
+
+
+@pytest.mark.parametrize(
+    ("pdu", "code"),
+    [
+        ("06 00 00 00 01", 0x01),  # FC06 is not supported
+        ("04 10 06 00 02", 0x01),
+        ("03 10 06 00 03", 0x03),  # odd register count
+        ("03 10 06 00 00", 0x03),  # zero count
+        ("03 10 06 00 5C", 0x03),  # 46 items: over the 45-item limit
+        ("03 20 00 00 02", 0x02),  # start address not in the map
+        ("10 10 06 00 02 04 00 00 00 01", 0x02),  # feedback position is read-only
+        ("10 00 00 00 02 03 00 00 00", 0x03),  # byte count does not match
+        ("10 00 00 00 02 04 00 01 00 00", 0x03),  # CONT word above FFFFh
+        ("05 02 08 12 34", 0x03),  # FC05 value other than 0000h/FF00h
+        ("05 03 05 FF 00", 0x02),  # OUT coils are read-only
+        ("01 03 05 00 11", 0x03),  # 17 coils
+        ("17 60 00 00 02 62 00 00 02 04 00 00 00 01", 0x02),  # FC17 outside 6000h..6007h
+        ("08 00 01 00 00", 0x01),  # echo sub-code other than 0000h
+    ],
+)
+def test_exceptions(pdu: str, code: int) -> None:
+    emulator = Emulator(emulator_binding())
+    data = frame(pdu)
+    assert emulator.handle(1, data) == bytes([data[0] | 0x80, code])
+
+
+def test_item_addressing_reads_holes_as_zero_and_next_address_as_next_item() -> None:
+    clock = Clock()
+    emulator = Emulator(emulator_binding(), clock=clock)
+    emulator.handle(1, frame("10 51 01 00 04 08 00 01 86 A0 00 00 27 10"))  # position, speed
+    reply = emulator.handle(1, frame("03 51 01 00 06"))
+    assert reply == frame("03 0C 00 01 86 A0 00 00 27 10 00 00 00 00")
+    hole = emulator.handle(1, frame("03 10 12 00 04"))  # 1012h exists, 1013h is a hole
+    assert hole is not None and hole[2:] == bytes(8)
+
+
+def test_broadcast_applies_without_reply_and_unknown_stations_stay_silent() -> None:
+    emulator = Emulator(emulator_binding())
+    assert emulator.handle(0, frame("10 00 00 00 02 04 00 00 00 01")) is None
+    assert all(s.cont == 1 for s in emulator.stations.values())
+    assert emulator.handle(0, frame("03 10 06 00 02")) is None
+    assert emulator.handle(7, frame("03 10 06 00 02")) is None
+    status = emulator.status()
+    assert status["unknown_station"] == 1 and status["broadcasts"] == 2 and status["writes"] == 1
+
+
+def test_watchdog_forces_cont_off_after_silence() -> None:
+    clock = Clock()
+    emulator = Emulator(emulator_binding(), watchdog_s=0.2, clock=clock)
+    assert emulator.handle(1, frame("10 00 00 00 02 04 00 00 00 01")) is not None  # servo ON
+    clock.t = 0.15
+    assert emulator.handle(1, frame("03 00 00 00 02")) == frame("03 04 00 00 00 01")
+    clock.t = 0.5  # 0.35 s of silence > 0.2 s
+    assert emulator.handle(1, frame("03 00 00 00 02")) == frame("03 04 00 00 00 00")
+    assert emulator.status()["watchdog_trips"] == 1
+    assert not emulator.stations[1].axis.servo_on
+
+
+def test_injected_faults_drop_delay_and_exception() -> None:
+    emulator = Emulator(
+        emulator_binding(), Faults(drop_every=3, exception_code=4, after_requests=2)
+    )
+    read = frame("03 10 06 00 02")
+    assert emulator.handle(1, read) is not None
+    assert emulator.handle(1, read) is not None
+    assert emulator.handle(1, read) == bytes([0x83, 0x04])
+    delayed = Emulator(emulator_binding(), Faults(delay_s=0.05))
+    t0 = time.perf_counter()
+    assert delayed.handle(1, read) is not None
+    assert time.perf_counter() - t0 >= 0.05
+    dropping = Emulator(emulator_binding(), Faults(drop_every=2))
+    replies = [dropping.handle(1, read) for _ in range(4)]
+    assert [r is None for r in replies] == [False, True, False, True]
+
+
+def test_start_edge_moves_the_axis_in_real_time_and_alarm_fault_fires() -> None:
+    clock = Clock()
+    emulator = Emulator(emulator_binding(), Faults(alarm_after_s=1.0), clock=clock)
+    emulator.handle(1, frame("10 51 01 00 02 04 00 00 27 10"))  # target 10000 units
+    emulator.handle(1, frame("10 00 00 00 02 04 00 00 00 01"))  # servo ON
+    emulator.handle(1, frame("10 00 00 00 02 04 00 00 00 03"))  # START rising edge
+    clock.t = 0.5
+    fb = emulator.handle(1, frame("03 10 06 00 02"))
+    assert fb == frame("03 04 00 00 27 10")
+    clock.t = 1.1
+    out = emulator.handle(1, frame("03 01 00 00 02"))
+    assert out == frame("03 04 00 00 00 04")  # alarm (OUT8) on, ready off
+    emulator.handle(1, frame("10 00 00 00 02 04 00 00 00 04"))  # alarm reset edge
+    assert not emulator.stations[1].alarm
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    target=st.integers(-200_000, 200_000),
+    speed_rpm=st.floats(100.0, 3000.0),
+    accel_s=st.floats(0.01, 0.3),
+)
+def test_servo_axis_respects_limits_and_settles_on_target(
+    target: int, speed_rpm: float, accel_s: float
+) -> None:
+    axis = ServoAxis(ServoModelParams(), units_per_motor_rev=10_000)
+    axis.set_servo(True)
+    axis.set_profile(speed_rpm, accel_s)
+    axis.start(target)
+    speed_units_s = speed_rpm / 60 * 10_000
+    peak = 0.0
+    duration = abs(target) / speed_units_s + 2 * accel_s + 0.2
+    for k in range(1, math.ceil(duration / 0.01) + 1):
+        axis.advance(k * 0.01)
+        peak = max(peak, abs(axis.velocity_units_s))
+    assert peak <= speed_units_s * (1 + 1e-9)
+    assert axis.command_position_units == target
+    assert abs(axis.feedback_units - target) <= 1
+    assert axis.in_position
+
+
+def test_encoder_quantises_to_whole_pulses() -> None:
+    params = ServoModelParams(encoder_pulses_per_rev=1000)
+    axis = ServoAxis(params, units_per_motor_rev=10_000)  # 10 units per pulse
+    axis.motor_units = 1234.0
+    assert axis.feedback_units == 1230
+    axis.motor_units = -1236.0
+    assert axis.feedback_units == -1240
+
+
+def mbpoll_read(port: int, station: int, reference: int) -> subprocess.CompletedProcess[str]:
+    """One mbpoll poll of 2 registers as a big-endian int32 (``-r`` counts from 1)."""
+    args = ["-m", "tcp", "-p", str(port), "-a", str(station), "-r", str(reference), "-c", "2"]
+    command = ["mbpoll", *args, "-t", "4:int", "-B", "-1", "127.0.0.1"]
+    return subprocess.run(command, capture_output=True, text=True, timeout=10)
+
+
+@pytest.mark.skipif(shutil.which("mbpoll") is None, reason="mbpoll not installed")
+def test_mbpoll_reads_positions_from_the_servo_sim_process(tmp_path: Path) -> None:
+    with servo_sim(tmp_path) as sim:
+        write = ["mbpoll", "-m", "tcp", "-p", str(sim.port), "-a", "2", "-0", "-1", "-t", "4"]
+        # immediate position -100000 (2 registers at item 5101h = 20737), then servo ON, START
+        for reg, values in (("20737", ("65534", "31072")), ("0", ("0", "1")), ("0", ("0", "3"))):
+            done = subprocess.run([*write, "-r", reg, "127.0.0.1", *values], capture_output=True)
+            assert done.returncode == 0, done.stdout
+        time.sleep(0.5)
+        read = mbpoll_read(sim.port, station=2, reference=4103)
+        assert read.returncode == 0, read.stderr
+        assert "[4103]: \t-100000" in read.stdout
+        assert mbpoll_read(sim.port, station=1, reference=8193).returncode == 1  # 2000h: no item
+        status = sim.stop()
+    assert status["writes"] == 3
+    assert status["stations"]["2"]["feedback_units"] == -100000
+    assert "servo-sim: 3 writes received" in sim.stderr
