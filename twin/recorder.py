@@ -76,8 +76,7 @@ CHANNELS: dict[str, tuple[str, bool]] = {
     "/joint_states": (rosmsg.JOINT_STATE, False),
     "/joint_commands": (rosmsg.JOINT_STATE, False),
     "/ee_pose": (rosmsg.POSE_STAMPED, False),
-    "/metrics/tracking_error_mm": (rosmsg.FLOAT64, False),
-    "/metrics/clearance_mm": (rosmsg.FLOAT64, False),
+    "/metrics": (rosmsg.FLOAT64_ARRAY, False),
     "/events": (rosmsg.LOG, False),
 }
 CYCLE_TOPICS = (
@@ -85,9 +84,10 @@ CYCLE_TOPICS = (
     "/joint_states",
     "/joint_commands",
     "/ee_pose",
-    "/metrics/tracking_error_mm",
-    "/metrics/clearance_mm",
+    "/metrics",
 )
+# /metrics is a Float64MultiArray of these, one per cycle (its layout names them too).
+METRICS = ("tracking_error_mm", "clearance_mm")
 
 
 @dataclass
@@ -260,14 +260,20 @@ class McapRecordingWriter:
                 self._previous_handlers[sig] = signal.signal(sig, self._on_signal)
 
     def write(self, topic: str, stamp_ns: int, data: bytes) -> None:
+        self.write_cycle(stamp_ns, ((topic, data),))
+
+    def write_cycle(self, stamp_ns: int, messages: Sequence[tuple[str, bytes]]) -> None:
+        """Messages sharing one stamp; a signal arriving meanwhile is handled after them."""
         if self.closed:
             return
-        cid = self._channels[topic]
-        seq = self._sequence[cid]
-        self._sequence[cid] = seq + 1
+        add, channels, sequence = self._writer.add_message, self._channels, self._sequence
         self._busy = True
         try:
-            self._writer.add_message(cid, stamp_ns, data, stamp_ns, seq)
+            for topic, data in messages:
+                cid = channels[topic]
+                seq = sequence[cid]
+                sequence[cid] = seq + 1
+                add(cid, stamp_ns, data, stamp_ns, seq)
         finally:
             self._busy = False
             if self._pending_signal is not None:
@@ -352,7 +358,7 @@ class RunRecorder:
         self._js_positions = rosmsg.joint_state_packer(names, with_velocity=False)
         self._tf = rosmsg.tf_packer([(j.parent, j.child) for j in self._moving])
         self._pose = rosmsg.pose_packer(BASE_FRAME)
-        self._f64 = rosmsg.float64_packer()
+        self._metrics = rosmsg.float64_array_packer(",".join(METRICS), len(METRICS))
         self._last_flush_t_s = 0.0
         self._last_flush_wall = time.monotonic()
         self._cycles_since_flush = 0
@@ -362,17 +368,21 @@ class RunRecorder:
     def plan(
         self, t_s: float, path_deg: np.ndarray, times_s: np.ndarray, ee_path_mm: np.ndarray
     ) -> None:
-        """The planned trajectory (latched topics) and plan.json; flushed at once."""
+        """The planned trajectory (latched topics) and plan.json; flushed at once.
+
+        ``times_s`` count from the trajectory's start at run time ``t_s`` (JointTrajectory's
+        header.stamp + time_from_start).
+        """
         stamp = self._stamp(t_s)
         path_deg = np.asarray(path_deg, dtype=float)
         times_s = np.asarray(times_s, dtype=float)
         ee_path_mm = np.asarray(ee_path_mm, dtype=float)
         traj = rosmsg.joint_trajectory(
-            stamp, BASE_FRAME, self.info.robot.joint_names, times_s - t_s, np.radians(path_deg)
+            stamp, BASE_FRAME, self.info.robot.joint_names, times_s, np.radians(path_deg)
         )
         self._out.write("/plan/joint_trajectory", stamp, rosmsg.serialize(traj))
         path = rosmsg.path_msg(
-            stamp, BASE_FRAME, [self._stamp(t) for t in times_s], ee_path_mm / 1000.0
+            stamp, BASE_FRAME, [self._stamp(t_s + t) for t in times_s], ee_path_mm / 1000.0
         )
         self._out.write("/plan/ee_path", stamp, rosmsg.serialize(path))
         plan_json = {
@@ -403,18 +413,23 @@ class RunRecorder:
         sec, nsec = divmod(stamp, 1_000_000_000)
         q = np.asarray(measured_rad, dtype=float).tolist()
         cmd = np.asarray(commanded_rad, dtype=float).tolist()
-        out = self._out
         if velocity_rad_s is None:
-            out.write("/joint_states", stamp, self._js_positions.pack(sec, nsec, *q))
+            joints = self._js_positions.pack(sec, nsec, *q)
         else:
             vel = np.asarray(velocity_rad_s, dtype=float).tolist()
-            out.write("/joint_states", stamp, self._js.pack(sec, nsec, *q, *vel))
-        out.write("/joint_commands", stamp, self._js_positions.pack(sec, nsec, *cmd))
-        orientation = self._write_tf(stamp, q)
+            joints = self._js.pack(sec, nsec, *q, *vel)
+        tf, orientation = self._tf_message(sec, nsec, q)
         x, y, z = (np.asarray(ee_position_mm, dtype=float) / 1000.0).tolist()
-        out.write("/ee_pose", stamp, self._pose.pack(sec, nsec, x, y, z, *orientation))
-        out.write("/metrics/tracking_error_mm", stamp, self._f64.pack(float(tracking_error_mm)))
-        out.write("/metrics/clearance_mm", stamp, self._f64.pack(float(clearance_mm)))
+        self._out.write_cycle(
+            stamp,
+            (
+                ("/joint_states", joints),
+                ("/joint_commands", self._js_positions.pack(sec, nsec, *cmd)),
+                ("/tf", tf),
+                ("/ee_pose", self._pose.pack(sec, nsec, x, y, z, *orientation)),
+                ("/metrics", self._metrics.pack(float(tracking_error_mm), float(clearance_mm))),
+            ),
+        )
         self._last = (t_s, q)
         self._max_tracking_mm = max(self._max_tracking_mm, float(tracking_error_mm))
         self._min_clearance_mm = min(self._min_clearance_mm, float(clearance_mm))
@@ -453,22 +468,22 @@ class RunRecorder:
 
     def tf_only(self, t_s: float, q_rad: Sequence[float]) -> None:
         """/tf alone (a plan-only recording animates the arm along its plan)."""
-        self._write_tf(self._stamp(t_s), np.asarray(q_rad, dtype=float).tolist())
+        stamp = self._stamp(t_s)
+        tf, _ = self._tf_message(*divmod(stamp, 1_000_000_000), np.asarray(q_rad, float).tolist())
+        self._out.write("/tf", stamp, tf)
 
     # ------------------------------------------------------------ internals
-    def _write_tf(self, stamp: int, q: list[float]) -> rosmsg.Quat:
-        """/tf of the moving joints (robot_state_publisher style); returns tool0's orientation."""
-        sec, nsec = divmod(stamp, 1_000_000_000)
+    def _tf_message(self, sec: int, nsec: int, q: list[float]) -> tuple[bytes, rosmsg.Quat]:
+        """/tf of the moving joints (robot_state_publisher style) and tool0's orientation."""
         values: list[float | int] = []
         orientation: rosmsg.Quat = (0.0, 0.0, 0.0, 1.0)
         for joint, angle in zip(self._moving, q, strict=True):
             xyz, rot = joint.transform(angle)
             orientation = rosmsg.quat_mul(orientation, rot)
             values += (sec, nsec, *xyz, *rot)
-        self._out.write("/tf", stamp, self._tf.pack(*values))
         for tool in self._tool:
             orientation = rosmsg.quat_mul(orientation, tool.rotation)
-        return orientation
+        return self._tf.pack(*values), orientation
 
     def _stamp(self, t_s: float) -> int:
         return self.epoch_ns + round(t_s * 1e9)

@@ -37,8 +37,7 @@ _DECODED_TOPICS = frozenset(
         "/joint_states",
         "/joint_commands",
         "/ee_pose",
-        "/metrics/tracking_error_mm",
-        "/metrics/clearance_mm",
+        "/metrics",
         "/plan/joint_trajectory",
         "/plan/ee_path",
         "/events",
@@ -49,7 +48,7 @@ _OBSTACLES = {"sphere": Sphere, "box": Box, "cylinder": Cylinder}
 
 @dataclass
 class PlanTrace:
-    """The planned trajectory: waypoint run times, joint angles (deg) and end-effector path (mm)."""
+    """The planned trajectory: waypoint run times (s), joint angles (deg), EE path (mm)."""
 
     times_s: np.ndarray
     path_deg: np.ndarray
@@ -88,9 +87,8 @@ class Recording:
     commanded_rad: np.ndarray = field(default_factory=lambda: _empty(3))
     ee_t_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
     ee_mm: np.ndarray = field(default_factory=lambda: _empty(3))
-    tracking_t_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    metrics_t_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
     tracking_error_mm: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    clearance_t_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
     clearance_mm: np.ndarray = field(default_factory=lambda: np.zeros(0))
     plan: PlanTrace | None = None
     events: list[Event] = field(default_factory=list)
@@ -185,8 +183,14 @@ def _pose_regions(data: bytes) -> list[tuple[int, int]]:
     return [c.f64(3), c.f64(4)]
 
 
-def _float64_regions(data: bytes) -> list[tuple[int, int]]:
-    return [_Cursor(data).f64(1)]
+def _float64_array_regions(data: bytes) -> list[tuple[int, int]]:
+    c = _Cursor(data)
+    for _ in range(c.u32()):  # layout.dim: label, size, stride
+        c.string()
+        c.u32()
+        c.u32()
+    c.u32()  # layout.data_offset
+    return [c.f64_sequence()]
 
 
 _STAMP_BYTES = (4, 12)
@@ -338,11 +342,19 @@ def _joint_columns(payloads: list[bytes]) -> tuple[np.ndarray, np.ndarray | None
     return position, (velocity if velocity.shape[1] else None)
 
 
-def _float_column(payloads: list[bytes]) -> np.ndarray:
-    cols = _decode_columns(payloads, _float64_regions)
+def _metric_columns(payloads: list[bytes]) -> dict[str, np.ndarray]:
+    """The /metrics columns by name (the first dimension's label lists them)."""
+    if not payloads:
+        return {}
+    first = rosmsg.deserialize(payloads[0], rosmsg.FLOAT64_ARRAY)
+    names = first.layout.dim[0].label.split(",") if first.layout.dim else []
+    cols = _decode_columns(payloads, _float64_array_regions)
     if cols is None:
-        return np.array([rosmsg.deserialize(p, rosmsg.FLOAT64).data for p in payloads], dtype=float)
-    return cols[0][:, 0]
+        msgs = [rosmsg.deserialize(p, rosmsg.FLOAT64_ARRAY) for p in payloads]
+        values = np.array([m.data for m in msgs], dtype=float).reshape(len(msgs), -1)
+    else:
+        values = cols[0]
+    return {name: values[:, i] for i, name in enumerate(names) if i < values.shape[1]}
 
 
 def _fill_cycles(rec: Recording, topic: Any) -> None:
@@ -363,10 +375,11 @@ def _fill_cycles(rec: Recording, topic: Any) -> None:
         else:
             xyz_m = cols[0]
         rec.ee_t_s, rec.ee_mm = t, xyz_m * 1000.0
-    t, payloads = topic("/metrics/tracking_error_mm")
-    rec.tracking_t_s, rec.tracking_error_mm = t, _float_column(payloads)
-    t, payloads = topic("/metrics/clearance_mm")
-    rec.clearance_t_s, rec.clearance_mm = t, _float_column(payloads)
+    t, payloads = topic("/metrics")
+    metrics = _metric_columns(payloads)
+    rec.metrics_t_s = t
+    rec.tracking_error_mm = metrics.get("tracking_error_mm", np.full(len(t), np.nan))
+    rec.clearance_mm = metrics.get("clearance_mm", np.full(len(t), np.nan))
 
 
 def _fill_plan(rec: Recording, topic: Any) -> None:
@@ -390,3 +403,38 @@ def _fill_plan(rec: Recording, topic: Any) -> None:
             * 1000.0
         )
     rec.plan = PlanTrace(times_s=times, path_deg=path_deg, ee_path_mm=ee)
+
+
+def summarize(path: Path | str) -> dict[str, Any]:
+    """Channels (type, message count), duration, metadata keys and attachment names."""
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(f"{path}: no such recording")
+    with open(path, "rb") as stream:
+        try:
+            reader = make_reader(stream, validate_crcs=True)
+            header = reader.get_header()
+            summary = reader.get_summary()
+            if summary is None:
+                raise McapError("no summary")
+            metadata = {m.name: sorted(m.metadata) for m in reader.iter_metadata()}
+        except (McapError, ValueError, struct.error, EOFError) as exc:
+            hint = f"try `twin log recover {path} FIXED`"
+            raise UserError(f"{path}: not a finished MCAP recording ({exc}); {hint}") from None
+    stats = summary.statistics
+    counts = stats.channel_message_counts if stats else {}
+    span_ns = (stats.message_end_time - stats.message_start_time) if stats else 0
+    return {
+        "profile": header.profile,
+        "duration_s": span_ns / 1e9,
+        "channels": [
+            {
+                "topic": ch.topic,
+                "type": summary.schemas[ch.schema_id].name if ch.schema_id else "",
+                "messages": counts.get(cid, 0),
+            }
+            for cid, ch in sorted(summary.channels.items())
+        ],
+        "metadata": metadata,
+        "attachments": [a.name for a in summary.attachment_indexes],
+    }

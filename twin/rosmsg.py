@@ -28,7 +28,7 @@ TYPESTORE = get_typestore(Stores.ROS2_HUMBLE)
 T = TYPESTORE.types
 
 STRING = "std_msgs/msg/String"
-FLOAT64 = "std_msgs/msg/Float64"
+FLOAT64_ARRAY = "std_msgs/msg/Float64MultiArray"
 TF_MESSAGE = "tf2_msgs/msg/TFMessage"
 JOINT_STATE = "sensor_msgs/msg/JointState"
 POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
@@ -119,7 +119,7 @@ class CdrPacker:
         return self
 
     def count(self, n: int) -> CdrPacker:
-        """A sequence length prefix."""
+        """A sequence length prefix (or any constant uint32)."""
         return self._number("I", 4, n)
 
     def f64_sequence(self, n: int) -> CdrPacker:
@@ -161,8 +161,10 @@ def pose_packer(frame_id: str) -> CdrPacker:
     return CdrPacker().header(frame_id).f64(7)
 
 
-def float64_packer() -> CdrPacker:
-    return CdrPacker().f64()
+def float64_array_packer(label: str, size: int) -> CdrPacker:
+    """Float64MultiArray with one labelled dimension of ``size``: pack(*values)."""
+    # layout.dim = [label, size, stride], layout.data_offset = 0, then the data sequence
+    return CdrPacker().count(1).string(label).count(size).count(size).count(0).f64_sequence(size)
 
 
 # ------------------------------------------------ URDF joint chain (robot_state_publisher TF)

@@ -1,0 +1,226 @@
+"""``twin bench record``: recording overhead on a run loop, and replay read rate.
+
+The loop is a stand-in for ``twin.run.execute`` doing its per-cycle twin work for real
+(mirror the measured joints into a PyBullet ``World``, ask it for the clearance, forward
+kinematics) along a plausible trajectory, once without and once with the recorder; the
+figures are medians over repeats, interleaved so machine load hits both alike. The same
+synthetic run feeds the recorder tests.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import statistics
+import tempfile
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from planner.kinematics import Palletizer
+from planner.obstacles import Obstacle, Sphere
+from twin.recorder import RunInfo, RunRecorder
+
+HELP = "recording overhead as a fraction of run wall time, and replay read rate"
+
+PAPER_START_DEG = (0.0, 150.0, 210.0)
+PAPER_GOAL_DEG = (120.0, 30.0, 330.0)
+OVERHEAD_GOAL = 0.10
+READ_RATE_GOAL = 100_000.0
+
+
+def synthetic_info(
+    obstacles: Sequence[Obstacle] = (), margin_mm: float = 50.0, kind: str = "run"
+) -> RunInfo:
+    """A RunInfo for the paper's start and goal on the default arm, with its real URDF."""
+    from twin.urdf import urdf_path
+
+    robot = Palletizer()
+    return RunInfo(
+        kind=kind,
+        scenario="synthetic",
+        planner="synthetic",
+        robot=robot,
+        urdf_text=urdf_path().read_text(),
+        start_deg=PAPER_START_DEG,
+        goal_deg=PAPER_GOAL_DEG,
+        start_mm=robot.forward_deg(PAPER_START_DEG),
+        target_mm=robot.forward_deg(PAPER_GOAL_DEG),
+        obstacles=tuple(obstacles),
+        margin_mm=margin_mm if obstacles else 0.0,
+        driver="synthetic",
+        planning_time_s=0.05,
+        path_cost_mm=6004.0,
+        parameters={"dt_s": 0.01, "seed": 0},
+    )
+
+
+@dataclass
+class SyntheticRun:
+    """A smooth joint move with a lagging arm: what a run loop would hand its sink."""
+
+    t_s: np.ndarray
+    commanded_rad: np.ndarray
+    measured_rad: np.ndarray
+    velocity_rad_s: np.ndarray
+    ee_mm: np.ndarray
+    tracking_error_mm: np.ndarray
+    clearance_mm: np.ndarray
+    plan_times_s: np.ndarray
+    plan_deg: np.ndarray
+
+    @classmethod
+    def make(
+        cls,
+        robot: Palletizer,
+        cycles: int,
+        dt_s: float = 0.01,
+        obstacles: Sequence[Obstacle] = (),
+        margin_mm: float = 0.0,
+        lag_s: float = 0.05,
+    ) -> SyntheticRun:
+        t = np.arange(cycles) * dt_s
+        duration = max(t[-1] * 0.8, dt_s)
+        start, goal = np.radians(PAPER_START_DEG), np.radians(PAPER_GOAL_DEG)
+
+        def blend(time_s: np.ndarray) -> np.ndarray:
+            s = 0.5 - 0.5 * np.cos(np.pi * np.clip(time_s / duration, 0.0, 1.0))
+            return start + s[:, None] * (goal - start)
+
+        cmd = blend(t)
+        meas = blend(t - lag_s)
+        vel = np.gradient(meas, dt_s, axis=0) if cycles > 1 else np.zeros((cycles, 3))
+        ee = robot.forward(meas)
+        tracking = np.linalg.norm(robot.forward(cmd) - ee, axis=1)
+        clearance = np.full(cycles, np.inf)
+        for ob in obstacles:
+            if isinstance(ob, Sphere):
+                d = np.linalg.norm(ee - np.asarray(ob.center_mm), axis=1) - ob.radius_mm
+                clearance = np.minimum(clearance, d - margin_mm)
+        plan_t = np.linspace(0.0, duration, 25)
+        return cls(t, cmd, meas, vel, ee, tracking, clearance, plan_t, np.degrees(blend(plan_t)))
+
+    def feed(self, sink: Any, robot: Palletizer) -> None:
+        """Drive a RunSink the way the run loop does: plan, events, every cycle, stop."""
+        sink.plan(0.0, self.plan_deg, self.plan_times_s, robot.forward_deg(self.plan_deg))
+        sink.event(0.0, "activated", driver="synthetic", armed=False)
+        for k in range(len(self.t_s)):
+            sink.cycle(
+                float(self.t_s[k]),
+                self.measured_rad[k],
+                self.commanded_rad[k],
+                self.velocity_rad_s[k],
+                self.ee_mm[k],
+                float(self.tracking_error_mm[k]),
+                float(self.clearance_mm[k]),
+            )
+        t_end = float(self.t_s[-1]) if len(self.t_s) else 0.0
+        sink.event(t_end, "settled")
+        sink.event(t_end, "servo_off")
+
+
+def _loop(run: SyntheticRun, world: Any, robot: Palletizer, sink: RunRecorder | None) -> float:
+    """Per-cycle twin work like twin.run.execute's; returns wall seconds."""
+    t0 = time.perf_counter()
+    for k in range(len(run.t_s)):
+        q = run.measured_rad[k]
+        world.set_joint_positions(q)
+        closest = world.min_clearance("body")
+        clearance = closest.clearance_mm if closest is not None else math.inf
+        ee = robot.forward(q)
+        tracking = float(np.linalg.norm(robot.forward(run.commanded_rad[k]) - ee))
+        if sink is not None:
+            sink.cycle(
+                float(run.t_s[k]),
+                q,
+                run.commanded_rad[k],
+                run.velocity_rad_s[k],
+                ee,
+                tracking,
+                clearance,
+            )
+    if sink is not None:
+        sink.close()
+    return time.perf_counter() - t0
+
+
+def measure_overhead(cycles: int, repeats: int, folder: Path) -> dict[str, Any]:
+    from twin.world import World
+
+    obstacles = (Sphere("ball", (0.0, 1800.0, 900.0), 300.0),)
+    info = synthetic_info(obstacles)
+    run = SyntheticRun.make(info.robot, cycles, obstacles=obstacles, margin_mm=info.margin_mm)
+    without, with_rec = [], []
+    with World(info.robot, obstacles, info.margin_mm) as world:
+        for i in range(repeats):
+            without.append(_loop(run, world, info.robot, None))
+            rec = RunRecorder(folder / f"overhead_{i}.mcap", info, install_signal_handlers=False)
+            with_rec.append(_loop(run, world, info.robot, rec))
+    base, recorded = statistics.median(without), statistics.median(with_rec)
+    fraction = (recorded - base) / recorded
+    return {
+        "loop": "synthetic twin cycle (World.set_joint_positions + min_clearance + FK)",
+        "cycles": cycles,
+        "repeats": repeats,
+        "wall_without_s": base,
+        "wall_with_s": recorded,
+        "loop_cycle_us": base / cycles * 1e6,
+        "recorder_cycle_us": (recorded - base) / cycles * 1e6,
+        "overhead_fraction": fraction,
+        "goal_fraction": OVERHEAD_GOAL,
+        "met": fraction <= OVERHEAD_GOAL,
+    }
+
+
+def measure_read_rate(cycles: int, folder: Path) -> dict[str, Any]:
+    from twin.recording import load
+
+    info = synthetic_info()
+    path = folder / "read_rate.mcap"
+    with RunRecorder(path, info, install_signal_handlers=False) as rec:
+        SyntheticRun.make(info.robot, cycles).feed(rec, info.robot)
+    t0 = time.perf_counter()
+    recording = load(path)
+    seconds = time.perf_counter() - t0
+    n = len(recording.t_s)
+    return {
+        "joint_state_messages": n,
+        "messages_in_file": sum(recording.counts.values()),
+        "file_bytes": path.stat().st_size,
+        "load_s": seconds,
+        "joint_states_per_s": n / seconds,
+        "goal_per_s": READ_RATE_GOAL,
+        "met": n / seconds >= READ_RATE_GOAL,
+    }
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--cycles", type=int, default=3000, help="cycles in the overhead loop")
+    parser.add_argument("--repeats", type=int, default=3, help="interleaved repeats (median)")
+    parser.add_argument(
+        "--read-cycles", type=int, default=50_000, help="cycles in the file whose load() is timed"
+    )
+    parser.add_argument("--json", type=Path, metavar="FILE", help="also write the figures here")
+
+
+def run(args: argparse.Namespace) -> int:
+    from twin.errors import UserError
+
+    if args.cycles < 10 or args.repeats < 1 or args.read_cycles < 10:
+        raise UserError("--cycles and --read-cycles must be >= 10, --repeats >= 1")
+    with tempfile.TemporaryDirectory(prefix="twin-bench-record-") as tmp:
+        folder = Path(tmp)
+        figures = {
+            "record": measure_overhead(args.cycles, args.repeats, folder),
+            "replay": measure_read_rate(args.read_cycles, folder),
+        }
+    text = json.dumps(figures, indent=2)
+    print(text)
+    if args.json:
+        args.json.write_text(text + "\n")
+    return 0
