@@ -1,0 +1,283 @@
+"""``twin run SCENARIO``: plan, time-parameterise, execute on the sim arm or the drives, report.
+
+Order: build the driver and read where the arm is (read-only: nothing is written); without
+``--arm`` on real drives stop there. Then plan from the scenario's start, prepend the move
+from the measured position if the arm is elsewhere, retime the path (shortcuts verified
+against the scenario's collision model, with a clearance buffer when one fits), and run it with
+the command guard (whole-arm model) and the twin's monitor. Exit 3: no path; 4: safety stop.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from drivers.base import Driver, JointLimits
+    from planner.kinematics import Palletizer
+    from planner.problem import PlanResult
+    from twin.run import RunSink
+    from twin.scenario import Scenario
+
+HELP = "plan a scenario and execute it on the simulated arm or on the servo drives"
+PLANNERS = ("hmdp", "mdp", "astar", "rrtconnect")
+SHORTCUT_BUFFER_MM = 10.0
+START_TOL_DEG = 0.01
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """Everything ``twin run`` takes besides the scenario."""
+
+    planner: str = "hmdp"
+    collision: str | None = None
+    driver: str = "sim"
+    host: str | None = None
+    port: int = 5020
+    serial: str | None = None
+    baud: int = 38400
+    parity: str | None = None
+    profile: Path | None = None
+    commissioning: Path | None = None
+    arm: bool = False
+    gui: bool = False
+    seed: int = 0
+    rate_hz: float = 60.0
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from twin.output import add_json_flag
+
+    parser.add_argument("scenario", help="built-in scenario name or a TOML file")
+    parser.add_argument("--planner", choices=PLANNERS, default="hmdp")
+    parser.add_argument("--collision", choices=("body", "ee"), help="override the scenario's")
+    parser.add_argument("--driver", choices=("sim", "modbus"), default="sim")
+    parser.add_argument("--host", help="Modbus TCP host (e.g. 127.0.0.1)")
+    parser.add_argument("--port", type=int, default=5020, help="Modbus TCP port (default 5020)")
+    parser.add_argument("--serial", metavar="DEV", help="Modbus RTU serial device")
+    parser.add_argument("--baud", type=int, default=38400, help="RTU baud rate (default 38400)")
+    parser.add_argument("--parity", choices=("N", "E", "O"), help="RTU parity (profile default)")
+    parser.add_argument("--profile", type=Path, help="drive profile TOML (default: built-in)")
+    parser.add_argument("--commissioning", type=Path, help="commissioning TOML for the drives")
+    parser.add_argument("--arm", action="store_true", help="allow writing to the drives")
+    parser.add_argument("--gui", action="store_true", help="show the twin in a PyBullet window")
+    parser.add_argument("--seed", type=int, default=0, help="seed for planner and servo noise")
+    parser.add_argument("--rate", type=float, default=60.0, help="control rate in Hz (default 60)")
+    add_json_flag(parser)
+
+
+def options_from_args(args: argparse.Namespace) -> RunOptions:
+    from twin.errors import UserError
+
+    if not 1.0 <= args.rate <= 1000.0:
+        raise UserError(f"--rate {args.rate} Hz outside [1, 1000]")
+    if args.driver == "modbus" and (args.host is None) == (args.serial is None):
+        raise UserError("--driver modbus needs exactly one of --host or --serial")
+    return RunOptions(
+        planner=args.planner,
+        collision=args.collision,
+        driver=args.driver,
+        host=args.host,
+        port=args.port,
+        serial=args.serial,
+        baud=args.baud,
+        parity=args.parity,
+        profile=args.profile,
+        commissioning=args.commissioning,
+        arm=args.arm,
+        gui=args.gui,
+        seed=args.seed,
+        rate_hz=args.rate,
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    from twin.errors import EXIT_SAFETY_STOP
+    from twin.output import print_json
+    from twin.scenario import load_scenario
+
+    options = options_from_args(args)
+    scenario = load_scenario(args.scenario)
+    report = run_scenario(scenario, options)
+    if args.json:
+        print_json(report)
+    else:
+        print_text(report)
+    if report["stopped"] is not None:
+        print(f"twin run: safety stop: {report['stopped']}", file=sys.stderr)
+        return EXIT_SAFETY_STOP
+    return 0
+
+
+def print_text(report: dict[str, object]) -> None:
+    clearance = report["min_clearance_mm"]
+    lines = [
+        f"scenario {report['scenario']}  planner {report['planner']}  driver {report['driver']}",
+        f"final error        {report['final_error_mm']:.2f} mm",
+        f"max tracking error {report['max_tracking_error_mm']:.2f} mm",
+        "min clearance      "
+        + ("no obstacles" if clearance is None else f"{clearance:.1f} mm (margin included)"),
+        f"duration           {report['duration_s']:.2f} s (wall {report['wall_time_s']:.2f} s)",
+    ]
+    print("\n".join(lines))
+
+
+def run_scenario(
+    scenario: Scenario, options: RunOptions, sink: RunSink | None = None
+) -> dict[str, object]:
+    """Plan and execute one scenario; returns the ``--json`` report (raises UserError)."""
+    from drivers.base import DriverError
+    from planner.trajectory import TrajectoryError, retime
+    from twin.errors import EXIT_NO_PATH, UserError
+    from twin.run import SimClock, WallClock, execute
+    from twin.safety import CommandGuard, clearance_check
+    from twin.world import World
+
+    robot = scenario.robot
+    try:
+        measured_rad = read_only_check(options, scenario)
+    except DriverError as exc:
+        raise UserError(f"{options.driver} driver: {exc}") from None
+    if options.driver == "modbus" and not options.arm:
+        deg = ", ".join(f"{d:.3f}" for d in np.degrees(measured_rad))
+        raise UserError(
+            f"not armed: read-only check passed (measured joints {deg}°); "
+            "refusing to move without --arm"
+        )
+    plan = plan_path(scenario, options)
+    path = plan.path_deg
+    measured_deg = np.degrees(measured_rad)
+    if np.max(np.abs(measured_deg - path[0])) > START_TOL_DEG:
+        path = np.vstack((measured_deg, path))
+    collision = options.collision or scenario.collision
+    v_max = np.radians(robot.max_velocity_deg_s)
+    a_max = np.radians(robot.max_acceleration_deg_s2)
+    obstacles, margin = scenario.obstacles, scenario.margin_mm
+    with (
+        World(robot, obstacles, margin, gui=options.gui) as mirror,
+        World(robot, obstacles, margin) as checker,
+    ):
+        trajectory = None
+        for buffer_mm in (SHORTCUT_BUFFER_MM, 0.0):
+            _, segment_free = clearance_check(checker, collision, buffer_mm)
+            try:
+                trajectory = retime(path, v_max, a_max, segment_free)
+                break
+            except TrajectoryError as exc:
+                reason = str(exc)
+        if trajectory is None:
+            raise UserError(f"no executable path: {reason}", EXIT_NO_PATH)
+        config_free, _ = clearance_check(checker, "body", 0.0)
+        guard = CommandGuard(
+            robot.joint_names,
+            robot.lower_rad,
+            robot.upper_rad,
+            v_max,
+            config_free,
+            armed=options.driver == "sim" or options.arm,
+        )
+        period = 1.0 / options.rate_hz
+        realtime = options.driver != "sim" or options.gui
+        clock = WallClock(period) if realtime else SimClock(period)
+        driver = make_driver(options, scenario)
+        result = execute(driver, trajectory, mirror, guard, clock, scenario.goal_mm, sink=sink)
+    report = result.summary()
+    report.update(
+        scenario=scenario.name,
+        planner=plan.planner,
+        collision=collision,
+        planning_time_s=plan.planning_time_s,
+        path_cost_mm=plan.path_cost_mm,
+        trajectory_duration_s=trajectory.duration_s,
+        waypoints_deg=np.degrees(trajectory.waypoints_rad),
+        rate_hz=options.rate_hz,
+        log=None,
+    )
+    return report
+
+
+def plan_path(scenario: Scenario, options: RunOptions) -> PlanResult:
+    """Run the chosen planner on the scenario; no path raises UserError with exit code 3."""
+    import planner
+    from planner.problem import PlanningProblem
+    from twin.errors import EXIT_NO_PATH, UserError
+
+    problem = PlanningProblem(
+        robot=scenario.robot,
+        obstacles=tuple(scenario.obstacles),
+        margin_mm=scenario.margin_mm,
+        start_deg=tuple(scenario.start_deg),
+        goal_deg=tuple(scenario.goal_deg),
+        collision=options.collision or scenario.collision,
+        seed=options.seed,
+    )
+    result = planner.plan(problem, options.planner)
+    if not result.feasible or len(result.path_deg) == 0:
+        raise UserError(f"no path ({result.planner}): {result.reason}", EXIT_NO_PATH)
+    return result
+
+
+def joint_limits(robot: Palletizer) -> JointLimits:
+    from drivers.base import JointLimits
+
+    return JointLimits(
+        lower_rad=robot.lower_rad,
+        upper_rad=robot.upper_rad,
+        max_velocity_rad_s=np.radians(robot.max_velocity_deg_s),
+        max_effort_nm=np.asarray(robot.max_effort_nm, dtype=float),
+    )
+
+
+def make_driver(options: RunOptions, scenario: Scenario) -> Driver:
+    """The chosen driver, its limits from the robot description the URDF is generated from."""
+    import drivers
+    from twin.urdf import urdf_path
+
+    common = {"joint_names": scenario.robot.joint_names, "limits": joint_limits(scenario.robot)}
+    if options.driver == "sim":
+        return drivers.make(
+            "sim",
+            **common,
+            urdf_path=urdf_path(),
+            initial_position_rad=np.radians(scenario.start_deg),
+            seed=options.seed,
+        )
+    return drivers.make(
+        "modbus",
+        **common,
+        profile=options.profile,
+        commissioning=options.commissioning,
+        host=options.host,
+        port=options.port,
+        serial=options.serial,
+        baud=options.baud,
+        parity=options.parity,
+        armed=options.arm,
+    )
+
+
+def read_only_check(options: RunOptions, scenario: Scenario) -> np.ndarray:
+    """Connect, read the joints once, disconnect: nothing is written. Checks the limits."""
+    from twin.errors import UserError
+
+    driver = make_driver(options, scenario)
+    try:
+        driver.configure()
+        q = np.asarray(driver.read(0.0, 1.0 / options.rate_hz).position_rad, dtype=float)
+    finally:
+        driver.cleanup()
+    robot = scenario.robot
+    outside = (q < robot.lower_rad - 1e-6) | (q > robot.upper_rad + 1e-6)
+    if np.any(outside):
+        j = int(np.argmax(outside))
+        raise UserError(
+            f"measured {robot.joint_names[j]} = {math.degrees(q[j]):.3f}° is outside "
+            f"[{robot.lower_deg[j]}, {robot.upper_deg[j]}]°; bring the arm into range first"
+        )
+    return q
