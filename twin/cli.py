@@ -19,6 +19,8 @@ COMMANDS: dict[str, str] = {
     "urdf": "twin.commands.urdf",
     "bench": "twin.commands.bench",
     "servo-sim": "twin.commands.servo_sim",
+    "log": "twin.commands.log",
+    "run": "twin.commands.run",
 }
 
 
