@@ -129,13 +129,26 @@ class CdrPacker:
     def header(self, frame_id: str) -> CdrPacker:
         return self.i32().u32().string(frame_id)
 
+    def _compile(self) -> struct.Struct:
+        """The struct, and the runs of consecutive slots: (args from, to, values from, to)."""
+        self._runs: list[tuple[int, int, int, int]] = []
+        for i, slot in enumerate(self._slots):
+            if self._runs and self._runs[-1][1] == slot:
+                a, _, v, _ = self._runs[-1]
+                self._runs[-1] = (a, slot + 1, v, i + 1)
+            else:
+                self._runs.append((slot, slot + 1, i, i + 1))
+        self._struct = struct.Struct("".join(self._fmt))
+        return self._struct
+
     def pack(self, *values: float | int) -> bytes:
-        if self._struct is None:
-            self._struct = struct.Struct("".join(self._fmt))
+        packer = self._struct or self._compile()
+        if len(values) != len(self._slots):
+            raise ValueError(f"expected {len(self._slots)} numbers, got {len(values)}")
         args = self._args.copy()
-        for slot, value in zip(self._slots, values, strict=True):
-            args[slot] = value
-        return self._struct.pack(*args)
+        for a, b, v, w in self._runs:
+            args[a:b] = values[v:w]
+        return packer.pack(*args)
 
 
 def joint_state_packer(names: Sequence[str], with_velocity: bool) -> CdrPacker:
@@ -221,9 +234,10 @@ class UrdfJoint:
             return self.xyz_m, self.rotation
         s = math.sin(q_rad / 2)
         ax = self.axis
-        return self.xyz_m, quat_mul(
-            self.rotation, (ax[0] * s, ax[1] * s, ax[2] * s, math.cos(q_rad / 2))
-        )
+        turn = (ax[0] * s, ax[1] * s, ax[2] * s, math.cos(q_rad / 2))
+        if self.rotation == (0.0, 0.0, 0.0, 1.0):
+            return self.xyz_m, turn
+        return self.xyz_m, quat_mul(self.rotation, turn)
 
 
 def _floats(text: str | None, default: str) -> tuple[float, float, float]:
