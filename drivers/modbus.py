@@ -36,6 +36,7 @@ from drivers.base import (
     JointCommand,
     JointState,
     Lifecycle,
+    LifecycleError,
     LinkLost,
     NotArmed,
 )
@@ -80,6 +81,7 @@ class ModbusDriver(Driver):
     link: ModbusLink | None = field(default=None, init=False)
     stopped_by: DriverError | None = field(default=None, init=False)
     _last_command_rad: np.ndarray | None = field(default=None, init=False)
+    _last_command_s: float = field(default=0.0, init=False)
     _last_feedback_units: list[int] = field(default_factory=list, init=False)
 
     def __post_init__(self) -> None:
@@ -180,7 +182,7 @@ class ModbusDriver(Driver):
     def _on_write(self, command: JointCommand, time_s: float, period_s: float) -> None:
         self._check_not_stopped()
         q = np.asarray(command.position_rad, dtype=float)
-        self._check_speed(q, period_s)
+        self._check_speed(q, time_s, period_s)
         sig = self.binding.signals
         on, start = sig["servo_on"].mask, sig["start"].mask
         imm = self.binding.immediate.position
@@ -194,6 +196,7 @@ class ModbusDriver(Driver):
             self._safe_stop(exc)
             raise
         self._last_command_rad = q
+        self._last_command_s = time_s
 
     def _on_deactivate(self) -> None:
         if self.stopped_by is not None:
@@ -261,23 +264,26 @@ class ModbusDriver(Driver):
                     f"{self.max_following_error_deg:.3f}°"
                 )
 
-    def _check_speed(self, q: np.ndarray, period_s: float) -> None:
-        if self._last_command_rad is not None and period_s > 0:
+    def _check_speed(self, q: np.ndarray, time_s: float, period_s: float) -> None:
+        """Refuse a step faster than the joint's speed limit (with slack for timing jitter)."""
+        if self._last_command_rad is not None:
+            elapsed_s = time_s - self._last_command_s
+            dt = elapsed_s if elapsed_s > 0 else period_s
             step = np.abs(q - self._last_command_rad)
-            allowed = VELOCITY_SLACK * self.limits.max_velocity_rad_s * period_s + 1e-6
+            allowed = VELOCITY_SLACK * self.limits.max_velocity_rad_s * dt + 1e-6
             reference = "previous command"
         else:
-            measured = np.radians(
-                [a.to_deg(u) for a, u in zip(self.axes, self._last_feedback_units, strict=True)]
-            )
-            step = np.abs(q - measured)
+            measured_deg = [
+                a.to_deg(u) for a, u in zip(self.axes, self._last_feedback_units, strict=True)
+            ]
+            step = np.abs(q - np.radians(measured_deg))
             allowed = np.full(len(q), math.radians(self.max_following_error_deg))
             reference = "measured position"
         if np.any(step > allowed):
             j = int(np.argmax(step - allowed))
             raise CommandRejected(
                 f"{self.joint_names[j]}: command jumps {math.degrees(step[j]):.3f}° from the "
-                f"{reference}, allowed {math.degrees(allowed[j]):.3f}° this cycle"
+                f"{reference}, allowed {math.degrees(allowed[j]):.3f}°"
             )
 
     def _prepare_axis(self, axis: AxisScale, feedback_units: int) -> None:
@@ -352,4 +358,5 @@ class ModbusDriver(Driver):
 
     def _check_not_stopped(self) -> None:
         if self.stopped_by is not None:
-            raise type(self.stopped_by)(f"stopped after: {self.stopped_by}; nothing more is sent")
+            cause = self.stopped_by
+            raise LifecycleError(f"stopped after {cause.reason}: {cause}; nothing more is sent")

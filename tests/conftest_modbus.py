@@ -90,6 +90,18 @@ def rtu_emulator(device: str, faults: Faults | None = None) -> Iterator[RtuServe
         server.stop()
 
 
+def mbpoll_read(port: int, station: int, reference: int) -> subprocess.CompletedProcess[str]:
+    """One Debian mbpoll poll of 2 registers as a big-endian int32 (``-r`` counts from 1)."""
+    args = ["-m", "tcp", "-p", str(port), "-a", str(station), "-r", str(reference), "-c", "2"]
+    command = ["mbpoll", *args, "-t", "4:int", "-B", "-1", "127.0.0.1"]
+    return subprocess.run(command, capture_output=True, text=True, timeout=10)
+
+
+def mbpoll_value(out: subprocess.CompletedProcess[str], reference: int) -> int:
+    """The int32 value mbpoll printed for ``reference``."""
+    return int(out.stdout.split(f"[{reference}]:")[1].split()[0])
+
+
 @dataclass
 class ServoSim:
     """A ``twin servo-sim`` process; ``stop()`` sends SIGTERM and returns its status."""

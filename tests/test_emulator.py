@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 import serial
-from conftest_modbus import emulator_binding, rtu_emulator, servo_sim, socat_pair
+from conftest_modbus import emulator_binding, mbpoll_read, rtu_emulator, servo_sim, socat_pair
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -222,13 +222,6 @@ def test_encoder_quantises_to_whole_pulses() -> None:
     assert axis.feedback_units == 1230
     axis.motor_units = -1236.0
     assert axis.feedback_units == -1240
-
-
-def mbpoll_read(port: int, station: int, reference: int) -> subprocess.CompletedProcess[str]:
-    """One mbpoll poll of 2 registers as a big-endian int32 (``-r`` counts from 1)."""
-    args = ["-m", "tcp", "-p", str(port), "-a", str(station), "-r", str(reference), "-c", "2"]
-    command = ["mbpoll", *args, "-t", "4:int", "-B", "-1", "127.0.0.1"]
-    return subprocess.run(command, capture_output=True, text=True, timeout=10)
 
 
 @pytest.mark.skipif(shutil.which("mbpoll") is None, reason="mbpoll not installed")

@@ -1,0 +1,244 @@
+"""ModbusDriver against the real emulator: in-process and as a ``twin servo-sim`` process, over
+TCP on loopback and RTU on a socat pty pair; faults, arming, bindings and timeouts."""
+
+from __future__ import annotations
+
+import math
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest_modbus import (
+    driver_kwargs,
+    emulator_binding,
+    mbpoll_read,
+    mbpoll_value,
+    servo_sim,
+    socat_pair,
+    tcp_emulator,
+)
+
+import drivers
+from drivers.base import (
+    CommandRejected,
+    ConfigurationError,
+    DriveAlarm,
+    DriverError,
+    FollowingErrorExceeded,
+    JointCommand,
+    JointState,
+    LinkLost,
+    NotArmed,
+)
+from drivers.emulator import Faults
+from drivers.modbus import ModbusDriver
+from drivers.modbus_link import ExceptionReply
+from drivers.profile import emulator_commissioning_path
+
+GOAL_DEG = np.array([30.0, -20.0, 15.0])
+PERIOD_S = 0.01
+# configure + activate take about 45 requests; faults start after this many
+FAULTS_AFTER = 60
+
+
+def make_driver(**kwargs: object) -> ModbusDriver:
+    driver = drivers.make("modbus", **driver_kwargs(**kwargs))
+    assert isinstance(driver, ModbusDriver)
+    return driver
+
+
+def stream_to(
+    driver: ModbusDriver, goal_deg: np.ndarray, move_s: float = 0.5, settle_s: float = 0.3
+) -> JointState:
+    """Stream a smooth-step move to ``goal_deg`` in real time, read → write each cycle."""
+    t0 = time.monotonic()
+    start = driver.read(0.0, PERIOD_S).position_rad
+    goal = np.radians(goal_deg)
+    k = 0
+    while True:
+        t = time.monotonic() - t0
+        state = driver.read(t, PERIOD_S)
+        s = min(t / move_s, 1.0)
+        driver.write(JointCommand(start + (goal - start) * (3 * s * s - 2 * s**3)), t, PERIOD_S)
+        if t > move_s + settle_s:
+            return state
+        k += 1
+        time.sleep(max(0.0, t0 + k * PERIOD_S - time.monotonic()))
+
+
+def expected_units(goal_deg: np.ndarray) -> list[int]:
+    axes = emulator_binding().commissioning.axes
+    return [axis.to_units(float(g)) for axis, g in zip(axes, goal_deg, strict=True)]
+
+
+def test_session_over_tcp_reaches_the_target_and_ends_servo_off() -> None:
+    with tcp_emulator() as server:
+        driver = make_driver(host="127.0.0.1", port=server.port, armed=True)
+        with drivers.session(driver):
+            state = stream_to(driver, GOAL_DEG)
+            assert state.in_position
+            assert np.allclose(np.degrees(state.position_rad), GOAL_DEG, atol=0.01)
+        status = server.emulator.status()
+    feedback = [status["stations"][str(n)]["feedback_units"] for n in (1, 2, 3)]
+    assert np.allclose(feedback, expected_units(GOAL_DEG), atol=2)
+    assert not any(s["servo_on"] for s in status["stations"].values())
+    assert status["watchdog_trips"] == 0
+
+
+def test_unarmed_driver_reads_but_sends_no_write(tmp_path: Path) -> None:
+    with servo_sim(tmp_path) as sim:
+        driver = make_driver(host="127.0.0.1", port=sim.port)
+        driver.configure()
+        assert np.allclose(driver.read(0.0, PERIOD_S).position_rad, 0.0)
+        with pytest.raises(NotArmed, match="not armed"):
+            driver.activate()
+        driver.cleanup()
+        status = sim.stop()
+    assert status["writes"] == 0 and status["requests"] > 0
+    assert "servo-sim: 0 writes received" in sim.stderr
+
+
+def test_unbound_signals_refuse_motion_before_any_write(tmp_path: Path) -> None:
+    text = emulator_commissioning_path().read_text()
+    unbound = tmp_path / "unbound.toml"
+    unbound.write_text(text.replace("[signals]", "[unused]").replace("[immediate_value]", "[x]"))
+    with tcp_emulator() as server:
+        driver = make_driver(host="127.0.0.1", port=server.port, armed=True, commissioning=unbound)
+        driver.configure()
+        with pytest.raises(ConfigurationError, match="servo_on, start, alarm_reset") as info:
+            driver.activate()
+        assert "immediate_value" in str(info.value) and "\n" not in str(info.value)
+        driver.cleanup()
+        assert server.emulator.status()["writes"] == 0
+
+
+def test_servo_sim_process_tcp_then_mbpoll_reads_the_target(tmp_path: Path) -> None:
+    goal = np.array([-12.5, 8.0, 40.0])
+    with servo_sim(tmp_path) as sim:
+        driver = make_driver(host="127.0.0.1", port=sim.port, armed=True)
+        with drivers.session(driver):
+            stream_to(driver, goal)
+        if shutil.which("mbpoll"):
+            for station, units in zip((1, 2, 3), expected_units(goal), strict=True):
+                value = mbpoll_value(mbpoll_read(sim.port, station, 4103), 4103)
+                assert abs(value - units) <= 2, (station, value, units)
+        status = sim.stop()
+    assert status["writes"] > 0
+    assert f"servo-sim: {status['writes']} writes received" in sim.stderr
+
+
+def test_rtu_over_a_socat_pty_pair_reaches_the_target(tmp_path: Path) -> None:
+    with (
+        socat_pair(tmp_path) as (server_end, client_end),
+        servo_sim(tmp_path, "--serial", server_end, "--baud", "115200") as sim,
+    ):
+        driver = make_driver(serial=client_end, baud=115200, parity="N", armed=True)
+        with drivers.session(driver):
+            state = stream_to(driver, GOAL_DEG, move_s=0.6, settle_s=0.4)
+        status = sim.stop()
+    assert np.allclose(np.degrees(state.position_rad), GOAL_DEG, atol=0.01)
+    feedback = [status["stations"][str(n)]["feedback_units"] for n in (1, 2, 3)]
+    assert np.allclose(feedback, expected_units(GOAL_DEG), atol=2)
+    assert status["crc_errors"] == 0 and status["t2_violations"] == 0
+
+
+@pytest.mark.parametrize(
+    ("faults", "error", "watchdog_needed"),
+    [
+        (Faults(drop_every=7, after_requests=FAULTS_AFTER), LinkLost, False),
+        (Faults(delay_s=0.3, after_requests=FAULTS_AFTER), LinkLost, False),
+        (Faults(exception_code=3, after_requests=FAULTS_AFTER), ExceptionReply, True),
+        (Faults(alarm_after_s=0.2, fault_station=2), DriveAlarm, False),
+        (Faults(stall_station=3), FollowingErrorExceeded, False),
+        (Faults(disconnect_after=FAULTS_AFTER + 20), LinkLost, True),
+    ],
+    ids=["drop", "delay", "exception", "alarm", "stall", "disconnect"],
+)
+def test_every_fault_ends_in_a_safe_stop_and_no_further_writes(
+    faults: Faults, error: type[DriverError], watchdog_needed: bool
+) -> None:
+    with tcp_emulator(faults) as server:
+        emulator = server.emulator
+        driver = make_driver(host="127.0.0.1", port=server.port, armed=True)
+        driver.configure()
+        driver.activate()
+        with pytest.raises(error) as info:
+            stream_to(driver, GOAL_DEG, move_s=1.5, settle_s=1.0)
+        message = str(info.value)
+        assert message and "\n" not in message
+        writes = emulator.status()["writes"]
+        with pytest.raises(DriverError, match="stopped after"):
+            driver.write(JointCommand(np.radians(GOAL_DEG)), 9.0, PERIOD_S)
+        driver.deactivate()
+        driver.cleanup()
+        if watchdog_needed:  # the link is unusable: the drive's own PA2_95 time-over acts
+            time.sleep(0.6)
+        status = emulator.status()
+    assert status["writes"] == writes
+    assert not any(s["servo_on"] for s in status["stations"].values()), status["stations"]
+
+
+def test_timeouts_are_short() -> None:
+    with tcp_emulator(Faults(delay_s=1.0, after_requests=9)) as server:
+        driver = make_driver(host="127.0.0.1", port=server.port, timeout_s=0.05)
+        driver.configure()
+        t0 = time.perf_counter()
+        with pytest.raises(LinkLost, match="no answer"):
+            driver.read(0.0, PERIOD_S)
+        elapsed_s = time.perf_counter() - t0
+        driver.cleanup()
+    # one read retried once: 2 x 50 ms plus backoff, far from pymodbus' 3 s x 4 default
+    assert elapsed_s < 0.9
+
+
+def test_nothing_listening_is_a_quick_link_lost() -> None:
+    with tcp_emulator() as server:
+        port = server.port
+    driver = make_driver(host="127.0.0.1", port=port)
+    with pytest.raises(LinkLost, match="cannot open"):
+        driver.configure()
+
+
+def test_command_checks_limits_and_speed_before_sending() -> None:
+    with tcp_emulator() as server:
+        driver = make_driver(host="127.0.0.1", port=server.port, armed=True)
+        with drivers.session(driver):
+            driver.read(0.0, PERIOD_S)
+            writes = server.emulator.status()["writes"]
+            with pytest.raises(CommandRejected, match="joint1"):
+                driver.write(JointCommand(np.radians([175.0, 0.0, 0.0])), 0.0, PERIOD_S)
+            with pytest.raises(CommandRejected, match="measured position"):
+                driver.write(JointCommand(np.radians([20.0, 0.0, 0.0])), 0.0, PERIOD_S)
+            driver.write(JointCommand(np.radians([0.5, 0.0, 0.0])), 0.0, PERIOD_S)
+            with pytest.raises(CommandRejected, match="previous command"):
+                driver.write(JointCommand(np.radians([5.0, 0.0, 0.0])), 0.01, PERIOD_S)
+            assert server.emulator.status()["writes"] == writes + 9
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({}, "exactly one of host"),
+        ({"host": "127.0.0.1", "serial": "/dev/null"}, "exactly one of host"),
+        ({"serial": "/dev/null", "baud": 12345}, "baud 12345 not one of"),
+        ({"host": "127.0.0.1", "parity": "X"}, "parity"),
+        ({"host": "127.0.0.1", "joint_names": ("a", "b")}, "3 axes for 2 joints"),
+        ({"host": "127.0.0.1", "timeout_s": 3.0}, "timeout_s"),
+    ],
+)
+def test_bad_construction_is_a_configuration_error(kwargs: dict[str, object], match: str) -> None:
+    with pytest.raises(ConfigurationError, match=match):
+        drivers.make("modbus", **driver_kwargs(**kwargs))
+
+
+def test_scale_round_trip_in_the_driver_reading() -> None:
+    with tcp_emulator() as server:
+        driver = make_driver(host="127.0.0.1", port=server.port, armed=True)
+        with drivers.session(driver):
+            state = stream_to(driver, np.array([1.0, 0.0, -1.0]), move_s=0.2, settle_s=0.2)
+    deg = np.degrees(state.position_rad)
+    step_deg = 1 / emulator_binding().commissioning.axes[0].units_per_deg
+    assert math.isclose(deg[0], 1.0, abs_tol=2 * step_deg)
+    assert math.isclose(deg[2], -1.0, abs_tol=2 * step_deg)
