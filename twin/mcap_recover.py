@@ -27,7 +27,7 @@ class RecoveryReport:
     channels: int
     attachments: int
     metadata: int
-    stopped_by: str  # why reading stopped: "end of file" or the error at the cut
+    stopped_by: str  # "end of file", or where the cut (an incomplete record) was found
 
     def as_dict(self) -> dict[str, object]:
         return {
@@ -100,7 +100,10 @@ def recover(broken: Path | str, fixed: Path | str) -> RecoveryReport:
                     writer.add_metadata(record.name, record.metadata)
                     counts["metadata"] += 1
         except (McapError, struct.error, EOFError, ValueError) as exc:
-            stopped_by = f"{type(exc).__name__}: {exc}"
+            why = str(exc) or type(exc).__name__
+            stopped_by = (
+                f"incomplete record near byte {src.tell()} of {broken.stat().st_size} ({why})"
+            )
         if not started:
             writer.start(profile="", library="")
         writer.finish()

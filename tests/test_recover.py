@@ -1,0 +1,139 @@
+"""Crash safety, tested by really killing a recording subprocess, then `twin log recover`."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from rosbags.highlevel import AnyReader
+
+from twin.errors import UserError
+from twin.mcap_recover import recover
+from twin.recorder import CHANNELS, RUN_METADATA
+from twin.recording import load
+
+# A recording child: synthetic cycles at 100 Hz of run time, paced at 10x real time; it prints
+# each cycle's run time after recording it, so the parent knows a lower bound of what was sent.
+CHILD = """
+import sys, time
+from twin.bench_record import SyntheticRun, synthetic_info
+from twin.recorder import RunRecorder
+info = synthetic_info()
+run = SyntheticRun.make(info.robot, 100_000)
+rec = RunRecorder(sys.argv[1], info)
+try:
+    rec.plan(0.0, run.plan_deg, run.plan_times_s, info.robot.forward_deg(run.plan_deg))
+    for k in range(len(run.t_s)):
+        rec.cycle(float(run.t_s[k]), run.measured_rad[k], run.commanded_rad[k],
+                  run.velocity_rad_s[k], run.ee_mm[k], 1.0, 500.0)
+        print(run.t_s[k], flush=True)
+        time.sleep(0.001)
+except KeyboardInterrupt:
+    sys.exit(130)
+finally:
+    rec.close()
+"""
+
+LOSS_BOUND_S = 1.5
+
+
+def _record_until(path: Path, t_stop_s: float, sig: int) -> tuple[float, int]:
+    """Start the child, wait until it has recorded t_stop_s of run time, send ``sig``."""
+    child = subprocess.Popen(
+        [sys.executable, "-c", CHILD, str(path)],
+        stdout=subprocess.PIPE,
+        text=True,
+        cwd=Path(__file__).resolve().parent.parent,
+    )
+    seen = -1.0
+    try:
+        for line in child.stdout:
+            seen = float(line)
+            if seen >= t_stop_s:
+                os.kill(child.pid, sig)
+                break
+        child.stdout.read()
+        code = child.wait(timeout=30)
+    finally:
+        if child.poll() is None:
+            child.kill()
+    return seen, code
+
+
+def test_sigkill_loses_at_most_the_last_flush_and_recover_fixes_it(
+    tmp_path: Path, twin_cli
+) -> None:
+    broken, fixed = tmp_path / "killed.mcap", tmp_path / "fixed.mcap"
+    seen_s, code = _record_until(broken, 3.05, signal.SIGKILL)
+    assert code == -signal.SIGKILL and seen_s >= 3.05
+    with pytest.raises(UserError, match="recover"):
+        load(broken)
+    done = twin_cli("log", "recover", str(broken), str(fixed))
+    assert done.returncode == 0, done.stderr
+    assert "messages on 11 channels" in done.stdout
+
+    with open(fixed, "rb") as f:
+        reader = make_reader(f, validate_crcs=True)
+        counts = Counter(c.topic for _s, c, _m in reader.iter_messages())
+        assert RUN_METADATA in {m.name for m in reader.iter_metadata()}
+        assert "urdf/palletizer.urdf" in {a.name for a in reader.iter_attachments()}
+    for topic in ("/robot_description", "/tf_static", "/obstacles", "/plan/joint_trajectory"):
+        assert counts[topic] == 1
+    assert set(counts) == set(CHANNELS) - {"/events"}  # the child wrote no events
+    with AnyReader([fixed]) as reader:
+        decoded = sum(1 for c, _t, raw in reader.messages() if reader.deserialize(raw, c.msgtype))
+    assert decoded == sum(counts.values())
+
+    rec = load(fixed)
+    assert rec.t_s[-1] >= seen_s - LOSS_BOUND_S
+    assert np.allclose(np.diff(rec.t_s), 0.01)  # a contiguous prefix, nothing skipped
+    assert counts["/joint_states"] == len(rec.t_s) == counts["/joint_commands"]
+
+
+def test_sigterm_closes_a_complete_file_with_the_stop_in_it(tmp_path: Path) -> None:
+    path = tmp_path / "terminated.mcap"
+    seen_s, code = _record_until(path, 0.5, signal.SIGTERM)
+    assert code == 128 + signal.SIGTERM
+    rec = load(path)  # finished: summary and index present
+    assert rec.t_s[-1] >= seen_s
+    assert rec.result["stopped"] == "SIGTERM"
+    assert rec.events[-1].kind == "signal" and rec.events[-1].fields == {"signal": "SIGTERM"}
+
+
+def test_sigint_closes_the_file_too(tmp_path: Path) -> None:
+    path = tmp_path / "interrupted.mcap"
+    _seen, code = _record_until(path, 0.3, signal.SIGINT)
+    assert code == 130
+    assert load(path).result["stopped"] == "SIGINT"
+
+
+def test_recover_refuses_bad_input(tmp_path: Path) -> None:
+    with pytest.raises(UserError, match="no such file"):
+        recover(tmp_path / "missing.mcap", tmp_path / "out.mcap")
+    text = tmp_path / "notes.txt"
+    text.write_text("hello")
+    with pytest.raises(UserError, match="not an MCAP file"):
+        recover(text, tmp_path / "out.mcap")
+    with pytest.raises(UserError, match="different file"):
+        recover(text, text)
+
+
+def test_recover_of_a_finished_file_keeps_everything(tmp_path: Path) -> None:
+    from twin.bench_record import SyntheticRun, synthetic_info
+    from twin.recorder import RunRecorder
+
+    info = synthetic_info()
+    with RunRecorder(tmp_path / "ok.mcap", info, install_signal_handlers=False) as rec:
+        SyntheticRun.make(info.robot, 50).feed(rec, info.robot)
+    report = recover(tmp_path / "ok.mcap", tmp_path / "copy.mcap")
+    assert report.stopped_by == "end of file"
+    a, b = load(tmp_path / "ok.mcap"), load(tmp_path / "copy.mcap")
+    assert a.counts == b.counts and np.array_equal(a.measured_rad, b.measured_rad)
+    assert b.result == a.result
