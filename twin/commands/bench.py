@@ -10,7 +10,9 @@ import importlib
 
 HELP = "run a benchmark and print its measured figures (JSON with --json FILE)"
 
-BENCHES: dict[str, str] = {}
+BENCHES: dict[str, str] = {
+    "record": "twin.bench_record",
+}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
