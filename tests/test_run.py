@@ -1,0 +1,187 @@
+"""The run loop and ``twin run``: sim runs, safety stops, and end-to-end runs on ``twin servo-sim``.
+
+The loop tests drive the real PyBullet sim driver with straight joint-space paths. The
+end-to-end tests run the ``twin`` command line as a user would, against the emulator started as
+a separate process (TCP on loopback, RTU on a socat pty pair), then read the emulator's
+feedback positions with Debian's ``mbpoll``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+
+import numpy as np
+import pytest
+from test_driver_conformance import robot_limits
+
+import drivers
+from planner.kinematics import Palletizer
+from planner.obstacles import Sphere
+from planner.trajectory import Trajectory, retime
+from twin.run import LoopSettings, RunResult, SimClock, execute
+from twin.safety import CommandGuard, clearance_check
+from twin.urdf import urdf_path
+from twin.world import World
+
+ROBOT = Palletizer()
+V_MAX = np.radians(ROBOT.max_velocity_deg_s)
+A_MAX = np.radians(ROBOT.max_acceleration_deg_s2)
+START_DEG = np.array([0.0, 150.0, 210.0])
+GOAL_DEG = np.array([120.0, 30.0, 330.0])
+PERIOD_S = 1.0 / 60.0
+# On the straight joint-space line start → goal the forearm passes θ ≈ (60, 90, 270): put a
+# sphere there so that the line collides (the twin must see it).
+ON_THE_LINE = Sphere("ball", tuple(ROBOT.forward_deg([60.0, 90.0, 270.0])), 150.0)
+
+
+@dataclass
+class CollectingSink:
+    """A RunSink that keeps what it is given."""
+
+    plans: list[tuple[float, np.ndarray]] = field(default_factory=list)
+    cycles: list[tuple[float, float, float]] = field(default_factory=list)
+    events: list[tuple[float, str, dict[str, object]]] = field(default_factory=list)
+    closed: bool = False
+
+    def plan(
+        self, t_s: float, path_deg: np.ndarray, times_s: np.ndarray, ee_path_mm: np.ndarray
+    ) -> None:
+        assert len(path_deg) == len(times_s) == len(ee_path_mm)
+        self.plans.append((t_s, np.asarray(path_deg)))
+
+    def cycle(
+        self,
+        t_s: float,
+        measured_rad: np.ndarray,
+        commanded_rad: np.ndarray,
+        velocity_rad_s: np.ndarray | None,
+        ee_position_mm: np.ndarray,
+        tracking_error_mm: float,
+        clearance_mm: float,
+    ) -> None:
+        self.cycles.append((t_s, tracking_error_mm, clearance_mm))
+
+    def event(self, t_s: float, kind: str, level: str = "info", **fields: object) -> None:
+        self.events.append((t_s, kind, {"level": level, **fields}))
+
+    def close(self) -> None:
+        self.closed = True
+
+    def kinds(self) -> list[str]:
+        return [e[1] for e in self.events]
+
+
+def sim_driver(**extra: object) -> drivers.Driver:
+    return drivers.make(
+        "sim",
+        joint_names=ROBOT.joint_names,
+        limits=robot_limits(),
+        urdf_path=urdf_path(),
+        initial_position_rad=np.radians(START_DEG),
+        **extra,
+    )
+
+
+def straight() -> Trajectory:
+    return retime(np.vstack((START_DEG, GOAL_DEG)), V_MAX, A_MAX)
+
+
+def run_sim(
+    world: World,
+    trajectory: Trajectory,
+    *,
+    guard_world: World | None = None,
+    settings: LoopSettings | None = None,
+    sink: CollectingSink | None = None,
+    **driver_extra: object,
+) -> tuple[RunResult, CommandGuard]:
+    config_free = None if guard_world is None else clearance_check(guard_world)[0]
+    guard = CommandGuard(
+        ROBOT.joint_names, ROBOT.lower_rad, ROBOT.upper_rad, V_MAX, config_free, armed=True
+    )
+    result = execute(
+        sim_driver(**driver_extra),
+        trajectory,
+        world,
+        guard,
+        SimClock(PERIOD_S),
+        ROBOT.forward_deg(GOAL_DEG),
+        settings=settings,
+        sink=sink,
+    )
+    return result, guard
+
+
+@pytest.fixture
+def free_world() -> Iterator[World]:
+    with World(ROBOT) as w:
+        yield w
+
+
+@pytest.fixture
+def blocked_world() -> Iterator[World]:
+    with World(ROBOT, [ON_THE_LINE], margin_mm=50.0) as w:
+        yield w
+
+
+# ---------------------------------------------------------------- the loop on the sim driver
+def test_sim_run_reaches_the_target_and_reports_every_cycle(free_world: World) -> None:
+    sink = CollectingSink()
+    traj = straight()
+    result, guard = run_sim(free_world, traj, sink=sink)
+    assert result.stopped is None and result.settled
+    assert result.final_error_mm < 1.0
+    np.testing.assert_allclose(result.target_mm, ROBOT.forward_deg(GOAL_DEG))
+    assert traj.duration_s <= result.duration_s < traj.duration_s + 1.0
+    assert 0.0 < result.max_tracking_error_mm < 20.0
+    assert result.min_clearance_mm is None  # no obstacles
+    assert len(sink.plans) == 1 and len(sink.cycles) == result.cycles
+    assert result.commands_sent == guard.writes == result.cycles - 1
+    assert sink.kinds() == ["activated", "settled", "servo_off"]
+    times = [c[0] for c in sink.cycles]
+    np.testing.assert_allclose(np.diff(times), PERIOD_S)
+
+
+def test_servo_lag_shows_as_tracking_error_not_as_final_error(free_world: World) -> None:
+    ideal, _ = run_sim(free_world, straight())
+    lagging, _ = run_sim(free_world, straight(), lag_s=0.05, noise_rad=1e-6, seed=3)
+    again, _ = run_sim(free_world, straight(), lag_s=0.05, noise_rad=1e-6, seed=3)
+    assert lagging.max_tracking_error_mm > 5 * ideal.max_tracking_error_mm
+    assert lagging.final_error_mm < 3.0 and lagging.stopped is None
+    assert again.final_error_mm == lagging.final_error_mm  # seeded: repeatable
+
+
+def test_twin_sees_the_measured_arm_collide_and_stops(blocked_world: World) -> None:
+    sink = CollectingSink()
+    result, guard = run_sim(blocked_world, straight(), sink=sink)
+    assert result.stop_kind == "collision"
+    assert "inside the margin of ball" in result.stopped and "\n" not in result.stopped
+    assert result.min_clearance_mm < 0.0
+    assert not result.settled and result.final_error_mm > 100.0
+    assert "safety_stop" in sink.kinds() and sink.kinds()[-1] == "servo_off"
+    # the stop came at the first cycle inside the margin: one command per earlier cycle
+    first_inside = next(i for i, c in enumerate(sink.cycles) if c[2] < 0.0)
+    assert first_inside == result.cycles - 1 == guard.writes
+
+
+def test_guard_refuses_the_command_before_the_arm_gets_there(blocked_world: World) -> None:
+    with World(ROBOT, [ON_THE_LINE], margin_mm=50.0) as checker:
+        result, _ = run_sim(blocked_world, straight(), guard_world=checker)
+    assert result.stop_kind == "command_collision"
+    assert result.min_clearance_mm >= 0.0  # the measured arm never entered the margin
+
+
+def test_following_error_over_the_limit_stops(free_world: World) -> None:
+    settings = LoopSettings(following_error_limit_rad=np.radians(1.0))
+    result, _ = run_sim(free_world, straight(), settings=settings, lag_s=0.2)
+    assert result.stop_kind == "following_error"
+    assert result.stopped.startswith("joint") and "over the limit 1.00°" in result.stopped
+
+
+def test_settle_timeout_is_reported_without_a_stop(free_world: World) -> None:
+    settings = LoopSettings(in_position_tol_rad=1e-12, settle_timeout_s=0.2)
+    traj = straight()
+    result, _ = run_sim(free_world, traj, settings=settings, noise_rad=1e-4)
+    assert result.stopped is None and not result.settled
+    assert result.duration_s == pytest.approx(traj.duration_s + 0.2, abs=2 * PERIOD_S)
