@@ -20,6 +20,7 @@ COMMANDS: dict[str, str] = {
     "bench": "twin.commands.bench",
     "servo-sim": "twin.commands.servo_sim",
     "log": "twin.commands.log",
+    "replay": "twin.commands.replay",
     "run": "twin.commands.run",
 }
 

@@ -50,6 +50,7 @@ _OBSTACLES = {"sphere": Sphere, "box": Box, "cylinder": Cylinder}
 class PlanTrace:
     """The planned trajectory: waypoint run times (s), joint angles (deg), EE path (mm)."""
 
+    start_s: float  # run time the trajectory starts at (the run loop's t0)
     times_s: np.ndarray
     path_deg: np.ndarray
     ee_path_mm: np.ndarray
@@ -402,7 +403,7 @@ def _fill_plan(rec: Recording, topic: Any) -> None:
             ).reshape(-1, 3)
             * 1000.0
         )
-    rec.plan = PlanTrace(times_s=times, path_deg=path_deg, ee_path_mm=ee)
+    rec.plan = PlanTrace(start_s=float(t[-1]), times_s=times, path_deg=path_deg, ee_path_mm=ee)
 
 
 def summarize(path: Path | str) -> dict[str, Any]:
