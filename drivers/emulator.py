@@ -20,7 +20,7 @@ import struct
 import threading
 import time
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -118,6 +118,7 @@ class Emulator:
         faults: Faults | None = None,
         watchdog_s: float = 0.0,
         clock: Callable[[], float] = time.monotonic,
+        initial_units: Mapping[int, int] | None = None,
     ) -> None:
         self.profile: DriveProfile = binding.profile
         self.binding = binding
@@ -162,6 +163,7 @@ class Emulator:
             servo = ServoAxis(binding.commissioning.servo_model, axis.units_per_motor_rev)
             station = Station(axis.station, servo, stored=self._initial_store())
             station.axis.stalled = self.faults.stall_station == axis.station
+            station.axis.place((initial_units or {}).get(axis.station, 0))
             self.stations[axis.station] = station
         for station in self.stations.values():
             station.stored[self._pa2 + PA2_COMM_TIMEOUT - 1] = round(watchdog_s * 100)

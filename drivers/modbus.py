@@ -64,7 +64,7 @@ class ModbusDriver(Driver):
     """Position streaming to Fuji ALPHA5 Smart drives (or the emulator) through the profile."""
 
     profile: Path | None = None
-    commissioning: Path | None = None
+    commissioning: Path | str | None = None  # a file, or "emulator" for the built-in one
     host: str | None = None
     port: int = 5020
     serial: str | None = None

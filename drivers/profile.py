@@ -422,8 +422,11 @@ def load_profile(path: Path | None = None) -> DriveProfile:
     )
 
 
-def load_commissioning(path: Path | None, profile: DriveProfile) -> Commissioning:
-    """Load a commissioning TOML; ``None`` gives the profile's stations with no bindings."""
+def load_commissioning(path: Path | str | None, profile: DriveProfile) -> Commissioning:
+    """Load a commissioning TOML (or ``"emulator"``, the built-in one for the servo emulator);
+    ``None`` gives the profile's first three stations with no bindings (read-only use)."""
+    if str(path) == "emulator" and not Path("emulator").exists():
+        path = emulator_commissioning_path()
     if path is None:
         return Commissioning(
             path=None,
@@ -520,7 +523,7 @@ def bind(profile: DriveProfile, commissioning: Commissioning) -> Binding:
     return Binding(profile, commissioning, signals, commissioning.immediate or profile.immediate)
 
 
-def load_binding(profile_path: Path | None, commissioning_path: Path | None) -> Binding:
+def load_binding(profile_path: Path | None, commissioning_path: Path | str | None) -> Binding:
     """Load a profile and a commissioning record and apply one to the other."""
     profile = load_profile(profile_path)
     return bind(profile, load_commissioning(commissioning_path, profile))

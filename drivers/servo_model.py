@@ -46,6 +46,11 @@ class ServoAxis:
     def max_accel_units_s2(self) -> float:
         return self.params.max_accel_rpm_s / 60.0 * self.units_per_motor_rev
 
+    def place(self, units: float) -> None:
+        """Put the axis at rest at ``units`` (where the emulated arm is at power-up)."""
+        self.motor_units = self.command_units = self.target_units = float(units)
+        self.velocity_units_s = 0.0
+
     def set_profile(self, speed_rpm: float, accel_time_s: float) -> None:
         """Speed and acceleration of the next moves (bounded by the motor's limits)."""
         speed = min(max(speed_rpm, 0.0) / 60.0 * self.units_per_motor_rev, self.max_speed_units_s)

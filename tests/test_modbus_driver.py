@@ -88,10 +88,11 @@ def test_session_over_tcp_reaches_the_target_and_ends_servo_off() -> None:
 
 
 def test_unarmed_driver_reads_but_sends_no_write(tmp_path: Path) -> None:
-    with servo_sim(tmp_path) as sim:
+    with servo_sim(tmp_path, "--start-deg", "0,150,210") as sim:
         driver = make_driver(host="127.0.0.1", port=sim.port)
         driver.configure()
-        assert np.allclose(driver.read(0.0, PERIOD_S).position_rad, 0.0)
+        measured_deg = np.degrees(driver.read(0.0, PERIOD_S).position_rad)
+        assert np.allclose(measured_deg, [0.0, 150.0, 210.0], atol=1e-3)
         with pytest.raises(NotArmed, match="not armed"):
             driver.activate()
         driver.cleanup()

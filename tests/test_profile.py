@@ -3,6 +3,7 @@ scaling, bindings, and one-line errors naming the file and the field."""
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import pytest
@@ -98,6 +99,12 @@ def test_emulator_commissioning_binds_every_role() -> None:
     assert binding.commissioning.axes[0].units_per_deg == pytest.approx(100 * 10000 / 360)
 
 
+def test_emulator_is_the_name_of_the_built_in_commissioning() -> None:
+    by_name = load_binding(None, Path("emulator"))
+    assert by_name.commissioning.path == emulator_commissioning_path()
+    assert by_name.unbound() == []
+
+
 def test_without_commissioning_motion_is_refused_in_one_line() -> None:
     binding = bind(PROFILE, load_commissioning(None, PROFILE))
     with pytest.raises(ConfigurationError) as info:
@@ -173,6 +180,20 @@ def test_bad_profile_is_one_line(tmp_path: Path, old: str, new: str, match: str)
 def test_missing_file_is_named(tmp_path: Path) -> None:
     with pytest.raises(ConfigurationError, match="commissioning file not found"):
         load_binding(None, tmp_path / "nope.toml")
+
+
+@pytest.mark.parametrize(
+    ("args", "match"),
+    [
+        (("--start-deg", "1,2"), "--start-deg '1,2': give 3 comma-separated angles"),
+        (("--fault-exception", "300"), r"--fault-exception 300 outside \[1, 127\]"),
+        (("--fault-following-error", "9"), r"--fault-following-error 9: not an emulated station"),
+    ],
+)
+def test_servo_sim_bad_options_are_one_line(twin_cli, args: tuple[str, ...], match: str) -> None:
+    result = twin_cli("servo-sim", "--port", "0", *args, timeout_s=30)
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    assert re.search(match, result.stderr) and len(result.stderr.strip().splitlines()) == 1
 
 
 def test_servo_sim_reports_a_bad_commissioning_file_in_one_line(tmp_path: Path, twin_cli) -> None:

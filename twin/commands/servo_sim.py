@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import signal
 import sys
@@ -35,6 +36,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--watchdog-s", type=float, default=0.0, help="PA2_95 time-over at start (0 = off)"
+    )
+    parser.add_argument(
+        "--start-deg",
+        metavar="Q1,Q2,Q3",
+        help="joint angles in degrees (commissioning scale) to start at; default 0 units",
     )
     parser.add_argument("--status-file", type=Path, help="keep a JSON status file here")
     parser.add_argument("--duration-s", type=float, help="stop by itself after this long")
@@ -105,6 +111,7 @@ def _build(args: argparse.Namespace) -> Any:
     ):
         if station is not None and station not in stations:
             raise UserError(f"--{flag} {station}: not an emulated station {stations}")
+    initial_units = _initial_units(args.start_deg, binding) if args.start_deg else None
     faults = Faults(
         delay_s=args.fault_delay_ms / 1000.0,
         drop_every=args.fault_drop_every,
@@ -115,7 +122,21 @@ def _build(args: argparse.Namespace) -> Any:
         fault_station=args.fault_station,
         disconnect_after=args.fault_disconnect_after,
     )
-    return Emulator(binding, faults, watchdog_s=args.watchdog_s)
+    return Emulator(binding, faults, watchdog_s=args.watchdog_s, initial_units=initial_units)
+
+
+def _initial_units(text: str, binding: Any) -> dict[int, int]:
+    axes = binding.commissioning.axes
+    try:
+        angles = [float(v) for v in text.split(",")]
+    except ValueError:
+        angles = []
+    if len(angles) != len(axes) or not all(math.isfinite(a) for a in angles):
+        raise UserError(f"--start-deg {text!r}: give {len(axes)} comma-separated angles in degrees")
+    try:
+        return {axis.station: axis.to_units(a) for axis, a in zip(axes, angles, strict=True)}
+    except ValueError as exc:
+        raise UserError(f"--start-deg: {exc}") from None
 
 
 def _write_status(path: Path, status: dict[str, Any]) -> None:
