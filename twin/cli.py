@@ -21,6 +21,7 @@ COMMANDS: dict[str, str] = {
     "servo-sim": "twin.commands.servo_sim",
     "log": "twin.commands.log",
     "replay": "twin.commands.replay",
+    "compare": "twin.commands.compare",
     "run": "twin.commands.run",
 }
 
