@@ -8,7 +8,6 @@ The modbus driver talks to a real emulator process on a free loopback port.
 
 from __future__ import annotations
 
-import re
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -28,14 +27,13 @@ from drivers.base import (
     Lifecycle,
     LifecycleError,
 )
-from drivers.profile import emulator_commissioning_path
 from planner.kinematics import Palletizer
+from twin.bench_control import start_commissioning
 from twin.urdf import urdf_path
 
 ROBOT = Palletizer()
 START_DEG = np.array([0.0, 150.0, 210.0])
 PERIOD_S = 1.0 / 60.0
-UNITS_PER_DEG = 1000  # gear 100 × 3600 units per motor turn / 360°
 
 
 def robot_limits() -> JointLimits:
@@ -45,18 +43,6 @@ def robot_limits() -> JointLimits:
         max_velocity_rad_s=np.radians(ROBOT.max_velocity_deg_s),
         max_effort_nm=np.asarray(ROBOT.max_effort_nm, dtype=float),
     )
-
-
-def palletizer_commissioning(directory: Path, start_deg: np.ndarray = START_DEG) -> Path:
-    """The emulator's commissioning, rescaled to 1000 units/° and zeroed so that drive
-    position 0 (where the emulated motors power up) is the palletizer's ``start_deg``."""
-    text = emulator_commissioning_path().read_text()
-    text = text.replace("units_per_motor_rev = 10000", "units_per_motor_rev = 3600")
-    zeros = iter(-round(d * UNITS_PER_DEG) for d in start_deg)
-    text = re.sub(r"zero_units = 0", lambda _: f"zero_units = {next(zeros)}", text)
-    path = directory / "palletizer-commissioning.toml"
-    path.write_text(text)
-    return path
 
 
 @dataclass
@@ -72,7 +58,7 @@ class Rig:
 @pytest.fixture(scope="module")
 def modbus_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[int, Path]]:
     directory = tmp_path_factory.mktemp("servo-sim")
-    commissioning = palletizer_commissioning(directory)
+    commissioning = start_commissioning(directory, START_DEG)
     with servo_sim(directory, "--commissioning", str(commissioning)) as sim:
         yield sim.port, commissioning
         sim.stop()
