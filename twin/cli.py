@@ -22,6 +22,7 @@ COMMANDS: dict[str, str] = {
     "log": "twin.commands.log",
     "replay": "twin.commands.replay",
     "compare": "twin.commands.compare",
+    "plot": "twin.commands.plot",
     "run": "twin.commands.run",
 }
 

@@ -19,9 +19,16 @@ from twin.replay import Figures, figures, table_rows
 MAX_SAMPLES = 200_000
 
 
+def trajectory_start_s(rec: Recording) -> float:
+    """Run time the trajectory started at: the plan's start, else the first cycle."""
+    if rec.plan is not None:
+        return rec.plan.start_s
+    return float(rec.t_s[0]) if len(rec.t_s) else 0.0
+
+
 def joint_trajectory_deg(rec: Recording) -> tuple[np.ndarray, np.ndarray]:
     """(times from the trajectory's start in s, joint angles in deg): measured, else planned."""
-    start = rec.plan.start_s if rec.plan is not None else (rec.t_s[0] if len(rec.t_s) else 0.0)
+    start = trajectory_start_s(rec)
     if len(rec.t_s):
         return rec.t_s - start, np.degrees(rec.measured_rad)
     if rec.plan is not None:
