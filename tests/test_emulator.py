@@ -11,7 +11,14 @@ from pathlib import Path
 
 import pytest
 import serial
-from conftest_modbus import emulator_binding, mbpoll_read, rtu_emulator, servo_sim, socat_pair
+from conftest_modbus import (
+    emulator_binding,
+    mbpoll_read,
+    mbpoll_value,
+    rtu_emulator,
+    servo_sim,
+    socat_pair,
+)
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -232,9 +239,13 @@ def test_mbpoll_reads_positions_from_the_servo_sim_process(tmp_path: Path) -> No
         for reg, values in (("20737", ("65534", "31072")), ("0", ("0", "1")), ("0", ("0", "3"))):
             done = subprocess.run([*write, "-r", reg, "127.0.0.1", *values], capture_output=True)
             assert done.returncode == 0, done.stdout
-        time.sleep(0.5)
-        read = mbpoll_read(sim.port, station=2, reference=4103)
-        assert read.returncode == 0, read.stderr
+        deadline = time.monotonic() + 5.0  # 27.8 motor revolutions at 3000 r/min
+        while True:
+            read = mbpoll_read(sim.port, station=2, reference=4103)
+            assert read.returncode == 0, read.stderr
+            if mbpoll_value(read, 4103) == -100000 or time.monotonic() > deadline:
+                break
+            time.sleep(0.1)
         assert "[4103]: \t-100000" in read.stdout
         assert mbpoll_read(sim.port, station=1, reference=8193).returncode == 1  # 2000h: no item
         status = sim.stop()

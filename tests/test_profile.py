@@ -96,7 +96,7 @@ def test_emulator_commissioning_binds_every_role() -> None:
     binding.require_motion_ready()
     assert binding.signals["servo_on"].mask == 1 and binding.signals["alarm"].bit == 2
     assert [a.station for a in binding.commissioning.axes] == [1, 2, 3]
-    assert binding.commissioning.axes[0].units_per_deg == pytest.approx(100 * 10000 / 360)
+    assert binding.commissioning.axes[0].units_per_deg == pytest.approx(1000.0)
 
 
 def test_emulator_is_the_name_of_the_built_in_commissioning() -> None:
