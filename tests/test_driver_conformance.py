@@ -27,12 +27,13 @@ from drivers.base import (
     Lifecycle,
     LifecycleError,
 )
+from drivers.profile import emulator_commissioning_path
 from planner.kinematics import Palletizer
-from twin.bench_control import start_commissioning
 from twin.urdf import urdf_path
 
 ROBOT = Palletizer()
 START_DEG = np.array([0.0, 150.0, 210.0])
+START_ARG = "0,150,210"
 PERIOD_S = 1.0 / 60.0
 
 
@@ -56,11 +57,11 @@ class Rig:
 
 
 @pytest.fixture(scope="module")
-def modbus_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[int, Path]]:
+def modbus_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[int]:
+    """One ``twin servo-sim`` process for the module, its arm powered up at START_DEG."""
     directory = tmp_path_factory.mktemp("servo-sim")
-    commissioning = start_commissioning(directory, START_DEG)
-    with servo_sim(directory, "--commissioning", str(commissioning)) as sim:
-        yield sim.port, commissioning
+    with servo_sim(directory, "--start-deg", START_ARG) as sim:
+        yield sim.port
         sim.stop()
 
 
@@ -79,11 +80,11 @@ def sim_rig() -> Rig:
     return Rig(make, lambda: clock["t"], wait, np.radians(0.01))
 
 
-def modbus_rig(port: int, commissioning: Path) -> Rig:
+def modbus_rig(port: int) -> Rig:
     t0 = time.monotonic()
 
     def make(**extra: object) -> Driver:
-        params = {"commissioning": commissioning, "host": "127.0.0.1", "port": port}
+        params = {"commissioning": emulator_commissioning_path(), "host": "127.0.0.1", "port": port}
         params.update(extra)
         return drivers.make(
             "modbus", joint_names=ROBOT.joint_names, limits=robot_limits(), armed=True, **params
@@ -96,8 +97,7 @@ def modbus_rig(port: int, commissioning: Path) -> Rig:
 def rig(request: pytest.FixtureRequest) -> Rig:
     if request.param == "sim":
         return sim_rig()
-    port, commissioning = request.getfixturevalue("modbus_server")
-    return modbus_rig(port, commissioning)
+    return modbus_rig(request.getfixturevalue("modbus_server"))
 
 
 def hold(rig: Rig, driver: Driver, target_rad: np.ndarray, seconds: float) -> np.ndarray:

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import re
 import shutil
 import signal
 import statistics
@@ -257,13 +256,14 @@ def loop_rate(commissioning: Path, move_deg: float, **link: Any) -> dict[str, An
 
 
 def measure_modbus(move_deg: float, rtu: bool) -> dict[str, Any]:
-    from drivers.profile import load_binding
+    from drivers.profile import emulator_commissioning_path, load_binding
 
+    commissioning = emulator_commissioning_path()
+    start = ",".join(f"{d:g}" for d in START_DEG)
     with tempfile.TemporaryDirectory(prefix="bench-control-") as tmp:
         folder = Path(tmp)
-        commissioning = start_commissioning(folder)
         out: dict[str, Any] = {}
-        with servo_sim(folder, "--port", "0", "--commissioning", str(commissioning)) as sim:
+        with servo_sim(folder, "--port", "0", "--start-deg", start) as sim:
             tcp = loop_rate(commissioning, move_deg, host="127.0.0.1", port=sim.port())
         out["tcp"] = with_counts(tcp, sim)
         if not rtu:
@@ -277,7 +277,7 @@ def measure_modbus(move_deg: float, rtu: bool) -> dict[str, Any]:
         for baud in BAUDS:
             with pty_pair(folder) as (server_dev, client_dev):
                 args = ["--serial", server_dev, "--baud", str(baud), "--parity", "N"]
-                with servo_sim(folder, *args, "--commissioning", str(commissioning)) as sim:
+                with servo_sim(folder, *args, "--start-deg", start) as sim:
                     figures = loop_rate(
                         commissioning, move_deg, serial=client_dev, baud=baud, parity="N"
                     )
@@ -285,25 +285,6 @@ def measure_modbus(move_deg: float, rtu: bool) -> dict[str, Any]:
             figures["bus_limit"] = bus_limit(baud, axes, profile.t2_s(baud))
             out["rtu"][str(baud)] = figures
         return out
-
-
-def start_commissioning(folder: Path, start_deg: np.ndarray = START_DEG) -> Path:
-    """The emulator's commissioning, zeroed so that drive position 0 (where the emulated motors
-    power up) is the joint pose ``start_deg``. Give the same file to servo-sim and the driver."""
-    from drivers.profile import emulator_commissioning_path, load_binding
-
-    source = emulator_commissioning_path()
-    axes = load_binding(None, source).commissioning.axes
-    zeros = iter(-round(d * a.units_per_deg) for a, d in zip(axes, start_deg, strict=True))
-    text = re.sub(
-        r"^zero_units = -?\d+",
-        lambda _: f"zero_units = {next(zeros)}",
-        source.read_text(),
-        flags=re.MULTILINE,
-    )
-    path = folder / "start-commissioning.toml"
-    path.write_text(text)
-    return path
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
