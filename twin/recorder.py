@@ -20,6 +20,7 @@ import hashlib
 import importlib.metadata
 import json
 import platform
+import re
 import signal
 import subprocess
 import threading
@@ -35,6 +36,7 @@ from mcap.writer import CompressionType, Writer
 from planner.kinematics import Palletizer
 from planner.obstacles import Obstacle
 from twin import rosmsg
+from twin.errors import UserError
 from twin.output import to_jsonable
 
 FORMAT = "palletizer-twin recording 1"
@@ -126,32 +128,50 @@ class RunInfo:
         *,
         kind: str,
         planner: str,
-        urdf_text: str,
-        plan_result: Any = None,
         driver: str | None = None,
+        collision: str | None = None,
+        plan_result: Any = None,
         **parameters: Any,
     ) -> RunInfo:
-        """Fill from a ``twin.scenario.Scenario`` and optionally a ``planner.PlanResult``."""
+        """Fill from a ``twin.scenario.Scenario`` (and a ``PlanResult`` if planned already)."""
+        from twin.urdf import urdf_path
+
         return cls(
             kind=kind,
             scenario=scenario.name,
             planner=planner,
             robot=scenario.robot,
-            urdf_text=urdf_text,
+            urdf_text=urdf_path().read_text(),
             start_deg=scenario.start_deg,
             goal_deg=scenario.goal_deg,
             start_mm=scenario.start_mm,
             target_mm=scenario.goal_mm,
             obstacles=tuple(scenario.obstacles),
             margin_mm=float(scenario.margin_mm),
-            collision=scenario.collision,
+            collision=collision or scenario.collision,
             driver=driver,
             planning_time_s=None if plan_result is None else plan_result.planning_time_s,
             path_cost_mm=None if plan_result is None else plan_result.path_cost_mm,
-            scenario_file=str(scenario.path) if scenario.path else None,
+            scenario_file=str(scenario.path),
             scenario_text=scenario.text,
             parameters=parameters,
         )
+
+
+def log_path(requested: Path | str | None, *name_parts: str | None) -> Path:
+    """``requested``, or logs/<UTC time>_<parts>.mcap (a free name); refuses a folder."""
+    if requested is not None:
+        path = Path(requested)
+        if path.is_dir():
+            raise UserError(f"--log {path}: is a folder; give a file name such as run.mcap")
+        return path
+    stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+    safe = [re.sub(r"[^A-Za-z0-9_-]+", "-", p) for p in name_parts if p]
+    base = Path("logs") / "_".join([stamp, *safe])
+    path, n = base.with_suffix(".mcap"), 1
+    while path.exists():
+        path, n = base.with_name(f"{base.name}-{n}.mcap"), n + 1
+    return path
 
 
 def obstacle_to_dict(ob: Obstacle) -> dict[str, Any]:
@@ -186,7 +206,7 @@ def _git_sha() -> str:
 def _metadata_strings(values: Mapping[str, Any]) -> dict[str, str]:
     """MCAP metadata is str -> str: strings stay, everything else is JSON."""
     return {
-        k: v if isinstance(v, str) else json.dumps(to_jsonable(v), allow_nan=True)
+        k: v if isinstance(v, str) else json.dumps(to_jsonable(v), allow_nan=True, default=str)
         for k, v in values.items()
         if v is not None
     }
@@ -573,3 +593,19 @@ def record_plan(
         for t_s, q in zip(np.asarray(times_s, dtype=float), q_rad, strict=True):
             rec.tf_only(t_s, q)
     return Path(path)
+
+
+def start_run_recording(requested: Path | str | None, scenario: Any, options: Any) -> RunRecorder:
+    """The recorder for ``twin run``: ``options`` is its ``RunOptions`` (all kept as metadata)."""
+    path = log_path(requested, scenario.name, options.planner, options.driver)
+    info = RunInfo.from_scenario(
+        scenario,
+        kind="run",
+        planner=options.planner,
+        driver=options.driver,
+        collision=options.collision,
+        seed=options.seed,
+        rate_hz=options.rate_hz,
+        options=dataclasses.asdict(options),
+    )
+    return RunRecorder(path, info)

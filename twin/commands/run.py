@@ -69,6 +69,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--gui", action="store_true", help="show the twin in a PyBullet window")
     parser.add_argument("--seed", type=int, default=0, help="seed for planner and servo noise")
     parser.add_argument("--rate", type=float, default=60.0, help="control rate in Hz (default 60)")
+    parser.add_argument(
+        "--log",
+        type=Path,
+        metavar="PATH",
+        help="recording to write (default logs/<UTC time>_<scenario>_<planner>_<driver>.mcap)",
+    )
     add_json_flag(parser)
 
 
@@ -100,15 +106,20 @@ def options_from_args(args: argparse.Namespace) -> RunOptions:
 def run(args: argparse.Namespace) -> int:
     from twin.errors import EXIT_SAFETY_STOP
     from twin.output import print_json
+    from twin.recorder import start_run_recording
     from twin.scenario import load_scenario
 
     options = options_from_args(args)
     scenario = load_scenario(args.scenario)
-    report = run_scenario(scenario, options)
+    with start_run_recording(args.log, scenario, options) as recorder:
+        report = run_scenario(scenario, options, sink=recorder)
+        report["log"] = str(recorder.path)
+        recorder.set_result(report)
     if args.json:
         print_json(report)
     else:
         print_text(report)
+        print(f"log                {report['log']}")
     if report["stopped"] is not None:
         print(f"twin run: safety stop: {report['stopped']}", file=sys.stderr)
         return EXIT_SAFETY_STOP
