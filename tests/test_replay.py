@@ -1,0 +1,194 @@
+"""twin replay / compare / log info: Table 4 from recordings alone, checked against twin run."""
+
+from __future__ import annotations
+
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from rosbags.highlevel import AnyReader
+
+from planner.obstacles import Sphere
+from twin.bench_record import SyntheticRun, synthetic_info
+from twin.compare import compare, joint_difference
+from twin.recorder import CHANNELS, CYCLE_TOPICS, RunRecorder, record_plan
+from twin.recording import load
+from twin.replay import REQUIREMENT_FREE_MM, REQUIREMENT_OBSTACLES_MM, figures, resimulate
+
+RUN_KEYS = (
+    "final_error_mm",
+    "final_position_mm",
+    "target_mm",
+    "max_tracking_error_mm",
+    "min_clearance_mm",
+    "duration_s",
+    "planning_time_s",
+    "path_cost_mm",
+    "cycles",
+    "stopped",
+)
+
+
+def _write(path: Path, run: SyntheticRun, obstacles=()) -> Path:
+    info = synthetic_info(obstacles)
+    with RunRecorder(path, info, install_signal_handlers=False) as rec:
+        run.feed(rec, info.robot)
+    return path
+
+
+@pytest.mark.parametrize(("scenario", "requirement"), [("paper-free", 3.0), ("detour-sphere", 6.0)])
+def test_replay_reproduces_what_twin_run_printed(
+    tmp_path: Path, twin_cli, scenario: str, requirement: float
+) -> None:
+    log = tmp_path / f"{scenario}.mcap"
+    ran = twin_cli("run", scenario, "--log", str(log), "--json")
+    assert ran.returncode == 0, ran.stderr
+    run = ran.json()
+    assert run["log"] == str(log)
+    replayed = twin_cli("replay", str(log), "--json")
+    assert replayed.returncode == 0, replayed.stderr
+    rep = replayed.json()
+    assert rep["final_error_mm"] == pytest.approx(run["final_error_mm"], abs=0.01)
+    assert rep["final_position_mm"] == pytest.approx(run["final_position_mm"], abs=0.01)
+    assert rep["target_mm"] == pytest.approx(run["target_mm"], abs=1e-9)
+    assert rep["max_tracking_error_mm"] == pytest.approx(run["max_tracking_error_mm"], abs=1e-9)
+    assert rep["duration_s"] == pytest.approx(run["duration_s"], abs=1e-6)
+    assert rep["planning_time_s"] == pytest.approx(run["planning_time_s"])
+    assert rep["path_cost_mm"] == pytest.approx(run["path_cost_mm"])
+    assert rep["cycles"] == run["cycles"] and rep["stopped"] == run["stopped"]
+    if run["min_clearance_mm"] is None:
+        assert rep["min_clearance_mm"] is None
+    else:
+        assert rep["min_clearance_mm"] == pytest.approx(run["min_clearance_mm"], abs=1e-9)
+    assert rep["requirement_mm"] == requirement
+    assert rep["met"] == (run["final_error_mm"] <= requirement)
+    assert rep["start_mm"] == pytest.approx([1100.0, 0.0, 750.555], abs=0.01)
+    assert set(RUN_KEYS) <= set(rep)
+
+    counts: Counter[str] = Counter()
+    with open(log, "rb") as f:
+        for _schema, channel, _msg in make_reader(f, validate_crcs=True).iter_messages():
+            counts[channel.topic] += 1
+    assert set(counts) == set(CHANNELS)
+    for topic in CYCLE_TOPICS:
+        assert counts[topic] == run["cycles"], topic
+    with AnyReader([log]) as reader:
+        decoded = Counter(
+            c.topic for c, _t, raw in reader.messages() if reader.deserialize(raw, c.msgtype)
+        )
+    assert decoded == counts
+    kinds = [e.kind for e in load(log).events]
+    assert kinds[0] == "activated" and kinds[-1] == "servo_off"
+
+
+def test_final_error_comes_from_the_last_measured_joints(tmp_path: Path) -> None:
+    robot = synthetic_info().robot
+    run = SyntheticRun.make(robot, 200)
+    run.measured_rad[-1] += np.radians([0.02, -0.03, 0.01])
+    rec = load(_write(tmp_path / "off.mcap", run))
+    fig = figures(rec)
+    expected = robot.forward(run.measured_rad[-1])
+    target = robot.forward_deg(synthetic_info().goal_deg)
+    assert np.allclose(fig.final_position_mm, expected)
+    assert fig.final_error_mm == pytest.approx(float(np.linalg.norm(expected - target)))
+    assert fig.requirement_mm == REQUIREMENT_FREE_MM
+    assert fig.met == (fig.final_error_mm <= REQUIREMENT_FREE_MM)
+    strict = figures(rec, tolerance_mm=fig.final_error_mm / 2)
+    assert strict.met is False
+    assert fig.max_tracking_error_mm == pytest.approx(float(run.tracking_error_mm.max()))
+    assert fig.duration_s == pytest.approx(run.t_s[-1])
+
+
+def test_obstacle_recordings_use_the_6_mm_requirement_and_min_clearance(tmp_path: Path) -> None:
+    obstacles = (Sphere("ball", (0.0, 1800.0, 900.0), 300.0),)
+    robot = synthetic_info().robot
+    run = SyntheticRun.make(robot, 150, obstacles=obstacles, margin_mm=50.0)
+    fig = figures(load(_write(tmp_path / "obs.mcap", run, obstacles)))
+    assert fig.requirement_mm == REQUIREMENT_OBSTACLES_MM
+    assert fig.min_clearance_mm == pytest.approx(float(run.clearance_mm.min()))
+
+
+def test_resimulation_finds_the_collisions_an_independent_check_finds(tmp_path: Path) -> None:
+    """A sphere on the end effector's path: the twin ("ee" model) flags the same cycles."""
+    robot = synthetic_info().robot
+    run = SyntheticRun.make(robot, 120)
+    centre = run.ee_mm[60]
+    obstacles = (Sphere("on_path", tuple(centre), 250.0),)
+    rec = load(_write(tmp_path / "hit.mcap", run, obstacles))
+    sim = resimulate(rec, model="ee")
+    inside = np.linalg.norm(run.ee_mm - centre, axis=1) < 250.0 + rec.margin_mm
+    assert sim.collisions == int(inside.sum()) > 0
+    assert sim.first_collision_s == pytest.approx(run.t_s[np.argmax(inside)])
+    assert sim.max_ee_mismatch_mm < 1e-3  # PyBullet's tool0 = the D-H point A
+    far = (Sphere("far", (0.0, -3000.0, -1500.0), 100.0),)
+    assert resimulate(load(_write(tmp_path / "miss.mcap", run, far))).collisions == 0
+
+
+def test_plan_only_recording_replays_its_plan(tmp_path: Path, twin_cli) -> None:
+    info = synthetic_info(kind="plan")
+    path_deg = np.linspace(info.start_deg, info.goal_deg, 7)
+    path_deg[-1] += (0.0, 0.5, 0.0)
+    log = record_plan(
+        tmp_path / "plan.mcap", info, path_deg, np.arange(7.0), info.robot.forward_deg(path_deg)
+    )
+    done = twin_cli("replay", str(log), "--json")
+    assert done.returncode == 0, done.stderr
+    rep = done.json()
+    final = info.robot.forward_deg(path_deg[-1])
+    assert rep["kind"] == "plan" and rep["cycles"] == 0
+    assert rep["final_position_mm"] == pytest.approx(final.tolist())
+    assert rep["final_error_mm"] == pytest.approx(float(np.linalg.norm(final - info.target_mm)))
+    assert rep["max_tracking_error_mm"] is None and rep["duration_s"] == pytest.approx(6.0)
+
+
+def test_replay_errors_are_one_line_with_exit_2(tmp_path: Path, twin_cli) -> None:
+    log = _write(tmp_path / "ok.mcap", SyntheticRun.make(synthetic_info().robot, 20))
+    for args, words in [
+        (("replay", str(log), "--tolerance", "-1"), "--tolerance -1.0 mm outside"),
+        (("replay", str(tmp_path / "none.mcap")), "no such recording"),
+        (("compare", str(log)), "at least two"),
+    ]:
+        done = twin_cli(*args)
+        assert done.returncode == 2, args
+        assert words in done.stderr and len(done.stderr.strip().splitlines()) == 1
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(log.read_bytes()[:5000])
+    done = twin_cli("replay", str(cut))
+    assert done.returncode == 2 and "twin log recover" in done.stderr
+
+
+def test_compare_differences_match_an_independent_interpolation(tmp_path: Path) -> None:
+    robot = synthetic_info().robot
+    a = SyntheticRun.make(robot, 300, lag_s=0.05)
+    b = SyntheticRun.make(robot, 250, dt_s=0.012, lag_s=0.15)
+    ra, rb = load(_write(tmp_path / "a.mcap", a)), load(_write(tmp_path / "b.mcap", b))
+    diff = joint_difference(ra, rb)
+    t_hi = min(a.t_s[-1], b.t_s[-1])
+    keep = a.t_s <= t_hi
+    qa = np.degrees(a.measured_rad[keep])
+    qb = np.column_stack(
+        [np.interp(a.t_s[keep], b.t_s, np.degrees(b.measured_rad[:, j])) for j in range(3)]
+    )
+    assert diff.samples == int(keep.sum())
+    assert np.allclose(diff.max_abs_deg, np.max(np.abs(qb - qa), axis=0))
+    assert np.allclose(diff.rms_deg, np.sqrt(np.mean((qb - qa) ** 2, axis=0)))
+    same = compare([ra, ra])
+    assert np.all(same.differences[0].max_abs_deg == 0.0)
+    assert len(same.table()[0]) == 3
+
+
+def test_compare_and_log_info_commands(tmp_path: Path, twin_cli) -> None:
+    robot = synthetic_info().robot
+    a = _write(tmp_path / "a.mcap", SyntheticRun.make(robot, 100))
+    b = _write(tmp_path / "b.mcap", SyntheticRun.make(robot, 100, lag_s=0.1))
+    text = twin_cli("compare", str(a), str(b))
+    assert text.returncode == 0, text.stderr
+    assert "actual final position" in text.stdout and "joint1 max" in text.stdout
+    js = twin_cli("compare", str(a), str(b), "--json").json()
+    assert len(js["runs"]) == 2 and js["joint_differences"][0]["samples"] == 100
+    info = twin_cli("log", "info", str(a), "--json").json()
+    counts = {c["topic"]: c["messages"] for c in info["channels"]}
+    assert counts["/joint_states"] == 100 and info["profile"] == "ros2"
+    assert "palletizer.result" in info["metadata"]
