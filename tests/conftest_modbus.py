@@ -2,15 +2,10 @@
 
 from __future__ import annotations
 
-import json
 import shutil
-import signal
 import subprocess
-import sys
-import time
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -20,8 +15,8 @@ import pytest
 from drivers.base import JointLimits
 from drivers.emulator import Emulator, Faults, RtuServer, TcpServer
 from drivers.profile import Binding, emulator_commissioning_path, load_binding
+from twin import bench_bus
 
-REPO = Path(__file__).resolve().parent.parent
 JOINTS = ("joint1", "joint2", "joint3")
 
 
@@ -63,22 +58,8 @@ def socat_pair(directory: Path) -> Iterator[tuple[str, str]]:
     """Two linked ptys (``ttyA`` for the server, ``ttyB`` for the client) made by socat."""
     if shutil.which("socat") is None:
         pytest.skip("socat not installed")
-    a, b = directory / "ttyA", directory / "ttyB"
-    proc = subprocess.Popen(
-        ["socat", "-d", "-d", f"pty,raw,echo=0,link={a}", f"pty,raw,echo=0,link={b}"],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    try:
-        deadline = time.monotonic() + 5.0
-        while not (a.exists() and b.exists()):
-            if time.monotonic() > deadline or proc.poll() is not None:
-                raise RuntimeError("socat did not create the pty pair")
-            time.sleep(0.02)
-        yield str(a), str(b)
-    finally:
-        proc.terminate()
-        proc.wait(timeout=5)
+    with bench_bus.socat_pair(directory) as pair:
+        yield pair
 
 
 @contextmanager
@@ -102,47 +83,8 @@ def mbpoll_value(out: subprocess.CompletedProcess[str], reference: int) -> int:
     return int(out.stdout.split(f"[{reference}]:")[1].split()[0])
 
 
-@dataclass
-class ServoSim:
-    """A ``twin servo-sim`` process; ``stop()`` sends SIGTERM and returns its status."""
-
-    proc: subprocess.Popen[str]
-    ready_line: str
-    status_file: Path
-    stderr: str = ""
-
-    @property
-    def port(self) -> int:
-        return int(self.ready_line.split()[3].rsplit(":", 1)[1])
-
-    def stop(self) -> dict[str, Any]:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-        _, self.stderr = self.proc.communicate(timeout=10)
-        return json.loads(self.status_file.read_text())
-
-
 @contextmanager
-def servo_sim(tmp_path: Path, *args: str) -> Iterator[ServoSim]:
-    """Start ``twin servo-sim`` as a separate process (TCP on a free port unless --serial)."""
-    status = tmp_path / "servo-sim-status.json"
-    port = [] if "--serial" in args else ["--port", "0"]
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "twin", "servo-sim", *port, "--status-file", str(status), *args],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        cwd=REPO,
-    )
-    assert proc.stdout is not None
-    line = proc.stdout.readline()
-    if "ready" not in line:
-        proc.kill()
-        raise RuntimeError(f"servo-sim did not start: {line!r} {proc.stderr.read()!r}")
-    sim = ServoSim(proc, line.strip(), status)
-    try:
+def servo_sim(directory: Path, *args: str) -> Iterator[bench_bus.ServoSimProcess]:
+    """``twin servo-sim`` as a separate process (TCP on a free port unless --serial)."""
+    with bench_bus.servo_sim(directory, *args) as sim:
         yield sim
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait(timeout=5)

@@ -3,6 +3,7 @@ TCP on loopback and RTU on a socat pty pair; faults, arming, bindings and timeou
 
 from __future__ import annotations
 
+import json
 import math
 import shutil
 import time
@@ -36,6 +37,7 @@ from drivers.emulator import Faults
 from drivers.modbus import ModbusDriver
 from drivers.modbus_link import ExceptionReply
 from drivers.profile import emulator_commissioning_path
+from twin import bench_bus
 
 GOAL_DEG = np.array([30.0, -20.0, 15.0])
 PERIOD_S = 0.01
@@ -243,3 +245,21 @@ def test_scale_round_trip_in_the_driver_reading() -> None:
     step_deg = 1 / emulator_binding().commissioning.axes[0].units_per_deg
     assert math.isclose(deg[0], 1.0, abs_tol=2 * step_deg)
     assert math.isclose(deg[2], -1.0, abs_tol=2 * step_deg)
+
+
+def test_bus_limit_uses_the_manuals_frame_times() -> None:
+    # fact sheet §6: a 13-byte query takes about 3.7 ms and an 8-byte reply 2.3 ms at 38400
+    frames_s = bench_bus.transaction_s(13, 8, 38400, t2_s=0.0) - 0.0025
+    assert frames_s == pytest.approx(0.0037 + 0.0023, abs=1e-4)
+    slow, fast = bench_bus.bus_limit(38400, 0.005), bench_bus.bus_limit(115200, 0.0017)
+    assert slow["driver_cycle_ms"] > fast["driver_cycle_ms"] > fast["minimal_cycle_ms"]
+
+
+def test_bench_bus_prints_json_figures(tmp_path: Path, twin_cli) -> None:
+    out = tmp_path / "bus.json"
+    result = twin_cli("bench", "bus", "--tcp-cycles", "20", "--rtu-cycles", "4", "--json", str(out))
+    assert result.returncode == 0, result.stderr
+    figures = json.loads(out.read_text())
+    assert figures["measured"]["tcp"]["cycle"]["rate_hz"] > 0
+    assert figures["measured"]["tcp"]["emulator_writes"] > 0
+    assert set(figures["bus_limit"]) == {"38400", "115200"}

@@ -13,6 +13,7 @@ HELP = "run a benchmark and print its measured figures (JSON with --json FILE)"
 BENCHES: dict[str, str] = {
     "record": "twin.bench_record",
     "control": "twin.bench_control",
+    "bus": "twin.bench_bus",
 }
 
 
