@@ -8,18 +8,23 @@ feedback positions with Debian's ``mbpoll``.
 
 from __future__ import annotations
 
+import json
+import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest_modbus import servo_sim
 from test_driver_conformance import robot_limits
 
 import drivers
+from drivers.profile import emulator_commissioning_path
 from planner.kinematics import Palletizer
 from planner.obstacles import Sphere
 from planner.trajectory import Trajectory, retime
-from twin.run import LoopSettings, RunResult, SimClock, execute
+from twin.run import LoopSettings, RunResult, SimClock, WallClock, execute
 from twin.safety import CommandGuard, clearance_check
 from twin.urdf import urdf_path
 from twin.world import World
@@ -185,3 +190,72 @@ def test_settle_timeout_is_reported_without_a_stop(free_world: World) -> None:
     result, _ = run_sim(free_world, traj, settings=settings, noise_rad=1e-4)
     assert result.stopped is None and not result.settled
     assert result.duration_s == pytest.approx(traj.duration_s + 0.2, abs=2 * PERIOD_S)
+
+
+# ---------------------------------------------------------------- the loop on twin servo-sim
+START_ARG = "0,150,210"
+POSITION_ITEM = "0x5101"  # the emulator commissioning's immediate-value position
+FEEDBACK_REFERENCE = 4103  # item 1006h (feedback position), mbpoll counts from 1
+WATCHDOG_S = 0.5  # PA2_95 in the emulator commissioning
+
+
+def modbus_run(port: int, trajectory: Trajectory) -> RunResult:
+    driver = drivers.make(
+        "modbus",
+        joint_names=ROBOT.joint_names,
+        limits=robot_limits(),
+        commissioning=emulator_commissioning_path(),
+        host="127.0.0.1",
+        port=port,
+        armed=True,
+    )
+    guard = CommandGuard(ROBOT.joint_names, ROBOT.lower_rad, ROBOT.upper_rad, V_MAX, None, True)
+    with World(ROBOT) as world:
+        return execute(
+            driver,
+            trajectory,
+            world,
+            guard,
+            WallClock(PERIOD_S),
+            ROBOT.forward(trajectory.goal_rad),
+        )
+
+
+def wait_for_servo_off(status_file: Path, timeout_s: float) -> None:
+    """Poll servo-sim's status file until every axis is servo OFF (or the time is up)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if status_file.exists():
+            stations = json.loads(status_file.read_text())["stations"].values()
+            if not any(s["servo_on"] for s in stations):
+                return
+        time.sleep(0.05)
+
+
+@pytest.mark.parametrize(
+    ("faults", "kind"),
+    [
+        (["--fault-alarm-after-s", "0.3"], "drive_alarm"),
+        (["--fault-following-error", "2"], "following_error"),
+        (["--fault-disconnect-after", "250"], "link_lost"),
+        (["--fault-delay-ms", "400", "--fault-after", "250"], "link_lost"),
+        (["--fault-drop-every", "200"], "link_lost"),
+        (["--fault-exception", "4", "--fault-after", "250"], None),
+    ],
+)
+def test_every_injected_fault_ends_in_a_safe_stop(
+    tmp_path: Path, faults: list[str], kind: str | None
+) -> None:
+    with servo_sim(tmp_path, "--start-deg", START_ARG, *faults) as sim:
+        result = modbus_run(sim.port, straight())
+        wait_for_servo_off(sim.status_file, WATCHDOG_S + 1.0)
+        status = sim.stop()
+    assert result.stopped is not None and "\n" not in result.stopped
+    if kind is not None:
+        assert result.stop_kind == kind
+    assert not result.settled and result.commands_sent <= result.cycles
+    # servo OFF everywhere (by the driver, or by the drives' watchdog when the link is dead),
+    # and no position write after the stop beyond the one hold per axis
+    assert not any(s["servo_on"] for s in status["stations"].values())
+    axes = len(status["stations"])
+    assert status["writes_by_address"][POSITION_ITEM] <= axes * (result.commands_sent + 2)
