@@ -609,3 +609,48 @@ def start_run_recording(requested: Path | str | None, scenario: Any, options: An
         options=dataclasses.asdict(options),
     )
     return RunRecorder(path, info)
+
+
+def record_planned_path(
+    requested: Path | str | None,
+    scenario: Any,
+    path_deg: np.ndarray,
+    *,
+    planner: str,
+    planning_time_s: float | None,
+    path_cost_mm: float | None,
+    collision: str | None = None,
+    **parameters: Any,
+) -> Path:
+    """The plan-only recording of ``twin plan``: the grid path, timed as ``twin run`` would.
+
+    The path is retimed within the arm's velocity/acceleration limits and sampled like the
+    run loop's plan (``twin.run.PLAN_SAMPLE_S``), so viewers can play it back in real time;
+    the grid path itself goes into the metadata.
+    """
+    from planner.trajectory import retime
+    from twin.run import PLAN_SAMPLE_S
+
+    robot = scenario.robot
+    path_deg = np.asarray(path_deg, dtype=float)
+    if len(path_deg) > 1:
+        traj = retime(
+            path_deg,
+            np.radians(robot.max_velocity_deg_s),
+            np.radians(robot.max_acceleration_deg_s2),
+        )
+        times = np.append(np.arange(0.0, traj.duration_s, PLAN_SAMPLE_S), traj.duration_s)
+        q_deg = np.degrees(traj.sample(times))
+    else:
+        times, q_deg = np.zeros(len(path_deg)), path_deg
+    info = RunInfo.from_scenario(
+        scenario,
+        kind="plan",
+        planner=planner,
+        collision=collision,
+        grid_path_deg=path_deg,
+        **parameters,
+    )
+    info.planning_time_s, info.path_cost_mm = planning_time_s, path_cost_mm
+    path = log_path(requested, scenario.name, planner, "plan")
+    return record_plan(path, info, q_deg, times, robot.forward_deg(q_deg))

@@ -201,7 +201,10 @@ def table_rows(f: Figures) -> list[tuple[str, str]]:
     """The figures as (name, value) text rows, in Table 4's order first."""
     verdict = "—" if f.met is None else ("met" if f.met else "NOT met")
     return [
-        ("recording", f"{f.kind}: {f.scenario} / {f.planner} / {f.driver}"),
+        (
+            "recording",
+            f"{f.kind}: " + " / ".join(str(x) for x in (f.scenario, f.planner, f.driver) if x),
+        ),
         ("initial position", _xyz(f.start_mm)),
         ("target", _xyz(f.target_mm)),
         ("actual final position", _xyz(f.final_position_mm)),
