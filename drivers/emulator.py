@@ -580,8 +580,8 @@ class RtuServer:
 
     Frames are delimited by length (known function codes) or by silence; a bad CRC is dropped
     without a reply. The reply waits max(PA2_94, T0 = 3.5 character times). A query that comes
-    sooner than T2 after the previous reply is counted as a ``t2_violations`` (a pty delivers
-    bytes at once, so the reply's end is taken as the moment it was written).
+    sooner than T2 after the previous reply is counted in ``t2_violations`` (a pty delivers
+    bytes at once, so the reply's end is taken as the moment it was handed to the port).
     """
 
     def __init__(
@@ -649,6 +649,7 @@ class RtuServer:
         if reply is None:
             return None
         time.sleep(max(self.emulator.response_delay_s(station), 3.5 * char_time_s(self.baud)))
+        sent_s = time.monotonic()  # before writing: a descheduled thread must not look late
         self._port.write(rtu_frame(station, reply))
         self._port.flush()
-        return time.monotonic()
+        return sent_s

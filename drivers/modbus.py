@@ -338,12 +338,10 @@ class ModbusDriver(Driver):
                 continue
 
     def _servo_off_all(self) -> None:
-        """Servo OFF on every axis; gives up at a lost link (the drive's watchdog takes over)."""
+        """Servo OFF on every axis, each tried once (a late reply may still mean it was done)."""
         for axis in self.axes:
             try:
                 self._write_item(axis.station, self._cont, 0, False)
-            except LinkLost:
-                return
             except DriverError:
                 continue
 
@@ -351,6 +349,8 @@ class ModbusDriver(Driver):
         """Best effort after a failure: hold, then servo OFF; afterwards nothing is sent."""
         if self.stopped_by is not None:
             return
+        if self.link is not None:
+            self.link.reconnect_attempts = 0  # one try per request now: stop fast
         if not isinstance(cause, LinkLost):
             self._hold_all()
         self._servo_off_all()

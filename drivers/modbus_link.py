@@ -100,6 +100,7 @@ class ModbusLink:
         delay = self.backoff_s
         for attempt in range(self.reconnect_attempts + 1):
             if self._client.connect():
+                self._discard_stale_input()
                 return
             self.close()
             if attempt < self.reconnect_attempts:
@@ -107,6 +108,12 @@ class ModbusLink:
                 time.sleep(delay)
                 delay *= 2
         raise LinkLost(f"cannot open {self.endpoint.describe()}")
+
+    def _discard_stale_input(self) -> None:
+        """Drop bytes left on a serial line (a late reply must not answer the next query)."""
+        port = getattr(self._client, "socket", None)
+        if isinstance(self.endpoint, SerialEndpoint) and port is not None:
+            port.reset_input_buffer()
 
     def close(self) -> None:
         """Close the socket or serial port (pymodbus' own error path does not)."""

@@ -183,6 +183,31 @@ def test_every_fault_ends_in_a_safe_stop_and_no_further_writes(
     assert not any(s["servo_on"] for s in status["stations"].values()), status["stations"]
 
 
+@pytest.mark.parametrize(
+    "fault_args",
+    [("--fault-delay-ms", "150"), ("--fault-drop-every", "5")],
+    ids=["delay", "drop"],
+)
+def test_rtu_faults_end_in_link_lost_and_servo_off(
+    tmp_path: Path, fault_args: tuple[str, str]
+) -> None:
+    after = ("--fault-after", str(FAULTS_AFTER))
+    with (
+        socat_pair(tmp_path) as (server_end, client_end),
+        servo_sim(tmp_path, "--serial", server_end, "--baud", "115200", *fault_args, *after) as sim,
+    ):
+        driver = make_driver(serial=client_end, baud=115200, parity="N", armed=True)
+        driver.configure()
+        driver.activate()
+        with pytest.raises(LinkLost, match="no answer"):
+            stream_to(driver, GOAL_DEG, move_s=1.5, settle_s=1.0)
+        driver.deactivate()
+        driver.cleanup()
+        status = sim.stop()
+    assert not any(s["servo_on"] for s in status["stations"].values()), status["stations"]
+    assert status["crc_errors"] == 0
+
+
 def test_timeouts_are_short() -> None:
     with tcp_emulator(Faults(delay_s=1.0, after_requests=9)) as server:
         driver = make_driver(host="127.0.0.1", port=server.port, timeout_s=0.05)
