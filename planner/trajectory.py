@@ -23,6 +23,8 @@ import numpy as np
 
 # True if every configuration in a (M, 3) array of joint angles in degrees is collision-free.
 SegmentFree = Callable[[np.ndarray], bool]
+# The length (any unit, e.g. end-effector mm) of the polyline through a (M, 3) degree array.
+PathLength = Callable[[np.ndarray], float]
 
 
 class TrajectoryError(ValueError):
@@ -129,17 +131,34 @@ def segment_samples(a_deg: np.ndarray, b_deg: np.ndarray, step_deg: float) -> np
     return a_deg + s * (b_deg - a_deg)
 
 
-def shortcut(waypoints_deg: np.ndarray, segment_free: SegmentFree, step_deg: float) -> np.ndarray:
+def shortcut(
+    waypoints_deg: np.ndarray,
+    segment_free: SegmentFree,
+    step_deg: float,
+    path_length: PathLength | None = None,
+    max_lengthening: float = 0.01,
+) -> np.ndarray:
     """Greedy shortcut: from each kept waypoint jump to the farthest one reachable in a line.
 
-    Falls back to the next waypoint when nothing farther is free; raises TrajectoryError if even
-    that segment collides (the input path itself is not free in this collision model).
+    With ``path_length`` (e.g. the end-effector path length, the planner's cost) a shortcut is
+    taken only if it is at most ``max_lengthening`` (relative) longer than the part of the path
+    it replaces, so the executed path keeps the plan's character. Falls back to the next
+    waypoint when nothing farther qualifies; raises TrajectoryError if even that segment
+    collides (the input path itself is not free in this collision model).
     """
+    pieces = [segment_samples(a, b, step_deg) for a, b in itertools.pairwise(waypoints_deg)]
+    lengths = [0.0] if path_length is None else [path_length(p) for p in pieces]
+    cumulative = np.concatenate(([0.0], np.cumsum(lengths)))
     kept = [0]
     i, last = 0, len(waypoints_deg) - 1
     while i < last:
         for j in range(last, i, -1):
-            if segment_free(segment_samples(waypoints_deg[i], waypoints_deg[j], step_deg)):
+            line = segment_samples(waypoints_deg[i], waypoints_deg[j], step_deg)
+            if j > i + 1 and path_length is not None:
+                budget = (1.0 + max_lengthening) * (cumulative[j] - cumulative[i]) + 1e-9
+                if path_length(line) > budget:
+                    continue
+            if segment_free(line):
                 break
         else:
             raise TrajectoryError(
@@ -172,11 +191,14 @@ def retime(
     max_acceleration_rad_s2: np.ndarray,
     segment_free: SegmentFree | None = None,
     check_step_deg: float = 0.25,
+    path_length: PathLength | None = None,
+    max_lengthening: float = 0.01,
 ) -> Trajectory:
     """Build the trajectory for a grid path (degrees) within per-joint velocity/acceleration limits.
 
     Without ``segment_free`` the path's own geometry is kept (only collinear steps merged);
-    with it the path is shortcut and every resulting segment is verified free.
+    with it the path is shortcut (no longer than ``max_lengthening`` over the replaced part
+    by ``path_length``, if given) and every resulting segment is verified free.
     """
     v_max = np.asarray(max_velocity_rad_s, dtype=float)
     a_max = np.asarray(max_acceleration_rad_s2, dtype=float)
@@ -189,7 +211,7 @@ def retime(
     if check_step_deg <= 0:
         raise TrajectoryError(f"check_step_deg must be > 0, got {check_step_deg}")
     if segment_free is not None:
-        way = shortcut(way, segment_free, check_step_deg)
+        way = shortcut(way, segment_free, check_step_deg, path_length, max_lengthening)
     way_rad = np.radians(way)
     times, ramps, peaks, accels = [0.0], [], [], []
     for a, b in itertools.pairwise(way_rad):

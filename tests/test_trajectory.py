@@ -9,6 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from planner.kinematics import Palletizer
 from planner.trajectory import TrajectoryError, corners, retime, segment_samples
 
 V_MAX = np.radians([60.0, 45.0, 30.0])
@@ -147,3 +148,23 @@ def test_single_point_path_is_a_zero_length_hold() -> None:
 def test_bad_input_is_refused(path: np.ndarray, v: np.ndarray, a: np.ndarray, match: str) -> None:
     with pytest.raises(TrajectoryError, match=match):
         retime(path, v, a)
+
+
+def ee_path_length_mm(q_deg: np.ndarray) -> float:
+    points = Palletizer().forward_deg(q_deg)
+    return float(np.sum(np.linalg.norm(np.diff(points, axis=0), axis=1)))
+
+
+def test_shortcuts_that_lengthen_the_end_effector_path_are_refused() -> None:
+    """Turn the base first with the arm folded, then extend (the paper's grid optimum's shape):
+    the straight joint-space line is free but 10 % longer for the end effector."""
+    path = grid_walk([(1, 0, 0)] * 120 + [(0, -1, 1)] * 120)
+    free = retime(path, V_MAX, A_MAX, segment_free=lambda q: True)
+    kept = retime(path, V_MAX, A_MAX, segment_free=lambda q: True, path_length=ee_path_length_mm)
+    assert len(free.waypoints_rad) == 2
+    np.testing.assert_allclose(np.degrees(kept.waypoints_rad), path[[0, 120, 240]], atol=1e-9)
+    dense = np.linspace(0.0, kept.duration_s, 4001)
+    assert ee_path_length_mm(np.degrees(kept.sample(dense))) == pytest.approx(
+        ee_path_length_mm(path), rel=1e-3
+    )
+    assert ee_path_length_mm(np.degrees(free.sample(dense))) > 1.09 * ee_path_length_mm(path)

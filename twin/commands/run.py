@@ -3,8 +3,10 @@
 Order: build the driver and read where the arm is (read-only: nothing is written); without
 ``--arm`` on real drives stop there. Then plan from the scenario's start, prepend the move
 from the measured position if the arm is elsewhere, retime the path (shortcuts verified
-against the scenario's collision model, with a clearance buffer when one fits), and run it with
-the command guard (whole-arm model) and the twin's monitor. Exit 3: no path; 4: safety stop.
+against the scenario's collision model, with a clearance buffer when one fits, and never more
+than 1 % longer for the end effector than the planned part they replace, so the executed path
+keeps the plan's shape), and run it with the command guard (whole-arm model) and the twin's
+monitor. Exit 3: no path; 4: safety stop.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -178,7 +181,9 @@ def run_scenario(
         for buffer_mm in (SHORTCUT_BUFFER_MM, 0.0):
             _, segment_free = clearance_check(checker, collision, buffer_mm)
             try:
-                trajectory = retime(path, v_max, a_max, segment_free)
+                trajectory = retime(
+                    path, v_max, a_max, segment_free, path_length=ee_path_length(robot)
+                )
                 break
             except TrajectoryError as exc:
                 reason = str(exc)
@@ -211,6 +216,16 @@ def run_scenario(
         log=None,
     )
     return report
+
+
+def ee_path_length(robot: Palletizer) -> Callable[[np.ndarray], float]:
+    """The planner's cost: end-effector path length (mm) of a (M, 3) degree polyline."""
+
+    def length(q_deg: np.ndarray) -> float:
+        points = robot.forward_deg(q_deg)
+        return float(np.sum(np.linalg.norm(np.diff(points, axis=0), axis=1)))
+
+    return length
 
 
 def plan_path(scenario: Scenario, options: RunOptions) -> PlanResult:
