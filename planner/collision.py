@@ -22,7 +22,6 @@ use this certificate for every grid move; ``move_is_clear`` bisects moves it can
 
 from __future__ import annotations
 
-from collections import Counter
 from dataclasses import dataclass
 
 import numpy as np
@@ -179,12 +178,19 @@ class CollisionChecker:
         return self.pairs[int(np.argmin(self.pair_clearances(np.asarray(q_deg, dtype=float))))]
 
     def blocker(self, q_deg: np.ndarray) -> tuple[str, str] | None:
-        """The pair most often closest over a set of configurations (N, 3): what blocks them."""
+        """What blocks a set of configurations (N, 3): the pair colliding at the most of them.
+
+        Pairs within 10 % of the top count are tied, and the tie goes to the link nearest the
+        base: the distal joints cannot move a proximal link out of the way.
+        """
         q = np.asarray(q_deg, dtype=float).reshape(-1, 3)
         if not self.obstacles or len(q) == 0:
             return None
-        counts = Counter(np.argmin(self.pair_clearances(q), axis=-1).tolist())
-        return self.pairs[counts.most_common(1)[0][0]]
+        pairs = self.pair_clearances(q)
+        counts = np.sum(pairs < 0, axis=0)
+        if counts.max() == 0:
+            counts = np.bincount(np.argmin(pairs, axis=-1), minlength=pairs.shape[-1])
+        return self.pairs[int(np.flatnonzero(counts >= 0.9 * counts.max())[0])]
 
     def move_is_clear(self, qa_deg: np.ndarray, qb_deg: np.ndarray, depth: int = 14) -> np.ndarray:
         """Whether each straight joint move a→b (M, 3) is collision-free at every point.

@@ -55,21 +55,25 @@ class TransitionModel:
 
     @classmethod
     def for_problem(cls, problem: PlanningProblem) -> TransitionModel:
-        moves = action_moves(problem.actions, problem.joint2_sense)
-        p = 1.0 if problem.transitions == "deterministic" else problem.p_execute
         if problem.transitions not in ("deterministic", "stochastic"):
             raise ValueError(f"unknown transition model {problem.transitions!r}")
-        k_max = 1 if p == 1.0 else 4
+        p = 1.0 if problem.transitions == "deterministic" else problem.p_execute
+        return cls.from_moves(action_moves(problem.actions, problem.joint2_sense), p)
+
+    @classmethod
+    def from_moves(cls, moves: np.ndarray, p_execute: float) -> TransitionModel:
+        """The move/lag model (module docstring) on any set of moves (M, 3)."""
+        k_max = 1 if p_execute == 1.0 else 4
         offsets = np.zeros((len(moves), k_max, 3), dtype=np.int64)
         probs = np.zeros((len(moves), k_max))
         for a, move in enumerate(moves):
-            offsets[a, 0], probs[a, 0] = move, p
-            if p < 1.0:
+            offsets[a, 0], probs[a, 0] = move, p_execute
+            if p_execute < 1.0:
                 moving = np.flatnonzero(move)
                 for k, joint in enumerate(moving, start=1):
                     lag = move.copy()
                     lag[joint] = 0
-                    offsets[a, k], probs[a, k] = lag, (1.0 - p) / len(moving)
+                    offsets[a, k], probs[a, k] = lag, (1.0 - p_execute) / len(moving)
         return cls(moves, offsets, probs)
 
 
@@ -101,8 +105,10 @@ class SparseMDP:
     stay: np.ndarray  # (S, A) probability of staying in s
     goal: int
 
-    def q_values(self, v: np.ndarray, rows: slice | int = slice(None)) -> np.ndarray:
+    def q_values(self, v: np.ndarray, rows: slice | int | np.ndarray = slice(None)) -> np.ndarray:
         """Q(s, a) for the states ``rows`` under the value function v."""
+        if self.pv.shape[-1] == 1:  # deterministic: unavailable actions carry UNREACHED
+            return self.const[rows] + v[self.dst[rows][..., 0]]
         expected = self.const[rows] + np.sum(self.pv[rows] * v[self.dst[rows]], axis=-1)
         stay = self.stay[rows]
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -120,62 +126,58 @@ def build_sparse(
     shaping: Shaping,
     clearance: np.ndarray | None = None,
     checker: CollisionChecker | None = None,
+    entry_factor: np.ndarray | None = None,
 ) -> SparseMDP:
     """The MDP over states with integer coordinates ``coords`` (S, 3) on one level.
 
     ``config_deg`` is each state's representative configuration, ``free`` whether it may be
     entered. With ``clearance`` (level 0) moves are certified by ``edge_ok``; without it (coarse
-    levels, optimistic) any move between free states is allowed.
+    levels, optimistic) any move between free states is allowed. ``entry_factor`` (S,) multiplies
+    the chord cost of moves into each state (the HMDP's price for entering a mixed cluster).
     """
     coords = np.asarray(coords, dtype=np.int64)
     s_count = len(coords)
     lo = coords.min(axis=0) - 1
     dims = coords.max(axis=0) - lo + 2
-    key = np.ravel_multi_index(tuple((coords - lo).T), dims)
-    order = np.argsort(key)
-    sorted_keys = key[order]
+    table = np.full(tuple(dims), -1, dtype=np.int64)  # state index by (shifted) coordinates
+    table[tuple((coords - lo).T)] = np.arange(s_count)
     ee = problem.robot.forward_deg(config_deg)
     phi = shaping.potential(ee)
 
-    def lookup(offset: np.ndarray) -> np.ndarray:
-        target = np.ravel_multi_index(tuple((coords + offset - lo).T), dims)
-        pos = np.minimum(np.searchsorted(sorted_keys, target), s_count - 1)
-        found = sorted_keys[pos] == target
-        return np.where(found, order[pos], -1)
-
-    a_count, k_count = model.probs.shape
-    const = np.zeros((s_count, a_count))
-    pv = np.zeros((s_count, a_count, k_count))
-    dst = np.zeros((s_count, a_count, k_count), dtype=np.int64)
-    stay = np.zeros((s_count, a_count))
-    cache: dict[tuple[int, int, int], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
-    for a in range(a_count):
-        for k in range(k_count):
-            p = model.probs[a, k]
-            if p == 0.0:
-                continue
-            off = model.offsets[a, k]
-            if not off.any():
-                stay[:, a] += p
-                continue
-            t = tuple(int(v) for v in off)
-            if t not in cache:
-                j = lookup(off)
-                ok = (j >= 0) & free & free[np.maximum(j, 0)]
-                if clearance is not None and checker is not None:
-                    bound = checker.displacement_bound_mm(off * _step(problem))
-                    ok &= edge_ok(clearance, clearance[np.maximum(j, 0)], bound)
-                jj = np.maximum(j, 0)
-                reward = -np.linalg.norm(ee[jj] - ee, axis=-1) + (phi[jj] - phi)
-                cache[t] = (ok, jj, reward)
-            ok, jj, reward = cache[t]
-            if k == 0:
-                const[~ok, a] = UNREACHED
-            const[ok, a] += p * reward[ok]
-            pv[ok, a, k] = p
-            dst[:, a, k] = np.where(ok, jj, 0)
-            const[~ok, a] += p * COLLISION_REWARD
-            stay[~ok, a] += p
+    moving = np.any(model.offsets != 0, axis=-1)  # (A, K); zero offsets mean "stays"
+    offsets, u_index = np.unique(model.offsets.reshape(-1, 3), axis=0, return_inverse=True)
+    u_index = u_index.reshape(model.probs.shape)
+    shifted = coords - lo
+    j = table[
+        shifted[:, None, 0] + offsets[:, 0],
+        shifted[:, None, 1] + offsets[:, 1],
+        shifted[:, None, 2] + offsets[:, 2],
+    ]  # (S, U)
+    found = j >= 0
+    succ = np.maximum(j, 0)
+    ok = found & free[:, None] & free[succ]
+    if clearance is not None and checker is not None:
+        bound = checker.displacement_bound_mm(offsets * _step(problem))
+        ok &= edge_ok(clearance[:, None], clearance[succ], bound)
+    chord = np.linalg.norm(ee[succ] - ee[:, None, :], axis=-1)
+    if entry_factor is not None:
+        chord = chord * entry_factor[succ]
+    reward = (phi[succ] - phi[:, None]) - chord
+    if model.probs.shape[1] == 1:  # deterministic: one outcome, the intended move
+        leaves = ok[:, u_index[:, 0]]
+        const = np.where(leaves, reward[:, u_index[:, 0]], UNREACHED)
+        const[~free] = UNREACHED
+        dst = np.where(leaves, succ[:, u_index[:, 0]], 0)[..., None]
+        return SparseMDP(const, leaves[..., None].astype(float), dst, np.zeros(const.shape), goal)
+    leaves = ok[:, u_index] & moving  # (S, A, K)
+    p = model.probs[None]
+    pv = np.where(leaves, p, 0.0)
+    dst = np.where(leaves, succ[:, u_index], 0)
+    stopped = moving & ~leaves
+    const = np.sum(p * np.where(leaves, reward[:, u_index], 0.0), axis=-1)
+    const += np.sum(np.where(stopped, p * COLLISION_REWARD, 0.0), axis=-1)
+    stay = np.sum(np.where(leaves, 0.0, p), axis=-1)
+    const[~leaves[:, :, 0]] = UNREACHED
     const[~free] = UNREACHED
     return SparseMDP(const, pv, dst, stay, goal)
 
@@ -187,35 +189,55 @@ def _step(problem: PlanningProblem) -> np.ndarray:
 def solve_sparse(
     mdp: SparseMDP, epsilon: float, max_sweeps: int = 100_000
 ) -> tuple[np.ndarray, int]:
-    """Value iteration on a SparseMDP; returns (V, sweeps)."""
-    v = np.full(len(mdp.const), UNREACHED)
+    """Value iteration on a SparseMDP; returns (V, sweeps).
+
+    Each sweep is a full Jacobi update, but only the states with a successor whose value
+    changed in the previous sweep are recomputed: the others would get their old value back,
+    so the values after every sweep are exactly those of the plain iteration.
+    """
+    s_count = len(mdp.const)
+    rows_of, leaves = np.nonzero(mdp.pv.reshape(s_count, -1) > 0)
+    succ = mdp.dst.reshape(s_count, -1)[rows_of, leaves]
+    order = np.argsort(succ, kind="stable")
+    pred = rows_of[order]
+    indptr = np.concatenate([[0], np.cumsum(np.bincount(succ, minlength=s_count))])
+    v = np.full(s_count, UNREACHED)
     v[mdp.goal] = 0.0
+    changed = np.array([mdp.goal])
+    mark = np.zeros(s_count, dtype=bool)
     for sweep in range(1, max_sweeps + 1):
-        new = np.maximum(mdp.q_values(v).max(axis=1), UNREACHED)
-        new[mdp.goal] = 0.0
-        delta = float(np.max(np.abs(new - v)))
-        v = new
-        if delta < epsilon:
+        starts, ends = indptr[changed], indptr[changed + 1]
+        counts = ends - starts
+        flat = np.repeat(starts - np.cumsum(counts) + counts, counts) + np.arange(counts.sum())
+        mark[:] = False
+        mark[pred[flat]] = True
+        mark[mdp.goal] = False
+        rows = np.flatnonzero(mark)
+        if len(rows) == 0:
             return v, sweep
+        new = np.maximum(mdp.q_values(v, rows).max(axis=1), UNREACHED)
+        diff = new - v[rows]  # values only rise from below
+        v[rows] = new
+        if float(diff.max()) < epsilon:
+            return v, sweep
+        changed = rows[diff > 0]
     return v, max_sweeps
 
 
 def greedy_sparse(mdp: SparseMDP, v: np.ndarray, start: int, max_steps: int) -> list[int] | None:
     """The greedy policy's path of state indices (intended outcomes), or None if it stalls."""
+    q = mdp.q_values(v)
+    best = np.argmax(q, axis=1)
+    usable = q[np.arange(len(q)), best] > REACHED_ABOVE
+    successor = mdp.dst[np.arange(len(q)), best, 0]
     path = [start]
     s = start
-    seen = {start}
-    while s != mdp.goal and len(path) <= max_steps:
-        q = mdp.q_values(v, s)
-        a = int(np.argmax(q))
-        if q[a] <= REACHED_ABOVE:
+    while s != mdp.goal:
+        if not usable[s] or len(path) > max_steps:
             return None
-        s = int(mdp.dst[s, a, 0])
-        if s in seen:
-            return None
-        seen.add(s)
+        s = int(successor[s])
         path.append(s)
-    return path if s == mdp.goal else None
+    return path
 
 
 class DenseGridMDP:

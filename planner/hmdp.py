@@ -1,0 +1,243 @@
+"""The hierarchical MDP (paper §2.2–2.3): clusters of grid states, solved top-down to level 0.
+
+Levels. M^0 is the grid MDP (planner.mdp). The states of M^n (n ≥ 1) are aligned blocks of
+2×2×2 states of M^{n−1}, i.e. blocks of 2^n grid nodes per joint; the top level N is the first
+with at most ``TOP_BLOCKS`` blocks per joint (8 → 512 clusters on the 1° grid).
+
+Clustering by obstacle space. Each block is classified from one clearance evaluation at its
+centre configuration and the Lipschitz bound r over its half-extent (planner.collision):
+- *free* if clearance − r ≥ half the largest grid-move bound: every member state and every move
+  between members is certified collision-free, so the block is one cluster with no refinement
+  needed for safety;
+- *blocked* if clearance + r < 0: every member collides; the block is dropped from S^n;
+- *mixed* otherwise: the block straddles obstacle space. It stays a state of M^n, but when the
+  level below is built the clusters around it are refined too (the children of its neighbours
+  join the corridor), so paths can bend around the obstacle at the finer level.
+
+T^n, R^n, A^n. A^n is the set of successor clusters reachable by one M^{n−1} transition: for a
+block, the blocks whose offsets are sums of a member's move (for the 26 moves: the 26 neighbour
+blocks). Because the transition model is the same at every node (translation-invariant),
+averaging p(s_j|s_i, a) over the member transitions that cross into a successor gives the same
+move/lag model on blocks, which is what is used. R^n averages the member rewards of the
+crossing: the end-effector chord and the shaping potential difference between the blocks' centre
+configurations (the mean per-step reward times the steps between the centres). Coarse levels are
+optimistic: any block that is not certified blocked may be entered.
+
+Solving (§2.3 steps 3–5). Solve M^N by value iteration towards the block holding the goal; the
+greedy policy gives the cluster sequence s → s* → …; then at each level n the union of the
+sub-MDPs M^{n−1}_{s,s*} along that sequence (the children of the chosen clusters, plus the children
+of the neighbours of mixed clusters) is solved by value iteration towards the goal's child —
+which is solving the sub-MDPs from the last to the first with the successor's values as their
+terminal values. At level 0 the states are grid nodes with exact clearances and certified moves.
+Only those corridor states are ever collision-checked. If a corridor has no path (an optimistic
+coarse level was wrong) it is widened around the whole sequence once; if that fails too the
+planner falls back to the exact full-grid search, so the HMDP never misses a path that exists
+(``stats["fallback"]`` reports it).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from planner.collision import CollisionChecker
+from planner.grid import JointGrid, action_moves
+from planner.mdp import (
+    Shaping,
+    TransitionModel,
+    build_sparse,
+    greedy_sparse,
+    solve_sparse,
+)
+from planner.problem import PlanningProblem
+
+TOP_BLOCKS = 8
+MIXED_ENTRY_FACTOR = 2.0  # chord multiplier for entering a mixed cluster on a coarse level
+DILATE_FROM_LEVEL = 1  # corridors of levels ≥ this also hold the chosen clusters' neighbours
+NEIGHBOURS = np.array([m for m in itertools.product((-1, 0, 1), repeat=3) if any(m)])
+
+
+@dataclass
+class HierarchyResult:
+    """Level-0 path (grid indices) or None, plus what the hierarchy looked like."""
+
+    path: np.ndarray | None
+    top_clusters: int
+    cluster_sequence: list[tuple[tuple[float, ...], tuple[float, ...]]]
+    states: int
+    levels: int
+    sweeps: list[int] = field(default_factory=list)
+    widened: int = 0
+    top_failed: bool = False
+
+
+class Hierarchy:
+    """Block geometry and classification for one problem (see the module docstring)."""
+
+    def __init__(self, problem: PlanningProblem, grid: JointGrid, checker: CollisionChecker):
+        self.problem = problem
+        self.grid = grid
+        self.checker = checker
+        self.shape = np.array(grid.shape)
+        self.top = max(0, math.ceil(math.log2(max(grid.shape) / TOP_BLOCKS)))
+        moves = action_moves(problem.actions, problem.joint2_sense)
+        self.move_bound_mm = float(checker.displacement_bound_mm(moves * grid.step_deg).max())
+        self.level_models = {0: TransitionModel.for_problem(problem)}
+        self.shaping = Shaping.for_problem(problem)
+
+    def extent(self, level: int) -> np.ndarray:
+        """Number of blocks per joint at a level."""
+        return -(-self.shape // (1 << level))
+
+    def block_range(self, level: int, blocks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Inclusive grid-index range (lo, hi) of blocks (B, 3)."""
+        size = 1 << level
+        lo = blocks * size
+        return lo, np.minimum(lo + size, self.shape) - 1
+
+    def model(self, level: int) -> TransitionModel:
+        """The level's action set: block offsets reachable by one move of a member state."""
+        if level not in self.level_models:
+            senses = [{0} if v == 0 else {0, int(v)} for m in self.level_models[0].moves for v in m]
+            offsets = set()
+            for i in range(0, len(senses), 3):
+                offsets.update(itertools.product(*senses[i : i + 3]))
+            offsets.discard((0, 0, 0))
+            base = self.level_models[0]
+            p = float(base.probs[0, 0])
+            self.level_models[level] = TransitionModel.from_moves(np.array(sorted(offsets)), p)
+        return self.level_models[level]
+
+    def classify(self, level: int, blocks: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(centre_deg, blocked, mixed) for blocks (B, 3) at a level ≥ 1."""
+        lo, hi = self.block_range(level, blocks)
+        centre = self.grid.to_deg((lo + hi) / 2.0)
+        half = (hi - lo) / 2.0 * self.grid.step_deg
+        reach = self.checker.displacement_bound_mm(half)
+        clearance = self.checker.clearance(centre)
+        blocked = clearance + reach < 0
+        free = clearance - reach >= self.move_bound_mm / 2.0
+        return centre, blocked, ~blocked & ~free
+
+    def children(self, level: int, blocks: np.ndarray) -> np.ndarray:
+        """The level−1 blocks inside blocks (B, 3) of a level, unique and inside the grid."""
+        kids = blocks[:, None, :] * 2 + np.array(list(itertools.product((0, 1), repeat=3)))
+        kids = _unique_rows(kids.reshape(-1, 3))
+        return kids[np.all(kids < self.extent(level - 1), axis=1)]
+
+    def neighbours(self, level: int, blocks: np.ndarray) -> np.ndarray:
+        near = (blocks[:, None, :] + np.vstack([np.zeros(3, int), NEIGHBOURS])).reshape(-1, 3)
+        near = _unique_rows(near)
+        return near[np.all((near >= 0) & (near < self.extent(level)), axis=1)]
+
+
+def solve_hmdp(
+    problem: PlanningProblem,
+    grid: JointGrid,
+    checker: CollisionChecker,
+    start: np.ndarray,
+    goal: np.ndarray,
+) -> HierarchyResult:
+    """Plan from grid node start to grid node goal through the hierarchy (module docstring).
+
+    ``result.path`` is None when some level has no path even in its widened corridor; the
+    caller then runs the exact search (a top-level failure already proves there is none).
+    """
+    h = Hierarchy(problem, grid, checker)
+    level = h.top
+    ext = h.extent(level)
+    blocks = np.stack(np.meshgrid(*(np.arange(n) for n in ext), indexing="ij"), -1).reshape(-1, 3)
+    result = HierarchyResult(None, 0, [], 0, h.top + 1)
+    path, mixed = _solve_level(h, level, blocks, start, goal, result)
+    result.top_clusters = result.states
+    if path is None:
+        result.top_failed = True
+        return result
+    lo, hi = h.block_range(level, path)
+    result.cluster_sequence = [
+        (tuple(grid.to_deg(a).round(6).tolist()), tuple(grid.to_deg(b).round(6).tolist()))
+        for a, b in zip(lo, hi, strict=True)
+    ]
+    while level > 0:
+        if level - 1 >= DILATE_FROM_LEVEL:
+            corridor = h.neighbours(level, path)
+        else:
+            corridor = _unique_rows(np.vstack([path, h.neighbours(level, path[mixed])]))
+        sub, sub_mixed = _solve_level(
+            h, level - 1, h.children(level, corridor), start, goal, result
+        )
+        if sub is None:
+            result.widened += 1
+            wide = h.children(level, h.neighbours(level, corridor))
+            sub, sub_mixed = _solve_level(h, level - 1, wide, start, goal, result)
+        if sub is None:
+            return result
+        path, mixed = sub, sub_mixed
+        level -= 1
+    result.path = path
+    return result
+
+
+def _solve_level(
+    h: Hierarchy,
+    level: int,
+    blocks: np.ndarray,
+    start: np.ndarray,
+    goal: np.ndarray,
+    result: HierarchyResult,
+) -> tuple[np.ndarray | None, np.ndarray]:
+    """Value iteration over the given blocks of one level (blocked ones dropped).
+
+    Returns the greedy block path from the start's block to the goal's (or None) and, per
+    path block, whether it is mixed.
+    """
+    lo, hi = h.block_range(level, blocks)
+    centre = h.grid.to_deg((lo + hi) / 2.0)
+    model = h.model(level)
+    if level == 0:
+        clearance = h.checker.clearance(centre)
+        free, mixed = clearance >= 0, np.zeros(len(blocks), dtype=bool)
+    else:
+        _, blocked, mixed = h.classify(level, blocks)
+        keep = ~blocked
+        blocks, centre, mixed = blocks[keep], centre[keep], mixed[keep]
+        free = np.ones(len(blocks), dtype=bool)
+    s = _index_of(blocks, start >> level)
+    g = _index_of(blocks, goal >> level)
+    result.states += len(blocks)
+    if s is None or g is None or not free[s] or not free[g]:
+        return None, mixed[:0]
+    if level == 0:
+        mdp = build_sparse(
+            blocks, centre, free, g, model, h.problem, h.shaping, clearance, h.checker
+        )
+    else:
+        factor = np.where(mixed, MIXED_ENTRY_FACTOR, 1.0)
+        mdp = build_sparse(
+            blocks, centre, free, g, model, h.problem, h.shaping, entry_factor=factor
+        )
+    v, sweeps = solve_sparse(mdp, h.problem.epsilon)
+    result.sweeps.append(sweeps)
+    order = greedy_sparse(mdp, v, s, max_steps=len(blocks))
+    if order is None:
+        return None, mixed[:0]
+    order_arr = np.array(order)
+    return blocks[order_arr], mixed[order_arr]
+
+
+def _unique_rows(rows: np.ndarray) -> np.ndarray:
+    """Unique integer rows (N, 3), via one integer key per row (faster than axis=0)."""
+    if len(rows) == 0:
+        return rows
+    lo = rows.min(axis=0)
+    dims = rows.max(axis=0) - lo + 1
+    keys = np.unique(np.ravel_multi_index(tuple((rows - lo).T), dims))
+    return np.stack(np.unravel_index(keys, dims), axis=-1) + lo
+
+
+def _index_of(blocks: np.ndarray, block: np.ndarray) -> int | None:
+    hit = np.flatnonzero(np.all(blocks == block, axis=1))
+    return int(hit[0]) if len(hit) else None
