@@ -12,6 +12,7 @@ HELP = "run a benchmark and print its measured figures (JSON with --json FILE)"
 
 BENCHES: dict[str, str] = {
     "record": "twin.bench_record",
+    "plan": "twin.bench_plan",
     "control": "twin.bench_control",
     "bus": "twin.bench_bus",
 }
