@@ -9,14 +9,17 @@ feedback positions with Debian's ``mbpoll``.
 from __future__ import annotations
 
 import json
+import shutil
+import subprocess
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest_modbus import servo_sim
+from conftest import CliResult
+from conftest_modbus import mbpoll_read, mbpoll_value, servo_sim, socat_pair
 from test_driver_conformance import robot_limits
 
 import drivers
@@ -197,6 +200,7 @@ START_ARG = "0,150,210"
 POSITION_ITEM = "0x5101"  # the emulator commissioning's immediate-value position
 FEEDBACK_REFERENCE = 4103  # item 1006h (feedback position), mbpoll counts from 1
 WATCHDOG_S = 0.5  # PA2_95 in the emulator commissioning
+UNITS_PER_DEG = 1000  # the emulator commissioning's scale
 
 
 def modbus_run(port: int, trajectory: Trajectory) -> RunResult:
@@ -259,3 +263,145 @@ def test_every_injected_fault_ends_in_a_safe_stop(
     assert not any(s["servo_on"] for s in status["stations"].values())
     axes = len(status["stations"])
     assert status["writes_by_address"][POSITION_ITEM] <= axes * (result.commands_sent + 2)
+
+
+# ---------------------------------------------------------------- twin run, end to end
+BOUNDS_MM = {"paper-free": 3.0, "detour-sphere": 6.0}
+JSON_KEYS = {
+    "final_error_mm",
+    "final_position_mm",
+    "target_mm",
+    "max_tracking_error_mm",
+    "min_clearance_mm",
+    "duration_s",
+    "wall_time_s",
+    "driver",
+    "stopped",
+    "scenario",
+    "planner",
+}
+IN_POSITION_UNITS = 20  # the emulator's in-position width
+
+
+def check_report(out: CliResult, scenario: str, driver: str) -> dict[str, object]:
+    assert out.returncode == 0, out.stderr
+    report = out.json()
+    assert set(report) >= JSON_KEYS
+    assert report["scenario"] == scenario and report["driver"] == driver
+    assert report["stopped"] is None
+    assert report["final_error_mm"] <= BOUNDS_MM[scenario]
+    if scenario == "detour-sphere":
+        assert report["min_clearance_mm"] >= 0.0  # the measured arm never touched the margin
+    return report
+
+
+def goal_units() -> list[int]:
+    return [round(d * UNITS_PER_DEG) for d in GOAL_DEG]
+
+
+@pytest.mark.parametrize("scenario", sorted(BOUNDS_MM))
+def test_twin_run_sim(twin_cli: Callable[..., CliResult], tmp_path: Path, scenario: str) -> None:
+    out = twin_cli("run", scenario, "--json", "--log", str(tmp_path / "run.mcap"))
+    report = check_report(out, scenario, "sim")
+    assert report["duration_s"] >= report["trajectory_duration_s"]
+
+
+@pytest.mark.parametrize("scenario", sorted(BOUNDS_MM))
+def test_twin_run_modbus_tcp_then_mbpoll_reads_the_target(
+    twin_cli: Callable[..., CliResult], tmp_path: Path, scenario: str
+) -> None:
+    with servo_sim(tmp_path, "--start-deg", START_ARG) as sim:
+        out = twin_cli(
+            "run", scenario, "--driver", "modbus", "--host", "127.0.0.1", "--port",
+            str(sim.port), "--commissioning", "emulator", "--arm", "--json",
+            "--log", str(tmp_path / "run.mcap"),
+        )  # fmt: skip
+        check_report(out, scenario, "modbus")
+        polled = [
+            mbpoll_value(mbpoll_read(sim.port, station, FEEDBACK_REFERENCE), FEEDBACK_REFERENCE)
+            for station in (1, 2, 3)
+        ]
+        status = sim.stop()
+    np.testing.assert_allclose(polled, goal_units(), atol=IN_POSITION_UNITS)
+    assert not any(s["servo_on"] for s in status["stations"].values())
+
+
+@pytest.mark.skipif(shutil.which("mbpoll") is None, reason="mbpoll not installed")
+def test_twin_run_modbus_rtu_over_a_socat_pty_pair(
+    twin_cli: Callable[..., CliResult], tmp_path: Path
+) -> None:
+    scenario, baud = "detour-sphere", "115200"
+    with socat_pair(tmp_path) as (server_tty, client_tty):
+        serial = ["--baud", baud, "--parity", "N"]
+        with servo_sim(tmp_path, "--serial", server_tty, *serial, "--start-deg", START_ARG) as sim:
+            out = twin_cli(
+                "run", scenario, "--driver", "modbus", "--serial", client_tty, *serial,
+                "--commissioning", "emulator", "--arm", "--json",
+                "--log", str(tmp_path / "run.mcap"),
+            )  # fmt: skip
+            check_report(out, scenario, "modbus")
+            polled = []
+            for station in (1, 2, 3):
+                read = subprocess.run(
+                    ["mbpoll", "-m", "rtu", "-b", baud, "-P", "none", "-a", str(station),
+                     "-r", str(FEEDBACK_REFERENCE), "-c", "2", "-t", "4:int", "-B", "-1",
+                     client_tty],
+                    capture_output=True, text=True, timeout=10,
+                )  # fmt: skip
+                assert read.returncode == 0, read.stdout + read.stderr
+                polled.append(mbpoll_value(read, FEEDBACK_REFERENCE))
+            sim.stop()
+    np.testing.assert_allclose(polled, goal_units(), atol=IN_POSITION_UNITS)
+
+
+def test_unarmed_modbus_run_refuses_and_writes_nothing(
+    twin_cli: Callable[..., CliResult], tmp_path: Path
+) -> None:
+    with servo_sim(tmp_path, "--start-deg", START_ARG) as sim:
+        out = twin_cli(
+            "run", "paper-free", "--driver", "modbus", "--host", "127.0.0.1", "--port",
+            str(sim.port), "--commissioning", "emulator", "--log", str(tmp_path / "run.mcap"),
+        )  # fmt: skip
+        status = sim.stop()
+    assert out.returncode == 2
+    assert "not armed" in out.stderr and "--arm" in out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1 and "Traceback" not in out.stderr
+    assert status["writes"] == 0 and status["requests"] > 0  # it did read
+    assert "servo-sim: 0 writes received" in sim.stderr
+
+
+def test_no_path_exits_3_with_the_planners_reason(
+    twin_cli: Callable[..., CliResult], tmp_path: Path
+) -> None:
+    out = twin_cli("run", "paper-sphere", "--log", str(tmp_path / "run.mcap"))
+    assert out.returncode == 3
+    assert len(out.stderr.strip().splitlines()) == 1 and "no path" in out.stderr
+
+
+def test_a_path_the_whole_arm_cannot_take_ends_in_a_safety_stop(
+    twin_cli: Callable[..., CliResult], tmp_path: Path
+) -> None:
+    """Planned with the paper's end-effector model, executed on the whole arm: the guard stops."""
+    out = twin_cli(
+        "run", "paper-sphere", "--collision", "ee", "--json", "--log", str(tmp_path / "r.mcap")
+    )
+    assert out.returncode == 4
+    report = out.json()
+    assert report["stopped"] and report["stop_kind"] == "command_collision"
+    assert report["min_clearance_mm"] >= 0.0  # stopped before the arm entered the margin
+    assert out.stderr.strip().splitlines() == [f"twin run: safety stop: {report['stopped']}"]
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--rate", "0"], "--rate 0.0 Hz outside [1, 1000]"),
+        (["--driver", "modbus"], "needs exactly one of --host or --serial"),
+    ],
+)
+def test_bad_options_are_one_line_errors(
+    twin_cli: Callable[..., CliResult], args: list[str], message: str
+) -> None:
+    out = twin_cli("run", "paper-free", *args)
+    assert out.returncode == 2 and message in out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1
