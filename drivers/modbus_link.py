@@ -156,32 +156,41 @@ class ModbusLink:
         return message if isinstance(message, int) else int.from_bytes(bytes(message or b""), "big")
 
     def _call(self, request: Callable[[], T], what: str, retry: bool) -> T:
-        attempts = 2 if retry else 1
-        for attempt in range(attempts):
-            self._respect_t2()
-            self.stats["requests"] += 1
+        """One transaction; a read (``retry``) gets one more try after a reconnect."""
+        try:
+            reply: Any = self._transact(request)
+        except (ModbusException, OSError, LinkLost) as exc:
+            if not retry:
+                raise self._lost(what, exc) from None
+            self.stats["read_retries"] += 1
+            time.sleep(self.backoff_s)
             try:
-                if not self._client.connected:
-                    self.connect()
-                reply: Any = request()
-            except (ModbusException, OSError, LinkLost) as exc:
-                self.stats["failures"] += 1
-                self.close()
-                if attempt + 1 < attempts:
-                    self.stats["read_retries"] += 1
-                    time.sleep(self.backoff_s)
-                    continue
-                raise LinkLost(
-                    f"{what}: no answer from {self.endpoint.describe()} ({_short(exc)})"
-                ) from None
-            finally:
-                self._last_reply_s = time.monotonic()
-            if reply.isError():
-                code = getattr(reply, "exception_code", 0)
-                name = EXCEPTION_NAMES.get(code, "unknown")
-                raise ExceptionReply(f"{what}: exception {code:02X}h ({name})", code)
-            return reply
-        raise AssertionError("unreachable")
+                reply = self._transact(request)
+            except (ModbusException, OSError, LinkLost) as again:
+                raise self._lost(what, again) from None
+        if reply.isError():
+            code = getattr(reply, "exception_code", 0)
+            name = EXCEPTION_NAMES.get(code, "unknown")
+            raise ExceptionReply(f"{what}: exception {code:02X}h ({name})", code)
+        return reply
+
+    def _transact(self, request: Callable[[], T]) -> T:
+        """Send after the T2 gap; on any failure close the transport before re-raising."""
+        self._respect_t2()
+        self.stats["requests"] += 1
+        try:
+            if not self._client.connected:
+                self.connect()
+            return request()
+        except (ModbusException, OSError, LinkLost):
+            self.stats["failures"] += 1
+            self.close()
+            raise
+        finally:
+            self._last_reply_s = time.monotonic()
+
+    def _lost(self, what: str, exc: BaseException) -> LinkLost:
+        return LinkLost(f"{what}: no answer from {self.endpoint.describe()} ({_short(exc)})")
 
     def _respect_t2(self) -> None:
         wait = self._last_reply_s + self.t2_s - time.monotonic()

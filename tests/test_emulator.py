@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import math
 import shutil
+import struct
 import subprocess
+import threading
 import time
 from pathlib import Path
 
@@ -22,9 +24,12 @@ from conftest_modbus import (
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from drivers.emulator import Emulator, Faults, crc16, request_length, rtu_frame
-from drivers.profile import ServoModelParams
+from drivers.emulator import Emulator, Faults, TcpServer, crc16, request_length, rtu_frame
+from drivers.modbus_link import ModbusLink, TcpEndpoint
+from drivers.profile import ServoModelParams, load_profile
 from drivers.servo_model import ServoAxis
+
+PROFILE = load_profile()
 
 # Golden frames from the fact sheet §7 (query, reply), in the order they are sent.
 GOLDEN = [
@@ -252,3 +257,43 @@ def test_mbpoll_reads_positions_from_the_servo_sim_process(tmp_path: Path) -> No
     assert status["writes"] == 3
     assert status["stations"]["2"]["feedback_units"] == -100000
     assert "servo-sim: 3 writes received" in sim.stderr
+
+
+@settings(max_examples=40, deadline=None)
+@given(start=st.integers(0x1000, 0x1012), items=st.integers(1, 45))
+def test_read_item_k_is_address_start_plus_k(start: int, items: int) -> None:
+    emulator = Emulator(emulator_binding(), initial_units={1: -123456})
+    reply = emulator.handle(1, bytes([0x03]) + struct.pack(">HH", start, 2 * items))
+    assert reply is not None and reply[1] == 4 * items and len(reply) == 2 + 4 * items
+    for k in range(items):
+        single = emulator.handle(1, bytes([0x03]) + struct.pack(">HH", start + k, 2))
+        expected = single[2:6] if single is not None and single[0] == 0x03 else bytes(4)
+        assert reply[2 + 4 * k : 6 + 4 * k] == expected
+
+
+def test_concurrent_clients_get_their_own_station_despite_delays() -> None:
+    """pymodbus 3.16.1 defect 2 relabels delayed replies; this server handles one at a time."""
+    initial = {1: 1000, 2: 2000, 3: 3000}
+    server = TcpServer(Emulator(emulator_binding(), Faults(delay_s=0.005), initial_units=initial))
+    server.start()
+    wrong: list[tuple[int, int]] = []
+
+    def poll(station: int) -> None:
+        link = ModbusLink(TcpEndpoint("127.0.0.1", server.port), timeout_s=0.5)
+        link.connect()
+        for _ in range(20):
+            (value,) = PROFILE.decode_items(link.read_registers(station, 0x1006, 2), True)
+            if value != initial[station]:
+                wrong.append((station, value))
+        link.close()
+
+    try:
+        threads = [threading.Thread(target=poll, args=(s,)) for s in initial]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(timeout=10)
+    finally:
+        server.stop()
+    assert wrong == []
+    assert server.emulator.status()["replies"] == 60

@@ -15,9 +15,13 @@ import signal
 import sys
 import threading
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from twin.errors import UserError
+
+if TYPE_CHECKING:
+    from drivers.emulator import Emulator
+    from drivers.profile import Binding
 
 HELP = "emulate the three servo drives (Modbus TCP or RTU), with fault injection"
 STATUS_PERIOD_S = 0.5
@@ -87,7 +91,7 @@ def _check_range(name: str, value: float | None, lo: float, hi: float) -> None:
         raise UserError(f"--{name} {value} outside [{lo}, {hi}]")
 
 
-def _build(args: argparse.Namespace) -> Any:
+def _build(args: argparse.Namespace) -> Emulator:
     from drivers.base import ConfigurationError
     from drivers.emulator import Emulator, Faults
     from drivers.profile import emulator_commissioning_path, load_binding
@@ -125,7 +129,7 @@ def _build(args: argparse.Namespace) -> Any:
     return Emulator(binding, faults, watchdog_s=args.watchdog_s, initial_units=initial_units)
 
 
-def _initial_units(text: str, binding: Any) -> dict[int, int]:
+def _initial_units(text: str, binding: Binding) -> dict[int, int]:
     axes = binding.commissioning.axes
     try:
         angles = [float(v) for v in text.split(",")]
