@@ -397,11 +397,16 @@ def test_a_path_the_whole_arm_cannot_take_ends_in_a_safety_stop(
     [
         (["--rate", "0"], "--rate 0.0 Hz outside [1, 1000]"),
         (["--driver", "modbus"], "needs exactly one of --host or --serial"),
+        (["--gui"], "--gui needs a display"),
     ],
 )
 def test_bad_options_are_one_line_errors(
-    twin_cli: Callable[..., CliResult], args: list[str], message: str
+    twin_cli: Callable[..., CliResult],
+    monkeypatch: pytest.MonkeyPatch,
+    args: list[str],
+    message: str,
 ) -> None:
+    monkeypatch.delenv("DISPLAY", raising=False)
     out = twin_cli("run", "paper-free", *args)
     assert out.returncode == 2 and message in out.stderr
     assert len(out.stderr.strip().splitlines()) == 1

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -86,6 +87,8 @@ def options_from_args(args: argparse.Namespace) -> RunOptions:
 
     if not 1.0 <= args.rate <= 1000.0:
         raise UserError(f"--rate {args.rate} Hz outside [1, 1000]")
+    if args.gui and sys.platform.startswith("linux") and not os.environ.get("DISPLAY"):
+        raise UserError("--gui needs a display, and DISPLAY is not set")
     if args.driver == "modbus" and (args.host is None) == (args.serial is None):
         raise UserError("--driver modbus needs exactly one of --host or --serial")
     return RunOptions(
