@@ -1,18 +1,16 @@
-"""``twin bench record``: recording overhead on a run loop, and replay read rate.
+"""``twin bench record``: recording overhead on ``twin run``, and replay read rate.
 
-The loop is a stand-in for ``twin.run.execute`` doing its per-cycle twin work for real
-(mirror the measured joints into a PyBullet ``World``, ask it for the clearance, forward
-kinematics) along a plausible trajectory, once without and once with the recorder; the
-figures are medians over repeats, interleaved so machine load hits both alike. The same
-synthetic run feeds the recorder tests.
+The overhead runs a scenario as ``twin run`` does (plan, retime, execute on the sim driver)
+without and with the recorder, interleaved, and compares the best of each (the runs least
+disturbed by other load on the machine), for the whole run and for the control loop alone.
+The read rate times ``twin.recording.load`` on a synthetic run; that synthetic run (a smooth
+move with a lagging arm) also feeds the recorder tests.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import math
-import statistics
 import tempfile
 import time
 from collections.abc import Sequence
@@ -124,56 +122,56 @@ class SyntheticRun:
         sink.event(t_end, "servo_off")
 
 
-def _loop(run: SyntheticRun, world: Any, robot: Palletizer, sink: RunRecorder | None) -> float:
-    """Per-cycle twin work like twin.run.execute's; returns wall seconds."""
+def _timed_run(scenario: Any, options: Any, log: Path | None) -> tuple[float, float, int]:
+    """One ``twin run`` minus its CLI: (whole wall s, loop wall s, cycles); records if ``log``."""
+    from twin.commands.run import run_scenario
+    from twin.recorder import start_run_recording
+
     t0 = time.perf_counter()
-    for k in range(len(run.t_s)):
-        q = run.measured_rad[k]
-        world.set_joint_positions(q)
-        closest = world.min_clearance("body")
-        clearance = closest.clearance_mm if closest is not None else math.inf
-        ee = robot.forward(q)
-        tracking = float(np.linalg.norm(robot.forward(run.commanded_rad[k]) - ee))
-        if sink is not None:
-            sink.cycle(
-                float(run.t_s[k]),
-                q,
-                run.commanded_rad[k],
-                run.velocity_rad_s[k],
-                ee,
-                tracking,
-                clearance,
-            )
-    if sink is not None:
-        sink.close()
-    return time.perf_counter() - t0
+    if log is None:
+        report = run_scenario(scenario, options)
+    else:
+        with start_run_recording(log, scenario, options) as recorder:
+            report = run_scenario(scenario, options, sink=recorder)
+    return time.perf_counter() - t0, float(report["wall_time_s"]), int(report["cycles"])
 
 
-def measure_overhead(cycles: int, repeats: int, folder: Path) -> dict[str, Any]:
-    from twin.world import World
+def measure_overhead(
+    scenario_name: str, rate_hz: float, repeats: int, folder: Path
+) -> dict[str, Any]:
+    """``twin run`` (plan, retime, execute on the sim driver) without and with the recorder.
 
-    obstacles = (Sphere("ball", (0.0, 1800.0, 900.0), 300.0),)
-    info = synthetic_info(obstacles)
-    run = SyntheticRun.make(info.robot, cycles, obstacles=obstacles, margin_mm=info.margin_mm)
-    without, with_rec = [], []
-    with World(info.robot, obstacles, info.margin_mm) as world:
-        for i in range(repeats):
-            without.append(_loop(run, world, info.robot, None))
-            rec = RunRecorder(folder / f"overhead_{i}.mcap", info, install_signal_handlers=False)
-            with_rec.append(_loop(run, world, info.robot, rec))
-    base, recorded = statistics.median(without), statistics.median(with_rec)
-    fraction = (recorded - base) / recorded
+    Two views: the whole run (recorder set-up and close included) and the control loop
+    alone (``twin.run.execute``'s wall time, whose cycles feed the recorder).
+    """
+    from twin.commands.run import RunOptions
+    from twin.scenario import load_scenario
+
+    scenario = load_scenario(scenario_name)
+    options = RunOptions(rate_hz=rate_hz)
+    plain, recorded = [], []
+    for i in range(repeats + 1):  # the first pair warms caches and imports, and is dropped
+        plain.append(_timed_run(scenario, options, None))
+        recorded.append(_timed_run(scenario, options, folder / f"overhead_{i}.mcap"))
+    run_without, run_with = min(r[0] for r in plain[1:]), min(r[0] for r in recorded[1:])
+    loop_without, loop_with = min(r[1] for r in plain[1:]), min(r[1] for r in recorded[1:])
+    cycles = recorded[-1][2]
+    run_fraction = (run_with - run_without) / run_with
     return {
-        "loop": "synthetic twin cycle (World.set_joint_positions + min_clearance + FK)",
+        "scenario": scenario_name,
+        "rate_hz": rate_hz,
         "cycles": cycles,
         "repeats": repeats,
-        "wall_without_s": base,
-        "wall_with_s": recorded,
-        "loop_cycle_us": base / cycles * 1e6,
-        "recorder_cycle_us": (recorded - base) / cycles * 1e6,
-        "overhead_fraction": fraction,
+        "run_wall_without_s": run_without,
+        "run_wall_with_s": run_with,
+        "overhead_fraction": run_fraction,
+        "loop_wall_without_s": loop_without,
+        "loop_wall_with_s": loop_with,
+        "loop_overhead_fraction": (loop_with - loop_without) / loop_with,
+        "loop_cycle_us": loop_without / cycles * 1e6,
+        "recorder_cycle_us": (loop_with - loop_without) / cycles * 1e6,
         "goal_fraction": OVERHEAD_GOAL,
-        "met": fraction <= OVERHEAD_GOAL,
+        "met": run_fraction <= OVERHEAD_GOAL,
     }
 
 
@@ -200,8 +198,9 @@ def measure_read_rate(cycles: int, folder: Path) -> dict[str, Any]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--cycles", type=int, default=3000, help="cycles in the overhead loop")
-    parser.add_argument("--repeats", type=int, default=3, help="interleaved repeats (median)")
+    parser.add_argument("--scenario", default="detour-sphere", help="scenario run for the overhead")
+    parser.add_argument("--rate", type=float, default=60.0, help="control rate in Hz (as twin run)")
+    parser.add_argument("--repeats", type=int, default=5, help="interleaved repeats (best of)")
     parser.add_argument(
         "--read-cycles", type=int, default=50_000, help="cycles in the file whose load() is timed"
     )
@@ -211,12 +210,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from twin.errors import UserError
 
-    if args.cycles < 10 or args.repeats < 1 or args.read_cycles < 10:
-        raise UserError("--cycles and --read-cycles must be >= 10, --repeats >= 1")
+    if not 1.0 <= args.rate <= 1000.0 or args.repeats < 1 or args.read_cycles < 10:
+        raise UserError("--rate must be in [1, 1000] Hz, --repeats >= 1, --read-cycles >= 10")
     with tempfile.TemporaryDirectory(prefix="twin-bench-record-") as tmp:
         folder = Path(tmp)
         figures = {
-            "record": measure_overhead(args.cycles, args.repeats, folder),
+            "record": measure_overhead(args.scenario, args.rate, args.repeats, folder),
             "replay": measure_read_rate(args.read_cycles, folder),
         }
     text = json.dumps(figures, indent=2)

@@ -25,7 +25,7 @@ import signal
 import subprocess
 import threading
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, BinaryIO
@@ -271,7 +271,7 @@ class McapRecordingWriter:
             self._channels[topic] = cid
             self._sequence[cid] = 0
         self.closed = False
-        self._busy = False
+        self._busy = 0
         self._pending_signal: int | None = None
         self._on_close: list[Any] = []
         self._previous_handlers: dict[int, Any] = {}
@@ -283,20 +283,26 @@ class McapRecordingWriter:
         self.write_cycle(stamp_ns, ((topic, data),))
 
     def write_cycle(self, stamp_ns: int, messages: Sequence[tuple[str, bytes]]) -> None:
-        """Messages sharing one stamp; a signal arriving meanwhile is handled after them."""
+        """Messages sharing one stamp."""
         if self.closed:
             return
         add, channels, sequence = self._writer.add_message, self._channels, self._sequence
-        self._busy = True
-        try:
+        with self.deferring_signals():
             for topic, data in messages:
                 cid = channels[topic]
                 seq = sequence[cid]
                 sequence[cid] = seq + 1
                 add(cid, stamp_ns, data, stamp_ns, seq)
+
+    @contextlib.contextmanager
+    def deferring_signals(self) -> Iterator[None]:
+        """SIGINT/SIGTERM arriving inside (nestable) are handled after it, not mid-write."""
+        self._busy += 1
+        try:
+            yield
         finally:
-            self._busy = False
-            if self._pending_signal is not None:
+            self._busy -= 1
+            if not self._busy and self._pending_signal is not None:
                 self._handle_signal()
 
     def attach(self, name: str, media_type: str, data: bytes, stamp_ns: int) -> None:
@@ -379,6 +385,8 @@ class RunRecorder:
         self._tf = rosmsg.tf_packer([(j.parent, j.child) for j in self._moving])
         self._pose = rosmsg.pose_packer(BASE_FRAME)
         self._metrics = rosmsg.float64_array_packer(",".join(METRICS), len(METRICS))
+        # cycles since the last flush: (t_s, q, cmd, vel, ee_mm, tracking_mm, clearance_mm)
+        self._pending: list[tuple[Any, ...]] = []
         self._last_flush_t_s = 0.0
         self._last_flush_wall = time.monotonic()
         self._cycles_since_flush = 0
@@ -393,6 +401,7 @@ class RunRecorder:
         ``times_s`` count from the trajectory's start at run time ``t_s`` (JointTrajectory's
         header.stamp + time_from_start).
         """
+        self._drain()
         stamp = self._stamp(t_s)
         path_deg = np.asarray(path_deg, dtype=float)
         times_s = np.asarray(times_s, dtype=float)
@@ -429,26 +438,17 @@ class RunRecorder:
         tracking_error_mm: float,
         clearance_mm: float,
     ) -> None:
-        stamp = self.epoch_ns + round(t_s * 1e9)
-        sec, nsec = divmod(stamp, 1_000_000_000)
         q = np.asarray(measured_rad, dtype=float).tolist()
-        cmd = np.asarray(commanded_rad, dtype=float).tolist()
-        if velocity_rad_s is None:
-            joints = self._js_positions.pack(sec, nsec, *q)
-        else:
-            vel = np.asarray(velocity_rad_s, dtype=float).tolist()
-            joints = self._js.pack(sec, nsec, *q, *vel)
-        tf, orientation = self._tf_message(sec, nsec, q)
-        x, y, z = (np.asarray(ee_position_mm, dtype=float) / 1000.0).tolist()
-        self._out.write_cycle(
-            stamp,
+        self._pending.append(
             (
-                ("/joint_states", joints),
-                ("/joint_commands", self._js_positions.pack(sec, nsec, *cmd)),
-                ("/tf", tf),
-                ("/ee_pose", self._pose.pack(sec, nsec, x, y, z, *orientation)),
-                ("/metrics", self._metrics.pack(float(tracking_error_mm), float(clearance_mm))),
-            ),
+                t_s,
+                q,
+                np.asarray(commanded_rad, dtype=float).tolist(),
+                None if velocity_rad_s is None else np.asarray(velocity_rad_s, float).tolist(),
+                np.asarray(ee_position_mm, dtype=float).tolist(),
+                float(tracking_error_mm),
+                float(clearance_mm),
+            )
         )
         self._last = (t_s, q)
         self._max_tracking_mm = max(self._max_tracking_mm, float(tracking_error_mm))
@@ -464,6 +464,7 @@ class RunRecorder:
 
     def event(self, t_s: float, kind: str, level: str = "info", **fields: object) -> None:
         """One /events Log message with a JSON text {"kind", "t_s", ...}; flushed at once."""
+        self._drain()
         stamp = self._stamp(t_s)
         text = json.dumps(to_jsonable({"kind": kind, "t_s": t_s, **fields}), default=str)
         self._out.write(
@@ -473,7 +474,7 @@ class RunRecorder:
 
     def close(self) -> None:
         """Write the result record and finish the file; safe to call twice."""
-        self._out.close(before_finish=self._write_result)
+        self._out.close(before_finish=self._finish)
 
     # ------------------------------------------------------------ extras
     def set_result(self, result: Mapping[str, Any]) -> None:
@@ -493,6 +494,30 @@ class RunRecorder:
         self._out.write("/tf", stamp, tf)
 
     # ------------------------------------------------------------ internals
+    def _drain(self) -> None:
+        """Encode and write the buffered cycles (done per flush: cheaper than per cycle)."""
+        with self._out.deferring_signals():
+            batch, self._pending = self._pending, []
+            for t_s, q, cmd, vel, ee_mm, tracking, clearance in batch:
+                stamp = self.epoch_ns + round(t_s * 1e9)
+                sec, nsec = divmod(stamp, 1_000_000_000)
+                if vel is None:
+                    joints = self._js_positions.pack(sec, nsec, *q)
+                else:
+                    joints = self._js.pack(sec, nsec, *q, *vel)
+                tf, orientation = self._tf_message(sec, nsec, q)
+                x, y, z = (v / 1000.0 for v in ee_mm)
+                self._out.write_cycle(
+                    stamp,
+                    (
+                        ("/joint_states", joints),
+                        ("/joint_commands", self._js_positions.pack(sec, nsec, *cmd)),
+                        ("/tf", tf),
+                        ("/ee_pose", self._pose.pack(sec, nsec, x, y, z, *orientation)),
+                        ("/metrics", self._metrics.pack(tracking, clearance)),
+                    ),
+                )
+
     def _tf_message(self, sec: int, nsec: int, q: list[float]) -> tuple[bytes, rosmsg.Quat]:
         """/tf of the moving joints (robot_state_publisher style) and tool0's orientation."""
         values: list[float | int] = []
@@ -509,6 +534,7 @@ class RunRecorder:
         return self.epoch_ns + round(t_s * 1e9)
 
     def _flush(self, t_s: float) -> None:
+        self._drain()
         self._out.flush()
         self._last_flush_t_s = t_s
         self._last_flush_wall = time.monotonic()
@@ -561,6 +587,10 @@ class RunRecorder:
                 min_clearance_mm=self._min_clearance_mm,
             )
         return out
+
+    def _finish(self) -> None:
+        self._drain()
+        self._write_result()
 
     def _write_result(self) -> None:
         self._out.metadata(RESULT_METADATA, _metadata_strings({**self.summary(), **self._result}))
