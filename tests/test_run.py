@@ -28,7 +28,7 @@ from planner.kinematics import Palletizer
 from planner.obstacles import Sphere
 from planner.trajectory import Trajectory, retime
 from twin.run import LoopSettings, RunResult, SimClock, WallClock, execute
-from twin.safety import CommandGuard, clearance_check
+from twin.safety import ClearanceCheck, CommandGuard
 from twin.urdf import urdf_path
 from twin.world import World
 
@@ -104,9 +104,9 @@ def run_sim(
     sink: CollectingSink | None = None,
     **driver_extra: object,
 ) -> tuple[RunResult, CommandGuard]:
-    config_free = None if guard_world is None else clearance_check(guard_world)[0]
+    collision = None if guard_world is None else ClearanceCheck(guard_world).violation
     guard = CommandGuard(
-        ROBOT.joint_names, ROBOT.lower_rad, ROBOT.upper_rad, V_MAX, config_free, armed=True
+        ROBOT.joint_names, ROBOT.lower_rad, ROBOT.upper_rad, V_MAX, collision, armed=True
     )
     result = execute(
         sim_driver(**driver_extra),
@@ -387,7 +387,8 @@ def test_a_path_the_whole_arm_cannot_take_ends_in_a_safety_stop(
     )
     assert out.returncode == 4
     report = out.json()
-    assert report["stopped"] and report["stop_kind"] == "command_collision"
+    assert report["stop_kind"] == "command_collision"
+    assert "mm from the margin of sphere" in report["stopped"]
     assert report["min_clearance_mm"] >= 0.0  # stopped before the arm entered the margin
     assert out.stderr.strip().splitlines() == [f"twin run: safety stop: {report['stopped']}"]
 

@@ -13,7 +13,7 @@ import drivers
 from drivers.base import JointCommand
 from planner.kinematics import Palletizer
 from planner.obstacles import Sphere
-from twin.safety import CommandGuard, ConfigFree, SafetyStop, clearance_check
+from twin.safety import ClearanceCheck, CommandGuard, SafetyStop, Violation
 from twin.urdf import urdf_path
 from twin.world import World
 
@@ -25,9 +25,9 @@ START = np.radians([0.0, 150.0, 210.0])
 SPHERE = Sphere("ball", (1200.0, 0.0, 1501.0), 150.0)
 
 
-def guard(config_free: ConfigFree | None = None, armed: bool = True) -> CommandGuard:
+def guard(collision: Violation | None = None, armed: bool = True) -> CommandGuard:
     g = CommandGuard(
-        ROBOT.joint_names, ROBOT.lower_rad, ROBOT.upper_rad, V_MAX, config_free, armed=armed
+        ROBOT.joint_names, ROBOT.lower_rad, ROBOT.upper_rad, V_MAX, collision, armed=armed
     )
     g.start_from(START, 0.0)
     return g
@@ -83,30 +83,30 @@ def test_check_refuses_exactly_the_commands_over_a_limit(frac: list[float], dt_s
 
 
 def test_collision_model_refuses_a_command_into_the_obstacle(world: World) -> None:
-    config_free, _ = clearance_check(world, "body")
+    check = ClearanceCheck(world, "body")
     inside = np.radians([0.0, 90.0, 270.0])
-    assert not config_free(inside)
-    assert config_free(START)
-    g = CommandGuard(ROBOT.joint_names, ROBOT.lower_rad, ROBOT.upper_rad, V_MAX, config_free, True)
-    g.check(START, 0.0)
-    with pytest.raises(SafetyStop) as info:
-        g.check(inside, 0.0)
+    assert not check.config_free(inside)
+    assert check.config_free(START)
+    g = guard(check.violation)
+    g.check(START, PERIOD_S)
+    with pytest.raises(SafetyStop, match=r"forearm -\d+\.\d mm from the margin of ball") as info:
+        g.check(inside, 100.0)  # long after: the speed check passes
     assert info.value.reason == "command_collision"
 
 
 def test_clearance_check_agrees_with_the_world_and_honours_the_buffer(world: World) -> None:
     rng = np.random.default_rng(7)
     qs = rng.uniform(ROBOT.lower_rad, ROBOT.upper_rad, size=(40, 3))
-    free, segment_free = clearance_check(world, "body")
-    buffered, _ = clearance_check(world, "body", buffer_mm=100.0)
+    check = ClearanceCheck(world, "body")
+    buffered = ClearanceCheck(world, "body", buffer_mm=100.0)
     for q in qs:
         world.set_joint_positions(q)
         clearance = world.min_clearance("body").clearance_mm
-        assert free(q) == (clearance >= 0.0)
-        assert buffered(q) == (clearance >= 100.0)
-    results = [free(q) for q in qs]
-    assert segment_free(np.degrees(qs)) == all(results)
-    assert segment_free(np.degrees(qs[np.asarray(results)]))
+        assert check.config_free(q) == (clearance >= 0.0)
+        assert buffered.config_free(q) == (clearance >= 100.0)
+    results = [check.config_free(q) for q in qs]
+    assert check.segment_free(np.degrees(qs)) == all(results)
+    assert check.segment_free(np.degrees(qs[np.asarray(results)]))
 
 
 def test_unarmed_guard_writes_nothing() -> None:

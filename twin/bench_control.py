@@ -92,7 +92,7 @@ def measure_sim(seconds: float) -> dict[str, Any]:
     import drivers
     from twin.commands.run import joint_limits
     from twin.run import SimClock, execute
-    from twin.safety import CommandGuard, clearance_check
+    from twin.safety import ClearanceCheck, CommandGuard
     from twin.urdf import urdf_path
     from twin.world import World
 
@@ -123,7 +123,7 @@ def measure_sim(seconds: float) -> dict[str, Any]:
             robot.lower_rad,
             robot.upper_rad,
             np.radians(robot.max_velocity_deg_s),
-            clearance_check(checker)[0],
+            ClearanceCheck(checker).violation,
             armed=True,
         )
         result = execute(
@@ -212,7 +212,7 @@ def loop_rate(commissioning: Path, move_deg: float, **link: Any) -> dict[str, An
     import drivers
     from twin.commands.run import joint_limits
     from twin.run import WallClock, execute
-    from twin.safety import CommandGuard, clearance_check
+    from twin.safety import ClearanceCheck, CommandGuard
     from twin.world import World
 
     robot = Palletizer()
@@ -232,7 +232,7 @@ def loop_rate(commissioning: Path, move_deg: float, **link: Any) -> dict[str, An
             robot.lower_rad,
             robot.upper_rad,
             np.radians(robot.max_velocity_deg_s),
-            clearance_check(checker)[0],
+            ClearanceCheck(checker).violation,
             armed=True,
         )
         result = execute(

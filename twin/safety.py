@@ -15,11 +15,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from drivers.base import Driver, JointCommand
-from planner.trajectory import SegmentFree
 from twin.world import CollisionModel, World
 
-# True if the configuration (radians) keeps its clearance in the collision model.
-ConfigFree = Callable[[np.ndarray], bool]
+# None if the configuration (radians) keeps its clearance, else a one-line description.
+Violation = Callable[[np.ndarray], str | None]
 
 
 class SafetyStop(Exception):
@@ -30,24 +29,34 @@ class SafetyStop(Exception):
         self.reason = reason
 
 
-def clearance_check(
-    world: World, model: CollisionModel = "body", buffer_mm: float = 0.0
-) -> tuple[ConfigFree, SegmentFree]:
-    """Return (config_free, segment_free) callables backed by a World used only for checking.
+@dataclass
+class ClearanceCheck:
+    """Collision questions on a World used only for checking (never the twin's mirror).
 
-    ``config_free(q_rad)``: every link keeps at least ``buffer_mm`` beyond the world's margin.
-    ``segment_free(q_deg[M, 3])``: the same for every row, stopping at the first failure.
+    A configuration passes if every link keeps at least ``buffer_mm`` beyond the world's
+    margin under ``model``.
     """
 
-    def config_free(q_rad: np.ndarray) -> bool:
-        world.set_joint_positions(q_rad)
-        closest = world.min_clearance(model)
-        return closest is None or closest.clearance_mm >= buffer_mm
+    world: World
+    model: CollisionModel = "body"
+    buffer_mm: float = 0.0
 
-    def segment_free(q_deg: np.ndarray) -> bool:
-        return all(config_free(q) for q in np.radians(np.atleast_2d(q_deg)))
+    def violation(self, q_rad: np.ndarray) -> str | None:
+        self.world.set_joint_positions(q_rad)
+        closest = self.world.min_clearance(self.model)
+        if closest is None or closest.clearance_mm >= self.buffer_mm:
+            return None
+        return (
+            f"{closest.link} {closest.clearance_mm:.1f} mm from the margin of {closest.obstacle} "
+            f"at {np.round(np.degrees(q_rad), 2).tolist()}°"
+        )
 
-    return config_free, segment_free
+    def config_free(self, q_rad: np.ndarray) -> bool:
+        return self.violation(q_rad) is None
+
+    def segment_free(self, q_deg: np.ndarray) -> bool:
+        """Every row of a (M, 3) degree array passes; stops at the first that does not."""
+        return all(self.config_free(q) for q in np.radians(np.atleast_2d(q_deg)))
 
 
 @dataclass
@@ -58,7 +67,7 @@ class CommandGuard:
     lower_rad: np.ndarray
     upper_rad: np.ndarray
     max_velocity_rad_s: np.ndarray
-    config_free: ConfigFree | None
+    collision: Violation | None
     armed: bool
     speed_tolerance: float = 1.05
     limit_tolerance_rad: float = 1e-9
@@ -101,11 +110,9 @@ class CommandGuard:
                     f"{self.joint_names[j]} command step {np.degrees(speed[j]):.1f}°/s over "
                     f"its limit {np.degrees(self.max_velocity_rad_s[j]):.1f}°/s",
                 )
-        if self.config_free is not None and not self.config_free(q):
-            raise SafetyStop(
-                "command_collision",
-                f"command {np.round(np.degrees(q), 2).tolist()}° violates the collision margin",
-            )
+        problem = None if self.collision is None else self.collision(q)
+        if problem is not None:
+            raise SafetyStop("command_collision", f"command refused: {problem}")
 
     def send(self, driver: Driver, command: JointCommand, t_s: float, period_s: float) -> None:
         """Check, then write: the only way a run loop sends a command to a driver.

@@ -153,7 +153,7 @@ def run_scenario(
     from planner.trajectory import TrajectoryError, retime
     from twin.errors import EXIT_NO_PATH, UserError
     from twin.run import SimClock, WallClock, execute
-    from twin.safety import CommandGuard, clearance_check
+    from twin.safety import ClearanceCheck, CommandGuard
     from twin.world import World
 
     robot = scenario.robot
@@ -182,23 +182,22 @@ def run_scenario(
     ):
         trajectory = None
         for buffer_mm in (SHORTCUT_BUFFER_MM, 0.0):
-            _, segment_free = clearance_check(checker, collision, buffer_mm)
+            check = ClearanceCheck(checker, collision, buffer_mm)
             try:
                 trajectory = retime(
-                    path, v_max, a_max, segment_free, path_length=ee_path_length(robot)
+                    path, v_max, a_max, check.segment_free, path_length=ee_path_length(robot)
                 )
                 break
             except TrajectoryError as exc:
                 reason = str(exc)
         if trajectory is None:
             raise UserError(f"no executable path: {reason}", EXIT_NO_PATH)
-        config_free, _ = clearance_check(checker, "body", 0.0)
         guard = CommandGuard(
             robot.joint_names,
             robot.lower_rad,
             robot.upper_rad,
             v_max,
-            config_free,
+            ClearanceCheck(checker, "body").violation,
             armed=options.driver == "sim" or options.arm,
         )
         period = 1.0 / options.rate_hz
