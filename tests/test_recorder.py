@@ -54,7 +54,7 @@ finite = st.floats(-1e6, 1e6, allow_nan=False)
 
 @settings(max_examples=60, deadline=None)
 @given(
-    stamp_ns=st.integers(0, 2**62),
+    stamp_ns=st.integers(0, (2**31 - 1) * 10**9),
     q=st.lists(finite, min_size=3, max_size=3),
     v=st.lists(finite, min_size=3, max_size=3),
     frame=st.text(st.characters(codec="utf-8", exclude_characters="\0"), max_size=12),
@@ -62,35 +62,43 @@ finite = st.floats(-1e6, 1e6, allow_nan=False)
 def test_fast_packers_give_rosbags_bytes(
     stamp_ns: int, q: list[float], v: list[float], frame: str
 ) -> None:
+    """Each packer's batch encoding equals rosbags' serialize_cdr, message by message."""
     sec, nsec = rosmsg.split_ns(stamp_ns)
+
+    def pack(packer: rosmsg.CdrPacker, *values: float) -> bytes:
+        other = [0.5 * x for x in values]  # a second, different row in the same batch
+        first, second = packer.pack_rows(np.array([values, other], dtype=float))
+        assert first != second or values == tuple(other)
+        return first
+
     T = rosmsg.T
     hdr = rosmsg.header(stamp_ns, "")
     names = ["joint1", "joint2", "joint3"]
     full = T[rosmsg.JOINT_STATE](
         header=hdr, name=names, position=np.array(q), velocity=np.array(v), effort=np.zeros(0)
     )
-    assert rosmsg.joint_state_packer(names, True).pack(sec, nsec, *q, *v) == rosmsg.serialize(full)
+    assert pack(rosmsg.joint_state_packer(names, True), sec, nsec, *q, *v) == rosmsg.serialize(full)
     bare = T[rosmsg.JOINT_STATE](
         header=hdr, name=names, position=np.array(q), velocity=np.zeros(0), effort=np.zeros(0)
     )
-    assert rosmsg.joint_state_packer(names, False).pack(sec, nsec, *q) == rosmsg.serialize(bare)
+    assert pack(rosmsg.joint_state_packer(names, False), sec, nsec, *q) == rosmsg.serialize(bare)
     rot = (0.0, 0.6, 0.0, 0.8)
     pose = T[rosmsg.POSE_STAMPED](header=rosmsg.header(stamp_ns, frame), pose=rosmsg.pose(q, rot))
-    assert rosmsg.pose_packer(frame).pack(sec, nsec, *q, *rot) == rosmsg.serialize(pose)
+    assert pack(rosmsg.pose_packer(frame), sec, nsec, *q, *rot) == rosmsg.serialize(pose)
     pairs = [("base_link", frame), (frame, "x")]
     tf = rosmsg.tf_message([rosmsg.transform_stamped(stamp_ns, a, b, q, rot) for a, b in pairs])
     values = [sec, nsec, *q, *rot] * 2
-    assert rosmsg.tf_packer(pairs).pack(*values) == rosmsg.serialize(tf)
+    assert pack(rosmsg.tf_packer(pairs), *values) == rosmsg.serialize(tf)
     dim = T["std_msgs/msg/MultiArrayDimension"](label=frame, size=2, stride=2)
     arr = T[rosmsg.FLOAT64_ARRAY](
         layout=T["std_msgs/msg/MultiArrayLayout"](dim=[dim], data_offset=0), data=np.array(v[:2])
     )
-    assert rosmsg.float64_array_packer(frame, 2).pack(*v[:2]) == rosmsg.serialize(arr)
+    assert pack(rosmsg.float64_array_packer(frame, 2), *v[:2]) == rosmsg.serialize(arr)
 
 
 def test_packer_refuses_a_wrong_number_of_values() -> None:
-    with pytest.raises(ValueError, match="expected 8 numbers"):
-        rosmsg.joint_state_packer(["a", "b", "c"], True).pack(1, 2, 3.0)
+    with pytest.raises(ValueError, match=r"expected \(n, 8\) numbers"):
+        rosmsg.joint_state_packer(["a", "b", "c"], True).pack_rows(np.zeros((2, 3)))
 
 
 def test_mcap_reader_with_crcs_sees_every_channel_and_count(recorded) -> None:
@@ -198,8 +206,9 @@ def test_load_gives_back_the_arrays_that_were_recorded(recorded) -> None:
 
 def test_column_decoder_refuses_messages_whose_layout_differs() -> None:
     names = ["joint1", "joint2", "joint3"]
-    a = rosmsg.joint_state_packer(names, False).pack(1, 2, 0.1, 0.2, 0.3)
-    b = rosmsg.joint_state_packer(["jointX", "joint2", "joint3"], False).pack(1, 2, 0.4, 0.5, 0.6)
+    (a,) = rosmsg.joint_state_packer(names, False).pack_rows(np.array([[1, 2, 0.1, 0.2, 0.3]]))
+    other = rosmsg.joint_state_packer(["jointX", "joint2", "joint3"], False)
+    (b,) = other.pack_rows(np.array([[1, 2, 0.4, 0.5, 0.6]]))
     assert _decode_columns([a, b], _joint_state_regions) is None
     cols = _decode_columns([a, a], _joint_state_regions)
     assert cols is not None and np.allclose(cols[0], [[0.1, 0.2, 0.3]] * 2)

@@ -490,45 +490,71 @@ class RunRecorder:
     def tf_only(self, t_s: float, q_rad: Sequence[float]) -> None:
         """/tf alone (a plan-only recording animates the arm along its plan)."""
         stamp = self._stamp(t_s)
-        tf, _ = self._tf_message(*divmod(stamp, 1_000_000_000), np.asarray(q_rad, float).tolist())
-        self._out.write("/tf", stamp, tf)
+        head = np.array([divmod(stamp, 1_000_000_000)], dtype=float)
+        tf, _ = self._tf_rows(head, np.asarray(q_rad, dtype=float).reshape(1, -1))
+        self._out.write("/tf", stamp, tf[0])
 
     # ------------------------------------------------------------ internals
     def _drain(self) -> None:
-        """Encode and write the buffered cycles (done per flush: cheaper than per cycle)."""
+        """Encode the buffered cycles as one batch and write them (cheaper than per cycle)."""
         with self._out.deferring_signals():
             batch, self._pending = self._pending, []
-            for t_s, q, cmd, vel, ee_mm, tracking, clearance in batch:
-                stamp = self.epoch_ns + round(t_s * 1e9)
-                sec, nsec = divmod(stamp, 1_000_000_000)
-                if vel is None:
-                    joints = self._js_positions.pack(sec, nsec, *q)
-                else:
-                    joints = self._js.pack(sec, nsec, *q, *vel)
-                tf, orientation = self._tf_message(sec, nsec, q)
-                x, y, z = (v / 1000.0 for v in ee_mm)
+            if not batch:
+                return
+            t_s = np.array([b[0] for b in batch])
+            stamps = self.epoch_ns + np.round(t_s * 1e9).astype(np.int64)
+            head = np.column_stack(np.divmod(stamps, 1_000_000_000)).astype(float)
+            q = np.array([b[1] for b in batch])
+            cmd = np.array([b[2] for b in batch])
+            joints = self._joint_states(head, q, [b[3] for b in batch])
+            commands = self._js_positions.pack_rows(np.hstack((head, cmd)))
+            tf, orientation = self._tf_rows(head, q)
+            ee_m = np.array([b[4] for b in batch]) / 1000.0
+            poses = self._pose.pack_rows(np.hstack((head, ee_m, orientation)))
+            metrics = self._metrics.pack_rows(np.array([b[5:7] for b in batch]))
+            for k, stamp in enumerate(stamps.tolist()):
                 self._out.write_cycle(
                     stamp,
                     (
-                        ("/joint_states", joints),
-                        ("/joint_commands", self._js_positions.pack(sec, nsec, *cmd)),
-                        ("/tf", tf),
-                        ("/ee_pose", self._pose.pack(sec, nsec, x, y, z, *orientation)),
-                        ("/metrics", self._metrics.pack(tracking, clearance)),
+                        ("/joint_states", joints[k]),
+                        ("/joint_commands", commands[k]),
+                        ("/tf", tf[k]),
+                        ("/ee_pose", poses[k]),
+                        ("/metrics", metrics[k]),
                     ),
                 )
 
-    def _tf_message(self, sec: int, nsec: int, q: list[float]) -> tuple[bytes, rosmsg.Quat]:
-        """/tf of the moving joints (robot_state_publisher style) and tool0's orientation."""
-        values: list[float | int] = []
+    def _joint_states(
+        self, head: np.ndarray, q: np.ndarray, velocities: list[list[float] | None]
+    ) -> list[bytes]:
+        """JointState payloads; cycles without a velocity get an empty velocity field."""
+        has = np.array([v is not None for v in velocities])
+        out: list[bytes] = [b""] * len(q)
+        if has.any():
+            vel = np.array([v for v in velocities if v is not None])
+            rows = np.hstack((head[has], q[has], vel))
+            for k, data in zip(np.flatnonzero(has), self._js.pack_rows(rows), strict=True):
+                out[k] = data
+        if not has.all():
+            rows = np.hstack((head[~has], q[~has]))
+            for k, data in zip(
+                np.flatnonzero(~has), self._js_positions.pack_rows(rows), strict=True
+            ):
+                out[k] = data
+        return out
+
+    def _tf_rows(self, head: np.ndarray, q: np.ndarray) -> tuple[list[bytes], np.ndarray]:
+        """/tf of the moving joints (robot_state_publisher style), and tool0's orientation."""
+        columns: list[np.ndarray] = []
         orientation: rosmsg.Quat = (0.0, 0.0, 0.0, 1.0)
-        for joint, angle in zip(self._moving, q, strict=True):
-            xyz, rot = joint.transform(angle)
+        for j, joint in enumerate(self._moving):
+            xyz, rot = joint.transform(q[:, j])
             orientation = rosmsg.quat_mul(orientation, rot)
-            values += (sec, nsec, *xyz, *rot)
+            columns += [head, np.broadcast_to(xyz, (len(q), 3)), np.column_stack(rot)]
         for tool in self._tool:
             orientation = rosmsg.quat_mul(orientation, tool.rotation)
-        return self._tf.pack(*values), orientation
+        quat = np.column_stack(np.broadcast_arrays(*orientation))
+        return self._tf.pack_rows(np.hstack(columns)), quat
 
     def _stamp(self, t_s: float) -> int:
         return self.epoch_ns + round(t_s * 1e9)

@@ -70,33 +70,32 @@ def header(stamp_ns: int, frame_id: str) -> Any:
 
 
 # ---------------------------------------------------------------- fast per-cycle encoders
+_CDR_DTYPES = {"i": "<i4", "I": "<u4", "d": "<f8"}
+
+
 class CdrPacker:
     """A little-endian CDR layout whose strings and sequence lengths are fixed.
 
-    Build it with the field methods in message order; ``pack(*numbers)`` then fills the
-    numeric slots (int32/uint32/float64) in that order with one ``struct`` call.
+    Build it with the field methods in message order. It keeps a template message and the
+    byte offset of every numeric slot (int32/uint32/float64), so ``pack_rows`` encodes a
+    whole batch of messages with a few numpy operations per slot.
     """
 
     def __init__(self) -> None:
-        self._fmt: list[str] = ["<4s"]
-        self._args: list[Any] = [CDR_LE_HEADER]
-        self._slots: list[int] = []
-        self._pos = 0  # offset in the CDR body, after the 4-byte encapsulation header
-        self._struct: struct.Struct | None = None
+        self._template = bytearray(CDR_LE_HEADER)
+        self._slots: list[tuple[int, str]] = []  # (byte offset, numpy dtype)
 
     def _align(self, n: int) -> None:
-        pad = (-self._pos) % n
-        if pad:
-            self._fmt.append(f"{pad}x")
-            self._pos += pad
+        body = len(self._template) - len(CDR_LE_HEADER)
+        self._template += bytes((-body) % n)
 
-    def _number(self, code: str, size: int, value: Any = None) -> CdrPacker:
+    def _number(self, code: str, size: int, value: float | None = None) -> CdrPacker:
         self._align(size)
-        self._fmt.append(code)
         if value is None:
-            self._slots.append(len(self._args))
-        self._args.append(value)
-        self._pos += size
+            self._slots.append((len(self._template), _CDR_DTYPES[code]))
+            self._template += bytes(size)
+        else:
+            self._template += struct.pack("<" + code, value)
         return self
 
     def i32(self) -> CdrPacker:
@@ -113,9 +112,7 @@ class CdrPacker:
     def string(self, text: str) -> CdrPacker:
         raw = text.encode() + b"\0"
         self._number("I", 4, len(raw))
-        self._fmt.append(f"{len(raw)}s")
-        self._args.append(raw)
-        self._pos += len(raw)
+        self._template += raw
         return self
 
     def count(self, n: int) -> CdrPacker:
@@ -129,26 +126,19 @@ class CdrPacker:
     def header(self, frame_id: str) -> CdrPacker:
         return self.i32().u32().string(frame_id)
 
-    def _compile(self) -> struct.Struct:
-        """The struct, and the runs of consecutive slots: (args from, to, values from, to)."""
-        self._runs: list[tuple[int, int, int, int]] = []
-        for i, slot in enumerate(self._slots):
-            if self._runs and self._runs[-1][1] == slot:
-                a, _, v, _ = self._runs[-1]
-                self._runs[-1] = (a, slot + 1, v, i + 1)
-            else:
-                self._runs.append((slot, slot + 1, i, i + 1))
-        self._struct = struct.Struct("".join(self._fmt))
-        return self._struct
-
-    def pack(self, *values: float | int) -> bytes:
-        packer = self._struct or self._compile()
-        if len(values) != len(self._slots):
-            raise ValueError(f"expected {len(self._slots)} numbers, got {len(values)}")
-        args = self._args.copy()
-        for a, b, v, w in self._runs:
-            args[a:b] = values[v:w]
-        return packer.pack(*args)
+    def pack_rows(self, values: np.ndarray) -> list[bytes]:
+        """One message per row of ``values`` (n, slots); integer slots take exact integers."""
+        rows = np.asarray(values)
+        if rows.ndim != 2 or rows.shape[1] != len(self._slots):
+            raise ValueError(f"expected (n, {len(self._slots)}) numbers, got {rows.shape}")
+        size = len(self._template)
+        out = np.tile(np.frombuffer(bytes(self._template), dtype=np.uint8), (len(rows), 1))
+        for (offset, dtype), column in zip(self._slots, rows.T, strict=True):
+            cells = np.ascontiguousarray(column.astype(dtype)).view(np.uint8)
+            width = np.dtype(dtype).itemsize
+            out[:, offset : offset + width] = cells.reshape(len(rows), width)
+        blob = out.tobytes()
+        return [blob[k : k + size] for k in range(0, len(blob), size)]
 
 
 def joint_state_packer(names: Sequence[str], with_velocity: bool) -> CdrPacker:
@@ -181,7 +171,7 @@ def float64_array_packer(label: str, size: int) -> CdrPacker:
 
 
 # ------------------------------------------------ URDF joint chain (robot_state_publisher TF)
-Quat = tuple[float, float, float, float]  # x, y, z, w
+Quat = tuple[Any, Any, Any, Any]  # x, y, z, w: floats, or arrays of them
 
 
 def quat_mul(a: Quat, b: Quat) -> Quat:
@@ -228,13 +218,16 @@ class UrdfJoint:
     def moves(self) -> bool:
         return self.kind in ("revolute", "continuous")
 
-    def transform(self, q_rad: float = 0.0) -> tuple[tuple[float, float, float], Quat]:
-        """Child frame in the parent frame: origin, then a rotation of q about the axis."""
+    def transform(self, q_rad: Any = 0.0) -> tuple[tuple[float, float, float], Quat]:
+        """Child frame in the parent frame: origin, then a rotation of q about the axis.
+
+        ``q_rad`` may be an array: the quaternion's parts are then arrays alike.
+        """
         if not self.moves:
             return self.xyz_m, self.rotation
-        s = math.sin(q_rad / 2)
+        s, c = np.sin(np.asarray(q_rad) / 2), np.cos(np.asarray(q_rad) / 2)
         ax = self.axis
-        turn = (ax[0] * s, ax[1] * s, ax[2] * s, math.cos(q_rad / 2))
+        turn = (ax[0] * s, ax[1] * s, ax[2] * s, c)
         if self.rotation == (0.0, 0.0, 0.0, 1.0):
             return self.xyz_m, turn
         return self.xyz_m, quat_mul(self.rotation, turn)
