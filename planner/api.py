@@ -25,7 +25,7 @@ from planner.grid import GridFields, JointGrid, path_cost_mm
 from planner.hmdp import solve_hmdp
 from planner.mdp import DenseGridMDP
 from planner.problem import PlanningProblem, PlanResult
-from planner.sampling import rasterise, rrtconnect
+from planner.sampling import densify, rrtconnect
 from planner.search import reachable, shortest_path
 from planner.verify import verify_path
 
@@ -59,13 +59,18 @@ def plan(problem: PlanningProblem, method: str = "hmdp") -> PlanResult:
             if checker.clearance(q) < 0:
                 pair = checker.closest_pair(q)
                 raise _NoPath(f"the {label} is in collision: {pair[0]} hits {pair[1]}", pair)
-        start_node = _join(grid, checker, start_deg, "start")
-        goal_node = _join(grid, checker, goal_deg, "goal")
-        nodes = _run(method, problem, grid, checker, start_node, goal_node, stats, info)
+        if method != "rrtconnect":
+            start_node = _join(grid, checker, start_deg, "start")
+            goal_node = _join(grid, checker, goal_deg, "goal")
+        if method == "rrtconnect":
+            inner = _rrtconnect(problem, grid, checker, start_deg, goal_deg, stats, info)
+        else:
+            nodes = _run(method, problem, grid, checker, start_node, goal_node, stats, info)
+            inner = grid.to_deg(nodes)
     except _NoPath as no:
         elapsed = time.perf_counter() - t0
         return _infeasible(method, no.reason, no.blocking, info, elapsed, stats)
-    path = np.vstack([start_deg, grid.to_deg(nodes), goal_deg])
+    path = np.vstack([start_deg, inner, goal_deg])
     keep = np.ones(len(path), dtype=bool)
     keep[1:] = np.any(np.abs(np.diff(path, axis=0)) > 1e-9, axis=1)
     path = path[keep]
@@ -121,14 +126,6 @@ def _run(
         if nodes is None:
             _explain(problem, grid, checker, start, fields)
         return nodes
-    if method == "rrtconnect":
-        sampled = rrtconnect(problem, grid, checker, grid.to_deg(start), grid.to_deg(goal))
-        stats.update(rrt_solve_s=sampled.solve_s, rrt_simplify_s=sampled.simplify_s)
-        if sampled.waypoints_deg is None:
-            reason = f"RRTConnect found no path in {problem.rrt_time_limit_s} s"
-            _explain(problem, grid, checker, start, None, fallback_reason=reason)
-        info.update(states=0, clusters=0)
-        return rasterise(grid, sampled.waypoints_deg)
     fields = GridFields(grid, problem.robot, checker)
     if method == "mdp":
         mdp = DenseGridMDP(problem, grid, checker)
@@ -140,6 +137,25 @@ def _run(
     if nodes is None:
         _explain(problem, grid, checker, start, fields)
     return nodes
+
+
+def _rrtconnect(
+    problem: PlanningProblem,
+    grid: JointGrid,
+    checker: CollisionChecker,
+    start_deg: np.ndarray,
+    goal_deg: np.ndarray,
+    stats: dict[str, float],
+    info: dict[str, object],
+) -> np.ndarray:
+    """RRTConnect between the exact start and goal, densified to ≤ one grid step per move."""
+    sampled = rrtconnect(problem, checker, start_deg, goal_deg)
+    stats.update(rrt_solve_s=sampled.solve_s, rrt_simplify_s=sampled.simplify_s)
+    info.update(states=0, clusters=0)
+    if sampled.waypoints_deg is None:
+        reason = f"RRTConnect found no path in {problem.rrt_time_limit_s:g} s"
+        _explain(problem, grid, checker, grid.nearest(start_deg), None, fallback_reason=reason)
+    return densify(grid, sampled.waypoints_deg)
 
 
 def _join(grid: JointGrid, checker: CollisionChecker, q_deg: np.ndarray, label: str) -> np.ndarray:

@@ -70,11 +70,13 @@ def segment_signed_distance(obstacle: Obstacle, p0: np.ndarray, p1: np.ndarray) 
         return point_signed_distance(obstacle, p0 + t[..., None] * seg)
 
     # 1-Lipschitz lower bound from the midpoint; refine only where it is small enough to matter.
+    lead = length.shape
+    p0, seg, length = p0.reshape(-1, 3), seg.reshape(-1, 3), length.reshape(-1)
     out = point_signed_distance(obstacle, p0 + 0.5 * seg) - 0.5 * length
     near = out < REFINE_BELOW_MM
     if near.any():
         out[near] = _golden_min(obstacle, p0[near], seg[near], length[near])
-    return out
+    return out.reshape(lead)
 
 
 def _golden_min(

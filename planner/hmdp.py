@@ -25,14 +25,16 @@ optimistic: any block that is not certified blocked may be entered.
 
 Solving (§2.3 steps 3–5). Solve M^N by value iteration towards the block holding the goal; the
 greedy policy gives the cluster sequence s → s* → …; then at each level n the union of the
-sub-MDPs M^{n−1}_{s,s*} along that sequence (the children of the chosen clusters, plus the children
-of the neighbours of mixed clusters) is solved by value iteration towards the goal's child —
-which is solving the sub-MDPs from the last to the first with the successor's values as their
-terminal values. At level 0 the states are grid nodes with exact clearances and certified moves.
-Only those corridor states are ever collision-checked. If a corridor has no path (an optimistic
-coarse level was wrong) it is widened around the whole sequence once; if that fails too the
-planner falls back to the exact full-grid search, so the HMDP never misses a path that exists
-(``stats["fallback"]`` reports it).
+sub-MDPs M^{n−1}_{s,s*} along that sequence is solved. Its states are the children of the chosen
+clusters and of their neighbours while that stays within ``CORRIDOR_BUDGET`` states (room to
+straighten the coarse path), otherwise of the chosen clusters and of the neighbours of the mixed
+ones only (room to get round obstacles). It is solved by value iteration towards the goal's
+child, which is solving the sub-MDPs from the last to the first with the successor's values as
+their terminal values. At level 0 the states are grid nodes with exact clearances and certified
+moves. Only those corridor states are ever collision-checked. If a corridor has no path (an
+optimistic coarse level was wrong) it is widened around the whole sequence once; if that fails
+too the planner falls back to the exact full-grid search, so the HMDP never misses a path that
+exists (``stats["fallback"]`` reports it).
 """
 
 from __future__ import annotations
@@ -56,7 +58,7 @@ from planner.problem import PlanningProblem
 
 TOP_BLOCKS = 8
 MIXED_ENTRY_FACTOR = 2.0  # chord multiplier for entering a mixed cluster on a coarse level
-DILATE_FROM_LEVEL = 1  # corridors of levels ≥ this also hold the chosen clusters' neighbours
+CORRIDOR_BUDGET = 5000  # states: a corridor is widened by one cluster while it stays below this
 NEIGHBOURS = np.array([m for m in itertools.product((-1, 0, 1), repeat=3) if any(m)])
 
 
@@ -162,9 +164,8 @@ def solve_hmdp(
         for a, b in zip(lo, hi, strict=True)
     ]
     while level > 0:
-        if level - 1 >= DILATE_FROM_LEVEL:
-            corridor = h.neighbours(level, path)
-        else:
+        corridor = h.neighbours(level, path)
+        if 8 * len(corridor) > CORRIDOR_BUDGET:
             corridor = _unique_rows(np.vstack([path, h.neighbours(level, path[mixed])]))
         sub, sub_mixed = _solve_level(
             h, level - 1, h.children(level, corridor), start, goal, result

@@ -1,12 +1,14 @@
 """The sampling baseline: OMPL's RRTConnect with path simplification in the continuous joint box.
 
 ``ompl`` is an optional extra (``pip install palletizer-twin[ompl]``) imported only here, when
-the planner is asked for. States are joint angles in degrees inside the limits. A state is valid
-when its clearance is at least the largest grid move's travel bound, so that once the path is
-rasterised onto grid nodes (each within half a step of the continuous path) the nodes and the
-moves between them can be certified like every other planner's (planner.collision). The
-rasterised grid path is what is verified, written and costed: "path cost" for RRTConnect is the
-end-effector length of that grid path, comparable with the grid planners'.
+the planner is asked for. States are joint angles in degrees inside the limits, valid when their
+clearance (planner.collision, margin included) is ≥ 0; motions are checked whole by
+``CollisionChecker.move_is_clear`` (one vectorised call per motion). The simplified path runs
+from the exact start to the exact goal; it is densified into straight joint moves of at most one
+grid step per joint (the same motions OMPL checked, so the path is unchanged), which is what is
+verified (every move bisected, planner.collision) and written. Its "path cost" is the
+end-effector length of that densified path, i.e. of the continuous path up to the chords of ≤
+1-step moves, comparable with the grid planners' costs.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner.collision import CollisionChecker
-from planner.grid import JointGrid, action_moves
+from planner.grid import JointGrid
 from planner.problem import PlanningProblem
 
 
@@ -31,7 +33,6 @@ class SamplingResult:
 
 def rrtconnect(
     problem: PlanningProblem,
-    grid: JointGrid,
     checker: CollisionChecker,
     start_deg: np.ndarray,
     goal_deg: np.ndarray,
@@ -52,18 +53,23 @@ def rrtconnect(
         bounds.setHigh(j, float(problem.robot.upper_deg[j]))
     space.setBounds(bounds)
     setup = og.SimpleSetup(space)
-    moves = action_moves(problem.actions, problem.joint2_sense)
-    needed_mm = float(checker.displacement_bound_mm(moves * grid.step_deg).max())
 
     def valid(state: object) -> bool:
         q = np.array([state[0], state[1], state[2]])  # type: ignore[index]
-        return bool(checker.clearance(q) >= needed_mm)
+        return bool(checker.clearance(q) >= 0.0)
+
+    class MoveValidator(ob.MotionValidator):  # type: ignore[misc, name-defined]
+        """Whole straight motions at once, with the collision model's exact move check."""
+
+        def checkMotion(self, s1: object, s2: object, *_last_valid: object) -> bool:
+            a = np.array([[s1[0], s1[1], s1[2]]])  # type: ignore[index]
+            b = np.array([[s2[0], s2[1], s2[2]]])  # type: ignore[index]
+            return bool(checker.move_is_clear(a, b)[0])
 
     setup.setStateValidityChecker(valid)
-    extent = float(np.linalg.norm(np.subtract(problem.robot.upper_deg, problem.robot.lower_deg)))
-    setup.getSpaceInformation().setStateValidityCheckingResolution(
-        0.5 * float(grid.step_deg.min()) / extent
-    )
+    info = setup.getSpaceInformation()
+    validator = MoveValidator(info)
+    info.setMotionValidator(validator)
     start, goal = space.allocState(), space.allocState()
     for j in range(3):
         start[j], goal[j] = float(start_deg[j]), float(goal_deg[j])
@@ -77,18 +83,17 @@ def rrtconnect(
     setup.simplifySolution(problem.rrt_time_limit_s)
     t2 = time.perf_counter()
     path = setup.getSolutionPath()
+    del validator
     points = np.array(
         [[path.getState(i)[j] for j in range(3)] for i in range(path.getStateCount())]
     )
     return SamplingResult(points, t1 - t0, t2 - t1)
 
 
-def rasterise(grid: JointGrid, waypoints_deg: np.ndarray) -> np.ndarray:
-    """Grid nodes (N, 3) along straight segments between waypoints, ≤ 1 step per joint per move."""
-    nodes = grid.nearest(waypoints_deg)
-    out = [nodes[0]]
-    for a, b in itertools.pairwise(nodes):
-        steps = int(np.max(np.abs(b - a)))
-        for k in range(1, steps + 1):
-            out.append(np.rint(a + (b - a) * k / steps).astype(np.int64))
-    return np.array(out)
+def densify(grid: JointGrid, waypoints_deg: np.ndarray) -> np.ndarray:
+    """Points along straight segments between waypoints, ≤ one grid step per joint per move."""
+    out = [waypoints_deg[:1]]
+    for a, b in itertools.pairwise(waypoints_deg):
+        n = max(1, int(np.ceil(np.max(np.abs(b - a) / grid.step_deg) - 1e-9)))
+        out.append(a + (b - a) * (np.arange(1, n + 1) / n)[:, None])
+    return np.vstack(out)

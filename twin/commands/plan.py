@@ -39,12 +39,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--no-optimum", action="store_true", help="skip the Dijkstra run for the optimum ratio"
     )
     parser.add_argument("--out", metavar="PATH.json", help="write the path: [[θ1, θ2, θ3], ...] °")
+    parser.add_argument(
+        "--log",
+        type=Path,
+        metavar="PATH",
+        help="plan-only recording to write (default logs/<UTC time>_<scenario>_<planner>_plan.mcap)",
+    )
     add_json_flag(parser)
 
 
 def run(args: argparse.Namespace) -> int:
+    import numpy as np
+
     from planner.api import plan, with_optimum
     from twin.planning import problem_from_scenario
+    from twin.recorder import record_planned_path
     from twin.scenario import check_start_goal_clear, load_scenario
 
     scenario = load_scenario(args.scenario, check_collisions=False)
@@ -65,10 +74,24 @@ def run(args: argparse.Namespace) -> int:
     summary = {"scenario": scenario.name, "collision": problem.collision, **result.summary()}
     if args.out and result.feasible:
         _write_path(Path(args.out), result.path_deg.tolist())
+    summary["log"] = str(
+        record_planned_path(
+            args.log,
+            scenario,
+            result.path_deg if result.feasible else np.zeros((0, 3)),
+            planner=result.planner,
+            planning_time_s=result.planning_time_s,
+            path_cost_mm=result.path_cost_mm,
+            collision=problem.collision,
+            resolution_deg=problem.resolution_deg,
+            plan_summary=summary,
+        )
+    )
     if args.json:
         print_json(summary)
     else:
         _print_text(summary, problem.resolution_deg)
+        print(f"log {summary['log']}")
     if not result.feasible:
         print(f"twin plan: {result.reason}", file=sys.stderr)
         return EXIT_NO_PATH

@@ -1,0 +1,130 @@
+"""The collision model: hand-computed clearances, conservative segment distances, move checks."""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from planner.collision import (
+    CollisionChecker,
+    edge_ok,
+    point_signed_distance,
+    segment_signed_distance,
+)
+from planner.kinematics import Palletizer
+from planner.obstacles import Box, Cylinder, Sphere
+
+ROBOT = Palletizer()
+PAPER_SPHERE = Sphere("sphere", (0.0, 320.0, 1300.0), 400.0)
+
+
+def test_upper_arm_on_the_z_axis_is_320_mm_from_the_paper_sphere() -> None:
+    checker = CollisionChecker(ROBOT, (PAPER_SPHERE,), 50.0, "body")
+    pairs = dict(
+        zip(checker.pairs, checker.pair_clearances(np.array([0.0, 90.0, 270.0])), strict=True)
+    )
+    # upper arm: segment (0,0,0)-(0,0,1501); distance 320, minus 400 + 50 margin + 100 radius
+    assert np.isclose(pairs[("upper_arm", "sphere")], 320 - 400 - 50 - 100)
+    assert checker.clearance(np.array([0.0, 90.0, 270.0])) < 0
+
+
+def test_end_effector_model_checks_point_a_only() -> None:
+    q = np.array([0.0, 150.0, 210.0])
+    a = ROBOT.forward_deg(q)
+    sphere = Sphere("s", (a[0], a[1] + 300.0, a[2]), 200.0)
+    ee = CollisionChecker(ROBOT, (sphere,), 50.0, "ee")
+    body = CollisionChecker(ROBOT, (sphere,), 50.0, "body")
+    assert np.isclose(ee.clearance(q), 300 - 200 - 50)
+    assert ee.pairs == [("end_effector", "s")]
+    assert np.isclose(body.pair_clearances(q)[2], 300 - 200 - 50 - ROBOT.end_effector_radius_mm)
+
+
+def test_box_and_cylinder_distances_by_hand() -> None:
+    box = Box("b", (0.0, 0.0, 0.0), (200.0, 400.0, 600.0))
+    assert np.isclose(point_signed_distance(box, np.array([300.0, 0.0, 0.0])), 200.0)
+    assert np.isclose(point_signed_distance(box, np.array([103.0, 203.0, 0.0])), np.hypot(3, 3))
+    assert np.isclose(point_signed_distance(box, np.array([0.0, 0.0, 250.0])), -50.0)
+    # a segment parallel to the box's x face, 500 mm out, spanning past the box
+    seg = segment_signed_distance(
+        box, np.array([600.0, -900.0, 0.0]), np.array([600.0, 900.0, 0.0])
+    )
+    assert 500.0 - 0.05 <= seg <= 500.0
+    cyl = Cylinder("c", (1000.0, 0.0, 0.0), 100.0, 400.0)
+    assert np.isclose(point_signed_distance(cyl, np.array([1400.0, 0.0, 0.0])), 300.0)
+    assert np.isclose(
+        point_signed_distance(cyl, np.array([1000.0, 400.0, 500.0])), np.hypot(300, 300)
+    )
+    assert np.isclose(point_signed_distance(cyl, np.array([1000.0, 0.0, 150.0])), -50.0)
+
+
+obstacle_strategy = st.one_of(
+    st.builds(
+        lambda c, r: Sphere("s", c, r), st.tuples(*[st.floats(-2000, 2000)] * 3), st.floats(50, 800)
+    ),
+    st.builds(
+        lambda c, s: Box("b", c, s),
+        st.tuples(*[st.floats(-2000, 2000)] * 3),
+        st.tuples(*[st.floats(50, 1500)] * 3),
+    ),
+    st.builds(
+        lambda c, r, h: Cylinder("c", c, r, h),
+        st.tuples(*[st.floats(-2000, 2000)] * 3),
+        st.floats(50, 600),
+        st.floats(50, 2000),
+    ),
+)
+
+
+@settings(max_examples=60, deadline=None)
+@given(obstacle_strategy, st.tuples(*[st.floats(-2500, 2500)] * 6))
+def test_segment_distance_is_conservative_and_tight(obstacle, ends) -> None:
+    p0, p1 = np.array(ends[:3]), np.array(ends[3:])
+    got = float(segment_signed_distance(obstacle, p0, p1))
+    t = np.linspace(0.0, 1.0, 4001)[:, None]
+    sampled = point_signed_distance(obstacle, p0 + t * (p1 - p0)).min()
+    slack = np.linalg.norm(p1 - p0) / 4000  # sampling can miss the minimum by this much
+    assert got <= sampled + 1e-6
+    if sampled < 600:  # below the refinement threshold the value is (nearly) exact
+        assert got >= sampled - slack - 0.05
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    st.tuples(st.floats(0, 120), st.floats(30, 150), st.floats(210, 330)),
+    st.tuples(*[st.floats(-2, 2)] * 3),
+)
+def test_displacement_bound_covers_every_arm_point(q, dq) -> None:
+    checker = CollisionChecker(ROBOT, (), 0.0)
+    qa, qb = np.array(q), np.array(q) + np.array(dq)
+    bound = checker.displacement_bound_mm(qb - qa)
+    t = np.linspace(0, 1, 21)[:, None]
+    pts = ROBOT.link_points(np.radians(qa + t * (qb - qa)))  # (21, 3, 3): shoulder, elbow, A
+    for s in np.linspace(0, 1, 5):  # points along both links
+        upper = s * pts[:, 1]
+        fore = pts[:, 1] + s * (pts[:, 2] - pts[:, 1])
+        for track in (upper, fore):
+            assert np.max(np.linalg.norm(track - track[0], axis=1)) <= bound + 1e-9
+
+
+def test_move_check_rejects_a_move_through_an_obstacle_between_clear_ends() -> None:
+    qa, qb = np.array([0.0, 150.0, 210.0]), np.array([0.0, 150.0, 250.0])
+    mid = ROBOT.forward_deg((qa + qb) / 2)
+    thin = Sphere("thin", tuple(mid), 10.0)
+    checker = CollisionChecker(ROBOT, (thin,), 0.0, "ee")
+    assert checker.clearance(qa) > 0 and checker.clearance(qb) > 0
+    assert not checker.move_is_clear(qa[None], qb[None])[0]
+    far = CollisionChecker(ROBOT, (Sphere("far", (0.0, 0.0, -5000.0), 10.0),), 0.0, "ee")
+    assert far.move_is_clear(qa[None], qb[None])[0]
+
+
+def test_edge_certificate() -> None:
+    assert edge_ok(np.array(60.0), np.array(50.0), 100.0)
+    assert not edge_ok(np.array(40.0), np.array(50.0), 100.0)
+    assert not edge_ok(np.array(-1.0), np.array(500.0), 100.0)
+
+
+def test_blocker_names_the_link_nearest_the_base_when_links_tie() -> None:
+    checker = CollisionChecker(ROBOT, (PAPER_SPHERE,), 50.0, "body")
+    wall = np.array([[t1, 90.0, t3] for t1 in range(0, 121, 10) for t3 in range(210, 331, 10)])
+    assert checker.blocker(wall) == ("upper_arm", "sphere")

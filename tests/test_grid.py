@@ -1,0 +1,63 @@
+"""The joint grid and the action sets."""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from planner.grid import JointGrid, action_moves, path_cost_mm
+from planner.kinematics import Palletizer
+
+ROBOT = Palletizer()
+
+
+def test_paper_grid_has_121_cubed_states_with_limits_on_nodes() -> None:
+    grid = JointGrid.for_robot(ROBOT, 1.0)
+    assert grid.shape == (121, 121, 121)
+    assert grid.size == 1_771_561
+    assert grid.is_node((0, 150, 210)) and grid.is_node((120, 30, 330))
+    assert np.allclose(grid.axis_deg(1)[[0, -1]], (30.0, 150.0))
+
+
+@given(st.floats(0.5, 40.0))
+def test_any_resolution_keeps_both_limits_and_never_exceeds_the_step(res: float) -> None:
+    grid = JointGrid.for_robot(ROBOT, res)
+    for j in range(3):
+        axis = grid.axis_deg(j)
+        assert np.isclose(axis[0], ROBOT.lower_deg[j]) and np.isclose(axis[-1], ROBOT.upper_deg[j])
+        assert np.all(np.diff(axis) <= res + 1e-9)
+
+
+@settings(max_examples=50)
+@given(st.tuples(st.integers(0, 120), st.integers(0, 120), st.integers(0, 120)))
+def test_index_round_trips(idx: tuple[int, int, int]) -> None:
+    grid = JointGrid.for_robot(ROBOT, 1.0)
+    assert tuple(grid.unravel(grid.ravel(np.array(idx)))) == idx
+    assert tuple(grid.nearest(grid.to_deg(np.array(idx)))) == idx
+
+
+def test_combined_moves_are_the_26_non_null_steps() -> None:
+    moves = action_moves("combined26")
+    assert len(moves) == 26 == len({tuple(m) for m in moves})
+    assert not np.any(np.all(moves == 0, axis=1))
+    assert np.all(np.abs(moves) <= 1)
+
+
+def test_table2_mirrored_makes_move_1_the_diagonal_and_the_target_reachable() -> None:
+    mirrored = action_moves("table2", "mirrored")
+    assert tuple(mirrored[0]) == (1, -1, 1)
+    direct = action_moves("table2", "direct")
+    # the target needs Δ = (+, −, +): with "direct" no move lowers θ2 while raising θ3
+    assert not np.any((direct[:, 1] < 0) & (direct[:, 2] > 0))
+    assert np.all(mirrored[:, 0] == 1) and np.all(direct[:, 0] == 1)
+
+
+def test_path_cost_is_the_sum_of_end_effector_chords() -> None:
+    diagonal = np.array([(0, 150, 210)]) + np.arange(121)[:, None] * np.array([1, -1, 1])
+    ee = ROBOT.forward_deg(diagonal)
+    assert np.isclose(
+        path_cost_mm(ROBOT, diagonal), np.sum(np.linalg.norm(np.diff(ee, axis=0), axis=1))
+    )
+    # the joint-space diagonal start -> target moves A about 6,004 mm (shared notes)
+    assert abs(path_cost_mm(ROBOT, diagonal) - 6004) < 5

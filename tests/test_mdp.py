@@ -1,0 +1,109 @@
+"""The flat MDP: value iteration against Dijkstra, the transition model, the two layouts."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from planner.collision import CollisionChecker
+from planner.grid import GridFields, JointGrid, path_cost_mm
+from planner.kinematics import Palletizer
+from planner.mdp import (
+    CLOSER_REWARD,
+    REACHED_ABOVE,
+    DenseGridMDP,
+    Shaping,
+    TransitionModel,
+    build_sparse,
+    solve_sparse,
+)
+from planner.obstacles import Sphere
+from planner.problem import PlanningProblem
+from planner.search import shortest_path
+
+ROBOT = Palletizer()
+DETOUR = (Sphere("sphere", (901.0, 631.0, 750.0), 200.0),)
+
+
+def problem(obstacles=(), res=8.0, **kw) -> PlanningProblem:
+    return PlanningProblem(
+        ROBOT, obstacles, 50.0, (0, 150, 210), (120, 30, 330), resolution_deg=res, **kw
+    )
+
+
+def solve_dense(pb: PlanningProblem):
+    grid = JointGrid.for_robot(ROBOT, pb.resolution_deg)
+    checker = CollisionChecker(ROBOT, pb.obstacles, pb.margin_mm, pb.collision)
+    mdp = DenseGridMDP(pb, grid, checker)
+    start, goal = tuple(grid.nearest(pb.start_deg)), tuple(grid.nearest(pb.goal_deg))
+    v, sweeps = mdp.solve(goal, pb.epsilon)
+    return grid, checker, mdp, v, sweeps, start, goal
+
+
+@pytest.mark.parametrize("obstacles", [(), DETOUR])
+@pytest.mark.parametrize("res", [6.0, 10.0])
+def test_value_iteration_and_dijkstra_agree_on_the_optimum(obstacles, res) -> None:
+    pb = problem(obstacles, res)
+    grid, checker, mdp, v, _, start, goal = solve_dense(pb)
+    path = mdp.greedy_path(v, start, goal)
+    fields = GridFields(grid, ROBOT, checker)
+    best, cost = shortest_path(pb, fields, np.array(start), np.array(goal))
+    assert path is not None and best is not None
+    vi_cost = path_cost_mm(ROBOT, grid.to_deg(path))
+    assert vi_cost == pytest.approx(cost, rel=1e-5)
+    # V(start) = −(path length) + the shaping's constant +10 (potential-based, path-independent)
+    assert float(v[start]) == pytest.approx(-cost + CLOSER_REWARD, rel=1e-5)
+
+
+def test_stochastic_model_probabilities_and_lags() -> None:
+    model = TransitionModel.for_problem(problem(transitions="stochastic", p_execute=0.8))
+    assert np.allclose(model.probs.sum(axis=1), 1.0)
+    single = int(np.flatnonzero(np.all(model.moves == (1, 0, 0), axis=1))[0])
+    assert np.allclose(model.offsets[single, 1], 0) and np.isclose(model.probs[single, 1], 0.2)
+    diag = int(np.flatnonzero(np.all(model.moves == (1, -1, 1), axis=1))[0])
+    lags = {tuple(o) for o in model.offsets[diag, 1:]}
+    assert lags == {(0, -1, 1), (1, 0, 1), (1, -1, 0)}
+
+
+def test_stochastic_values_are_no_better_than_deterministic() -> None:
+    """Every realised trajectory is a deterministic path, so expected cost can only rise."""
+    *_, v_det, _, start, _ = solve_dense(problem(DETOUR, 10.0))
+    *_, v_sto, _, _, _ = solve_dense(problem(DETOUR, 10.0, transitions="stochastic", p_execute=0.7))
+    assert v_sto[start] <= v_det[start] + 1e-3
+    assert v_sto[start] > REACHED_ABOVE
+
+
+@pytest.mark.parametrize("transitions", ["deterministic", "stochastic"])
+def test_sparse_and_dense_layouts_give_the_same_values(transitions) -> None:
+    pb = problem(DETOUR, 12.0, transitions=transitions)
+    grid, checker, _, v_dense, _, _start, goal = solve_dense(pb)
+    idx = np.stack(np.meshgrid(*(np.arange(n) for n in grid.shape), indexing="ij"), -1).reshape(
+        -1, 3
+    )
+    q = grid.to_deg(idx)
+    clearance = checker.clearance(q)
+    g = int(grid.ravel(np.array(goal)))
+    sparse = build_sparse(
+        idx,
+        q,
+        clearance >= 0,
+        g,
+        TransitionModel.for_problem(pb),
+        pb,
+        Shaping.for_problem(pb),
+        clearance,
+        checker,
+    )
+    v_sparse, _ = solve_sparse(sparse, pb.epsilon)
+    reached = v_dense.ravel() > REACHED_ABOVE
+    assert np.array_equal(reached, v_sparse > REACHED_ABOVE)
+    assert np.allclose(v_sparse[reached], v_dense.ravel()[reached], rtol=1e-4, atol=0.05)
+
+
+def test_table2_actions_reach_the_target_with_table2_moves_only() -> None:
+    pb = problem(res=10.0, actions="table2")
+    _grid, _, mdp, v, _, start, goal = solve_dense(pb)
+    path = mdp.greedy_path(v, start, goal)
+    assert path is not None
+    steps = {tuple(d) for d in np.diff(path, axis=0)}
+    assert steps <= {tuple(m) for m in mdp.model.moves}

@@ -1,0 +1,119 @@
+"""``twin plan`` and ``twin bench plan`` through the real command line (coarse grids: fast)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from planner import PlanningProblem
+from planner.kinematics import Palletizer
+from planner.verify import verify_path
+from twin.scenario import load_scenario
+
+KEYS = {
+    "planner",
+    "feasible",
+    "reason",
+    "states",
+    "clusters",
+    "planning_time_s",
+    "path_cost_mm",
+    "steps",
+}
+
+
+@pytest.mark.parametrize("planner", ["hmdp", "mdp", "astar", "rrtconnect"])
+def test_plan_json_and_out_file(twin_cli, tmp_path, planner) -> None:
+    out = tmp_path / "path.json"
+    res = twin_cli(
+        "plan",
+        "detour-sphere",
+        "--planner",
+        planner,
+        "--resolution",
+        "6",
+        "--json",
+        "--out",
+        str(out),
+    )
+    assert res.returncode == 0, res.stderr
+    summary = res.json()
+    assert set(summary) >= KEYS and summary["feasible"] is True and summary["planner"] == planner
+    assert summary["ratio_to_optimum"] >= 1.0 - 1e-9
+    path = np.array(json.loads(out.read_text()))
+    scenario = load_scenario("detour-sphere", check_collisions=False)
+    assert np.allclose(path[0], scenario.start_deg) and np.allclose(path[-1], scenario.goal_deg)
+    assert len(path) == summary["steps"] + 1
+    pb = PlanningProblem(
+        Palletizer(),
+        scenario.obstacles,
+        scenario.margin_mm,
+        tuple(scenario.start_deg),
+        tuple(scenario.goal_deg),
+        resolution_deg=6,
+    )
+    assert verify_path(pb, path).ok
+
+
+def test_pallet_ik_targets_are_joined_to_the_grid(twin_cli) -> None:
+    res = twin_cli("plan", "pallet", "--resolution", "5", "--no-optimum", "--json")
+    assert res.returncode == 0, res.stderr
+    assert res.json()["feasible"] is True
+
+
+def test_paper_sphere_has_no_whole_arm_path_naming_the_upper_arm(twin_cli) -> None:
+    res = twin_cli("plan", "paper-sphere", "--resolution", "5")
+    assert res.returncode == 3
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and "upper_arm" in lines[0] and "sphere" in lines[0]
+    assert "Traceback" not in res.stderr
+
+
+def test_paper_sphere_under_the_end_effector_model_equals_the_free_run(twin_cli) -> None:
+    """Point A never comes near the paper's sphere: the grid optimum is the free one."""
+    common = ("--collision", "ee", "--resolution", "5", "--json", "--planner", "astar")
+    a = twin_cli("plan", "paper-sphere", *common)
+    b = twin_cli("plan", "paper-free", *common)
+    assert a.returncode == b.returncode == 0
+    assert a.json()["path_cost_mm"] == pytest.approx(b.json()["path_cost_mm"])
+    hier = twin_cli("plan", "paper-sphere", "--collision", "ee", "--resolution", "5", "--json")
+    assert hier.returncode == 0 and hier.json()["feasible"] is True
+
+
+@pytest.mark.parametrize(
+    ("args", "word"),
+    [(["--resolution", "0.1"], "--resolution"), (["--p-execute", "0.2"], "--p-execute")],
+)
+def test_bad_settings_give_one_line_and_exit_2(twin_cli, args, word) -> None:
+    res = twin_cli("plan", "paper-free", *args)
+    assert res.returncode == 2
+    assert len(res.stderr.strip().splitlines()) == 1 and word in res.stderr
+
+
+def test_bench_plan_writes_a_table_and_json(twin_cli, tmp_path) -> None:
+    out = tmp_path / "bench.json"
+    res = twin_cli(
+        "bench",
+        "plan",
+        "--scenario",
+        "paper-free",
+        "--scenario",
+        "paper-sphere",
+        "--planner",
+        "hmdp",
+        "--repeat",
+        "2",
+        "--resolution",
+        "10",
+        "--json",
+        str(out),
+    )
+    assert res.returncode == 0, res.stderr
+    report = json.loads(out.read_text())
+    rows = {(r["scenario"], r["planner"]): r for r in report["rows"]}
+    assert rows[("paper-free", "hmdp")]["verified"] and rows[("paper-free", "hmdp")]["ratio"] >= 1.0
+    assert not rows[("paper-sphere", "hmdp")]["feasible"]
+    assert rows[("paper-free", "hmdp")]["paper"]["cost"] == 7500
+    assert "paper-free" in res.stdout and "hmdp" in res.stdout
