@@ -77,6 +77,9 @@ class Figures:
 
 
 def _stop_reason(rec: Recording) -> str | None:
+    planned = rec.metadata.get("plan_summary")
+    if isinstance(planned, dict) and planned.get("feasible") is False:
+        return f"no path: {planned.get('reason')}"
     for event in rec.events:
         if event.kind == "safety_stop":
             return str(event.fields.get("message") or event.fields.get("reason"))

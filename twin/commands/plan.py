@@ -43,7 +43,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--log",
         type=Path,
         metavar="PATH",
-        help="plan-only recording to write (default logs/<UTC time>_<scenario>_<planner>_plan.mcap)",
+        help="plan-only recording (default logs/<UTC time>_<scenario>_<planner>_plan.mcap)",
     )
     add_json_flag(parser)
 
