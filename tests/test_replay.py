@@ -192,3 +192,41 @@ def test_compare_and_log_info_commands(tmp_path: Path, twin_cli) -> None:
     counts = {c["topic"]: c["messages"] for c in info["channels"]}
     assert counts["/joint_states"] == 100 and info["profile"] == "ros2"
     assert "palletizer.result" in info["metadata"]
+
+
+def test_twin_plan_recording_replays_the_plan_figures(tmp_path: Path, twin_cli) -> None:
+    log = tmp_path / "plan.mcap"
+    planned = twin_cli("plan", "detour-sphere", "--no-optimum", "--json", "--log", str(log))
+    assert planned.returncode == 0, planned.stderr
+    plan = planned.json()
+    assert plan["log"] == str(log)
+    rep = twin_cli("replay", str(log), "--json").json()
+    assert rep["kind"] == "plan" and rep["planner"] == plan["planner"]
+    assert rep["planning_time_s"] == pytest.approx(plan["planning_time_s"])
+    assert rep["path_cost_mm"] == pytest.approx(plan["path_cost_mm"])
+    assert rep["final_error_mm"] < 1.0 and rep["met"] is True
+    rec = load(log)
+    assert rec.metadata["grid_path_deg"][0] == pytest.approx([0.0, 150.0, 210.0])
+    assert rec.counts["/tf"] == len(rec.plan.times_s) > 2
+
+
+def test_hardware_run_over_modbus_is_recorded_and_replayed(tmp_path: Path, twin_cli) -> None:
+    """twin run on the drives (the servo emulator as a process, Modbus TCP): wall-clock time."""
+    from twin.bench_bus import servo_sim
+
+    log = tmp_path / "modbus.mcap"
+    with servo_sim(tmp_path, "--start-deg", "0,150,210") as sim:
+        ran = twin_cli(
+            "run", "paper-free", "--driver", "modbus", "--host", "127.0.0.1", "--port",
+            str(sim.port), "--commissioning", "emulator", "--arm", "--json", "--log", str(log),
+        )  # fmt: skip
+        sim.stop()
+    assert ran.returncode == 0, ran.stderr
+    run = ran.json()
+    rep = twin_cli("replay", str(log), "--json").json()
+    assert rep["driver"] == "modbus" and rep["cycles"] == run["cycles"]
+    assert rep["final_error_mm"] == pytest.approx(run["final_error_mm"], abs=0.01)
+    assert rep["duration_s"] == pytest.approx(run["duration_s"], abs=1e-6)
+    rec = load(log)
+    assert np.all(np.diff(rec.t_s) > 0)  # monotonic wall time, one stamp per cycle
+    assert rec.metadata["options"]["arm"] is True
