@@ -3,19 +3,27 @@
 A grid path moves one grid step per move, so it has a corner almost everywhere. Following it
 literally would mean stopping at every corner. Instead the path is first reduced to its corners
 (exact: collinear steps are merged), then, if a collision check is given, shortcut greedily:
-from each kept waypoint jump to the farthest later waypoint whose straight joint-space segment is
-free. Every segment of the result is re-checked with the same callable, so the trajectory never
-leaves the collision model's free space. Each segment is a straight joint-space line run with a
-synchronised trapezoidal profile (all joints start and stop together, the slowest joint at its
-limit), stopping at each waypoint: velocity is continuous, acceleration bounded.
+from each kept waypoint jump to the farthest later waypoint whose straight joint-space segment
+is free (and, with a path-length callable, that is no longer than the part it replaces).
 
-Angles: the path comes in degrees (grid convention), the trajectory is in radians. Pure numpy:
-the collision check is a callable, so this module never imports pybullet or the twin.
+Timing. Without a collision check every segment is a straight joint-space line run with a
+synchronised trapezoid (all joints start and stop together, the slowest at its limit), halting
+at each waypoint, so the path's geometry is kept exactly. With a check, the waypoints become
+via points passed without stopping: linear segments with parabolic blends (LSPB, each joint
+at its acceleration limit in the blends, all joints sharing the segment times). Blends cut
+corners, so the blended trajectory is sampled and re-checked; wherever it collides the nearest
+via point becomes a stop again, until the whole trajectory is free. Either way velocity is
+continuous and velocity and acceleration stay within the per-joint limits.
+
+Representation: piecewise-quadratic joint motion, q(t) = q0 + v0·τ + ½·a·τ² on each interval
+between knots. Angles: the path comes in degrees (grid convention), the trajectory is in
+radians. Pure numpy: the collision check is a callable, so this never imports pybullet or twin.
 """
 
 from __future__ import annotations
 
 import itertools
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -26,6 +34,9 @@ SegmentFree = Callable[[np.ndarray], bool]
 # The length (any unit, e.g. end-effector mm) of the polyline through a (M, 3) degree array.
 PathLength = Callable[[np.ndarray], float]
 
+MAX_TIMING_ROUNDS = 2000
+STRETCH = 1.02
+
 
 class TrajectoryError(ValueError):
     """The path cannot be turned into a trajectory (bad input, or a segment collides)."""
@@ -33,22 +44,23 @@ class TrajectoryError(ValueError):
 
 @dataclass(frozen=True)
 class Trajectory:
-    """Straight joint-space segments between waypoints, each with a trapezoidal speed profile.
+    """Piecewise-quadratic joint motion through ``waypoints_rad``.
 
-    ``times_s[k]`` is the arrival time at ``waypoints_rad[k]``; on segment k (from waypoint k
-    to k+1) the path parameter s goes 0 → 1 with acceleration ``accel_s2[k]`` (1/s²) for
-    ``ramp_s[k]`` seconds, cruises at ``peak_s[k]`` (1/s), and decelerates symmetrically.
+    On interval k, from ``knots_s[k]`` to ``knots_s[k+1]``, joint j moves as
+    ``q0[k, j] + v0[k, j]·τ + ½·a[k, j]·τ²`` (τ = time into the interval). ``stops`` marks the
+    waypoints where the arm comes to rest (always the first and the last).
     """
 
     waypoints_rad: np.ndarray
-    times_s: np.ndarray
-    ramp_s: np.ndarray
-    peak_s: np.ndarray
-    accel_s2: np.ndarray
+    stops: np.ndarray
+    knots_s: np.ndarray
+    q0_rad: np.ndarray
+    v0_rad_s: np.ndarray
+    a_rad_s2: np.ndarray
 
     @property
     def duration_s(self) -> float:
-        return float(self.times_s[-1])
+        return float(self.knots_s[-1])
 
     @property
     def start_rad(self) -> np.ndarray:
@@ -59,52 +71,34 @@ class Trajectory:
         return self.waypoints_rad[-1].copy()
 
     def sample(self, t_s: float | np.ndarray) -> np.ndarray:
-        """Joint positions (rad) at time t, clamped to the ends; shape (3,) or (len(t), 3)."""
-        seg, s, _, _ = self._phase(t_s)
-        return self._out(self.waypoints_rad[seg] + s[:, None] * self._deltas()[seg], t_s)
+        """Joint positions (rad) at time t, clamped to the ends; shape (J,) or (len(t), J)."""
+        k, tau = self._locate(t_s)
+        q = self.q0_rad[k] + self.v0_rad_s[k] * tau + 0.5 * self.a_rad_s2[k] * tau**2
+        return self._out(q, t_s)
 
     def velocity(self, t_s: float | np.ndarray) -> np.ndarray:
         """Joint velocities (rad/s) at time t (zero outside the trajectory)."""
-        seg, _, ds, _ = self._phase(t_s)
-        return self._out(ds[:, None] * self._deltas()[seg], t_s)
+        k, tau = self._locate(t_s)
+        v = self.v0_rad_s[k] + self.a_rad_s2[k] * tau
+        return self._out(np.where(self._outside(t_s), 0.0, v), t_s)
 
     def acceleration(self, t_s: float | np.ndarray) -> np.ndarray:
-        """Joint accelerations (rad/s²) at time t (the profile's piecewise-constant value)."""
-        seg, _, _, dds = self._phase(t_s)
-        return self._out(dds[:, None] * self._deltas()[seg], t_s)
+        """Joint accelerations (rad/s²) at time t (piecewise constant; zero outside)."""
+        k, _ = self._locate(t_s)
+        return self._out(np.where(self._outside(t_s), 0.0, self.a_rad_s2[k]), t_s)
+
+    def _locate(self, t_s: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        t = np.clip(np.atleast_1d(np.asarray(t_s, dtype=float)), 0.0, self.duration_s)
+        k = np.clip(np.searchsorted(self.knots_s, t, side="right") - 1, 0, len(self.q0_rad) - 1)
+        return k, (t - self.knots_s[k])[:, None]
+
+    def _outside(self, t_s: float | np.ndarray) -> np.ndarray:
+        t = np.atleast_1d(np.asarray(t_s, dtype=float))
+        return ((t < 0.0) | (t >= self.duration_s))[:, None]
 
     @staticmethod
     def _out(values: np.ndarray, t_s: float | np.ndarray) -> np.ndarray:
         return values[0] if np.ndim(t_s) == 0 else values
-
-    def _deltas(self) -> np.ndarray:
-        """Per-segment joint displacement; one zero row when there is no segment."""
-        d = np.diff(self.waypoints_rad, axis=0)
-        return d if len(d) else np.zeros_like(self.waypoints_rad)
-
-    def _phase(
-        self, t_s: float | np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Segment index, path parameter s ∈ [0, 1], ds/dt and d²s/dt² for each t."""
-        t = np.clip(np.atleast_1d(np.asarray(t_s, dtype=float)), 0.0, self.duration_s)
-        n_seg = len(self.times_s) - 1
-        if n_seg == 0:
-            zeros = np.zeros_like(t)
-            return np.zeros(t.shape, dtype=int), zeros, zeros, zeros
-        seg = np.clip(np.searchsorted(self.times_s, t, side="right") - 1, 0, n_seg - 1)
-        tau = t - self.times_s[seg]
-        rest = np.maximum(self.times_s[seg + 1] - t, 0.0)
-        ramp, peak, acc = self.ramp_s[seg], self.peak_s[seg], self.accel_s2[seg]
-        rising, falling = tau < ramp, rest < ramp
-        s = np.where(
-            rising,
-            0.5 * acc * tau**2,
-            np.where(falling, 1.0 - 0.5 * acc * rest**2, 0.5 * acc * ramp**2 + peak * (tau - ramp)),
-        )
-        ds = np.where(rising, acc * tau, np.where(falling, acc * rest, peak))
-        dds = np.where(rising, acc, np.where(falling, -acc, 0.0))
-        ended = rest <= 0.0
-        return seg, np.clip(s, 0.0, 1.0), np.where(ended, 0.0, ds), np.where(ended, 0.0, dds)
 
 
 def corners(path_deg: np.ndarray, tol_deg: float = 1e-9) -> np.ndarray:
@@ -170,19 +164,206 @@ def shortcut(
     return waypoints_deg[kept]
 
 
-def _segment_profile(
-    delta_rad: np.ndarray, max_velocity_rad_s: np.ndarray, max_acceleration_rad_s2: np.ndarray
-) -> tuple[float, float, float, float]:
-    """Duration, ramp time, peak ds/dt and d²s/dt² of a synchronised trapezoid along one segment."""
+def _phases_to_trajectory(
+    waypoints_rad: np.ndarray, stops: np.ndarray, phases: list[list[tuple[float, float]]]
+) -> Trajectory:
+    """Integrate per-joint (end time, acceleration) phase lists into one Trajectory.
+
+    All joints start at rest at the first waypoint; the knots are the union of every joint's
+    phase boundaries, so each joint has one constant acceleration per interval.
+    """
+    ends = sorted({0.0, *(end for joint in phases for end, _ in joint)})
+    knots = np.asarray(ends)
+    if len(knots) == 1:
+        knots = np.array([0.0, 0.0])
+    n_int, n_j = len(knots) - 1, waypoints_rad.shape[1]
+    accel = np.zeros((n_int, n_j))
+    mids = 0.5 * (knots[:-1] + knots[1:])
+    for j, joint in enumerate(phases):
+        if not joint:
+            continue
+        boundaries = np.asarray([end for end, _ in joint])
+        values = np.asarray([a for _, a in joint])
+        idx = np.clip(np.searchsorted(boundaries, mids, side="left"), 0, len(joint) - 1)
+        accel[:, j] = values[idx]
+    q0 = np.zeros((n_int, n_j))
+    v0 = np.zeros((n_int, n_j))
+    q, v = waypoints_rad[0].astype(float).copy(), np.zeros(n_j)
+    for k in range(n_int):
+        dt = knots[k + 1] - knots[k]
+        q0[k], v0[k] = q, v
+        q = q + v * dt + 0.5 * accel[k] * dt * dt
+        v = v + accel[k] * dt
+    return Trajectory(waypoints_rad, stops, knots, q0, v0, accel)
+
+
+def _stop_segment_phases(
+    delta_rad: np.ndarray, v_max: np.ndarray, a_max: np.ndarray, t0_s: float
+) -> tuple[float, list[list[tuple[float, float]]]]:
+    """A straight segment from rest to rest: the synchronised trapezoid, as per-joint phases."""
     span = np.abs(delta_rad)
     moving = span > 0.0
-    v_s = float(np.min(max_velocity_rad_s[moving] / span[moving]))
-    a_s = float(np.min(max_acceleration_rad_s2[moving] / span[moving]))
+    if not np.any(moving):
+        return 0.0, [[] for _ in delta_rad]
+    v_s = float(np.min(v_max[moving] / span[moving]))
+    a_s = float(np.min(a_max[moving] / span[moving]))
     if v_s * v_s / a_s >= 1.0:
-        ramp = float(np.sqrt(1.0 / a_s))
-        return 2.0 * ramp, ramp, a_s * ramp, a_s
-    ramp = v_s / a_s
-    return 2.0 * ramp + (1.0 - v_s * ramp) / v_s, ramp, v_s, a_s
+        ramp = math.sqrt(1.0 / a_s)
+        duration = 2.0 * ramp
+    else:
+        ramp = v_s / a_s
+        duration = 2.0 * ramp + (1.0 - v_s * ramp) / v_s
+    phases = []
+    for d in delta_rad:
+        acc = a_s * d
+        phases.append([(t0_s + ramp, acc), (t0_s + duration - ramp, 0.0), (t0_s + duration, -acc)])
+    return duration, phases
+
+
+@dataclass(frozen=True)
+class _Lspb:
+    """One joint's linear-segment-parabolic-blend timing through a chunk of n ≥ 2 segments."""
+
+    velocities: np.ndarray  # (n,) velocity on each linear part
+    blends: np.ndarray  # (n + 1,) blend durations at each via (first and last from/to rest)
+    accels: np.ndarray  # (n + 1,) blend accelerations
+    linear: np.ndarray  # (n,) durations of the linear parts
+
+
+def _lspb_joint(q: np.ndarray, durations: np.ndarray, a_max: float) -> tuple[_Lspb, np.ndarray]:
+    """Craig's LSPB through via points q (n+1 values) with segment times ``durations`` (n).
+
+    Returns the timing and a mask of the segments whose time is too short for the limit.
+    """
+    n = len(durations)
+    dq = np.diff(q)
+    v = dq / durations
+    blends = np.zeros(n + 1)
+    accels = np.zeros(n + 1)
+    short = np.zeros(n, dtype=bool)
+    for end, seg, sign in ((0, 0, 1.0), (n, n - 1, -1.0)):
+        if dq[seg] == 0.0:
+            continue
+        root = durations[seg] ** 2 - 2.0 * abs(dq[seg]) / a_max
+        if root < 0.0:
+            short[seg] = True
+            continue
+        blends[end] = durations[seg] - math.sqrt(root)
+        v[seg] = dq[seg] / (durations[seg] - 0.5 * blends[end])
+        accels[end] = sign * math.copysign(a_max, dq[seg])
+    dv = np.diff(v)
+    blends[1:n] = np.abs(dv) / a_max
+    accels[1:n] = np.sign(dv) * a_max
+    linear = durations - 0.5 * (blends[:-1] + blends[1:])
+    linear[0] -= 0.5 * blends[0]
+    linear[-1] -= 0.5 * blends[-1]
+    short |= linear < 0.0
+    return _Lspb(v, blends, accels, linear), short
+
+
+def _lspb_chunk_phases(
+    vias: np.ndarray, v_max: np.ndarray, a_max: np.ndarray, t0_s: float
+) -> tuple[float, list[list[tuple[float, float]]]]:
+    """Pass through the chunk's interior vias without stopping; rest at its two ends.
+
+    Segment times start at what the speed limits allow and are stretched where a joint's
+    blends do not fit or its linear velocity would exceed its limit.
+    """
+    deltas = np.abs(np.diff(vias, axis=0))
+    durations = np.max(deltas / v_max, axis=1) + 1e-9
+    for _ in range(MAX_TIMING_ROUNDS):
+        timed = [_lspb_joint(vias[:, j], durations, a_max[j]) for j in range(vias.shape[1])]
+        bad = np.zeros(len(durations), dtype=bool)
+        for j, (plan, short) in enumerate(timed):
+            bad |= short | (np.abs(plan.velocities) > v_max[j] * (1 + 1e-9))
+        if not np.any(bad):
+            break
+        durations = np.where(bad, durations * STRETCH, durations)
+    else:
+        raise TrajectoryError("could not time the blended segments within the limits")
+    n = len(durations)
+    via_times = t0_s + np.concatenate(([0.0], np.cumsum(durations)))
+    phases = []
+    for plan, _ in timed:
+        joint: list[tuple[float, float]] = [(t0_s + plan.blends[0], plan.accels[0])]
+        for k in range(n):
+            last = k == n - 1
+            end_linear = via_times[k + 1] - (plan.blends[n] if last else 0.5 * plan.blends[k + 1])
+            joint.append((end_linear, 0.0))
+            if not last:
+                joint.append((via_times[k + 1] + 0.5 * plan.blends[k + 1], plan.accels[k + 1]))
+        joint.append((via_times[-1], plan.accels[-1]))
+        phases.append(joint)
+    return float(via_times[-1] - t0_s), phases
+
+
+def build(
+    waypoints_rad: np.ndarray, stops: np.ndarray, v_max: np.ndarray, a_max: np.ndarray
+) -> Trajectory:
+    """The trajectory through the waypoints: at rest where ``stops`` is set, blended elsewhere."""
+    stop_idx = np.flatnonzero(stops)
+    t = 0.0
+    phases: list[list[tuple[float, float]]] = [[] for _ in range(waypoints_rad.shape[1])]
+    for a, b in itertools.pairwise(stop_idx):
+        if b == a + 1:
+            duration, chunk = _stop_segment_phases(
+                waypoints_rad[b] - waypoints_rad[a], v_max, a_max, t
+            )
+        else:
+            duration, chunk = _lspb_chunk_phases(waypoints_rad[a : b + 1], v_max, a_max, t)
+        for joint, extra in zip(phases, chunk, strict=True):
+            joint.extend(extra)
+        t += duration
+    return _phases_to_trajectory(waypoints_rad, stops, phases)
+
+
+def _first_collision_s(
+    traj: Trajectory, segment_free: SegmentFree, step_deg: float, v_max: np.ndarray
+) -> float | None:
+    """Time of the first sampled configuration that is not free, or None."""
+    dt = math.radians(step_deg) / float(np.max(v_max))
+    times = np.append(np.arange(0.0, traj.duration_s, dt), traj.duration_s)
+    q_deg = np.degrees(traj.sample(times))
+    if segment_free(q_deg):
+        return None
+    lo, hi = 0, len(times)
+    while hi - lo > 1:  # the first failing sample, by bisection on prefixes
+        mid = (lo + hi) // 2
+        if segment_free(q_deg[:mid]):
+            lo = mid
+        else:
+            hi = mid
+    return float(times[hi - 1])
+
+
+def blend_checked(
+    waypoints_rad: np.ndarray,
+    v_max: np.ndarray,
+    a_max: np.ndarray,
+    segment_free: SegmentFree,
+    step_deg: float,
+) -> Trajectory:
+    """Blend through every via, then turn vias back into stops until the trajectory is free."""
+    stops = np.zeros(len(waypoints_rad), dtype=bool)
+    stops[[0, -1]] = True
+    while True:
+        traj = build(waypoints_rad, stops, v_max, a_max)
+        hit = _first_collision_s(traj, segment_free, step_deg, v_max)
+        if hit is None:
+            return traj
+        arrival = _via_times(traj)
+        candidates = np.flatnonzero(~stops)
+        if len(candidates) == 0:
+            raise TrajectoryError("the stop-and-go trajectory collides; the path is not free")
+        stops[candidates[np.argmin(np.abs(arrival[candidates] - hit))]] = True
+
+
+def _via_times(traj: Trajectory) -> np.ndarray:
+    """When the trajectory passes closest to each waypoint (joint-space distance)."""
+    times = np.linspace(0.0, traj.duration_s, 4000)
+    q = traj.sample(times)
+    d = np.linalg.norm(q[None, :, :] - traj.waypoints_rad[:, None, :], axis=2)
+    return times[np.argmin(d, axis=1)]
 
 
 def retime(
@@ -196,9 +377,10 @@ def retime(
 ) -> Trajectory:
     """Build the trajectory for a grid path (degrees) within per-joint velocity/acceleration limits.
 
-    Without ``segment_free`` the path's own geometry is kept (only collinear steps merged);
-    with it the path is shortcut (no longer than ``max_lengthening`` over the replaced part
-    by ``path_length``, if given) and every resulting segment is verified free.
+    Without ``segment_free`` the path's own geometry is kept (only collinear steps merged) and
+    the arm stops at every corner. With it the path is shortcut (no longer than
+    ``max_lengthening`` over the replaced part by ``path_length``, if given) and blended through
+    its waypoints, and the final trajectory is verified free.
     """
     v_max = np.asarray(max_velocity_rad_s, dtype=float)
     a_max = np.asarray(max_acceleration_rad_s2, dtype=float)
@@ -210,20 +392,7 @@ def retime(
             )
     if check_step_deg <= 0:
         raise TrajectoryError(f"check_step_deg must be > 0, got {check_step_deg}")
-    if segment_free is not None:
-        way = shortcut(way, segment_free, check_step_deg, path_length, max_lengthening)
-    way_rad = np.radians(way)
-    times, ramps, peaks, accels = [0.0], [], [], []
-    for a, b in itertools.pairwise(way_rad):
-        dur, ramp, peak, acc = _segment_profile(b - a, v_max, a_max)
-        times.append(times[-1] + dur)
-        ramps.append(ramp)
-        peaks.append(peak)
-        accels.append(acc)
-    return Trajectory(
-        waypoints_rad=way_rad,
-        times_s=np.asarray(times),
-        ramp_s=np.asarray(ramps),
-        peak_s=np.asarray(peaks),
-        accel_s2=np.asarray(accels),
-    )
+    if segment_free is None:
+        return build(np.radians(way), np.ones(len(way), dtype=bool), v_max, a_max)
+    way = shortcut(way, segment_free, check_step_deg, path_length, max_lengthening)
+    return blend_checked(np.radians(way), v_max, a_max, segment_free, check_step_deg)

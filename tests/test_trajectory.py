@@ -69,6 +69,41 @@ def test_without_a_check_the_path_geometry_is_kept(moves: list[tuple[int, int, i
     assert np.all(gaps < 0.05)
 
 
+@settings(max_examples=30, deadline=None)
+@given(moves_strategy)
+def test_blended_trajectories_keep_the_limits_and_do_not_stop_at_vias(
+    moves: list[tuple[int, int, int]],
+) -> None:
+    path = grid_walk(moves)
+    traj = retime(path, V_MAX, A_MAX, segment_free=lambda q: True, check_step_deg=1.0)
+    np.testing.assert_allclose(np.degrees(traj.sample(0.0)), path[0], atol=1e-9)
+    np.testing.assert_allclose(np.degrees(traj.sample(traj.duration_s)), path[-1], atol=1e-7)
+    t = dense_times(traj.duration_s)
+    v = traj.velocity(t)
+    assert np.all(np.abs(v) <= V_MAX * (1 + 1e-9))
+    assert np.all(np.abs(traj.acceleration(t)) <= A_MAX * (1 + 1e-9))
+    dt = t[1] - t[0]
+    assert np.all(np.abs(np.diff(v, axis=0)) <= A_MAX * dt * (1 + 1e-6) + 1e-12)
+    assert traj.stops[0] and traj.stops[-1] and not np.any(traj.stops[1:-1])
+
+
+def corner_box(q_deg: np.ndarray) -> np.ndarray:
+    """Forbidden: the inside of the corner (60°, 150°) of the L-path below."""
+    q = np.atleast_2d(q_deg)
+    return (q[:, 0] > 30) & (q[:, 0] < 59.9) & (q[:, 1] < 149.9)
+
+
+def test_a_blend_that_cuts_into_an_obstacle_becomes_a_stop() -> None:
+    path = grid_walk([(1, 0, 0)] * 60 + [(0, -1, 1)] * 60)
+    traj = retime(path, V_MAX, A_MAX, segment_free=lambda q: not np.any(corner_box(q)))
+    np.testing.assert_allclose(np.degrees(traj.waypoints_rad), path[[0, 60, 120]], atol=1e-9)
+    assert traj.stops.tolist() == [True, True, True]
+    q = np.degrees(traj.sample(dense_times(traj.duration_s, 20001)))
+    assert not np.any(corner_box(q))
+    # with every via a stop the timing is exactly the stop-and-go one
+    assert traj.duration_s == pytest.approx(retime(path, V_MAX, A_MAX).duration_s, rel=1e-12)
+
+
 def test_corners_merges_collinear_steps_only() -> None:
     path = grid_walk([(1, -1, 1)] * 5 + [(1, 0, 0)] * 3 + [(0, 0, 0)])
     np.testing.assert_allclose(corners(path), path[[0, 5, 8]])
@@ -164,7 +199,6 @@ def test_shortcuts_that_lengthen_the_end_effector_path_are_refused() -> None:
     assert len(free.waypoints_rad) == 2
     np.testing.assert_allclose(np.degrees(kept.waypoints_rad), path[[0, 120, 240]], atol=1e-9)
     dense = np.linspace(0.0, kept.duration_s, 4001)
-    assert ee_path_length_mm(np.degrees(kept.sample(dense))) == pytest.approx(
-        ee_path_length_mm(path), rel=1e-3
-    )
+    # the blend at the corner only shortens the executed path
+    assert ee_path_length_mm(np.degrees(kept.sample(dense))) <= ee_path_length_mm(path)
     assert ee_path_length_mm(np.degrees(free.sample(dense))) > 1.09 * ee_path_length_mm(path)
