@@ -320,20 +320,14 @@ def build(
 def _first_collision_s(
     traj: Trajectory, segment_free: SegmentFree, step_deg: float, v_max: np.ndarray
 ) -> float | None:
-    """Time of the first sampled configuration that is not free, or None."""
+    """Time of the first sampled configuration that is not free (no joint moves more than
+    ``step_deg`` between samples), or None."""
     dt = math.radians(step_deg) / float(np.max(v_max))
     times = np.append(np.arange(0.0, traj.duration_s, dt), traj.duration_s)
-    q_deg = np.degrees(traj.sample(times))
-    if segment_free(q_deg):
-        return None
-    lo, hi = 0, len(times)
-    while hi - lo > 1:  # the first failing sample, by bisection on prefixes
-        mid = (lo + hi) // 2
-        if segment_free(q_deg[:mid]):
-            lo = mid
-        else:
-            hi = mid
-    return float(times[hi - 1])
+    for t, q_deg in zip(times, np.degrees(traj.sample(times)), strict=True):
+        if not segment_free(q_deg[None]):
+            return float(t)
+    return None
 
 
 def blend_checked(
