@@ -526,6 +526,7 @@ class TcpServer:
         self._thread = threading.Thread(target=self._server.serve_forever, daemon=True)
 
     def _serve(self, sock: socket.socket) -> None:
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         with sock:
             while not self.emulator.disconnected:
                 header = _recv_exact(sock, 7)

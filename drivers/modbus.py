@@ -9,7 +9,9 @@ Lifecycle on the drives:
   watchdog time (PA2_95, if commissioned) and the immediate-value data (ABS, speed, accel),
   pulses alarm reset, sets servo ON and waits for ready.
 - ``write``: streams the targets: per axis START OFF, immediate-value position, START ON
-  (the rising edge makes the drive take the new target).
+  (the rising edge makes the drive take the new target). With ``start_by_broadcast`` (only
+  for a line that carries nothing but these drives) the two START writes go to station 0
+  once for all axes: 5 instead of 9 writes per cycle.
 - ``read``: per axis feedback/command position and deviation (1006h..1008h) and the OUT word
   (ready, in-position, alarm), every cycle; alarm, lost ready and a deviation above
   ``max_following_error_deg`` raise.
@@ -76,6 +78,7 @@ class ModbusDriver(Driver):
     max_following_error_deg: float = 5.0
     ready_timeout_s: float = 1.0
     hold_time_s: float = 0.2
+    start_by_broadcast: bool | None = None  # None: as the commissioning record says
     kind: str = field(default="modbus", init=False)
     binding: Binding = field(init=False)
     link: ModbusLink | None = field(default=None, init=False)
@@ -186,12 +189,18 @@ class ModbusDriver(Driver):
         sig = self.binding.signals
         on, start = sig["servo_on"].mask, sig["start"].mask
         imm = self.binding.immediate.position
+        targets = [axis.to_units(math.degrees(a)) for axis, a in zip(self.axes, q, strict=True)]
         try:
-            for axis, angle_rad in zip(self.axes, q, strict=True):
-                units = axis.to_units(math.degrees(angle_rad))
-                self._write_item(axis.station, self._cont, on, signed=False)
-                self._write_item(axis.station, imm, units, signed=True)
-                self._write_item(axis.station, self._cont, on | start, signed=False)
+            if self._broadcast_start:
+                self._broadcast_cont(on)
+                for axis, units in zip(self.axes, targets, strict=True):
+                    self._write_item(axis.station, imm, units, signed=True)
+                self._broadcast_cont(on | start)
+            else:
+                for axis, units in zip(self.axes, targets, strict=True):
+                    self._write_item(axis.station, self._cont, on, signed=False)
+                    self._write_item(axis.station, imm, units, signed=True)
+                    self._write_item(axis.station, self._cont, on | start, signed=False)
         except DriverError as exc:
             self._safe_stop(exc)
             raise
@@ -231,6 +240,16 @@ class ModbusDriver(Driver):
     def _write_item(self, station: int, address: int, value: int, signed: bool) -> None:
         regs = self.binding.profile.encode_item(value, signed)
         self._link().write_registers(station, address, regs)
+
+    def _broadcast_cont(self, word: int) -> None:
+        regs = self.binding.profile.encode_item(word, signed=False)
+        self._link().broadcast_registers(self._cont, regs)
+
+    @property
+    def _broadcast_start(self) -> bool:
+        if self.start_by_broadcast is None:
+            return self.binding.commissioning.start_by_broadcast
+        return self.start_by_broadcast
 
     def _read_axis(self, axis: AxisScale) -> AxisReading:
         p = self.binding.profile

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import socket
 import time
 from collections import Counter
 from collections.abc import Callable, Sequence
@@ -100,7 +101,7 @@ class ModbusLink:
         delay = self.backoff_s
         for attempt in range(self.reconnect_attempts + 1):
             if self._client.connect():
-                self._discard_stale_input()
+                self._prepare_transport()
                 return
             self.close()
             if attempt < self.reconnect_attempts:
@@ -109,11 +110,16 @@ class ModbusLink:
                 delay *= 2
         raise LinkLost(f"cannot open {self.endpoint.describe()}")
 
-    def _discard_stale_input(self) -> None:
-        """Drop bytes left on a serial line (a late reply must not answer the next query)."""
-        port = getattr(self._client, "socket", None)
-        if isinstance(self.endpoint, SerialEndpoint) and port is not None:
-            port.reset_input_buffer()
+    def _prepare_transport(self) -> None:
+        """TCP: no Nagle delay (a broadcast gets no reply to flush it). Serial: drop bytes
+        left on the line, so that a late reply cannot answer the next query."""
+        transport = getattr(self._client, "socket", None)
+        if transport is None:
+            return
+        if isinstance(self.endpoint, SerialEndpoint):
+            transport.reset_input_buffer()
+        else:
+            transport.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
 
     def close(self) -> None:
         """Close the socket or serial port (pymodbus' own error path does not)."""
@@ -144,6 +150,20 @@ class ModbusLink:
             f"station {station} write 0x{address:04X}",
             retry=False,
         )
+
+    def broadcast_registers(self, address: int, values: Sequence[int]) -> None:
+        """FC10 to station 0: every drive on the line carries it out and none replies."""
+
+        def request() -> None:
+            self._client.write_registers(
+                address, list(values), device_id=0, no_response_expected=True
+            )
+
+        try:
+            self._transact(request)
+        except (ModbusException, OSError, LinkLost) as exc:
+            raise self._lost(f"broadcast write 0x{address:04X}", exc) from None
+        self.stats["broadcasts"] += 1
 
     def echo(self, station: int, value: int) -> int:
         """FC08 sub-code 0000h with two data bytes; returns the echoed value."""

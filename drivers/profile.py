@@ -218,6 +218,7 @@ class Commissioning:
     max_motor_speed_rpm: float
     accel_time_ms: float
     deviation_in_units: bool
+    start_by_broadcast: bool
     watchdog_timeout_s: float | None
     watchdog_address: int | None
     servo_model: ServoModelParams
@@ -436,6 +437,7 @@ def load_commissioning(path: Path | str | None, profile: DriveProfile) -> Commis
             max_motor_speed_rpm=3000.0,
             accel_time_ms=100.0,
             deviation_in_units=True,
+            start_by_broadcast=False,
             watchdog_timeout_s=None,
             watchdog_address=None,
             servo_model=ServoModelParams(),
@@ -487,6 +489,7 @@ def load_commissioning(path: Path | str | None, profile: DriveProfile) -> Commis
         max_motor_speed_rpm=motion.float("max_motor_speed_rpm", 1.0, 100_000.0, 3000.0),
         accel_time_ms=motion.float("accel_time_ms", 0.0, 99_999.9, 100.0),
         deviation_in_units=motion.str("deviation_unit", ("unit", "pulse"), "unit") == "unit",
+        start_by_broadcast=motion.bool("start_by_broadcast", False),
         watchdog_timeout_s=(
             watchdog.float("timeout_s", 0.01, 9.99) if watchdog.has("timeout_s") else None
         ),

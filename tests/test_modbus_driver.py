@@ -75,9 +75,12 @@ def expected_units(goal_deg: np.ndarray) -> list[int]:
     return [axis.to_units(float(g)) for axis, g in zip(axes, goal_deg, strict=True)]
 
 
-def test_session_over_tcp_reaches_the_target_and_ends_servo_off() -> None:
+@pytest.mark.parametrize("broadcast", [False, True], ids=["per-station", "broadcast"])
+def test_session_over_tcp_reaches_the_target_and_ends_servo_off(broadcast: bool) -> None:
     with tcp_emulator() as server:
-        driver = make_driver(host="127.0.0.1", port=server.port, armed=True)
+        driver = make_driver(
+            host="127.0.0.1", port=server.port, armed=True, start_by_broadcast=broadcast
+        )
         with drivers.session(driver):
             state = stream_to(driver, GOAL_DEG)
             assert state.in_position
@@ -87,6 +90,7 @@ def test_session_over_tcp_reaches_the_target_and_ends_servo_off() -> None:
     assert np.allclose(feedback, expected_units(GOAL_DEG), atol=2)
     assert not any(s["servo_on"] for s in status["stations"].values())
     assert status["watchdog_trips"] == 0
+    assert (status["broadcasts"] > 0) == broadcast
 
 
 def test_unarmed_driver_reads_but_sends_no_write(tmp_path: Path) -> None:
@@ -231,7 +235,9 @@ def test_nothing_listening_is_a_quick_link_lost() -> None:
 
 def test_command_checks_limits_and_speed_before_sending() -> None:
     with tcp_emulator() as server:
-        driver = make_driver(host="127.0.0.1", port=server.port, armed=True)
+        driver = make_driver(
+            host="127.0.0.1", port=server.port, armed=True, start_by_broadcast=False
+        )
         with drivers.session(driver):
             driver.read(0.0, PERIOD_S)
             writes = server.emulator.status()["writes"]
@@ -285,6 +291,8 @@ def test_bench_bus_prints_json_figures(tmp_path: Path, twin_cli) -> None:
     result = twin_cli("bench", "bus", "--tcp-cycles", "20", "--rtu-cycles", "4", "--json", str(out))
     assert result.returncode == 0, result.stderr
     figures = json.loads(out.read_text())
-    assert figures["measured"]["tcp"]["cycle"]["rate_hz"] > 0
-    assert figures["measured"]["tcp"]["emulator_writes"] > 0
+    tcp = figures["measured"]["tcp"]
+    assert tcp["per_station_start"]["requests_per_cycle"] == 15
+    assert tcp["broadcast_start"]["requests_per_cycle"] == 11
+    assert tcp["broadcast_start"]["cycle"]["rate_hz"] > 0 and tcp["emulator_writes"] > 0
     assert set(figures["bus_limit"]) == {"38400", "115200"}

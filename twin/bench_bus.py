@@ -40,8 +40,12 @@ READ_MONITORS = (8, 17)  # FC03 1006h, 3 items
 READ_OUT_WORD = (8, 9)  # FC03 0100h, 1 item
 WRITE_ONE_ITEM = (13, 8)  # FC10, 1 item
 DRIVER_CYCLE = (READ_MONITORS, READ_OUT_WORD, WRITE_ONE_ITEM, WRITE_ONE_ITEM, WRITE_ONE_ITEM)
+BROADCAST_CYCLE = (READ_MONITORS, READ_OUT_WORD, WRITE_ONE_ITEM)  # + 2 broadcasts per cycle
+BROADCAST_QUERY_BYTES = 13
 MINIMAL_CYCLE = (READ_MONITORS, WRITE_ONE_ITEM)
 MANUAL_EXAMPLE = (WRITE_ONE_ITEM, (8, 13))  # CONT write + 2-item read (fact sheet §6)
+SINE_AMPLITUDE_DEG = 10.0
+SINE_HZ = 0.5
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -125,17 +129,22 @@ def transaction_s(query_bytes: int, reply_bytes: int, baud: int, t2_s: float) ->
 
 
 def bus_limit(baud: int, t2_s: float, axes: int = 3) -> dict[str, float]:
+    """Cycle times of a real line: per-station START, broadcast START, and the minimal cycle."""
+
     def cycle_s(frames: tuple[tuple[int, int], ...]) -> float:
         return axes * sum(transaction_s(q, r, baud, t2_s) for q, r in frames)
 
-    driver_s, minimal_s = cycle_s(DRIVER_CYCLE), cycle_s(MINIMAL_CYCLE)
-    return {
-        "t2_ms": t2_s * 1e3,
-        "driver_cycle_ms": driver_s * 1e3,
-        "driver_cycle_hz": 1.0 / driver_s,
-        "minimal_cycle_ms": minimal_s * 1e3,
-        "minimal_cycle_hz": 1.0 / minimal_s,
+    broadcast_s = BROADCAST_QUERY_BYTES * BITS_PER_CHAR / baud + t2_s  # no reply; T3 ~ T2
+    cycles = {
+        "driver_cycle": cycle_s(DRIVER_CYCLE),
+        "broadcast_start_cycle": cycle_s(BROADCAST_CYCLE) + 2 * broadcast_s,
+        "minimal_cycle": cycle_s(MINIMAL_CYCLE),
     }
+    figures = {"t2_ms": t2_s * 1e3}
+    for name, seconds in cycles.items():
+        figures[f"{name}_ms"] = seconds * 1e3
+        figures[f"{name}_hz"] = 1.0 / seconds
+    return figures
 
 
 def _percentiles(samples_s: list[float]) -> dict[str, float]:
@@ -145,10 +154,9 @@ def _percentiles(samples_s: list[float]) -> dict[str, float]:
     return {"median_ms": median * 1e3, "p95_ms": p95 * 1e3, "rate_hz": 1.0 / median}
 
 
-def measure(driver_args: dict[str, Any], cycles: int) -> dict[str, Any]:
-    """Stream a slow sine on all three axes; time whole cycles, then minimal link cycles."""
+def _driver(driver_args: dict[str, Any]) -> Any:
     import drivers
-    from drivers.base import JointCommand, JointLimits
+    from drivers.base import JointLimits
 
     limits = JointLimits(
         lower_rad=np.radians([-170.0] * 3),
@@ -156,7 +164,7 @@ def measure(driver_args: dict[str, Any], cycles: int) -> dict[str, Any]:
         max_velocity_rad_s=np.radians([60.0] * 3),
         max_effort_nm=np.full(3, 100.0),
     )
-    driver = drivers.make(
+    return drivers.make(
         "modbus",
         joint_names=("joint1", "joint2", "joint3"),
         limits=limits,
@@ -164,42 +172,78 @@ def measure(driver_args: dict[str, Any], cycles: int) -> dict[str, Any]:
         armed=True,
         **driver_args,
     )
+
+
+def measure(driver_args: dict[str, Any], cycles: int, broadcast: bool) -> dict[str, Any]:
+    """Stream a sine on all three axes as fast as the bus allows; time cycles and tracking.
+
+    The tracking error is the measured angle against the sine at the moment of the read, so
+    it includes the cycle's latency as well as the drive's lag.
+    """
+    import drivers
+    from drivers.base import JointCommand
+
+    driver = _driver({**driver_args, "start_by_broadcast": broadcast})
     cycle_s: list[float] = []
-    lag_deg: list[float] = []
+    error_deg: list[float] = []
+
     with drivers.session(driver):
+        origin_deg = np.degrees(driver.read(0.0, 0.01).position_rad)
+
+        def desired_deg(t: float) -> np.ndarray:
+            return origin_deg + SINE_AMPLITUDE_DEG * math.sin(2 * math.pi * SINE_HZ * t)
+
+        requests0 = driver.link.stats["requests"]
         t0 = time.perf_counter()
-        previous = None
         for _ in range(cycles):
             start = time.perf_counter()
-            t = start - t0
-            state = driver.read(t, 0.01)
-            if previous is not None:
-                lag_deg.append(float(np.max(np.abs(np.degrees(state.position_rad - previous)))))
-            command = np.radians(10.0 * math.sin(2 * math.pi * 0.5 * t)) * np.ones(3)
-            driver.write(JointCommand(command), t, 0.01)
-            previous = command
+            state = driver.read(start - t0, 0.01)
+            error = np.degrees(state.position_rad) - desired_deg(start - t0)
+            error_deg.append(float(np.max(np.abs(error))))
+            command = np.radians(desired_deg(time.perf_counter() - t0))
+            driver.write(JointCommand(command), time.perf_counter() - t0, 0.01)
             cycle_s.append(time.perf_counter() - start)
+        requests = driver.link.stats["requests"] - requests0
+    return {
+        "cycles": cycles,
+        "requests_per_cycle": requests / cycles,
+        "cycle": _percentiles(cycle_s),
+        "tracking_error_deg": {
+            "max": max(error_deg),
+            "rms": math.sqrt(statistics.fmean(x * x for x in error_deg)),
+        },
+    }
+
+
+def measure_minimal(driver_args: dict[str, Any], cycles: int) -> dict[str, float]:
+    """The bare link: one 3-item read and one 1-item write per axis, nothing else."""
+    import drivers
+
+    driver = _driver(driver_args)
+    samples_s = []
+    with drivers.session(driver, activate=False):
         link = driver.link
-        assert link is not None
-        requests = link.stats["requests"]
-        minimal_s = []
-        for _ in range(max(10, cycles // 2)):
+        for _ in range(cycles):
             start = time.perf_counter()
             for station in (1, 2, 3):
                 link.read_registers(station, 0x1006, 6)
-                link.write_registers(station, 0x0000, [0, 1])
-            minimal_s.append(time.perf_counter() - start)
-    return {
-        "cycles": cycles,
-        "transactions_per_cycle": 15,
-        "link_requests": requests,
-        "cycle": _percentiles(cycle_s),
-        "minimal_cycle": _percentiles(minimal_s),
-        "streaming_lag_deg": {
-            "max": max(lag_deg),
-            "rms": math.sqrt(statistics.fmean(x * x for x in lag_deg)),
-        },
+                link.write_registers(station, 0x0000, [0, 0])
+            samples_s.append(time.perf_counter() - start)
+    return _percentiles(samples_s)
+
+
+def measure_transport(
+    sim: ServoSimProcess, driver_args: dict[str, Any], cycles: int
+) -> dict[str, Any]:
+    figures: dict[str, Any] = {
+        mode: measure(driver_args, cycles, broadcast)
+        for mode, broadcast in (("per_station_start", False), ("broadcast_start", True))
     }
+    figures["minimal_cycle"] = measure_minimal(driver_args, max(10, cycles // 2))
+    status = sim.stop()
+    figures["emulator_writes"] = status["writes"]
+    figures["t2_violations"] = status["t2_violations"]
+    return figures
 
 
 def run(args: argparse.Namespace) -> int:
@@ -213,7 +257,12 @@ def run(args: argparse.Namespace) -> int:
             "per axis: FC03 1006h (3 items), FC03 0100h, FC10 CONT (START off), "
             "FC10 immediate position, FC10 CONT (START on)"
         ),
+        "broadcast_start_cycle": (
+            "per axis: FC03 1006h (3 items), FC03 0100h, FC10 immediate position; "
+            "plus FC10 CONT to station 0 (START off, then on) once per cycle"
+        ),
         "minimal_cycle": "per axis: FC03 1006h (3 items), FC10 CONT (1 item)",
+        "tracking": f"a {SINE_AMPLITUDE_DEG} deg, {SINE_HZ} Hz sine on every joint",
         "measured": {},
         "bus_limit": {str(b): bus_limit(b, profile.t2_s(b)) for b in (38400, 115200)},
         "manual_example_38400": {
@@ -225,16 +274,14 @@ def run(args: argparse.Namespace) -> int:
             "a pty ignores baud rate and parity: RTU figures include T0 and T2 gaps and the "
             "software, but no byte times; a real RS-485 line is bounded by bus_limit",
             "servo-sim runs as a separate process; shared machines give outliers, judge medians",
-            "only streaming is implemented (chained positioning data is not), so no comparison",
+            "streaming only (chained positioning data is not implemented): two variants compared",
         ],
     }
     with tempfile.TemporaryDirectory() as tmp:
         directory = Path(tmp)
         with servo_sim(directory) as sim:
-            figures["measured"]["tcp"] = measure(
-                {"host": "127.0.0.1", "port": sim.port}, args.tcp_cycles
-            )
-            figures["measured"]["tcp"]["emulator_writes"] = sim.stop()["writes"]
+            tcp_args = {"host": "127.0.0.1", "port": sim.port}
+            figures["measured"]["tcp"] = measure_transport(sim, tcp_args, args.tcp_cycles)
         if shutil.which("socat") is None:
             figures["measured"]["rtu_pty"] = "socat not installed"
         else:
@@ -243,11 +290,8 @@ def run(args: argparse.Namespace) -> int:
                     socat_pair(directory) as (server_end, client_end),
                     servo_sim(directory, "--serial", server_end, "--baud", str(baud)) as sim,
                 ):
-                    driver_args = {"serial": client_end, "baud": baud, "parity": "N"}
-                    result = measure(driver_args, args.rtu_cycles)
-                    status = sim.stop()
-                    result["emulator_writes"] = status["writes"]
-                    result["t2_violations"] = status["t2_violations"]
+                    rtu_args = {"serial": client_end, "baud": baud, "parity": "N"}
+                    result = measure_transport(sim, rtu_args, args.rtu_cycles)
                     figures["measured"][f"rtu_pty_{baud}"] = result
     text = json.dumps(figures, indent=2)
     print(text)
