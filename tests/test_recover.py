@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -21,6 +22,7 @@ from twin.recording import load
 
 # A recording child: synthetic cycles at 100 Hz of run time, paced at 10x real time; it prints
 # each cycle's run time after recording it, so the parent knows a lower bound of what was sent.
+# With "close" it closes the recorder in a finally block; without, only the exit hook does.
 CHILD = """
 import sys, time
 from twin.bench_record import SyntheticRun, synthetic_info
@@ -38,16 +40,17 @@ try:
 except KeyboardInterrupt:
     sys.exit(130)
 finally:
-    rec.close()
+    if "close" in sys.argv:
+        rec.close()
 """
 
 LOSS_BOUND_S = 1.5
 
 
-def _record_until(path: Path, t_stop_s: float, sig: int) -> tuple[float, int]:
+def _record_until(path: Path, t_stop_s: float, sig: int, *args: str) -> tuple[float, int]:
     """Start the child, wait until it has recorded t_stop_s of run time, send ``sig``."""
     child = subprocess.Popen(
-        [sys.executable, "-c", CHILD, str(path)],
+        [sys.executable, "-c", CHILD, str(path), *args],
         stdout=subprocess.PIPE,
         text=True,
         cwd=Path(__file__).resolve().parent.parent,
@@ -71,7 +74,7 @@ def test_sigkill_loses_at_most_the_last_flush_and_recover_fixes_it(
     tmp_path: Path, twin_cli
 ) -> None:
     broken, fixed = tmp_path / "killed.mcap", tmp_path / "fixed.mcap"
-    seen_s, code = _record_until(broken, 3.05, signal.SIGKILL)
+    seen_s, code = _record_until(broken, 3.05, signal.SIGKILL, "close")
     assert code == -signal.SIGKILL and seen_s >= 3.05
     with pytest.raises(UserError, match="recover"):
         load(broken)
@@ -98,6 +101,7 @@ def test_sigkill_loses_at_most_the_last_flush_and_recover_fixes_it(
 
 
 def test_sigterm_closes_a_complete_file_with_the_stop_in_it(tmp_path: Path) -> None:
+    """No finally block in the child: the SystemExit raised by the handler, then the exit hook."""
     path = tmp_path / "terminated.mcap"
     seen_s, code = _record_until(path, 0.5, signal.SIGTERM)
     assert code == 128 + signal.SIGTERM
@@ -109,7 +113,7 @@ def test_sigterm_closes_a_complete_file_with_the_stop_in_it(tmp_path: Path) -> N
 
 def test_sigint_closes_the_file_too(tmp_path: Path) -> None:
     path = tmp_path / "interrupted.mcap"
-    _seen, code = _record_until(path, 0.3, signal.SIGINT)
+    _seen, code = _record_until(path, 0.3, signal.SIGINT, "close")
     assert code == 130
     assert load(path).result["stopped"] == "SIGINT"
 
@@ -137,3 +141,38 @@ def test_recover_of_a_finished_file_keeps_everything(tmp_path: Path) -> None:
     a, b = load(tmp_path / "ok.mcap"), load(tmp_path / "copy.mcap")
     assert a.counts == b.counts and np.array_equal(a.measured_rad, b.measured_rad)
     assert b.result == a.result
+
+
+def _position_writes(status_file: Path) -> int:
+    try:
+        return int(json.loads(status_file.read_text())["writes"])
+    except (OSError, ValueError, KeyError):
+        return 0
+
+
+def test_interrupted_twin_run_on_the_drives_leaves_a_finished_log(tmp_path: Path) -> None:
+    """SIGINT mid-move: the drives are stopped, the stop is logged, the file is complete."""
+    import time
+
+    from twin.bench_bus import servo_sim
+
+    log = tmp_path / "interrupted.mcap"
+    with servo_sim(tmp_path, "--start-deg", "0,150,210") as sim:
+        run = subprocess.Popen(
+            [sys.executable, "-m", "twin", "run", "paper-free", "--driver", "modbus", "--host",
+             "127.0.0.1", "--port", str(sim.port), "--commissioning", "emulator", "--arm",
+             "--log", str(log)],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        deadline = time.monotonic() + 30.0
+        while _position_writes(sim.status_file) < 20 and time.monotonic() < deadline:
+            time.sleep(0.05)  # until the arm is moving (the emulator's status file counts writes)
+        run.send_signal(signal.SIGINT)
+        _out, err = run.communicate(timeout=30)
+        status = sim.stop()
+    assert run.returncode == 130, err
+    rec = load(log)
+    kinds = [e.kind for e in rec.events]
+    assert "signal" in kinds and kinds.index("signal") < kinds.index("servo_off")
+    assert rec.result["stopped"] == "SIGINT" and 0 < len(rec.t_s) == rec.counts["/joint_states"]
+    assert not any(s["servo_on"] for s in status["stations"].values())

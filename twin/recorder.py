@@ -8,12 +8,15 @@ metadata millimetres (the twin's units, with ``_mm`` keys).
 
 Crash safety: ``Writer.flush()`` closes the open chunk and flushes the file after the
 latched messages, after each event, and every ``flush_period_s`` of run time or wall time
-(or ``flush_every_cycles`` cycles), so a SIGKILL loses at most that much. ``close()`` runs
-from ``finally`` blocks and from the SIGINT/SIGTERM handlers installed while recording.
+(or ``flush_every_cycles`` cycles), so a SIGKILL loses at most that much. While recording,
+SIGINT/SIGTERM handlers write a ``signal`` event (flushed) and raise KeyboardInterrupt /
+SystemExit, so the run loop's ``finally`` still stops the drives and logs it; ``close()`` then
+runs from the caller's ``finally``/``with``, or at interpreter exit as a last resort.
 """
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import dataclasses
 import hashlib
@@ -273,7 +276,7 @@ class McapRecordingWriter:
         self.closed = False
         self._busy = 0
         self._pending_signal: int | None = None
-        self._on_close: list[Any] = []
+        self._signal_callbacks: list[Any] = []
         self._previous_handlers: dict[int, Any] = {}
         if install_signal_handlers and threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
@@ -330,9 +333,9 @@ class McapRecordingWriter:
                 signal.signal(sig, handler)
             self._previous_handlers.clear()
 
-    def on_signal_close(self, callback: Any) -> None:
-        """Register the close routine the signal handlers call."""
-        self._on_close.append(callback)
+    def on_signal(self, callback: Any) -> None:
+        """Register ``callback(signum)``, called before a handled signal raises."""
+        self._signal_callbacks.append(callback)
 
     def _on_signal(self, signum: int, _frame: Any) -> None:
         self._pending_signal = signum
@@ -341,7 +344,7 @@ class McapRecordingWriter:
 
     def _handle_signal(self) -> None:
         signum, self._pending_signal = self._pending_signal, None
-        for callback in self._on_close:
+        for callback in self._signal_callbacks:
             callback(signum)
         if signum == signal.SIGINT:
             raise KeyboardInterrupt
@@ -372,7 +375,8 @@ class RunRecorder:
         self._max_tracking_mm = -np.inf
         self._min_clearance_mm = np.inf
         self._out = McapRecordingWriter(self.path, install_signal_handlers=install_signal_handlers)
-        self._out.on_signal_close(self._close_on_signal)
+        self._out.on_signal(self._note_signal)
+        atexit.register(self.close)
         names = info.robot.joint_names
         root, joints = rosmsg.parse_urdf_joints(info.urdf_text)
         self._root = root
@@ -474,6 +478,7 @@ class RunRecorder:
 
     def close(self) -> None:
         """Write the result record and finish the file; safe to call twice."""
+        atexit.unregister(self.close)
         self._out.close(before_finish=self._finish)
 
     # ------------------------------------------------------------ extras
@@ -621,16 +626,10 @@ class RunRecorder:
     def _write_result(self) -> None:
         self._out.metadata(RESULT_METADATA, _metadata_strings({**self.summary(), **self._result}))
 
-    def _close_on_signal(self, signum: int) -> None:
-        with contextlib.suppress(Exception):
-            self.event(
-                self._last[0] if self._last else 0.0,
-                "signal",
-                "warn",
-                signal=signal.Signals(signum).name,
-            )
-        self._result.setdefault("stopped", signal.Signals(signum).name)
-        self.close()
+    def _note_signal(self, signum: int) -> None:
+        name = signal.Signals(signum).name
+        self._result.setdefault("stopped", name)
+        self.event(self._last[0] if self._last else 0.0, "signal", "warn", signal=name)
 
 
 def record_plan(
