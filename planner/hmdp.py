@@ -164,20 +164,19 @@ def solve_hmdp(
         for a, b in zip(lo, hi, strict=True)
     ]
     while level > 0:
+        below = level - 1
         corridor = h.neighbours(level, path)
         if 8 * len(corridor) > CORRIDOR_BUDGET:
             corridor = _unique_rows(np.vstack([path, h.neighbours(level, path[mixed])]))
-        sub, sub_mixed = _solve_level(
-            h, level - 1, h.children(level, corridor), start, goal, result
-        )
+        sub, sub_mixed = _solve_level(h, below, h.children(level, corridor), start, goal, result)
         if sub is None:
             result.widened += 1
             wide = h.children(level, h.neighbours(level, corridor))
-            sub, sub_mixed = _solve_level(h, level - 1, wide, start, goal, result)
+            sub, sub_mixed = _solve_level(h, below, wide, start, goal, result)
         if sub is None:
             return result
         path, mixed = sub, sub_mixed
-        level -= 1
+        level = below
     result.path = path
     return result
 
@@ -220,7 +219,7 @@ def _solve_level(
         mdp = build_sparse(
             blocks, centre, free, g, model, h.problem, h.shaping, entry_factor=factor
         )
-    v, sweeps = solve_sparse(mdp, h.problem.epsilon)
+    v, sweeps = solve_sparse(mdp, h.problem.epsilon, order="label")
     result.sweeps.append(sweeps)
     order = greedy_sparse(mdp, v, s, max_steps=len(blocks))
     if order is None:

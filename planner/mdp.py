@@ -34,6 +34,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
 
 from planner.collision import CollisionChecker, edge_ok
 from planner.grid import GridFields, JointGrid, action_moves, shift_slices
@@ -104,6 +106,7 @@ class SparseMDP:
     dst: np.ndarray  # (S, A, K) successor state indices
     stay: np.ndarray  # (S, A) probability of staying in s
     goal: int
+    phi: np.ndarray | None = None  # (S,) shaping potential, to recover the step costs
 
     def q_values(self, v: np.ndarray, rows: slice | int | np.ndarray = slice(None)) -> np.ndarray:
         """Q(s, a) for the states ``rows`` under the value function v."""
@@ -136,39 +139,41 @@ def build_sparse(
     the chord cost of moves into each state (the HMDP's price for entering a mixed cluster).
     """
     coords = np.asarray(coords, dtype=np.int64)
-    s_count = len(coords)
     lo = coords.min(axis=0) - 1
     dims = coords.max(axis=0) - lo + 2
-    table = np.full(tuple(dims), -1, dtype=np.int64)  # state index by (shifted) coordinates
-    table[tuple((coords - lo).T)] = np.arange(s_count)
     ee = problem.robot.forward_deg(config_deg)
     phi = shaping.potential(ee)
 
     moving = np.any(model.offsets != 0, axis=-1)  # (A, K); zero offsets mean "stays"
     offsets, u_index = np.unique(model.offsets.reshape(-1, 3), axis=0, return_inverse=True)
     u_index = u_index.reshape(model.probs.shape)
-    shifted = coords - lo
-    j = table[
-        shifted[:, None, 0] + offsets[:, 0],
-        shifted[:, None, 1] + offsets[:, 1],
-        shifted[:, None, 2] + offsets[:, 2],
-    ]  # (S, U)
-    found = j >= 0
+    strides = np.array([dims[1] * dims[2], dims[2], 1])
+    key = (coords - lo) @ strides
+    j = _lookup(key, key[:, None] + offsets @ strides, int(np.prod(dims)))  # (S, U)
     succ = np.maximum(j, 0)
-    ok = found & free[:, None] & free[succ]
+    ok = j >= 0
+    if not free.all():
+        ok &= free[:, None] & free[succ]
     if clearance is not None and checker is not None:
         bound = checker.displacement_bound_mm(offsets * _step(problem))
         ok &= edge_ok(clearance[:, None], clearance[succ], bound)
-    chord = np.linalg.norm(ee[succ] - ee[:, None, :], axis=-1)
+    chord = _chords(ee, succ)
     if entry_factor is not None:
         chord = chord * entry_factor[succ]
     reward = (phi[succ] - phi[:, None]) - chord
     if model.probs.shape[1] == 1:  # deterministic: one outcome, the intended move
-        leaves = ok[:, u_index[:, 0]]
-        const = np.where(leaves, reward[:, u_index[:, 0]], UNREACHED)
+        if not np.array_equal(u_index[:, 0], np.arange(len(offsets))):
+            ok, reward, succ = (
+                ok[:, u_index[:, 0]],
+                reward[:, u_index[:, 0]],
+                succ[:, u_index[:, 0]],
+            )
+        leaves = ok
+        const = np.where(leaves, reward, UNREACHED)
         const[~free] = UNREACHED
-        dst = np.where(leaves, succ[:, u_index[:, 0]], 0)[..., None]
-        return SparseMDP(const, leaves[..., None].astype(float), dst, np.zeros(const.shape), goal)
+        dst = np.where(leaves, succ, 0)[..., None]
+        pv = leaves[..., None].astype(float)
+        return SparseMDP(const, pv, dst, np.zeros(const.shape), goal, phi)
     leaves = ok[:, u_index] & moving  # (S, A, K)
     p = model.probs[None]
     pv = np.where(leaves, p, 0.0)
@@ -179,7 +184,32 @@ def build_sparse(
     stay = np.sum(np.where(leaves, 0.0, p), axis=-1)
     const[~leaves[:, :, 0]] = UNREACHED
     const[~free] = UNREACHED
-    return SparseMDP(const, pv, dst, stay, goal)
+    return SparseMDP(const, pv, dst, stay, goal, phi)
+
+
+def _lookup(keys: np.ndarray, queries: np.ndarray, key_space: int) -> np.ndarray:
+    """Index of each query among keys (unique integers), −1 if absent.
+
+    A direct table when the key space is small, a sorted search otherwise (sparse corridors).
+    """
+    if key_space <= 16 * len(keys):
+        table = np.full(key_space, -1, dtype=np.int64)
+        table[keys] = np.arange(len(keys))
+        return table[queries]
+    order = np.argsort(keys)
+    sorted_keys = keys[order]
+    pos = np.minimum(np.searchsorted(sorted_keys, queries), len(keys) - 1)
+    return np.where(sorted_keys[pos] == queries, order[pos], -1)
+
+
+def _chords(ee: np.ndarray, succ: np.ndarray) -> np.ndarray:
+    """|ee[succ] − ee[s]| for successors (S, U), one coordinate at a time (fast gathers)."""
+    total = np.zeros(succ.shape)
+    for axis in range(3):
+        coord = np.ascontiguousarray(ee[:, axis])
+        delta = coord[succ] - coord[:, None]
+        total += delta * delta
+    return np.sqrt(total)
 
 
 def _step(problem: PlanningProblem) -> np.ndarray:
@@ -187,19 +217,30 @@ def _step(problem: PlanningProblem) -> np.ndarray:
 
 
 def solve_sparse(
-    mdp: SparseMDP, epsilon: float, max_sweeps: int = 100_000
+    mdp: SparseMDP, epsilon: float, order: str = "jacobi", max_sweeps: int = 100_000
 ) -> tuple[np.ndarray, int]:
     """Value iteration on a SparseMDP; returns (V, sweeps).
 
-    Each sweep is a full Jacobi update, but only the states with a successor whose value
-    changed in the previous sweep are recomputed: the others would get their old value back,
-    so the values after every sweep are exactly those of the plain iteration.
+    ``order="jacobi"``: every sweep updates all states from the previous sweep's values, but
+    only the states with a successor whose value changed are recomputed (the others would get
+    their old value back, so the values after each sweep are exactly the plain iteration's).
+
+    ``order="label"`` (deterministic models): Gauss–Seidel value iteration in label-setting
+    order. With the shaping removed (it only adds φ(goal) − φ(s), see the module docstring) every
+    step costs ≥ 0, so backing each state up once, in the order in which its value becomes final
+    (Dijkstra's order, run by scipy in C), reaches the fixed point in one sweep; a second, Jacobi
+    sweep checks that the largest change is below ε (and falls back to "jacobi" if not).
     """
+    if order == "label" and mdp.pv.shape[-1] == 1 and mdp.phi is not None:
+        v = _label_setting(mdp)
+        check = np.maximum(mdp.q_values(v).max(axis=1), UNREACHED)
+        check[mdp.goal] = 0.0
+        if float(np.max(np.abs(check - v))) < epsilon:
+            return v, 2
     s_count = len(mdp.const)
     rows_of, leaves = np.nonzero(mdp.pv.reshape(s_count, -1) > 0)
     succ = mdp.dst.reshape(s_count, -1)[rows_of, leaves]
-    order = np.argsort(succ, kind="stable")
-    pred = rows_of[order]
+    pred = rows_of[np.argsort(succ, kind="stable")]
     indptr = np.concatenate([[0], np.cumsum(np.bincount(succ, minlength=s_count))])
     v = np.full(s_count, UNREACHED)
     v[mdp.goal] = 0.0
@@ -222,6 +263,20 @@ def solve_sparse(
             return v, sweep
         changed = rows[diff > 0]
     return v, max_sweeps
+
+
+def _label_setting(mdp: SparseMDP) -> np.ndarray:
+    """V of a deterministic SparseMDP by Dijkstra on the step costs chord = Δφ − r ≥ 0."""
+    s_count = len(mdp.const)
+    src, act = np.nonzero(mdp.const > REACHED_ABOVE)
+    dst = mdp.dst[src, act, 0]
+    phi = mdp.phi
+    step_cost = np.maximum(phi[dst] - phi[src] - mdp.const[src, act], 0.0) + 1e-12
+    reverse = csr_matrix((step_cost, (dst, src)), shape=(s_count, s_count))
+    cost_to_go = dijkstra(reverse, directed=True, indices=mdp.goal)
+    v = np.where(np.isfinite(cost_to_go), phi[mdp.goal] - phi - cost_to_go, UNREACHED)
+    v[mdp.goal] = 0.0
+    return v
 
 
 def greedy_sparse(mdp: SparseMDP, v: np.ndarray, start: int, max_steps: int) -> list[int] | None:
