@@ -255,8 +255,11 @@ class McapRecordingWriter:
 
     def __init__(self, path: Path | str, *, install_signal_handlers: bool = True) -> None:
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file: BinaryIO = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._file: BinaryIO = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+        except OSError as exc:
+            raise UserError(f"{self.path}: cannot write the recording: {exc.strerror}") from None
         self._writer = Writer(self._file, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD)
         self._writer.start(profile="ros2", library=f"palletizer-twin ({FORMAT})")
         self._channels: dict[str, int] = {}
@@ -309,10 +312,12 @@ class McapRecordingWriter:
                 self._handle_signal()
 
     def attach(self, name: str, media_type: str, data: bytes, stamp_ns: int) -> None:
-        self._writer.add_attachment(stamp_ns, stamp_ns, name, media_type, data)
+        if not self.closed:
+            self._writer.add_attachment(stamp_ns, stamp_ns, name, media_type, data)
 
     def metadata(self, name: str, values: Mapping[str, str]) -> None:
-        self._writer.add_metadata(name, dict(values))
+        if not self.closed:
+            self._writer.add_metadata(name, dict(values))
 
     def flush(self) -> None:
         if not self.closed:
@@ -489,7 +494,20 @@ class RunRecorder:
     def __enter__(self) -> RunRecorder:
         return self
 
-    def __exit__(self, *exc: object) -> None:
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, _tb: object
+    ) -> None:
+        """Close; an exception leaving the block (no path, a crash) is logged as ``aborted``."""
+        if exc is not None and not self._out.closed:
+            message = str(exc) or type(exc).__name__
+            self._result.setdefault("stopped", message)
+            self.event(
+                self._last[0] if self._last else 0.0,
+                "aborted",
+                "error",
+                error=type(exc).__name__,
+                message=message,
+            )
         self.close()
 
     def tf_only(self, t_s: float, q_rad: Sequence[float]) -> None:
