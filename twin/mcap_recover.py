@@ -21,6 +21,9 @@ from twin.errors import UserError
 from twin.recorder import CHUNK_SIZE
 
 
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
 @dataclass
 class RecoveryReport:
     messages: int
@@ -46,15 +49,19 @@ def recover(broken: Path | str, fixed: Path | str) -> RecoveryReport:
         raise UserError(f"{broken}: no such file")
     if broken.resolve() == fixed.resolve():
         raise UserError(f"{fixed}: the output must be a different file from the input")
-    fixed.parent.mkdir(parents=True, exist_ok=True)
+    with open(broken, "rb") as probe:
+        if probe.read(8) != MCAP_MAGIC:
+            raise UserError(f"{broken}: not an MCAP file (bad magic)")
+    try:
+        fixed.parent.mkdir(parents=True, exist_ok=True)
+        dst = open(fixed, "wb")  # noqa: SIM115 - closed by the with block below
+    except OSError as exc:
+        raise UserError(f"{fixed}: cannot write: {exc.strerror}") from None
     counts = {"messages": 0, "channels": 0, "attachments": 0, "metadata": 0}
     stopped_by = "end of file"
     schema_ids: dict[int, int] = {}
     channel_ids: dict[int, int] = {}
-    with open(broken, "rb") as src, open(fixed, "wb") as dst:
-        if src.read(8) != b"\x89MCAP0\r\n":
-            raise UserError(f"{broken}: not an MCAP file (bad magic)")
-        src.seek(0)
+    with open(broken, "rb") as src, dst:
         writer = Writer(dst, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD)
         started = False
         try:
