@@ -20,7 +20,6 @@ from mcap.writer import CompressionType, Writer
 from twin.errors import UserError
 from twin.recorder import CHUNK_SIZE
 
-
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 
 
