@@ -15,8 +15,10 @@ Lifecycle on the drives:
 - ``read``: per axis feedback/command position and deviation (1006h..1008h) and the OUT word
   (ready, in-position, alarm), every cycle; alarm, lost ready and a deviation above
   ``max_following_error_deg`` raise.
-- ``deactivate``: hold (target = measured position), then servo OFF. Any ``DriverError``
-  during a cycle triggers the same safe stop first; after it the driver sends nothing more.
+- ``deactivate``: servo stop (a moving arm gets its measured position as the target, a
+  settled one keeps its own), wait for the motors to catch up, then servo OFF. Any
+  ``DriverError`` during a cycle triggers a safe stop at once (hold at the measured
+  position, servo OFF); after it the driver sends nothing more.
 """
 
 from __future__ import annotations
@@ -49,6 +51,7 @@ ECHO_BASE = 0x5A00
 IMMEDIATE_STATUS_ABS = 0x00FF0000  # status HH = 0 (bit0 = 0: ABS), M code HL = FFh (none)
 SPEED_MARGIN = 1.2
 VELOCITY_SLACK = 1.5
+SETTLED_DEVIATION_UNITS = 1
 
 
 @dataclass(frozen=True)
@@ -86,6 +89,7 @@ class ModbusDriver(Driver):
     _last_command_rad: np.ndarray | None = field(default=None, init=False)
     _last_command_s: float = field(default=0.0, init=False)
     _last_feedback_units: list[int] = field(default_factory=list, init=False)
+    _last_readings: list[AxisReading] = field(default_factory=list, init=False)
 
     def __post_init__(self) -> None:
         if (self.host is None) == (self.serial is None):
@@ -208,18 +212,28 @@ class ModbusDriver(Driver):
         self._last_command_s = time_s
 
     def _on_deactivate(self) -> None:
+        """Servo stop, then OFF: a settled arm keeps its target, a moving one holds where it
+        is; servo OFF waits (up to ``hold_time_s``) until the motors have caught up."""
         if self.stopped_by is not None:
             return
-        self._hold_all()
+        if not self._settled(self._last_readings):
+            self._hold_all()
         deadline = time.monotonic() + self.hold_time_s
-        in_pos = self.binding.signals["in_position"]
         while time.monotonic() < deadline:
             try:
-                if all(in_pos.is_on(r.out_word) for r in self._read_all()):
+                if self._settled(self._read_all(), SETTLED_DEVIATION_UNITS):
                     break
             except DriverError:
                 break
         self._servo_off_all()
+
+    def _settled(self, readings: list[AxisReading], max_deviation_units: int | None = None) -> bool:
+        in_pos = self.binding.signals["in_position"]
+        return bool(readings) and all(
+            in_pos.is_on(r.out_word)
+            and (max_deviation_units is None or abs(r.deviation_units) <= max_deviation_units)
+            for r in readings
+        )
 
     def _on_cleanup(self) -> None:
         if self.link is not None:
@@ -263,6 +277,7 @@ class ModbusDriver(Driver):
 
     def _read_all(self) -> list[AxisReading]:
         readings = [self._read_axis(axis) for axis in self.axes]
+        self._last_readings = readings
         self._last_feedback_units = [r.feedback_units for r in readings]
         return readings
 

@@ -87,7 +87,7 @@ def test_session_over_tcp_reaches_the_target_and_ends_servo_off(broadcast: bool)
             assert np.allclose(np.degrees(state.position_rad), GOAL_DEG, atol=0.01)
         status = server.emulator.status()
     feedback = [status["stations"][str(n)]["feedback_units"] for n in (1, 2, 3)]
-    assert np.allclose(feedback, expected_units(GOAL_DEG), atol=2)
+    assert np.allclose(feedback, expected_units(GOAL_DEG), atol=1)
     assert not any(s["servo_on"] for s in status["stations"].values())
     assert status["watchdog_trips"] == 0
     assert (status["broadcasts"] > 0) == broadcast
