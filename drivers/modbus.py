@@ -88,7 +88,6 @@ class ModbusDriver(Driver):
     stopped_by: DriverError | None = field(default=None, init=False)
     _last_command_rad: np.ndarray | None = field(default=None, init=False)
     _last_command_s: float = field(default=0.0, init=False)
-    _last_feedback_units: list[int] = field(default_factory=list, init=False)
     _last_readings: list[AxisReading] = field(default_factory=list, init=False)
 
     def __post_init__(self) -> None:
@@ -121,6 +120,10 @@ class ModbusDriver(Driver):
     @property
     def axes(self) -> tuple[AxisScale, ...]:
         return self.binding.commissioning.axes
+
+    @property
+    def _last_feedback_units(self) -> list[int]:
+        return [r.feedback_units for r in self._last_readings]
 
     def endpoint(self) -> TcpEndpoint | SerialEndpoint:
         if self.host is not None:
@@ -160,8 +163,9 @@ class ModbusDriver(Driver):
         self._last_command_rad = None
         try:
             readings = self._read_all()
-            for axis, reading in zip(self.axes, readings, strict=True):
-                self._prepare_axis(axis, reading.feedback_units)
+            speeds_deg_s = np.degrees(self.limits.max_velocity_rad_s)
+            for axis, reading, speed in zip(self.axes, readings, speeds_deg_s, strict=True):
+                self._prepare_axis(axis, reading.feedback_units, float(speed))
             self._wait_ready()
         except DriverError as exc:
             self._safe_stop(exc)
@@ -278,7 +282,6 @@ class ModbusDriver(Driver):
     def _read_all(self) -> list[AxisReading]:
         readings = [self._read_axis(axis) for axis in self.axes]
         self._last_readings = readings
-        self._last_feedback_units = [r.feedback_units for r in readings]
         return readings
 
     def _supervise(self, readings: list[AxisReading]) -> None:
@@ -320,16 +323,16 @@ class ModbusDriver(Driver):
                 f"{reference}, allowed {math.degrees(allowed[j]):.3f}°"
             )
 
-    def _prepare_axis(self, axis: AxisScale, feedback_units: int) -> None:
-        """Watchdog time, immediate-value data (ABS, hold here), alarm reset, servo ON."""
+    def _prepare_axis(self, axis: AxisScale, feedback_units: int, max_speed_deg_s: float) -> None:
+        """Watchdog time, immediate-value data (ABS, hold here, the joint's speed limit with
+        a margin), alarm reset, servo ON."""
         c = self.binding.commissioning
         sig = self.binding.signals
         imm = self.binding.immediate
         st = axis.station
         if c.watchdog_timeout_s is not None and c.watchdog_address is not None:
             self._write_item(st, c.watchdog_address, round(c.watchdog_timeout_s * 100), False)
-        max_vel_deg_s = math.degrees(float(np.max(self.limits.max_velocity_rad_s)))
-        rpm = min(axis.rpm_for(max_vel_deg_s) * SPEED_MARGIN, c.max_motor_speed_rpm)
+        rpm = min(axis.rpm_for(max_speed_deg_s) * SPEED_MARGIN, c.max_motor_speed_rpm)
         accel = round(c.accel_time_ms * 10)
         values = {
             imm.status_mcode: (IMMEDIATE_STATUS_ABS, False),

@@ -240,6 +240,9 @@ def test_command_checks_limits_and_speed_before_sending() -> None:
         )
         with drivers.session(driver):
             driver.read(0.0, PERIOD_S)
+            # immediate speed: the joint limit (90 °/s = 1500 r/min at gear 100) + 20 %
+            stored = server.emulator.stations[1].stored
+            assert stored[emulator_binding().immediate.speed] == 1800_00
             writes = server.emulator.status()["writes"]
             with pytest.raises(CommandRejected, match="joint1"):
                 driver.write(JointCommand(np.radians([175.0, 0.0, 0.0])), 0.0, PERIOD_S)
