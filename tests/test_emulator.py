@@ -297,3 +297,23 @@ def test_concurrent_clients_get_their_own_station_despite_delays() -> None:
         server.stop()
     assert wrong == []
     assert server.emulator.status()["replies"] == 60
+
+
+@pytest.mark.skipif(shutil.which("mbpoll") is None, reason="mbpoll not installed")
+def test_mbpoll_reads_every_station_over_rtu(tmp_path: Path) -> None:
+    with (
+        socat_pair(tmp_path) as (server_end, client_end),
+        servo_sim(tmp_path, "--serial", server_end, "--start-deg", "12.5,40,210") as sim,
+    ):
+        args = ["-m", "rtu", "-b", "38400", "-P", "none", "-a", "1:3", "-r", "4103", "-c", "1"]
+        out = subprocess.run(
+            ["mbpoll", *args, "-t", "4:int", "-B", "-1", client_end],
+            capture_output=True,
+            text=True,
+            timeout=20,
+        )
+        status = sim.stop()
+    assert out.returncode == 0, out.stdout
+    values = [int(part.split()[0]) for part in out.stdout.split("[4103]:")[1:]]
+    assert values == [12500, 40000, 210000]
+    assert status["writes"] == 0 and status["crc_errors"] == 0
