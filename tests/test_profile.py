@@ -188,6 +188,7 @@ def test_missing_file_is_named(tmp_path: Path) -> None:
         (("--start-deg", "1,2"), "--start-deg '1,2': give 3 comma-separated angles"),
         (("--fault-exception", "300"), r"--fault-exception 300 outside \[1, 127\]"),
         (("--fault-following-error", "9"), r"--fault-following-error 9: not an emulated station"),
+        (("--serial", "/dev/null", "--baud", "12345"), r"--baud 12345: the drive supports 9600"),
     ],
 )
 def test_servo_sim_bad_options_are_one_line(twin_cli, args: tuple[str, ...], match: str) -> None:

@@ -108,6 +108,9 @@ def _build(args: argparse.Namespace) -> Emulator:
         binding = load_binding(args.profile, args.commissioning or emulator_commissioning_path())
     except ConfigurationError as exc:
         raise UserError(str(exc)) from None
+    if args.serial and args.baud not in binding.profile.baudrates:
+        allowed = ", ".join(map(str, binding.profile.baudrates))
+        raise UserError(f"--baud {args.baud}: the drive supports {allowed}")
     stations = sorted(a.station for a in binding.commissioning.axes)
     for flag, station in (
         ("fault-following-error", args.fault_following_error),
