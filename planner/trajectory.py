@@ -336,9 +336,11 @@ def blend_checked(
     a_max: np.ndarray,
     segment_free: SegmentFree,
     step_deg: float,
+    rests: np.ndarray,
 ) -> Trajectory:
-    """Blend through every via, then turn vias back into stops until the trajectory is free."""
-    stops = np.zeros(len(waypoints_rad), dtype=bool)
+    """Blend through every via not in ``rests``, then turn vias back into stops until the
+    trajectory is free."""
+    stops = np.asarray(rests, dtype=bool).copy()
     stops[[0, -1]] = True
     while True:
         traj = build(waypoints_rad, stops, v_max, a_max)
@@ -368,25 +370,39 @@ def retime(
     check_step_deg: float = 0.25,
     path_length: PathLength | None = None,
     max_lengthening: float = 0.01,
+    rest_at: tuple[int, ...] = (),
 ) -> Trajectory:
     """Build the trajectory for a grid path (degrees) within per-joint velocity/acceleration limits.
 
     Without ``segment_free`` the path's own geometry is kept (only collinear steps merged) and
     the arm stops at every corner. With it the path is shortcut (no longer than
     ``max_lengthening`` over the replaced part by ``path_length``, if given) and blended through
-    its waypoints, and the final trajectory is verified free.
+    its waypoints, and the final trajectory is verified free. The path points with indices in
+    ``rest_at`` are kept and passed at rest: shortcuts never jump over them.
     """
+    p = np.asarray(path_deg, dtype=float)
+    if p.ndim != 2 or p.shape[0] == 0 or not np.all(np.isfinite(p)):
+        raise TrajectoryError(
+            f"path must be a non-empty (N, joints) array of finite angles, got {p.shape}"
+        )
     v_max = np.asarray(max_velocity_rad_s, dtype=float)
     a_max = np.asarray(max_acceleration_rad_s2, dtype=float)
-    way = corners(path_deg)
     for name, lim in (("velocity", v_max), ("acceleration", a_max)):
-        if lim.shape != (way.shape[1],) or not np.all(np.isfinite(lim)) or np.any(lim <= 0):
-            raise TrajectoryError(
-                f"max {name} must be {way.shape[1]} positive numbers, got {lim!r}"
-            )
+        if lim.shape != (p.shape[1],) or not np.all(np.isfinite(lim)) or np.any(lim <= 0):
+            raise TrajectoryError(f"max {name} must be {p.shape[1]} positive numbers, got {lim!r}")
     if check_step_deg <= 0:
         raise TrajectoryError(f"check_step_deg must be > 0, got {check_step_deg}")
+    if any(not 0 <= i < len(p) for i in rest_at):
+        raise TrajectoryError(f"rest_at indices {rest_at} outside the path's {len(p)} points")
+    cuts = sorted({0, len(p) - 1, *rest_at})
+    way, rests = [p[0]], [True]
+    for a, b in itertools.pairwise(cuts):
+        section = corners(p[a : b + 1])
+        if segment_free is not None:
+            section = shortcut(section, segment_free, check_step_deg, path_length, max_lengthening)
+        way.extend(section[1:])
+        rests.extend([False] * (len(section) - 2) + [True] * (len(section) > 1))
+    way_rad, stops = np.radians(np.asarray(way)), np.asarray(rests)
     if segment_free is None:
-        return build(np.radians(way), np.ones(len(way), dtype=bool), v_max, a_max)
-    way = shortcut(way, segment_free, check_step_deg, path_length, max_lengthening)
-    return blend_checked(np.radians(way), v_max, a_max, segment_free, check_step_deg)
+        return build(way_rad, np.ones(len(way_rad), dtype=bool), v_max, a_max)
+    return blend_checked(way_rad, v_max, a_max, segment_free, check_step_deg, stops)

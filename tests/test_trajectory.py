@@ -104,6 +104,22 @@ def test_a_blend_that_cuts_into_an_obstacle_becomes_a_stop() -> None:
     assert traj.duration_s == pytest.approx(retime(path, V_MAX, A_MAX).duration_s, rel=1e-12)
 
 
+def test_rest_points_are_kept_and_passed_at_rest() -> None:
+    """An approach from the goal back to the start, then the path: nothing may skip the start."""
+    path = grid_walk([(1, -1, 1)] * 30)
+    approach = np.vstack((path[-1], path))
+    skipped = retime(approach, V_MAX, A_MAX, segment_free=lambda q: True)
+    assert skipped.duration_s == 0.0  # goal → goal is the shortest way, unless told otherwise
+    traj = retime(approach, V_MAX, A_MAX, segment_free=lambda q: True, rest_at=(1,))
+    np.testing.assert_allclose(np.degrees(traj.waypoints_rad), path[[-1, 0, -1]], atol=1e-9)
+    assert traj.stops.tolist() == [True, True, True]
+    t = dense_times(traj.duration_s, 4001)
+    at_start = t[np.argmin(np.linalg.norm(np.degrees(traj.sample(t)) - path[0], axis=1))]
+    np.testing.assert_allclose(traj.velocity(at_start), 0.0, atol=1e-2)
+    with pytest.raises(TrajectoryError, match="rest_at"):
+        retime(approach, V_MAX, A_MAX, rest_at=(99,))
+
+
 def test_corners_merges_collinear_steps_only() -> None:
     path = grid_walk([(1, -1, 1)] * 5 + [(1, 0, 0)] * 3 + [(0, 0, 0)])
     np.testing.assert_allclose(corners(path), path[[0, 5, 8]])

@@ -223,7 +223,7 @@ def execute(
                     break
                 if tau - trajectory.duration_s > settings.settle_timeout_s:
                     break
-            nxt = tau + period
+            nxt = tau + period  # the set-point is for the next read, one period on
             command = JointCommand(trajectory.sample(nxt), trajectory.velocity(nxt))
             guard.send(driver, command, t, period)
             last_sent = command.position_rad

@@ -170,8 +170,10 @@ def run_scenario(
     plan = plan_path(scenario, options)
     path = plan.path_deg
     measured_deg = np.degrees(measured_rad)
+    rest_at: tuple[int, ...] = ()
     if np.max(np.abs(measured_deg - path[0])) > START_TOL_DEG:
-        path = np.vstack((measured_deg, path))
+        path = np.vstack((measured_deg, path))  # approach the start first, and rest there
+        rest_at = (1,)
     collision = options.collision or scenario.collision
     v_max = np.radians(robot.max_velocity_deg_s)
     a_max = np.radians(robot.max_acceleration_deg_s2)
@@ -185,7 +187,12 @@ def run_scenario(
             check = ClearanceCheck(checker, collision, buffer_mm)
             try:
                 trajectory = retime(
-                    path, v_max, a_max, check.segment_free, path_length=ee_path_length(robot)
+                    path,
+                    v_max,
+                    a_max,
+                    check.segment_free,
+                    path_length=ee_path_length(robot),
+                    rest_at=rest_at,
                 )
                 break
             except TrajectoryError as exc:
