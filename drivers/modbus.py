@@ -261,7 +261,7 @@ class ModbusDriver(Driver):
 
     def _broadcast_cont(self, word: int) -> None:
         regs = self.binding.profile.encode_item(word, signed=False)
-        self._link().broadcast_registers(self._cont, regs)
+        self._link().broadcast_registers(self.binding.profile.broadcast_station, self._cont, regs)
 
     @property
     def _broadcast_start(self) -> bool:

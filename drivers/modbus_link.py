@@ -151,12 +151,12 @@ class ModbusLink:
             retry=False,
         )
 
-    def broadcast_registers(self, address: int, values: Sequence[int]) -> None:
-        """FC10 to station 0: every drive on the line carries it out and none replies."""
+    def broadcast_registers(self, station: int, address: int, values: Sequence[int]) -> None:
+        """FC10 to the broadcast station: every drive on the line carries it out, none replies."""
 
         def request() -> None:
             self._client.write_registers(
-                address, list(values), device_id=0, no_response_expected=True
+                address, list(values), device_id=station, no_response_expected=True
             )
 
         try:

@@ -107,7 +107,6 @@ class DriveProfile:
     baudrate: int
     parity: str
     stopbits: int
-    registers_per_item: int
     high_word_first: bool
     max_items_read: int
     max_items_write: int
@@ -124,7 +123,6 @@ class DriveProfile:
     positioning_sets: int
     free_read_range: tuple[int, int]
     free_write_range: tuple[int, int]
-    startup_wait_s: float
     timeout_s: float
     t2_s_by_baud: dict[int, float]
     t0_min_s_at_38400: float
@@ -395,7 +393,6 @@ def load_profile(path: Path | None = None) -> DriveProfile:
         baudrate=serial.int("baudrate", 1200, 1_000_000),
         parity=serial.str("parity", ("N", "E", "O")),
         stopbits=serial.int("stopbits", 1, 2),
-        registers_per_item=2,
         high_word_first=addressing.str("word_order", ("high_first", "low_first")) == "high_first",
         max_items_read=addressing.int("max_items_read", 1, 62),
         max_items_write=addressing.int("max_items_write", 1, 61),
@@ -416,7 +413,6 @@ def load_profile(path: Path | None = None) -> DriveProfile:
         positioning_sets=pos.int("sets", 1, 255),
         free_read_range=pair(free, "read_range"),
         free_write_range=pair(free, "write_range"),
-        startup_wait_s=timing.float("startup_wait_s", 0.0, 60.0),
         timeout_s=timing.float("timeout_ms", 1.0, 10_000.0) / 1000.0,
         t2_s_by_baud=t2_s_by_baud,
         t0_min_s_at_38400=timing.float("t0_min_ms_at_38400", 0.0, 1000.0) / 1000.0,

@@ -283,9 +283,10 @@ def test_scale_round_trip_in_the_driver_reading() -> None:
 
 def test_bus_limit_uses_the_manuals_frame_times() -> None:
     # fact sheet §6: a 13-byte query takes about 3.7 ms and an 8-byte reply 2.3 ms at 38400
-    frames_s = bench_bus.transaction_s(13, 8, 38400, t2_s=0.0) - 0.0025
+    profile = emulator_binding().profile
+    frames_s = bench_bus.transaction_s(profile, 13, 8, 38400) - 0.0025 - 0.005  # T0, T2
     assert frames_s == pytest.approx(0.0037 + 0.0023, abs=1e-4)
-    slow, fast = bench_bus.bus_limit(38400, 0.005), bench_bus.bus_limit(115200, 0.0017)
+    slow, fast = bench_bus.bus_limit(profile, 38400), bench_bus.bus_limit(profile, 115200)
     assert slow["driver_cycle_ms"] > fast["driver_cycle_ms"] > fast["minimal_cycle_ms"]
 
 

@@ -30,10 +30,11 @@ from typing import Any
 
 import numpy as np
 
+from drivers.profile import DriveProfile, load_profile
+
 HELP = "Modbus control-cycle rate (3 axes) over TCP and RTU, beside the RS-485 bus-time limit"
 
 BITS_PER_CHAR = 11
-T0_MIN_S_AT_38400 = 0.0025
 MANUAL_EXAMPLE_MS_AT_38400 = 32.0
 # (query bytes, reply bytes) of each transaction per axis and cycle
 READ_MONITORS = (8, 17)  # FC03 1006h, 3 items
@@ -120,20 +121,24 @@ def socat_pair(directory: Path) -> Iterator[tuple[str, str]]:
         proc.wait(timeout=5)
 
 
-def transaction_s(query_bytes: int, reply_bytes: int, baud: int, t2_s: float) -> float:
-    """Bus time of one transaction: both frames, the drive's reply delay T0, the gap T2."""
+def transaction_s(profile: DriveProfile, query_bytes: int, reply_bytes: int, baud: int) -> float:
+    """Bus time of one transaction: both frames, the drive's reply delay T0, the gap T2.
+
+    T0 is 3 characters plus processing; the processing time is what remains of the manual's
+    shortest T0 at 38400 baud once its 3 characters are taken away."""
     char_s = BITS_PER_CHAR / baud
-    processing_s = T0_MIN_S_AT_38400 - 3 * BITS_PER_CHAR / 38400
+    processing_s = profile.t0_min_s_at_38400 - 3 * BITS_PER_CHAR / 38400
     t0_s = 3 * char_s + processing_s
-    return (query_bytes + reply_bytes) * char_s + t0_s + t2_s
+    return (query_bytes + reply_bytes) * char_s + t0_s + profile.t2_s(baud)
 
 
-def bus_limit(baud: int, t2_s: float, axes: int = 3) -> dict[str, float]:
+def bus_limit(profile: DriveProfile, baud: int, axes: int = 3) -> dict[str, float]:
     """Cycle times of a real line: per-station START, broadcast START, and the minimal cycle."""
 
     def cycle_s(frames: tuple[tuple[int, int], ...]) -> float:
-        return axes * sum(transaction_s(q, r, baud, t2_s) for q, r in frames)
+        return axes * sum(transaction_s(profile, q, r, baud) for q, r in frames)
 
+    t2_s = profile.t2_s(baud)
     broadcast_s = BROADCAST_QUERY_BYTES * BITS_PER_CHAR / baud + t2_s  # no reply; T3 ~ T2
     cycles = {
         "driver_cycle": cycle_s(DRIVER_CYCLE),
@@ -247,8 +252,6 @@ def measure_transport(
 
 
 def run(args: argparse.Namespace) -> int:
-    from drivers.profile import load_profile
-
     profile = load_profile()
     figures: dict[str, Any] = {
         "bench": "bus",
@@ -264,10 +267,9 @@ def run(args: argparse.Namespace) -> int:
         "minimal_cycle": "per axis: FC03 1006h (3 items), FC10 CONT (1 item)",
         "tracking": f"a {SINE_AMPLITUDE_DEG} deg, {SINE_HZ} Hz sine on every joint",
         "measured": {},
-        "bus_limit": {str(b): bus_limit(b, profile.t2_s(b)) for b in (38400, 115200)},
+        "bus_limit": {str(b): bus_limit(profile, b) for b in (38400, 115200)},
         "manual_example_38400": {
-            "formula_ms": 1e3
-            * sum(transaction_s(q, r, 38400, profile.t2_s(38400)) for q, r in MANUAL_EXAMPLE),
+            "formula_ms": 1e3 * sum(transaction_s(profile, q, r, 38400) for q, r in MANUAL_EXAMPLE),
             "manual_ms": MANUAL_EXAMPLE_MS_AT_38400,
         },
         "notes": [
