@@ -306,17 +306,24 @@ def test_twin_run_sim(twin_cli: Callable[..., CliResult], tmp_path: Path, scenar
     assert report["duration_s"] >= report["trajectory_duration_s"]
 
 
-@pytest.mark.parametrize("scenario", sorted(BOUNDS_MM))
+@pytest.mark.parametrize(
+    ("scenario", "power_up"),
+    [("paper-free", START_ARG), ("detour-sphere", "5,145,215")],  # the second needs an approach
+)
 def test_twin_run_modbus_tcp_then_mbpoll_reads_the_target(
-    twin_cli: Callable[..., CliResult], tmp_path: Path, scenario: str
+    twin_cli: Callable[..., CliResult], tmp_path: Path, scenario: str, power_up: str
 ) -> None:
-    with servo_sim(tmp_path, "--start-deg", START_ARG) as sim:
+    with servo_sim(tmp_path, "--start-deg", power_up) as sim:
         out = twin_cli(
             "run", scenario, "--driver", "modbus", "--host", "127.0.0.1", "--port",
             str(sim.port), "--commissioning", "emulator", "--arm", "--json",
             "--log", str(tmp_path / "run.mcap"),
         )  # fmt: skip
-        check_report(out, scenario, "modbus")
+        report = check_report(out, scenario, "modbus")
+        # the trajectory starts where the arm is and, if that is not the start, rests there
+        measured = [float(v) for v in power_up.split(",")]
+        begins = [measured] if power_up == START_ARG else [measured, START_DEG.tolist()]
+        np.testing.assert_allclose(report["waypoints_deg"][: len(begins)], begins, atol=1e-6)
         polled = [
             mbpoll_value(mbpoll_read(sim.port, station, FEEDBACK_REFERENCE), FEEDBACK_REFERENCE)
             for station in (1, 2, 3)
