@@ -18,6 +18,7 @@ COMMANDS: dict[str, str] = {
     "check": "twin.commands.check",
     "urdf": "twin.commands.urdf",
     "bench": "twin.commands.bench",
+    "paper": "twin.commands.paper",
     "plan": "twin.commands.plan",
     "servo-sim": "twin.commands.servo_sim",
     "log": "twin.commands.log",
