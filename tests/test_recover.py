@@ -165,8 +165,9 @@ def test_interrupted_twin_run_on_the_drives_leaves_a_finished_log(tmp_path: Path
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         )  # fmt: skip
         deadline = time.monotonic() + 30.0
-        while _position_writes(sim.status_file) < 20 and time.monotonic() < deadline:
-            time.sleep(0.05)  # until the arm is moving (the emulator's status file counts writes)
+        while _position_writes(sim.status_file) < 40 and time.monotonic() < deadline:
+            time.sleep(0.2)  # until the arm is moving (the emulator's status file counts writes)
+        assert run.poll() is None, run.communicate()[1]  # still moving when interrupted
         run.send_signal(signal.SIGINT)
         _out, err = run.communicate(timeout=30)
         status = sim.stop()
@@ -174,5 +175,6 @@ def test_interrupted_twin_run_on_the_drives_leaves_a_finished_log(tmp_path: Path
     rec = load(log)
     kinds = [e.kind for e in rec.events]
     assert "signal" in kinds and kinds.index("signal") < kinds.index("servo_off")
-    assert rec.result["stopped"] == "SIGINT" and 0 < len(rec.t_s) == rec.counts["/joint_states"]
+    assert rec.result["stopped"] == "SIGINT"
+    assert 0 < len(rec.t_s) == rec.counts["/joint_states"]
     assert not any(s["servo_on"] for s in status["stations"].values())
