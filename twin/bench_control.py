@@ -9,8 +9,9 @@ Three measurements, each of the real thing:
   started as a separate process on loopback, paced as fast as it goes; cycles per second,
   cycle-time percentiles, and the emulator's request and write counts per cycle.
 - **modbus over RTU**: the same through a ``socat`` pty pair at 38400 and 115200 baud. A pty
-  ignores the baud rate, so beside each figure stands the bus-time limit of the same frames
-  on a real RS-485 line (11-bit characters, 3.5-character gaps, the profile's T2 wait).
+  ignores the baud rate, so beside each figure stands the bus-time limit of a real RS-485
+  line for the driver's frames (``twin.bench_bus.bus_limit``: 11-bit characters, the drive's
+  reply delay T0, the gap T2). The raw bus itself is ``twin bench bus``.
 """
 
 from __future__ import annotations
@@ -18,14 +19,9 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
-import signal
 import statistics
-import subprocess
-import sys
 import tempfile
 import time
-from collections.abc import Iterator
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -44,11 +40,6 @@ OBSTACLE = Sphere("sphere", (901.0, 631.0, 750.0), 200.0)
 SIM_PERIOD_S = 1.0 / 60.0
 FAST_PERIOD_S = 1e-4  # "as fast as it goes" for the wall-clock loop
 BAUDS = (38400, 115200)
-BITS_PER_CHAR = 11
-# The Modbus driver's frames per axis and cycle (drivers/modbus.py): FC03 of 3 items
-# (feedback, command, deviation), FC03 of 1 item (OUT word); three FC10 of 1 item (CONT,
-# position, CONT|START). (request bytes, reply bytes) in RTU framing.
-FRAMES_PER_AXIS: tuple[tuple[int, int], ...] = ((8, 17), (8, 9), (13, 8), (13, 8), (13, 8))
 
 
 @dataclass
@@ -75,16 +66,6 @@ def trajectory(robot: Palletizer, goal_deg: np.ndarray = GOAL_DEG) -> Trajectory
     return retime(
         path, np.radians(robot.max_velocity_deg_s), np.radians(robot.max_acceleration_deg_s2)
     )
-
-
-def bus_limit(baud: int, axes: int, t2_s: float) -> dict[str, float]:
-    """Lower bound on one cycle's bus time for the driver's frames at this baud rate."""
-    char_s = BITS_PER_CHAR / baud
-    per_frame_gap_s = 3.5 * char_s
-    cycle_s = axes * sum(
-        (req + rep) * char_s + 2 * per_frame_gap_s + t2_s for req, rep in FRAMES_PER_AXIS
-    )
-    return {"cycle_s": cycle_s, "max_rate_hz": 1.0 / cycle_s}
 
 
 def measure_sim(seconds: float) -> dict[str, Any]:
@@ -140,73 +121,6 @@ def measure_sim(seconds: float) -> dict[str, Any]:
     }
 
 
-@dataclass
-class ServoSimProcess:
-    proc: subprocess.Popen[str]
-    ready: str
-    status_file: Path
-
-    def status(self) -> dict[str, Any]:
-        return json.loads(self.status_file.read_text())
-
-    def port(self) -> int:
-        return int(self.ready.split()[3].rsplit(":", 1)[1])
-
-
-def with_counts(figures: dict[str, Any], sim: ServoSimProcess) -> dict[str, Any]:
-    """Add the stopped emulator's requests and writes per cycle (set-up included)."""
-    status = sim.status()
-    cycles = max(figures["cycles"], 1)
-    figures["requests_per_cycle"] = status["requests"] / cycles
-    figures["writes_per_cycle"] = status["writes"] / cycles
-    return figures
-
-
-@contextmanager
-def servo_sim(folder: Path, *args: str) -> Iterator[ServoSimProcess]:
-    """``twin servo-sim`` as a separate process; stopped with SIGTERM, after which its status
-    file holds the final counts."""
-    status = folder / "status.json"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "twin", "servo-sim", "--status-file", str(status), *args],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.DEVNULL,
-        text=True,
-    )
-    assert proc.stdout is not None
-    ready = proc.stdout.readline()
-    if "ready" not in ready:
-        proc.kill()
-        raise RuntimeError(f"twin servo-sim did not start: {ready!r}")
-    sim = ServoSimProcess(proc, ready, status)
-    try:
-        yield sim
-    finally:
-        proc.send_signal(signal.SIGTERM)
-        proc.communicate(timeout=10)
-
-
-@contextmanager
-def pty_pair(folder: Path) -> Iterator[tuple[str, str]]:
-    """Two linked ptys from socat: (server side, client side)."""
-    a, b = folder / "ttyA", folder / "ttyB"
-    proc = subprocess.Popen(
-        ["socat", f"pty,raw,echo=0,link={a}", f"pty,raw,echo=0,link={b}"],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    try:
-        deadline = time.monotonic() + 5.0
-        while not (a.exists() and b.exists()):
-            if time.monotonic() > deadline:
-                raise RuntimeError("socat made no pty pair")
-            time.sleep(0.02)
-        yield str(a), str(b)
-    finally:
-        proc.terminate()
-        proc.wait(timeout=5)
-
-
 def loop_rate(commissioning: Path, move_deg: float, **link: Any) -> dict[str, Any]:
     """Run the full loop on the modbus driver as fast as it goes; figures from its cycles."""
     import drivers
@@ -255,41 +169,50 @@ def loop_rate(commissioning: Path, move_deg: float, **link: Any) -> dict[str, An
     }
 
 
+def with_counts(figures: dict[str, Any], status: dict[str, Any]) -> dict[str, Any]:
+    """Add the stopped emulator's requests and writes per cycle (set-up included)."""
+    cycles = max(figures["cycles"], 1)
+    figures["requests_per_cycle"] = status["requests"] / cycles
+    figures["writes_per_cycle"] = status["writes"] / cycles
+    return figures
+
+
 def measure_modbus(move_deg: float, rtu: bool) -> dict[str, Any]:
     from drivers.profile import emulator_commissioning_path, load_binding
+    from twin.bench_bus import bus_limit, servo_sim, socat_pair
 
     commissioning = emulator_commissioning_path()
+    binding = load_binding(None, commissioning)
+    axes = len(binding.commissioning.axes)
     start = ",".join(f"{d:g}" for d in START_DEG)
     with tempfile.TemporaryDirectory(prefix="bench-control-") as tmp:
         folder = Path(tmp)
         out: dict[str, Any] = {}
-        with servo_sim(folder, "--port", "0", "--start-deg", start) as sim:
-            tcp = loop_rate(commissioning, move_deg, host="127.0.0.1", port=sim.port())
-        out["tcp"] = with_counts(tcp, sim)
+        with servo_sim(folder, "--start-deg", start) as sim:
+            tcp = loop_rate(commissioning, move_deg, host="127.0.0.1", port=sim.port)
+            out["tcp"] = with_counts(tcp, sim.stop())
         if not rtu:
             return out
         if shutil.which("socat") is None:
             out["rtu"] = "skipped: socat not installed"
             return out
-        profile = load_binding(None, commissioning).profile
-        axes = len(load_binding(None, commissioning).commissioning.axes)
         out["rtu"] = {}
         for baud in BAUDS:
-            with pty_pair(folder) as (server_dev, client_dev):
+            with socat_pair(folder) as (server_dev, client_dev):
                 args = ["--serial", server_dev, "--baud", str(baud), "--parity", "N"]
                 with servo_sim(folder, *args, "--start-deg", start) as sim:
                     figures = loop_rate(
                         commissioning, move_deg, serial=client_dev, baud=baud, parity="N"
                     )
-                with_counts(figures, sim)
-            figures["bus_limit"] = bus_limit(baud, axes, profile.t2_s(baud))
+                    with_counts(figures, sim.stop())
+            figures["bus_limit"] = bus_limit(binding.profile, baud, axes)
             out["rtu"][str(baud)] = figures
         return out
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sim-seconds", type=float, default=20.0, help="simulated seconds")
-    parser.add_argument("--move-deg", type=float, default=20.0, help="joint move per modbus run")
+    parser.add_argument("--move-deg", type=float, default=40.0, help="joint move per modbus run")
     parser.add_argument("--no-rtu", action="store_true", help="skip the RTU measurements")
     parser.add_argument("--json", type=Path, metavar="FILE", help="also write the figures here")
 
