@@ -33,9 +33,9 @@ from drivers.base import (
     LinkLost,
     NotArmed,
 )
-from drivers.emulator import Faults
+from drivers.emulator import Emulator, Faults, TcpServer
 from drivers.modbus import ModbusDriver
-from drivers.modbus_link import ExceptionReply
+from drivers.modbus_link import ExceptionReply, ModbusLink, TcpEndpoint
 from drivers.profile import emulator_commissioning_path
 from twin import bench_bus
 
@@ -300,3 +300,23 @@ def test_bench_bus_prints_json_figures(tmp_path: Path, twin_cli) -> None:
     assert tcp["broadcast_start"]["requests_per_cycle"] == 11
     assert tcp["broadcast_start"]["cycle"]["rate_hz"] > 0 and tcp["emulator_writes"] > 0
     assert set(figures["bus_limit"]) == {"38400", "115200"}
+
+
+def test_link_reconnects_with_backoff_after_the_server_went_away() -> None:
+    first = TcpServer(Emulator(emulator_binding(), Faults(disconnect_after=1)), "127.0.0.1", 0)
+    first.start()
+    port = first.port
+    link = ModbusLink(TcpEndpoint("127.0.0.1", port), timeout_s=0.1, backoff_s=0.02)
+    link.connect()
+    assert link.read_registers(1, 0x1006, 2) == [0, 0]
+    with pytest.raises(LinkLost):  # the emulator went dead: both tries fail
+        link.read_registers(1, 0x1006, 2)
+    first.stop()
+    second = TcpServer(Emulator(emulator_binding(), initial_units={1: 7}), "127.0.0.1", port)
+    second.start()
+    try:
+        assert link.read_registers(1, 0x1006, 2) == [0, 7]
+    finally:
+        link.close()
+        second.stop()
+    assert link.stats["read_retries"] >= 1 and link.stats["failures"] >= 2
