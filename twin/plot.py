@@ -143,16 +143,17 @@ def joints(rec: Recording, out: Path, index: int) -> Path:
                 t_cmd,
                 np.degrees(rec.commanded_rad[:, j]),
                 color="tab:blue",
-                linewidth=1,
+                linewidth=1.2,
                 linestyle="--",
                 label="commanded",
+                zorder=3,  # on top: the measured line usually covers it
             )
         if len(t):
             ax.plot(
                 t,
                 angles[:, j],
                 color="tab:orange",
-                linewidth=1.5,
+                linewidth=3,
                 label="measured" if len(rec.t_s) else "planned",
             )
         ax.set_ylabel(f"{rec.joint_names[j]} (°)")
