@@ -158,6 +158,13 @@ def test_rosbags_decodes_every_message_with_consistent_stamps(recorded) -> None:
     assert counts["/robot_description"] == counts["/tf_static"] == counts["/obstacles"] == 1
 
 
+def _rotate(q: rosmsg.Quat, v: tuple[float, float, float]) -> np.ndarray:
+    """v rotated by the unit quaternion q (q v q*)."""
+    conj = (-q[0], -q[1], -q[2], q[3])
+    x, y, z, _ = rosmsg.quat_mul(rosmsg.quat_mul(q, (*v, 0.0)), conj)
+    return np.array([x, y, z])
+
+
 def test_tf_chain_reaches_the_kinematics_end_effector(recorded) -> None:
     """/tf (movable joints) + /tf_static (tool joint) compose to the D-H point A."""
     path, run, rec = recorded
@@ -177,7 +184,7 @@ def test_tf_chain_reaches_the_kinematics_end_effector(recorded) -> None:
     for link in chain:
         tr = links[link].transform
         step = (tr.translation.x, tr.translation.y, tr.translation.z)
-        pos = pos + np.asarray(rosmsg.quat_rotate(rot, step))
+        pos = pos + _rotate(rot, step)
         rot = rosmsg.quat_mul(rot, (tr.rotation.x, tr.rotation.y, tr.rotation.z, tr.rotation.w))
     assert links["link1"].header.frame_id == "base_link"
     expected = rec.info.robot.forward(run.measured_rad[-1])

@@ -197,11 +197,6 @@ def quat_from_rpy(roll: float, pitch: float, yaw: float) -> Quat:
     )
 
 
-def quat_rotate(q: Quat, v: Sequence[float]) -> tuple[float, float, float]:
-    x, y, z, _ = quat_mul(quat_mul(q, (v[0], v[1], v[2], 0.0)), (-q[0], -q[1], -q[2], q[3]))
-    return x, y, z
-
-
 @dataclass(frozen=True)
 class UrdfJoint:
     """One URDF joint: its fixed origin (metres, quaternion) and, if it moves, its axis."""
