@@ -26,8 +26,10 @@ if TYPE_CHECKING:
     from drivers.base import Driver, JointLimits
     from planner.kinematics import Palletizer
     from planner.problem import PlanResult
+    from planner.trajectory import Trajectory
     from twin.run import RunSink
     from twin.scenario import Scenario
+    from twin.world import CollisionModel, World
 
 HELP = "plan a scenario and execute it on the simulated arm or on the servo drives"
 PLANNERS = ("hmdp", "mdp", "astar", "rrtconnect")
@@ -150,8 +152,7 @@ def run_scenario(
 ) -> dict[str, object]:
     """Plan and execute one scenario; returns the ``--json`` report (raises UserError)."""
     from drivers.base import DriverError
-    from planner.trajectory import TrajectoryError, retime
-    from twin.errors import EXIT_NO_PATH, UserError
+    from twin.errors import UserError
     from twin.run import SimClock, WallClock, execute
     from twin.safety import ClearanceCheck, CommandGuard
     from twin.world import World
@@ -168,42 +169,18 @@ def run_scenario(
             "refusing to move without --arm"
         )
     plan = plan_path(scenario, options)
-    path = plan.path_deg
-    measured_deg = np.degrees(measured_rad)
-    rest_at: tuple[int, ...] = ()
-    if np.max(np.abs(measured_deg - path[0])) > START_TOL_DEG:
-        path = np.vstack((measured_deg, path))  # approach the start first, and rest there
-        rest_at = (1,)
     collision = options.collision or scenario.collision
-    v_max = np.radians(robot.max_velocity_deg_s)
-    a_max = np.radians(robot.max_acceleration_deg_s2)
     obstacles, margin = scenario.obstacles, scenario.margin_mm
     with (
         World(robot, obstacles, margin, gui=options.gui) as mirror,
         World(robot, obstacles, margin) as checker,
     ):
-        trajectory = None
-        for buffer_mm in (SHORTCUT_BUFFER_MM, 0.0):
-            check = ClearanceCheck(checker, collision, buffer_mm)
-            try:
-                trajectory = retime(
-                    path,
-                    v_max,
-                    a_max,
-                    check.segment_free,
-                    path_length=ee_path_length(robot),
-                    rest_at=rest_at,
-                )
-                break
-            except TrajectoryError as exc:
-                reason = str(exc)
-        if trajectory is None:
-            raise UserError(f"no executable path: {reason}", EXIT_NO_PATH)
+        trajectory = build_trajectory(plan.path_deg, measured_rad, robot, checker, collision)
         guard = CommandGuard(
             robot.joint_names,
             robot.lower_rad,
             robot.upper_rad,
-            v_max,
+            np.radians(robot.max_velocity_deg_s),
             ClearanceCheck(checker, "body").violation,
             armed=options.driver == "sim" or options.arm,
         )
@@ -227,6 +204,45 @@ def run_scenario(
     return report
 
 
+def build_trajectory(
+    path_deg: np.ndarray,
+    measured_rad: np.ndarray,
+    robot: Palletizer,
+    checker: World,
+    collision: CollisionModel,
+) -> Trajectory:
+    """Retime the plan, starting from the measured pose (approaching the start if need be).
+
+    Shortcuts and blends are checked under the plan's collision model, first with a clearance
+    buffer and, if the plan itself runs closer than that, without. No trajectory: exit 3.
+    """
+    from planner.trajectory import TrajectoryError, retime
+    from twin.errors import EXIT_NO_PATH, UserError
+    from twin.safety import ClearanceCheck
+
+    measured_deg = np.degrees(measured_rad)
+    path, rest_at = path_deg, ()
+    if np.max(np.abs(measured_deg - path_deg[0])) > START_TOL_DEG:
+        path, rest_at = np.vstack((measured_deg, path_deg)), (1,)
+    v_max = np.radians(robot.max_velocity_deg_s)
+    a_max = np.radians(robot.max_acceleration_deg_s2)
+    reason = ""
+    for buffer_mm in (SHORTCUT_BUFFER_MM, 0.0):
+        check = ClearanceCheck(checker, collision, buffer_mm)
+        try:
+            return retime(
+                path,
+                v_max,
+                a_max,
+                check.segment_free,
+                path_length=ee_path_length(robot),
+                rest_at=rest_at,
+            )
+        except TrajectoryError as exc:
+            reason = str(exc)
+    raise UserError(f"no executable path: {reason}", EXIT_NO_PATH)
+
+
 def ee_path_length(robot: Palletizer) -> Callable[[np.ndarray], float]:
     """The planner's cost: end-effector path length (mm) of a (M, 3) degree polyline."""
 
@@ -240,18 +256,10 @@ def ee_path_length(robot: Palletizer) -> Callable[[np.ndarray], float]:
 def plan_path(scenario: Scenario, options: RunOptions) -> PlanResult:
     """Run the chosen planner on the scenario; no path raises UserError with exit code 3."""
     import planner
-    from planner.problem import PlanningProblem
     from twin.errors import EXIT_NO_PATH, UserError
+    from twin.planning import problem_from_scenario
 
-    problem = PlanningProblem(
-        robot=scenario.robot,
-        obstacles=tuple(scenario.obstacles),
-        margin_mm=scenario.margin_mm,
-        start_deg=tuple(scenario.start_deg),
-        goal_deg=tuple(scenario.goal_deg),
-        collision=options.collision or scenario.collision,
-        seed=options.seed,
-    )
+    problem = problem_from_scenario(scenario, collision=options.collision, seed=options.seed)
     result = planner.plan(problem, options.planner)
     if not result.feasible or len(result.path_deg) == 0:
         raise UserError(f"no path ({result.planner}): {result.reason}", EXIT_NO_PATH)
