@@ -21,20 +21,22 @@ averaging p(s_j|s_i, a) over the member transitions that cross into a successor 
 move/lag model on blocks, which is what is used. R^n averages the member rewards of the
 crossing: the end-effector chord and the shaping potential difference between the blocks' centre
 configurations (the mean per-step reward times the steps between the centres). Coarse levels are
-optimistic: any block that is not certified blocked may be entered.
+optimistic: any block that is not certified blocked may be entered, but entering a mixed one
+costs ``MIXED_ENTRY_FACTOR`` times its chord (the risk that the finer level must go round).
 
 Solving (§2.3 steps 3–5). Solve M^N by value iteration towards the block holding the goal; the
 greedy policy gives the cluster sequence s → s* → …; then at each level n the union of the
 sub-MDPs M^{n−1}_{s,s*} along that sequence is solved. Its states are the children of the chosen
-clusters and of their neighbours while that stays within ``CORRIDOR_BUDGET`` states (room to
-straighten the coarse path), otherwise of the chosen clusters and of the neighbours of the mixed
-ones only (room to get round obstacles). It is solved by value iteration towards the goal's
-child, which is solving the sub-MDPs from the last to the first with the successor's values as
-their terminal values. At level 0 the states are grid nodes with exact clearances and certified
-moves. Only those corridor states are ever collision-checked. If a corridor has no path (an
-optimistic coarse level was wrong) it is widened around the whole sequence once; if that fails
-too the planner falls back to the exact full-grid search, so the HMDP never misses a path that
-exists (``stats["fallback"]`` reports it).
+clusters widened by one cluster of level n−1 while that stays within ``CORRIDOR_BUDGET`` states
+(room to straighten the coarse path), otherwise the children of the chosen clusters and of the
+neighbours of the mixed ones (room to get round obstacles). It is solved by value iteration
+towards the goal's child, which is solving the sub-MDPs from the last to the first with the
+successor's values as their terminal values (``planner.mdp.solve_sparse``: label-setting order
+for the deterministic model, Jacobi sweeps for the stochastic one). At level 0 the states are grid
+nodes with exact clearances and certified moves. Only those corridor states are ever
+collision-checked. If a corridor has no path (an optimistic coarse level was wrong) it is
+widened around the whole sequence once; if that fails too the planner falls back to the exact
+full-grid search, so the HMDP never misses a path that exists (``stats["fallback"]`` reports it).
 """
 
 from __future__ import annotations
@@ -58,7 +60,7 @@ from planner.problem import PlanningProblem
 
 TOP_BLOCKS = 8
 MIXED_ENTRY_FACTOR = 2.0  # chord multiplier for entering a mixed cluster on a coarse level
-CORRIDOR_BUDGET = 5000  # states: a corridor is widened by one cluster while it stays below this
+CORRIDOR_BUDGET = 2500  # states: a corridor is widened by one cluster while it stays below this
 NEIGHBOURS = np.array([m for m in itertools.product((-1, 0, 1), repeat=3) if any(m)])
 
 
@@ -125,9 +127,9 @@ class Hierarchy:
         return centre, blocked, ~blocked & ~free
 
     def children(self, level: int, blocks: np.ndarray) -> np.ndarray:
-        """The level−1 blocks inside blocks (B, 3) of a level, unique and inside the grid."""
+        """The level−1 blocks inside distinct blocks (B, 3) of a level that lie in the grid."""
         kids = blocks[:, None, :] * 2 + np.array(list(itertools.product((0, 1), repeat=3)))
-        kids = _unique_rows(kids.reshape(-1, 3))
+        kids = kids.reshape(-1, 3)
         return kids[np.all(kids < self.extent(level - 1), axis=1)]
 
     def neighbours(self, level: int, blocks: np.ndarray) -> np.ndarray:
@@ -165,10 +167,13 @@ def solve_hmdp(
     ]
     while level > 0:
         below = level - 1
-        corridor = h.neighbours(level, path)
-        if 8 * len(corridor) > CORRIDOR_BUDGET:
+        kids = h.neighbours(below, h.children(level, path))
+        if len(kids) > CORRIDOR_BUDGET:
             corridor = _unique_rows(np.vstack([path, h.neighbours(level, path[mixed])]))
-        sub, sub_mixed = _solve_level(h, below, h.children(level, corridor), start, goal, result)
+            kids = h.children(level, corridor)
+        else:
+            corridor = h.neighbours(level, path)
+        sub, sub_mixed = _solve_level(h, below, kids, start, goal, result)
         if sub is None:
             result.widened += 1
             wide = h.children(level, h.neighbours(level, corridor))

@@ -149,7 +149,7 @@ def build_sparse(
     u_index = u_index.reshape(model.probs.shape)
     strides = np.array([dims[1] * dims[2], dims[2], 1])
     key = (coords - lo) @ strides
-    j = _lookup(key, key[:, None] + offsets @ strides, int(np.prod(dims)))  # (S, U)
+    j = _lookup(key, offsets @ strides, int(np.prod(dims)))  # (S, U)
     succ = np.maximum(j, 0)
     ok = j >= 0
     if not free.all():
@@ -187,19 +187,27 @@ def build_sparse(
     return SparseMDP(const, pv, dst, stay, goal, phi)
 
 
-def _lookup(keys: np.ndarray, queries: np.ndarray, key_space: int) -> np.ndarray:
-    """Index of each query among keys (unique integers), −1 if absent.
+def _lookup(keys: np.ndarray, offsets: np.ndarray, key_space: int) -> np.ndarray:
+    """Index of key + offset among keys (unique integers) for every key and offset, −1 if absent.
 
-    A direct table when the key space is small, a sorted search otherwise (sparse corridors).
+    A direct table when the key space is small, else a sorted search (sparse corridors), one
+    sorted query run per offset.
     """
     if key_space <= 16 * len(keys):
         table = np.full(key_space, -1, dtype=np.int64)
         table[keys] = np.arange(len(keys))
-        return table[queries]
+        queries = keys[:, None] + offsets
+        inside = (queries >= 0) & (queries < key_space)
+        return np.where(inside, table[np.clip(queries, 0, key_space - 1)], -1)
     order = np.argsort(keys)
     sorted_keys = keys[order]
-    pos = np.minimum(np.searchsorted(sorted_keys, queries), len(keys) - 1)
-    return np.where(sorted_keys[pos] == queries, order[pos], -1)
+    queries = sorted_keys[None, :] + offsets[:, None]  # (U, S), each row sorted
+    pos = np.minimum(np.searchsorted(sorted_keys, queries.ravel()), len(keys) - 1)
+    pos = pos.reshape(queries.shape)
+    hit = np.where(sorted_keys[pos] == queries, order[pos], -1)
+    out = np.empty((len(keys), len(offsets)), dtype=np.int64)
+    out[order] = hit.T
+    return out
 
 
 def _chords(ee: np.ndarray, succ: np.ndarray) -> np.ndarray:
@@ -272,7 +280,9 @@ def _label_setting(mdp: SparseMDP) -> np.ndarray:
     dst = mdp.dst[src, act, 0]
     phi = mdp.phi
     step_cost = np.maximum(phi[dst] - phi[src] - mdp.const[src, act], 0.0) + 1e-12
-    reverse = csr_matrix((step_cost, (dst, src)), shape=(s_count, s_count))
+    by_dst = np.argsort(dst, kind="stable")  # the reversed graph in CSR form, built directly
+    indptr = np.concatenate([[0], np.cumsum(np.bincount(dst, minlength=s_count))])
+    reverse = csr_matrix((step_cost[by_dst], src[by_dst], indptr), shape=(s_count, s_count))
     cost_to_go = dijkstra(reverse, directed=True, indices=mdp.goal)
     v = np.where(np.isfinite(cost_to_go), phi[mdp.goal] - phi - cost_to_go, UNREACHED)
     v[mdp.goal] = 0.0

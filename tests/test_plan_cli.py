@@ -24,11 +24,21 @@ KEYS = {
 }
 
 
+@pytest.fixture
+def plan_cli(twin_cli, tmp_path):
+    """``twin plan`` with its plan-only recording written under tmp_path."""
+    counter = iter(range(1000))
+
+    def run(*args: str):
+        return twin_cli("plan", *args, "--log", str(tmp_path / f"plan{next(counter)}.mcap"))
+
+    return run
+
+
 @pytest.mark.parametrize("planner", ["hmdp", "mdp", "astar", "rrtconnect"])
-def test_plan_json_and_out_file(twin_cli, tmp_path, planner) -> None:
+def test_plan_json_and_out_file(plan_cli, tmp_path, planner) -> None:
     out = tmp_path / "path.json"
-    res = twin_cli(
-        "plan",
+    res = plan_cli(
         "detour-sphere",
         "--planner",
         planner,
@@ -57,28 +67,28 @@ def test_plan_json_and_out_file(twin_cli, tmp_path, planner) -> None:
     assert verify_path(pb, path).ok
 
 
-def test_pallet_ik_targets_are_joined_to_the_grid(twin_cli) -> None:
-    res = twin_cli("plan", "pallet", "--resolution", "5", "--no-optimum", "--json")
+def test_pallet_ik_targets_are_joined_to_the_grid(plan_cli) -> None:
+    res = plan_cli("pallet", "--resolution", "5", "--no-optimum", "--json")
     assert res.returncode == 0, res.stderr
     assert res.json()["feasible"] is True
 
 
-def test_paper_sphere_has_no_whole_arm_path_naming_the_upper_arm(twin_cli) -> None:
-    res = twin_cli("plan", "paper-sphere", "--resolution", "5")
+def test_paper_sphere_has_no_whole_arm_path_naming_the_upper_arm(plan_cli) -> None:
+    res = plan_cli("paper-sphere", "--resolution", "5")
     assert res.returncode == 3
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and "upper_arm" in lines[0] and "sphere" in lines[0]
     assert "Traceback" not in res.stderr
 
 
-def test_paper_sphere_under_the_end_effector_model_equals_the_free_run(twin_cli) -> None:
+def test_paper_sphere_under_the_end_effector_model_equals_the_free_run(plan_cli) -> None:
     """Point A never comes near the paper's sphere: the grid optimum is the free one."""
     common = ("--collision", "ee", "--resolution", "5", "--json", "--planner", "astar")
-    a = twin_cli("plan", "paper-sphere", *common)
-    b = twin_cli("plan", "paper-free", *common)
+    a = plan_cli("paper-sphere", *common)
+    b = plan_cli("paper-free", *common)
     assert a.returncode == b.returncode == 0
     assert a.json()["path_cost_mm"] == pytest.approx(b.json()["path_cost_mm"])
-    hier = twin_cli("plan", "paper-sphere", "--collision", "ee", "--resolution", "5", "--json")
+    hier = plan_cli("paper-sphere", "--collision", "ee", "--resolution", "5", "--json")
     assert hier.returncode == 0 and hier.json()["feasible"] is True
 
 
@@ -86,8 +96,8 @@ def test_paper_sphere_under_the_end_effector_model_equals_the_free_run(twin_cli)
     ("args", "word"),
     [(["--resolution", "0.1"], "--resolution"), (["--p-execute", "0.2"], "--p-execute")],
 )
-def test_bad_settings_give_one_line_and_exit_2(twin_cli, args, word) -> None:
-    res = twin_cli("plan", "paper-free", *args)
+def test_bad_settings_give_one_line_and_exit_2(plan_cli, args, word) -> None:
+    res = plan_cli("paper-free", *args)
     assert res.returncode == 2
     assert len(res.stderr.strip().splitlines()) == 1 and word in res.stderr
 

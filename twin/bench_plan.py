@@ -1,7 +1,8 @@
 """``twin bench plan``: every planner on every built-in scenario, Table 3 style, with the paper's.
 
 Planning times are medians over ``--repeat`` runs in this process (the flat MDP and Dijkstra,
-which take seconds, run ``--repeat-slow`` times). The first run of each planner in the process is
+which take seconds, run ``--repeat-slow`` times); the planners run round robin, so load from
+elsewhere on the machine hits them alike. The first run of each planner in the process is
 reported separately as "first" (nothing is cached between runs, so it differs from the median by
 warm-up effects only). Path cost is the end-effector path length in mm; the ratio divides it by
 the grid optimum (Dijkstra's cost on the same problem).
@@ -53,25 +54,24 @@ def run(args: argparse.Namespace) -> int:
     planners = args.planner or list(PLANNERS)
     if "astar" not in planners:
         planners.append("astar")  # the optimum every ratio is divided by
-    jobs = [(s, p) for s in scenarios for p in planners]
-    total = sum(args.repeat_slow if p in SLOW else args.repeat for _, p in jobs)
+    counts = {p: args.repeat_slow if p in SLOW else args.repeat for p in planners}
     rows = []
-    with tqdm(total=total, file=sys.stderr, desc="bench plan", unit="run") as bar:
+    with tqdm(
+        total=len(scenarios) * sum(counts.values()), file=sys.stderr, desc="bench plan"
+    ) as bar:
         for name in scenarios:
             problem = problem_from_scenario(
                 load_scenario(name, check_collisions=False), resolution_deg=args.resolution
             )
-            by_planner = {}
-            for planner in planners:
-                runs = []
-                for _ in range(args.repeat_slow if planner in SLOW else args.repeat):
-                    bar.set_postfix_str(f"{name} {planner}")
-                    runs.append(plan(problem, planner))
-                    bar.update()
-                by_planner[planner] = runs
-            optimum = by_planner["astar"][0].path_cost_mm
-            for planner in planners:
-                rows.append(_row(name, planner, by_planner[planner], optimum))
+            runs: dict[str, list] = {p: [] for p in planners}
+            for rep in range(max(counts.values())):  # round robin: planners side by side
+                for planner in planners:
+                    if rep < counts[planner]:
+                        bar.set_postfix_str(f"{name} {planner}")
+                        runs[planner].append(plan(problem, planner))
+                        bar.update()
+            optimum = runs["astar"][0].path_cost_mm
+            rows.extend(_row(name, p, runs[p], optimum) for p in planners)
     _speedups(rows)
     report = {"resolution_deg": args.resolution, "rows": rows, "goals": _goals(rows)}
     _print_table(rows, report["goals"])
@@ -92,8 +92,9 @@ def _row(scenario: str, planner: str, runs: list, optimum: float | None) -> dict
         "planner": planner,
         "runs": len(runs),
         "feasible": all(r.feasible for r in runs),
-        "verified": all(r.feasible for r in runs),
+        "verified": all(r.feasible for r in runs) if first.feasible else None,
         "reason": first.reason,
+        "blocking": list(first.blocking) if first.blocking else None,
         "states": first.states,
         "clusters": first.clusters,
         "sequence": len(first.cluster_sequence),
@@ -138,8 +139,8 @@ def _fmt(value: object, spec: str) -> str:
 
 def _print_table(rows: list[dict[str, object]], goals: dict[str, object]) -> None:
     head = (
-        f"{'scenario':<14}{'planner':<11}{'feasible':>9}{'states':>10}{'clusters':>9}{'seq':>5}"
-        f"{'median ms':>11}{'min-max ms':>17}{'first ms':>10}{'cost mm':>10}{'ratio':>7}"
+        f"{'scenario':<14}{'planner':<11}{'answer':>18}{'states':>11}{'clusters':>11}{'seq':>5}"
+        f"{'median ms':>11}{'min-max ms':>19}{'first ms':>10}{'cost mm':>9}{'ratio':>7}"
         f"{'verified':>9}   paper (states, ms, cost)"
     )
     print(head)
@@ -148,12 +149,14 @@ def _print_table(rows: list[dict[str, object]], goals: dict[str, object]) -> Non
         paper = r["paper"]
         paper_s = f"{paper['states']}, {paper['time_ms']}, {paper['cost']}" if paper else ""
         spread = f"{r['min_ms']:.1f}-{r['max_ms']:.1f}"
+        answer = "path" if r["feasible"] else f"no path: {(r['blocking'] or ['?'])[0]}"
+        verified = "-" if r["verified"] is None else ("yes" if r["verified"] else "NO")
         print(
-            f"{r['scenario']:<14}{r['planner']:<11}{'yes' if r['feasible'] else 'no':>9}"
-            f"{r['states']:>10,}{r['clusters']:>9,}{r['sequence']:>5}"
-            f"{r['median_ms']:>11.1f}{spread:>17}{r['first_ms']:>10.1f}"
-            f"{_fmt(r['path_cost_mm'], ',.0f'):>10}{_fmt(r['ratio'], '.3f'):>7}"
-            f"{'yes' if r['verified'] else 'no':>9}   {paper_s}"
+            f"{r['scenario']:<14}{r['planner']:<11}{answer:>18}"
+            f"{r['states']:>11,}{r['clusters']:>11,}{r['sequence']:>5}"
+            f"{r['median_ms']:>11.1f}{spread:>19}{r['first_ms']:>10.1f}"
+            f"{_fmt(r['path_cost_mm'], ',.0f'):>9}{_fmt(r['ratio'], '.3f'):>7}"
+            f"{verified:>9}   {paper_s}"
         )
     for r in rows:
         if "speedup_vs_mdp" in r:
