@@ -3,18 +3,13 @@
 from __future__ import annotations
 
 import numpy as np
+import strategies
 from hypothesis import given, settings
-from hypothesis import strategies as st
 
 from planner.kinematics import Palletizer, dh_transform
 
 ROBOT = Palletizer()
-joint_configs = st.tuples(
-    *(
-        st.floats(lo, hi, allow_nan=False)
-        for lo, hi in zip(ROBOT.lower_deg, ROBOT.upper_deg, strict=True)
-    )
-).map(np.array)
+joint_configs = strategies.joint_configs(ROBOT)
 
 
 def test_paper_start_and_target_within_5_mm() -> None:

@@ -9,20 +9,15 @@ import xml.etree.ElementTree as ET
 
 import numpy as np
 import pytest
+import strategies
 from hypothesis import given, settings
-from hypothesis import strategies as st
 
 from planner.kinematics import Palletizer
 from twin.urdf import generate, urdf_path
 from twin.world import World
 
 ROBOT = Palletizer()
-joint_configs = st.tuples(
-    *(
-        st.floats(lo, hi, allow_nan=False)
-        for lo, hi in zip(ROBOT.lower_deg, ROBOT.upper_deg, strict=True)
-    )
-).map(np.array)
+joint_configs = strategies.joint_configs(ROBOT)
 
 
 def test_committed_urdf_is_what_the_generator_writes() -> None:

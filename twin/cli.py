@@ -7,10 +7,10 @@ Each command module defines ``HELP`` (one line), ``add_arguments(parser)`` and
 from __future__ import annotations
 
 import argparse
-import importlib
 import sys
 from collections.abc import Sequence
 
+from twin.commands import register
 from twin.errors import UserError
 
 COMMANDS: dict[str, str] = {
@@ -34,12 +34,9 @@ def build_parser() -> argparse.ArgumentParser:
         prog="twin",
         description="Digital twin of a 3-joint palletizing robot: plan, simulate, drive, record.",
     )
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for name, module_name in COMMANDS.items():
-        module = importlib.import_module(module_name)
-        p = sub.add_parser(name, help=module.HELP, description=module.HELP)
-        module.add_arguments(p)
-        p.set_defaults(_run=module.run)
+    register(
+        parser.add_subparsers(dest="command", metavar="COMMAND", required=True), COMMANDS, "_run"
+    )
     return parser
 
 

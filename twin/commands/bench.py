@@ -6,7 +6,8 @@ Each benchmark module defines ``HELP``, ``add_arguments(parser)`` and ``run(args
 from __future__ import annotations
 
 import argparse
-import importlib
+
+from twin.commands import register
 
 HELP = "run a benchmark and print its measured figures (JSON with --json FILE)"
 
@@ -19,12 +20,9 @@ BENCHES: dict[str, str] = {
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    sub = parser.add_subparsers(dest="bench", metavar="WHAT", required=True)
-    for name, module_name in BENCHES.items():
-        module = importlib.import_module(module_name)
-        p = sub.add_parser(name, help=module.HELP, description=module.HELP)
-        module.add_arguments(p)
-        p.set_defaults(_bench_run=module.run)
+    register(
+        parser.add_subparsers(dest="bench", metavar="WHAT", required=True), BENCHES, "_bench_run"
+    )
 
 
 def run(args: argparse.Namespace) -> int:
