@@ -54,7 +54,7 @@ class SimDriver(Driver):
         self._joints: list[int] = []
         self._force_nm = np.zeros(len(self.joint_names))
         self._max_speed_rad_s = np.zeros(len(self.joint_names))
-        self._pending: deque[tuple[float, float, JointCommand]] = deque()
+        self._pending: deque[tuple[float, float, JointCommand]] = deque()  # (arrival, lead, cmd)
         self._target: JointCommand | None = None
         self._target_time_s = 0.0
         self._rng = np.random.default_rng(self.seed)
@@ -135,7 +135,7 @@ class SimDriver(Driver):
         following = None
         in_position = None
         if self._target is not None:
-            following = np.asarray(self._target.position_rad) - q
+            following = self._aim(self._target, self.sim_time_s)[0] - q
             in_position = bool(np.all(np.abs(following) <= self.in_position_tol_rad))
         if self.noise_rad > 0:
             q = q + self._rng.normal(0.0, self.noise_rad, size=q.shape)
@@ -149,8 +149,8 @@ class SimDriver(Driver):
         )
 
     def _on_write(self, command: JointCommand, time_s: float, period_s: float) -> None:
-        """Queue a set-point meant for ``time_s + period_s`` (delivered after the lag)."""
-        self._pending.append((self.sim_time_s + self.lag_s, time_s + period_s, command))
+        """Queue a set-point meant for one period after it arrives (arriving after the lag)."""
+        self._pending.append((self.sim_time_s + self.lag_s, period_s, command))
         self._release_due()
 
     def _on_deactivate(self) -> None:
@@ -179,21 +179,26 @@ class SimDriver(Driver):
     def _release_due(self) -> None:
         """Take every delayed command whose time has come (the servo's lag)."""
         while self._pending and self._pending[0][0] <= self.sim_time_s + 1e-12:
-            _, self._target_time_s, self._target = self._pending.popleft()
+            arrival_s, lead_s, self._target = self._pending.popleft()
+            self._target_time_s = arrival_s + lead_s
 
-    def _apply(self, command: JointCommand, at_s: float) -> None:
-        """Motor targets for time ``at_s``: the set-point moved along its velocity feed-forward.
+    def _aim(self, command: JointCommand, at_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """Where the servo aims at time ``at_s``: the set-point moved along its velocity.
 
         Like a cyclic-synchronous servo, the drive interpolates between set-points: it aims at
-        ``position + velocity · (at_s − set-point time)`` at every physics step.
+        ``position + velocity · (at_s − set-point time)``, inside the joint limits.
         """
-        client = self._require_client()
         n = len(self._joints)
         velocity = (
             np.zeros(n) if command.velocity_rad_s is None else np.asarray(command.velocity_rad_s)
         )
         position = np.asarray(command.position_rad) + velocity * (at_s - self._target_time_s)
-        position = np.clip(position, self.limits.lower_rad, self.limits.upper_rad)
+        return np.clip(position, self.limits.lower_rad, self.limits.upper_rad), velocity
+
+    def _apply(self, command: JointCommand, at_s: float) -> None:
+        """Motor targets for the physics step starting at ``at_s``."""
+        client = self._require_client()
+        position, velocity = self._aim(command, at_s)
         for k, j in enumerate(self._joints):
             client.setJointMotorControl2(
                 self._body,

@@ -181,8 +181,11 @@ def test_guard_refuses_the_command_before_the_arm_gets_there(blocked_world: Worl
 
 
 def test_following_error_over_the_limit_stops(free_world: World) -> None:
+    """A servo tuned far too soft cannot keep up: its own following error trips the stop."""
     settings = LoopSettings(following_error_limit_rad=np.radians(1.0))
-    result, _ = run_sim(free_world, straight(), settings=settings, lag_s=0.2)
+    result, _ = run_sim(
+        free_world, straight(), settings=settings, position_gain=0.002, velocity_gain=0.05
+    )
     assert result.stop_kind == "following_error"
     assert result.stopped.startswith("joint") and "over the limit 1.00°" in result.stopped
 
