@@ -22,6 +22,7 @@ from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.records import Chunk
 from mcap.summary import Summary
+from numpy.lib.stride_tricks import sliding_window_view
 
 from planner.kinematics import Palletizer
 from planner.obstacles import Box, Cylinder, Obstacle, Sphere
@@ -29,9 +30,13 @@ from twin import rosmsg
 from twin.errors import UserError
 from twin.recorder import RESULT_METADATA, RUN_METADATA
 
-_RECORD = struct.Struct("<BQ")
-_MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
 _MESSAGE_OPCODE = 0x05
+_MESSAGE_INDEX_OPCODE = 0x07
+_MESSAGE_INDEX_HEAD = struct.Struct("<BQHI")  # opcode, length, channel id, records' byte size
+# Message record: opcode u8, length u64, channel u16, sequence u32, log time u64, publish u64
+_MESSAGE_PAYLOAD_AT = 1 + 8 + 2 + 4 + 8 + 8
+# One channel's payloads: a (n, size) uint8 matrix when all share a size, else a list of bytes.
+Payloads = np.ndarray | list[bytes]
 _DECODED_TOPICS = frozenset(
     {
         "/joint_states",
@@ -197,16 +202,19 @@ def _float64_array_regions(data: bytes) -> list[tuple[int, int]]:
 _STAMP_BYTES = (4, 12)
 
 
-def _decode_columns(payloads: list[bytes], regions_of: Any) -> list[np.ndarray] | None:
+def _decode_columns(payloads: Payloads, regions_of: Any) -> list[np.ndarray] | None:
     """Float64 regions of same-layout messages as (n, count) arrays, or None if layouts differ."""
-    if not payloads:
+    if not len(payloads):
         return None
-    size = len(payloads[0])
-    if any(len(p) != size for p in payloads):
-        return None
-    regions = regions_of(payloads[0])
-    raw = np.frombuffer(b"".join(payloads), dtype=np.uint8).reshape(len(payloads), size)
-    allowed = np.zeros(size, dtype=bool)
+    if isinstance(payloads, np.ndarray):
+        raw = payloads
+    else:
+        size = len(payloads[0])
+        if any(len(p) != size for p in payloads):
+            return None
+        raw = np.frombuffer(b"".join(payloads), dtype=np.uint8).reshape(len(payloads), size)
+    regions = regions_of(raw[0].tobytes())
+    allowed = np.zeros(raw.shape[1], dtype=bool)
     allowed[slice(*_STAMP_BYTES)] = True
     for start, count in regions:
         allowed[start : start + 8 * count] = True
@@ -239,27 +247,57 @@ def _chunk_data(stream: BinaryIO, offset: int) -> bytes:
     return data
 
 
-def _scan_messages(
+def _message_index(stream: BinaryIO, offset: int) -> tuple[np.ndarray, np.ndarray]:
+    """A MessageIndex record: (log times, offsets of the messages in the uncompressed chunk)."""
+    stream.seek(offset)
+    opcode, _length, _channel, size = _MESSAGE_INDEX_HEAD.unpack(
+        stream.read(_MESSAGE_INDEX_HEAD.size)
+    )
+    if opcode != _MESSAGE_INDEX_OPCODE:
+        raise UserError(f"byte {offset}: expected a message index (file damaged)")
+    pairs = np.frombuffer(stream.read(size), dtype="<u8").reshape(-1, 2).astype(np.int64)
+    return pairs[:, 0], pairs[:, 1]
+
+
+def _read_channels(
     stream: BinaryIO, summary: Summary, channel_ids: set[int]
-) -> dict[int, tuple[list[int], list[bytes]]]:
-    """log times and payloads of the chosen channels, from every chunk, in file order."""
-    out: dict[int, tuple[list[int], list[bytes]]] = {cid: ([], []) for cid in channel_ids}
-    unpack_record, unpack_head = _RECORD.unpack_from, _MESSAGE_HEAD.unpack_from
+) -> dict[int, tuple[np.ndarray, Payloads]]:
+    """Log times and payloads of the chosen channels, found through the chunks' message indexes.
+
+    The chunks are decompressed into one buffer; each channel's messages are then gathered
+    at once: one (n, size) uint8 matrix when they share a size, else a list of bytes.
+    """
+    chunks: list[bytes] = []
+    base = 0
+    found: dict[int, list[tuple[np.ndarray, np.ndarray]]] = {cid: [] for cid in channel_ids}
     for index in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
-        if not channel_ids & set(index.message_index_offsets):
+        here = channel_ids & set(index.message_index_offsets)
+        if not here:
             continue
-        data = _chunk_data(stream, index.chunk_start_offset)
-        pos, end = 0, len(data)
-        while pos < end:
-            opcode, length = unpack_record(data, pos)
-            body = pos + 9
-            if opcode == _MESSAGE_OPCODE:
-                cid, _seq, log_time, _pub = unpack_head(data, body)
-                target = out.get(cid)
-                if target is not None:
-                    target[0].append(log_time)
-                    target[1].append(data[body + 22 : body + length])
-            pos = body + length
+        chunks.append(_chunk_data(stream, index.chunk_start_offset))
+        for cid in here:
+            times, offsets = _message_index(stream, index.message_index_offsets[cid])
+            found[cid].append((times, offsets + base))
+        base += len(chunks[-1])
+    buffer = np.frombuffer(b"".join(chunks), dtype=np.uint8)
+    out: dict[int, tuple[np.ndarray, Payloads]] = {}
+    for cid, pieces in found.items():
+        times = np.concatenate([t for t, _ in pieces]) if pieces else np.zeros(0, np.int64)
+        offsets = np.concatenate([o for _, o in pieces]) if pieces else np.zeros(0, np.int64)
+        if np.any(buffer[offsets] != _MESSAGE_OPCODE):
+            raise UserError("a message index points outside a message record (file damaged)")
+        lengths = buffer[offsets[:, None] + np.arange(1, 9)].copy().view("<u8")[:, 0]
+        sizes = lengths.astype(np.int64) - (_MESSAGE_PAYLOAD_AT - 9)
+        starts = offsets + _MESSAGE_PAYLOAD_AT
+        payloads: Payloads
+        if len(sizes) and np.all(sizes == sizes[0]):
+            payloads = sliding_window_view(buffer, int(sizes[0]))[starts]
+        else:
+            payloads = [
+                buffer[a : a + n].tobytes()
+                for a, n in zip(starts.tolist(), sizes.tolist(), strict=True)
+            ]
+        out[cid] = (times, payloads)
     return out
 
 
@@ -301,7 +339,7 @@ def load(path: Path | str) -> Recording:
             for cid, ch in summary.channels.items()
         }
         wanted = {cid for name, cid in by_topic.items() if name in _DECODED_TOPICS}
-        scanned = _scan_messages(stream, summary, wanted)
+        scanned = _read_channels(stream, summary, wanted)
     epoch_ns = int(meta.get("epoch_ns", 0) or (stats.message_start_time if stats else 0))
     rec = Recording(
         path=path,
@@ -315,9 +353,9 @@ def load(path: Path | str) -> Recording:
         attachments=attachments,
     )
 
-    def topic(name: str) -> tuple[np.ndarray, list[bytes]]:
-        times, payloads = scanned.get(by_topic.get(name, -1), ([], []))
-        return (np.asarray(times, dtype=np.int64) - epoch_ns) / 1e9, payloads
+    def topic(name: str) -> tuple[np.ndarray, Payloads]:
+        times, payloads = scanned.get(by_topic.get(name, -1), (np.zeros(0, dtype=np.int64), []))
+        return (times - epoch_ns) / 1e9, payloads
 
     _fill_cycles(rec, topic)
     _fill_plan(rec, topic)
@@ -331,7 +369,7 @@ def load(path: Path | str) -> Recording:
     return rec
 
 
-def _joint_columns(payloads: list[bytes]) -> tuple[np.ndarray, np.ndarray | None]:
+def _joint_columns(payloads: Payloads) -> tuple[np.ndarray, np.ndarray | None]:
     cols = _decode_columns(payloads, _joint_state_regions)
     if cols is None:
         msgs = [rosmsg.deserialize(p, rosmsg.JOINT_STATE) for p in payloads]
@@ -343,9 +381,9 @@ def _joint_columns(payloads: list[bytes]) -> tuple[np.ndarray, np.ndarray | None
     return position, (velocity if velocity.shape[1] else None)
 
 
-def _metric_columns(payloads: list[bytes]) -> dict[str, np.ndarray]:
+def _metric_columns(payloads: Payloads) -> dict[str, np.ndarray]:
     """The /metrics columns by name (the first dimension's label lists them)."""
-    if not payloads:
+    if not len(payloads):
         return {}
     first = rosmsg.deserialize(payloads[0], rosmsg.FLOAT64_ARRAY)
     names = first.layout.dim[0].label.split(",") if first.layout.dim else []
@@ -360,15 +398,15 @@ def _metric_columns(payloads: list[bytes]) -> dict[str, np.ndarray]:
 
 def _fill_cycles(rec: Recording, topic: Any) -> None:
     t, payloads = topic("/joint_states")
-    if payloads:
+    if len(payloads):
         rec.t_s = t
         rec.measured_rad, rec.velocity_rad_s = _joint_columns(payloads)
     t, payloads = topic("/joint_commands")
-    if payloads:
+    if len(payloads):
         rec.command_t_s = t
         rec.commanded_rad = _joint_columns(payloads)[0]
     t, payloads = topic("/ee_pose")
-    if payloads:
+    if len(payloads):
         cols = _decode_columns(payloads, _pose_regions)
         if cols is None:
             msgs = [rosmsg.deserialize(p, rosmsg.POSE_STAMPED).pose.position for p in payloads]
@@ -385,7 +423,7 @@ def _fill_cycles(rec: Recording, topic: Any) -> None:
 
 def _fill_plan(rec: Recording, topic: Any) -> None:
     t, payloads = topic("/plan/joint_trajectory")
-    if not payloads:
+    if not len(payloads):
         return
     traj = rosmsg.deserialize(payloads[-1], rosmsg.JOINT_TRAJECTORY)
     times = np.array(
@@ -394,7 +432,7 @@ def _fill_plan(rec: Recording, topic: Any) -> None:
     path_deg = np.degrees(np.array([p.positions for p in traj.points], dtype=float).reshape(-1, 3))
     _, paths = topic("/plan/ee_path")
     ee = np.zeros((0, 3))
-    if paths:
+    if len(paths):
         msg = rosmsg.deserialize(paths[-1], rosmsg.PATH)
         ee = (
             np.array(
