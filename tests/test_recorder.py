@@ -221,12 +221,13 @@ def test_column_decoder_refuses_messages_whose_layout_differs() -> None:
     assert cols is not None and np.allclose(cols[0], [[0.1, 0.2, 0.3]] * 2)
 
 
-def test_load_falls_back_to_rosbags_for_mixed_layouts(tmp_path: Path) -> None:
-    """Joint states with differing layouts (here frame ids) still load, through rosbags."""
+@pytest.mark.parametrize("frames", [["", "base_link", "x"], ["ab", "cd", "ef"]])
+def test_load_falls_back_to_rosbags_for_mixed_layouts(tmp_path: Path, frames: list[str]) -> None:
+    """Joint states whose layouts differ (frame ids: other sizes, or same size other bytes)."""
     path = tmp_path / "mixed.mcap"
     out = McapRecordingWriter(path, install_signal_handlers=False)
     T = rosmsg.T
-    for k, frame in enumerate(["", "base_link", "x"]):
+    for k, frame in enumerate(frames):
         msg = T[rosmsg.JOINT_STATE](
             header=rosmsg.header(k * 10**9, frame),
             name=["joint1", "joint2", "joint3"],
