@@ -35,6 +35,7 @@ HELP = "plan a scenario and execute it on the simulated arm or on the servo driv
 PLANNERS = ("hmdp", "mdp", "astar", "rrtconnect")
 SHORTCUT_BUFFER_MM = 10.0
 START_TOL_DEG = 0.01
+MAX_PHYSICS_STEP_HZ = 240.0  # the sim's physics step: at most 1/240 s, a whole number per period
 
 
 @dataclass(frozen=True)
@@ -278,17 +279,22 @@ def joint_limits(robot: Palletizer) -> JointLimits:
 
 
 def make_driver(options: RunOptions, scenario: Scenario) -> Driver:
-    """The chosen driver, its limits from the robot description the URDF is generated from."""
+    """The chosen driver, its limits from the robot description the URDF is generated from.
+
+    The sim driver's physics step divides the control period evenly (240 Hz or finer)."""
     import drivers
     from twin.urdf import urdf_path
 
     common = {"joint_names": scenario.robot.joint_names, "limits": joint_limits(scenario.robot)}
     if options.driver == "sim":
+        period_s = 1.0 / options.rate_hz
+        substeps = max(1, math.ceil(period_s * MAX_PHYSICS_STEP_HZ))
         return drivers.make(
             "sim",
             **common,
             urdf_path=urdf_path(),
             initial_position_rad=np.radians(scenario.start_deg),
+            physics_step_s=period_s / substeps,
             seed=options.seed,
         )
     return drivers.make(
