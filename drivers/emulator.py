@@ -537,8 +537,12 @@ class TcpServer:
                 if pdu is None:
                     return
                 reply = self.emulator.handle(unit, pdu)
-                if reply is not None:
+                if reply is None:
+                    continue
+                try:
                     sock.sendall(struct.pack(">HHHB", tid, pid, len(reply) + 1, unit) + reply)
+                except OSError:  # the client gave up waiting (a delayed reply) and left
+                    return
 
     def start(self) -> TcpServer:
         self._thread.start()
