@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from typing import Any, TypeVar
 
 from pymodbus.client import ModbusSerialClient, ModbusTcpClient
-from pymodbus.exceptions import ModbusException
+from pymodbus.exceptions import ModbusException, ModbusIOException
 
 from drivers.base import DriverError, LinkLost
 
@@ -210,7 +210,13 @@ class ModbusLink:
             self._last_reply_s = time.monotonic()
 
     def _lost(self, what: str, exc: BaseException) -> LinkLost:
-        return LinkLost(f"{what}: no answer from {self.endpoint.describe()} ({_short(exc)})")
+        if isinstance(exc, ModbusIOException):
+            why = f"no reply within {self.timeout_s * 1000:.0f} ms"
+        elif isinstance(exc, LinkLost):
+            why = str(exc)
+        else:
+            why = _short(exc)
+        return LinkLost(f"{what}: no answer from {self.endpoint.describe()} ({why})")
 
     def _respect_t2(self) -> None:
         wait = self._last_reply_s + self.t2_s - time.monotonic()
