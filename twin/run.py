@@ -197,25 +197,7 @@ def execute(
             t = clock.now_s()
             tau = t - t0
             state = driver.read(t, period)
-            tally.last = state
-            tally.cycles += 1
-            q = np.asarray(state.position_rad, dtype=float)
-            world.set_joint_positions(q)
-            closest = world.min_clearance("body")
-            clearance = closest.clearance_mm if closest is not None else math.inf
-            tally.min_clearance_mm = min(tally.min_clearance_mm, clearance)
-            desired = trajectory.sample(tau)
-            ee = robot.forward(q)
-            tracking = float(np.linalg.norm(robot.forward(desired) - ee))
-            tally.max_tracking_mm = max(tally.max_tracking_mm, tracking)
-            if sink is not None:
-                sink.cycle(t, q, desired, state.velocity_rad_s, ee, tracking, clearance)
-            if closest is not None and clearance < 0.0:
-                raise SafetyStop(
-                    "collision",
-                    f"twin sees {closest.link} {-clearance:.1f} mm inside the margin of "
-                    f"{closest.obstacle}",
-                )
+            _observe(state, trajectory.sample(tau), world, tally, sink, t)
             _check_following(state, last_sent, settings, driver.joint_names)
             if tau >= trajectory.duration_s:
                 if _in_position(state, goal, settings):
@@ -238,6 +220,36 @@ def execute(
         _safe_stop(driver, sink, t, stopped)
     wall_s = time.perf_counter() - wall0
     return _result(robot, tally, guard, target_mm, driver.kind, t - t0, wall_s, stopped, settled)
+
+
+def _observe(
+    state: JointState,
+    desired_rad: np.ndarray,
+    world: World,
+    tally: _Tally,
+    sink: RunSink | None,
+    t_s: float,
+) -> None:
+    """Mirror the measured arm into the twin, tally and report the cycle, and stop if the twin
+    sees the measured arm inside an obstacle's margin (whole-arm model)."""
+    robot = world.robot
+    tally.last = state
+    tally.cycles += 1
+    q = np.asarray(state.position_rad, dtype=float)
+    world.set_joint_positions(q)
+    closest = world.min_clearance("body")
+    clearance = closest.clearance_mm if closest is not None else math.inf
+    tally.min_clearance_mm = min(tally.min_clearance_mm, clearance)
+    ee = robot.forward(q)
+    tracking = float(np.linalg.norm(robot.forward(desired_rad) - ee))
+    tally.max_tracking_mm = max(tally.max_tracking_mm, tracking)
+    if sink is not None:
+        sink.cycle(t_s, q, desired_rad, state.velocity_rad_s, ee, tracking, clearance)
+    if closest is not None and clearance < 0.0:
+        raise SafetyStop(
+            "collision",
+            f"twin sees {closest.link} {-clearance:.1f} mm inside the margin of {closest.obstacle}",
+        )
 
 
 def _check_following(
