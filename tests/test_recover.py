@@ -150,13 +150,12 @@ def _position_writes(status_file: Path) -> int:
         return 0
 
 
-def test_interrupted_twin_run_on_the_drives_leaves_a_finished_log(tmp_path: Path) -> None:
-    """SIGINT mid-move: the drives are stopped, the stop is logged, the file is complete."""
+def _twin_run_on_the_emulator(tmp_path: Path, log: Path, writes: int, sig: int):
+    """`twin run` on the drives (servo emulator, Modbus TCP); ``sig`` once ``writes`` were made."""
     import time
 
     from twin.bench_bus import servo_sim
 
-    log = tmp_path / "interrupted.mcap"
     with servo_sim(tmp_path, "--start-deg", "0,150,210") as sim:
         run = subprocess.Popen(
             [sys.executable, "-m", "twin", "run", "paper-free", "--driver", "modbus", "--host",
@@ -165,16 +164,35 @@ def test_interrupted_twin_run_on_the_drives_leaves_a_finished_log(tmp_path: Path
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         )  # fmt: skip
         deadline = time.monotonic() + 30.0
-        while _position_writes(sim.status_file) < 40 and time.monotonic() < deadline:
+        while _position_writes(sim.status_file) < writes and time.monotonic() < deadline:
             time.sleep(0.2)  # until the arm is moving (the emulator's status file counts writes)
-        assert run.poll() is None, run.communicate()[1]  # still moving when interrupted
-        run.send_signal(signal.SIGINT)
+        assert run.poll() is None, run.communicate()[1]  # still moving when signalled
+        run.send_signal(sig)
         _out, err = run.communicate(timeout=30)
         status = sim.stop()
-    assert run.returncode == 130, err
+    return run.returncode, err, status
+
+
+def test_interrupted_twin_run_on_the_drives_leaves_a_finished_log(tmp_path: Path) -> None:
+    """SIGINT mid-move: the drives are stopped, the stop is logged, the file is complete."""
+    log = tmp_path / "interrupted.mcap"
+    code, err, status = _twin_run_on_the_emulator(tmp_path, log, 40, signal.SIGINT)
+    assert code == 130, err
     rec = load(log)
     kinds = [e.kind for e in rec.events]
     assert "signal" in kinds and kinds.index("signal") < kinds.index("servo_off")
     assert rec.result["stopped"] == "SIGINT"
     assert 0 < len(rec.t_s) == rec.counts["/joint_states"]
     assert not any(s["servo_on"] for s in status["stations"].values())
+
+
+def test_killed_twin_run_recovers_into_a_replayable_log(tmp_path: Path, twin_cli) -> None:
+    """SIGKILL mid-move (after the first second): recover, then replay without the result."""
+    broken, fixed = tmp_path / "killed.mcap", tmp_path / "fixed.mcap"
+    code, err, _status = _twin_run_on_the_emulator(tmp_path, broken, 500, signal.SIGKILL)
+    assert code == -signal.SIGKILL, err
+    assert twin_cli("log", "recover", str(broken), str(fixed)).returncode == 0
+    rep = twin_cli("replay", str(fixed), "--json").json()
+    assert rep["planning_time_s"] is not None and rep["path_cost_mm"] is not None
+    assert rep["cycles"] > 0 and rep["final_error_mm"] is not None
+    assert rep["driver"] == "modbus"

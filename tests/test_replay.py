@@ -80,7 +80,7 @@ def test_replay_reproduces_what_twin_run_printed(
         )
     assert decoded == counts
     kinds = [e.kind for e in load(log).events]
-    assert kinds[0] == "activated" and kinds[-1] == "servo_off"
+    assert kinds[:2] == ["planned", "activated"] and kinds[-1] == "servo_off"
 
 
 def test_final_error_comes_from_the_last_measured_joints(tmp_path: Path) -> None:

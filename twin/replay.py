@@ -89,9 +89,19 @@ def _stop_reason(rec: Recording) -> str | None:
     return None if rec.result is None else rec.result.get("stopped")
 
 
+def _planning(rec: Recording, key: str) -> Any:
+    """A planning figure: from the run metadata, else the ``planned`` event, else the result."""
+    if rec.metadata.get(key) is not None:
+        return rec.metadata[key]
+    for event in rec.events:
+        if event.kind == "planned":
+            return event.fields.get(key)
+    return (rec.result or {}).get(key)
+
+
 def figures(rec: Recording, tolerance_mm: float | None = None) -> Figures:
     """Table 4's figures for one recording; ``tolerance_mm`` overrides the 3 / 6 mm rule."""
-    meta, result = rec.metadata, rec.result or {}
+    meta = rec.metadata
     if tolerance_mm is None:
         tolerance_mm = REQUIREMENT_OBSTACLES_MM if rec.has_obstacles else REQUIREMENT_FREE_MM
     final_deg = duration = None
@@ -123,8 +133,8 @@ def figures(rec: Recording, tolerance_mm: float | None = None) -> Figures:
         met=None if error is None else error <= tolerance_mm,
         max_tracking_error_mm=float(np.max(tracking)) if len(tracking) else None,
         min_clearance_mm=_optional(np.min(rec.clearance_mm)) if len(rec.clearance_mm) else None,
-        planning_time_s=_optional(meta.get("planning_time_s", result.get("planning_time_s"))),
-        path_cost_mm=_optional(meta.get("path_cost_mm", result.get("path_cost_mm"))),
+        planning_time_s=_optional(_planning(rec, "planning_time_s")),
+        path_cost_mm=_optional(_planning(rec, "path_cost_mm")),
         duration_s=duration,
         cycles=len(rec.t_s),
         stopped=_stop_reason(rec),

@@ -170,6 +170,14 @@ def run_scenario(
             "refusing to move without --arm"
         )
     plan = plan_path(scenario, options)
+    if sink is not None:  # logged (and flushed) now, so a crashed run still has them
+        sink.event(
+            0.0,
+            "planned",
+            planner=plan.planner,
+            planning_time_s=plan.planning_time_s,
+            path_cost_mm=plan.path_cost_mm,
+        )
     collision = options.collision or scenario.collision
     obstacles, margin = scenario.obstacles, scenario.margin_mm
     with (
