@@ -399,6 +399,7 @@ class RunRecorder:
         self._last_flush_t_s = 0.0
         self._last_flush_wall = time.monotonic()
         self._cycles_since_flush = 0
+        rosmsg.prepare_codecs()
         self._write_start()
 
     # ------------------------------------------------------------ RunSink

@@ -387,3 +387,12 @@ def log_msg(stamp_ns: int, level: str, name: str, text: str) -> Any:
         function="",
         line=0,
     )
+
+
+def prepare_codecs() -> None:
+    """Serialize one small message of each type sent during a run: rosbags builds a type's
+    encoder on first use (~5 ms), which should not stall the control loop's first cycles."""
+    zero = np.zeros((1, 3))
+    serialize(log_msg(0, "info", "", ""))
+    serialize(joint_trajectory(0, "", ["j"], np.zeros(1), zero[:, :1]))
+    serialize(path_msg(0, "", [0], zero))
