@@ -23,27 +23,19 @@ from drivers.base import (
     Driver,
     DriverError,
     JointCommand,
-    JointLimits,
     Lifecycle,
     LifecycleError,
 )
 from drivers.profile import emulator_commissioning_path
 from planner.kinematics import Palletizer
+from twin.commands.run import joint_limits
 from twin.urdf import urdf_path
 
 ROBOT = Palletizer()
+LIMITS = joint_limits(ROBOT)  # what twin run hands every driver
 START_DEG = np.array([0.0, 150.0, 210.0])
 START_ARG = "0,150,210"
 PERIOD_S = 1.0 / 60.0
-
-
-def robot_limits() -> JointLimits:
-    return JointLimits(
-        lower_rad=ROBOT.lower_rad,
-        upper_rad=ROBOT.upper_rad,
-        max_velocity_rad_s=np.radians(ROBOT.max_velocity_deg_s),
-        max_effort_nm=np.asarray(ROBOT.max_effort_nm, dtype=float),
-    )
 
 
 @dataclass
@@ -72,7 +64,9 @@ def sim_rig() -> Rig:
         clock["t"] = 0.0
         params = {"urdf_path": urdf_path(), "initial_position_rad": np.radians(START_DEG)}
         params.update(extra)
-        return drivers.make("sim", joint_names=ROBOT.joint_names, limits=robot_limits(), **params)
+        return drivers.make(
+            "sim", joint_names=ROBOT.joint_names, limits=joint_limits(ROBOT), **params
+        )
 
     def wait() -> None:
         clock["t"] += PERIOD_S
@@ -87,7 +81,11 @@ def modbus_rig(port: int) -> Rig:
         params = {"commissioning": emulator_commissioning_path(), "host": "127.0.0.1", "port": port}
         params.update(extra)
         return drivers.make(
-            "modbus", joint_names=ROBOT.joint_names, limits=robot_limits(), armed=True, **params
+            "modbus",
+            joint_names=ROBOT.joint_names,
+            limits=joint_limits(ROBOT),
+            armed=True,
+            **params,
         )
 
     return Rig(make, lambda: time.monotonic() - t0, lambda: time.sleep(PERIOD_S), np.radians(0.01))

@@ -20,13 +20,13 @@ import numpy as np
 import pytest
 from conftest import CliResult
 from conftest_modbus import mbpoll_read, mbpoll_value, servo_sim, socat_pair
-from test_driver_conformance import robot_limits
 
 import drivers
 from drivers.profile import emulator_commissioning_path
 from planner.kinematics import Palletizer
 from planner.obstacles import Sphere
 from planner.trajectory import Trajectory, retime
+from twin.commands.run import joint_limits
 from twin.run import LoopSettings, RunResult, SimClock, WallClock, execute
 from twin.safety import ClearanceCheck, CommandGuard
 from twin.urdf import urdf_path
@@ -84,7 +84,7 @@ def sim_driver(**extra: object) -> drivers.Driver:
     return drivers.make(
         "sim",
         joint_names=ROBOT.joint_names,
-        limits=robot_limits(),
+        limits=joint_limits(ROBOT),
         urdf_path=urdf_path(),
         initial_position_rad=np.radians(START_DEG),
         **extra,
@@ -210,7 +210,7 @@ def modbus_run(port: int, trajectory: Trajectory) -> RunResult:
     driver = drivers.make(
         "modbus",
         joint_names=ROBOT.joint_names,
-        limits=robot_limits(),
+        limits=joint_limits(ROBOT),
         commissioning=emulator_commissioning_path(),
         host="127.0.0.1",
         port=port,
