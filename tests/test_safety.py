@@ -13,6 +13,7 @@ import drivers
 from drivers.base import JointCommand
 from planner.kinematics import Palletizer
 from planner.obstacles import Sphere
+from twin.commands.run import joint_limits
 from twin.safety import ClearanceCheck, CommandGuard, SafetyStop, Violation
 from twin.urdf import urdf_path
 from twin.world import World
@@ -110,11 +111,10 @@ def test_clearance_check_agrees_with_the_world_and_honours_the_buffer(world: Wor
 
 
 def test_unarmed_guard_writes_nothing() -> None:
-    limits = drivers.JointLimits(ROBOT.lower_rad, ROBOT.upper_rad, V_MAX, np.full(3, 4000.0))
     driver = drivers.make(
         "sim",
         joint_names=ROBOT.joint_names,
-        limits=limits,
+        limits=joint_limits(ROBOT),
         urdf_path=urdf_path(),
         initial_position_rad=START,
     )
