@@ -23,6 +23,7 @@ that leave the arm in s (a lag or a stopped move) are solved in closed form,
 Q = (Σ_{s'≠s} p (r + V(s')) + Σ_{s'=s} p r) / (1 − p_stay), which is the fixed point of
 retrying. Values rise monotonically from below, so states that cannot reach the goal keep
 UNREACHED and the iteration ends after about as many sweeps as the longest optimal path has moves.
+The returned path follows the greedy policy's intended moves from the start.
 
 Two layouts of the same Bellman update: ``solve_dense`` sweeps the whole grid with shifted
 array views (the flat MDP baseline), ``solve_sparse`` works on an explicit list of states (the

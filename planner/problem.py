@@ -59,6 +59,9 @@ class PlanResult:
 
     ``path_cost_mm`` is the end-effector path length (the sum of the chords between
     consecutive states); ``optimum_cost_mm`` is the grid optimum when it was computed.
+    ``states`` counts the states the planner built MDPs over (for the HMDP: all levels),
+    ``clusters`` the top-level states and ``cluster_sequence`` the top-level clusters on the
+    path as joint ranges in degrees (the paper's "combination states").
     ``blocking`` names the (link, obstacle) that closes every path when there is none.
     """
 
@@ -69,7 +72,7 @@ class PlanResult:
     path_deg: np.ndarray
     states: int
     clusters: int
-    cluster_sequence: list[tuple[tuple[int, int, int], tuple[int, int, int]]]
+    cluster_sequence: list[tuple[tuple[float, ...], tuple[float, ...]]]  # (lo°, hi°) per cluster
     planning_time_s: float
     path_cost_mm: float | None
     optimum_cost_mm: float | None = None

@@ -2,10 +2,12 @@
 
 Planning times are medians over ``--repeat`` runs in this process (the flat MDP and Dijkstra,
 which take seconds, run ``--repeat-slow`` times); the planners run round robin, so load from
-elsewhere on the machine hits them alike. The first run of each planner in the process is
-reported separately as "first" (nothing is cached between runs, so it differs from the median by
-warm-up effects only). Path cost is the end-effector path length in mm; the ratio divides it by
-the grid optimum (Dijkstra's cost on the same problem).
+elsewhere on the machine hits them alike. "cpu ms" is the median process CPU time of a whole
+``plan()`` call (verification included): less sensitive to other load than the wall time. The
+first run of each planner on each scenario is reported separately as "first" (nothing is cached
+between runs, so it differs from the median by warm-up effects only). Path cost is the
+end-effector path length in mm; the ratio divides it by the grid optimum (Dijkstra's cost on the
+same problem).
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ import argparse
 import json
 import statistics
 import sys
+import time
 from pathlib import Path
 
 HELP = "benchmark hmdp, mdp, astar and rrtconnect on the built-in scenarios (Table 3 style)"
@@ -64,14 +67,18 @@ def run(args: argparse.Namespace) -> int:
                 load_scenario(name, check_collisions=False), resolution_deg=args.resolution
             )
             runs: dict[str, list] = {p: [] for p in planners}
+            cpu_ms: dict[str, list[float]] = {p: [] for p in planners}
             for rep in range(max(counts.values())):  # round robin: planners side by side
                 for planner in planners:
                     if rep < counts[planner]:
                         bar.set_postfix_str(f"{name} {planner}")
-                        runs[planner].append(plan(problem, planner))
+                        cpu0 = time.process_time()
+                        result = plan(problem, planner)
+                        cpu_ms[planner].append((time.process_time() - cpu0) * 1e3)
+                        runs[planner].append(result)
                         bar.update()
             optimum = runs["astar"][0].path_cost_mm
-            rows.extend(_row(name, p, runs[p], optimum) for p in planners)
+            rows.extend(_row(name, p, runs[p], cpu_ms[p], optimum) for p in planners)
     _speedups(rows)
     report = {"resolution_deg": args.resolution, "rows": rows, "goals": _goals(rows)}
     _print_table(rows, report["goals"])
@@ -80,7 +87,9 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _row(scenario: str, planner: str, runs: list, optimum: float | None) -> dict[str, object]:
+def _row(
+    scenario: str, planner: str, runs: list, cpu_ms: list[float], optimum: float | None
+) -> dict[str, object]:
     times_ms = [r.planning_time_s * 1e3 for r in runs]
     later = times_ms[1:] or times_ms
     first = runs[0]
@@ -100,6 +109,7 @@ def _row(scenario: str, planner: str, runs: list, optimum: float | None) -> dict
         "sequence": len(first.cluster_sequence),
         "first_ms": times_ms[0],
         "median_ms": statistics.median(later),
+        "cpu_median_ms": statistics.median(cpu_ms[1:] or cpu_ms),
         "min_ms": min(later),
         "max_ms": max(later),
         "path_cost_mm": cost,
@@ -140,8 +150,8 @@ def _fmt(value: object, spec: str) -> str:
 def _print_table(rows: list[dict[str, object]], goals: dict[str, object]) -> None:
     head = (
         f"{'scenario':<14}{'planner':<11}{'answer':>18}{'states':>11}{'clusters':>11}{'seq':>5}"
-        f"{'median ms':>11}{'min-max ms':>19}{'first ms':>10}{'cost mm':>9}{'ratio':>7}"
-        f"{'verified':>9}   paper (states, ms, cost)"
+        f"{'median ms':>11}{'min-max ms':>19}{'cpu ms':>9}{'first ms':>10}{'cost mm':>9}"
+        f"{'ratio':>7}{'verified':>9}   paper (states, ms, cost)"
     )
     print(head)
     print("-" * len(head))
@@ -154,7 +164,7 @@ def _print_table(rows: list[dict[str, object]], goals: dict[str, object]) -> Non
         print(
             f"{r['scenario']:<14}{r['planner']:<11}{answer:>18}"
             f"{r['states']:>11,}{r['clusters']:>11,}{r['sequence']:>5}"
-            f"{r['median_ms']:>11.1f}{spread:>19}{r['first_ms']:>10.1f}"
+            f"{r['median_ms']:>11.1f}{spread:>19}{r['cpu_median_ms']:>9.1f}{r['first_ms']:>10.1f}"
             f"{_fmt(r['path_cost_mm'], ',.0f'):>9}{_fmt(r['ratio'], '.3f'):>7}"
             f"{verified:>9}   {paper_s}"
         )
