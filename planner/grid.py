@@ -18,6 +18,7 @@ from __future__ import annotations
 import itertools
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -59,7 +60,7 @@ class JointGrid:
     def for_robot(cls, robot: Palletizer, resolution_deg: float) -> JointGrid:
         return cls(tuple(robot.lower_deg), tuple(robot.upper_deg), float(resolution_deg))
 
-    @property
+    @cached_property
     def shape(self) -> tuple[int, int, int]:
         return tuple(  # type: ignore[return-value]
             max(1, math.ceil((hi - lo) / self.resolution_deg - 1e-9) + 1)
@@ -70,7 +71,7 @@ class JointGrid:
     def size(self) -> int:
         return int(np.prod(self.shape))
 
-    @property
+    @cached_property
     def step_deg(self) -> np.ndarray:
         """Actual node spacing per joint (≤ resolution_deg)."""
         n = np.array(self.shape)

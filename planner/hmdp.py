@@ -133,8 +133,12 @@ class Hierarchy:
         return kids[np.all(kids < self.extent(level - 1), axis=1)]
 
     def neighbours(self, level: int, blocks: np.ndarray) -> np.ndarray:
-        near = (blocks[:, None, :] + np.vstack([np.zeros(3, int), NEIGHBOURS])).reshape(-1, 3)
-        near = _unique_rows(near)
+        """Blocks (B, 3) and their 26 neighbours at a level, unique and inside the grid."""
+        ext = self.extent(level) + 2  # keys of the grid padded by one block on each side
+        strides = np.array([ext[1] * ext[2], ext[2], 1])
+        keys = ((blocks + 1) @ strides)[:, None] + np.concatenate([[0], NEIGHBOURS @ strides])
+        keys = np.unique(keys)
+        near = np.stack([keys // strides[0], keys // strides[1] % ext[1], keys % ext[2]], -1) - 1
         return near[np.all((near >= 0) & (near < self.extent(level)), axis=1)]
 
 

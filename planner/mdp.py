@@ -277,14 +277,15 @@ def solve_sparse(
 def _label_setting(mdp: SparseMDP) -> np.ndarray:
     """V of a deterministic SparseMDP by Dijkstra on the step costs chord = Δφ − r ≥ 0."""
     s_count = len(mdp.const)
-    src, act = np.nonzero(mdp.const > REACHED_ABOVE)
+    available = mdp.const > REACHED_ABOVE
+    src, act = np.nonzero(available)  # row-major: sorted by src, so CSR rows come for free
     dst = mdp.dst[src, act, 0]
     phi = mdp.phi
     step_cost = np.maximum(phi[dst] - phi[src] - mdp.const[src, act], 0.0) + 1e-12
-    by_dst = np.argsort(dst, kind="stable")  # the reversed graph in CSR form, built directly
-    indptr = np.concatenate([[0], np.cumsum(np.bincount(dst, minlength=s_count))])
-    reverse = csr_matrix((step_cost[by_dst], src[by_dst], indptr), shape=(s_count, s_count))
-    cost_to_go = dijkstra(reverse, directed=True, indices=mdp.goal)
+    indptr = np.concatenate([[0], np.cumsum(available.sum(axis=1))])
+    forward = csr_matrix((step_cost, dst, indptr), shape=(s_count, s_count))
+    # Costs to the goal are distances from it in the reversed graph.
+    cost_to_go = dijkstra(forward.T.tocsr(), directed=True, indices=mdp.goal)
     v = np.where(np.isfinite(cost_to_go), phi[mdp.goal] - phi - cost_to_go, UNREACHED)
     v[mdp.goal] = 0.0
     return v
