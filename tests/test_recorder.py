@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import subprocess
 from collections import Counter, defaultdict
 from pathlib import Path
 
@@ -130,6 +131,10 @@ def test_mcap_reader_with_crcs_sees_every_channel_and_count(recorded) -> None:
     assert json.loads(run_meta["target_mm"]) == pytest.approx(list(synthetic_info().target_mm))
     assert run_meta["scenario"] == "synthetic" and run_meta["has_obstacles"] == "true"
     assert int(run_meta["epoch_ns"]) > 1_600_000_000 * 10**9
+    known = subprocess.run(
+        ["git", "cat-file", "-e", run_meta["git_sha"] + "^{commit}"], check=False
+    )
+    assert len(run_meta["git_sha"]) == 40 and known.returncode == 0  # a real commit of this repo
     assert json.loads(meta[RESULT_METADATA]["final_error_mm"]) == 1.25
     assert json.loads(meta[RESULT_METADATA]["cycles"]) == CYCLES
     assert {"urdf/palletizer.urdf", "plan.json"} <= set(attachments)

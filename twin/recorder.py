@@ -25,7 +25,6 @@ import json
 import platform
 import re
 import signal
-import subprocess
 import threading
 import time
 from collections.abc import Iterator, Mapping, Sequence
@@ -192,18 +191,21 @@ def _versions() -> dict[str, str]:
 
 
 def _git_sha() -> str:
+    """The checkout's commit, read from .git (no subprocess in a control program); "" if none."""
+    git = Path(__file__).resolve().parent.parent / ".git"
     try:
-        done = subprocess.run(
-            ["git", "rev-parse", "HEAD"],
-            cwd=Path(__file__).parent,
-            capture_output=True,
-            text=True,
-            timeout=2,
-            check=False,
-        )
-    except (OSError, subprocess.TimeoutExpired):
-        return ""
-    return done.stdout.strip()
+        head = (git / "HEAD").read_text().strip()
+        if not head.startswith("ref: "):
+            return head
+        ref = head.removeprefix("ref: ")
+        if (git / ref).is_file():
+            return (git / ref).read_text().strip()
+        for line in (git / "packed-refs").read_text().splitlines():
+            if line.endswith(" " + ref):
+                return line.split()[0]
+    except OSError:
+        pass
+    return ""
 
 
 def _metadata_strings(values: Mapping[str, Any]) -> dict[str, str]:
