@@ -1,10 +1,17 @@
 """Records a run (or a plan) to one ros2-profile MCAP file, crash-bounded.
 
 Layout (see ../shared/notes/mcap-conventions.md §6): every channel is CDR with a full
-``ros2msg`` definition. Time base: log_time = publish_time = header.stamp =
-``epoch_ns`` + run time, where ``epoch_ns`` is the wall clock when the recording started
-(stored in the ``palletizer.run`` metadata). Lengths in messages are metres (ROS), in
-metadata millimetres (the twin's units, with ``_mm`` keys).
+``ros2msg`` definition (``CHANNELS``). Latched, once: /robot_description (the URDF),
+/tf_static (world→base_link, link3→tool0), /obstacles (markers), /plan/joint_trajectory and
+/plan/ee_path. Every cycle: /joint_states (measured), /joint_commands, /tf (base_link→link1→
+link2→link3 from the measured joints), /ee_pose (point A in base_link), /metrics
+(tracking error and clearance, mm). On events: /events (rcl_interfaces/Log, JSON text).
+Metadata ``palletizer.run`` at the start (``run_metadata``) and ``palletizer.result`` at
+close; attachments: the URDF, the scenario TOML, plan.json.
+
+Time base: log_time = publish_time = header.stamp = ``epoch_ns`` + run time, where
+``epoch_ns`` is the wall clock when the recording started (stored in the ``palletizer.run``
+metadata). Lengths in messages are metres (ROS), in metadata millimetres (``_mm`` keys).
 
 Crash safety: ``Writer.flush()`` closes the open chunk and flushes the file after the
 latched messages, after each event, and every ``flush_period_s`` of run time or wall time
