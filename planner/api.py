@@ -159,7 +159,12 @@ def _rrtconnect(
 
 
 def _join(grid: JointGrid, checker: CollisionChecker, q_deg: np.ndarray, label: str) -> np.ndarray:
-    """The grid node an exact configuration is joined to (see the module docstring)."""
+    """The grid node an exact configuration is joined to (see the module docstring).
+
+    The caller has checked that q_deg itself is clear, so a node needs no joining move.
+    """
+    if grid.is_node(q_deg):
+        return grid.nearest(q_deg)
     base = np.floor(grid.to_index(q_deg) + 1e-9).astype(np.int64)
     corners = np.array([base + np.array(c) for c in itertools.product((0, 1), repeat=3)])
     corners = np.unique(np.clip(corners, 0, np.array(grid.shape) - 1), axis=0)

@@ -228,9 +228,9 @@ def _solve_level(
         mdp = build_sparse(
             blocks, centre, free, g, model, h.problem, h.shaping, entry_factor=factor
         )
-    v, sweeps = solve_sparse(mdp, h.problem.epsilon, order="label")
+    _, sweeps, q = solve_sparse(mdp, h.problem.epsilon, order="label")
     result.sweeps.append(sweeps)
-    order = greedy_sparse(mdp, v, s, max_steps=len(blocks))
+    order = greedy_sparse(mdp, q, s, max_steps=len(blocks))
     if order is None:
         return None, mixed[:0]
     order_arr = np.array(order)

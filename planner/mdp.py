@@ -227,8 +227,8 @@ def _step(problem: PlanningProblem) -> np.ndarray:
 
 def solve_sparse(
     mdp: SparseMDP, epsilon: float, order: str = "jacobi", max_sweeps: int = 100_000
-) -> tuple[np.ndarray, int]:
-    """Value iteration on a SparseMDP; returns (V, sweeps).
+) -> tuple[np.ndarray, int, np.ndarray]:
+    """Value iteration on a SparseMDP; returns (V, sweeps, Q(s, a) under V).
 
     ``order="jacobi"``: every sweep updates all states from the previous sweep's values, but
     only the states with a successor whose value changed are recomputed (the others would get
@@ -242,10 +242,11 @@ def solve_sparse(
     """
     if order == "label" and mdp.pv.shape[-1] == 1 and mdp.phi is not None:
         v = _label_setting(mdp)
-        check = np.maximum(mdp.q_values(v).max(axis=1), UNREACHED)
+        q = mdp.q_values(v)
+        check = np.maximum(q.max(axis=1), UNREACHED)
         check[mdp.goal] = 0.0
         if float(np.max(np.abs(check - v))) < epsilon:
-            return v, 2
+            return v, 2, q
     s_count = len(mdp.const)
     rows_of, leaves = np.nonzero(mdp.pv.reshape(s_count, -1) > 0)
     succ = mdp.dst.reshape(s_count, -1)[rows_of, leaves]
@@ -255,7 +256,9 @@ def solve_sparse(
     v[mdp.goal] = 0.0
     changed = np.array([mdp.goal])
     mark = np.zeros(s_count, dtype=bool)
-    for sweep in range(1, max_sweeps + 1):
+    sweeps = 0
+    while sweeps < max_sweeps:
+        sweeps += 1
         starts, ends = indptr[changed], indptr[changed + 1]
         counts = ends - starts
         flat = np.repeat(starts - np.cumsum(counts) + counts, counts) + np.arange(counts.sum())
@@ -264,14 +267,14 @@ def solve_sparse(
         mark[mdp.goal] = False
         rows = np.flatnonzero(mark)
         if len(rows) == 0:
-            return v, sweep
+            break
         new = np.maximum(mdp.q_values(v, rows).max(axis=1), UNREACHED)
         diff = new - v[rows]  # values only rise from below
         v[rows] = new
         if float(diff.max()) < epsilon:
-            return v, sweep
+            break
         changed = rows[diff > 0]
-    return v, max_sweeps
+    return v, sweeps, mdp.q_values(v)
 
 
 def _label_setting(mdp: SparseMDP) -> np.ndarray:
@@ -291,9 +294,8 @@ def _label_setting(mdp: SparseMDP) -> np.ndarray:
     return v
 
 
-def greedy_sparse(mdp: SparseMDP, v: np.ndarray, start: int, max_steps: int) -> list[int] | None:
-    """The greedy policy's path of state indices (intended outcomes), or None if it stalls."""
-    q = mdp.q_values(v)
+def greedy_sparse(mdp: SparseMDP, q: np.ndarray, start: int, max_steps: int) -> list[int] | None:
+    """The greedy policy's path (state indices, intended outcomes) under Q, or None if it stalls."""
     best = np.argmax(q, axis=1)
     usable = q[np.arange(len(q)), best] > REACHED_ABOVE
     successor = mdp.dst[np.arange(len(q)), best, 0]

@@ -94,10 +94,13 @@ def test_sparse_and_dense_layouts_give_the_same_values(transitions) -> None:
         clearance,
         checker,
     )
-    v_sparse, _ = solve_sparse(sparse, pb.epsilon)
+    v_sparse, _, _ = solve_sparse(sparse, pb.epsilon)
+    v_label, _, _ = solve_sparse(sparse, pb.epsilon, order="label")
     reached = v_dense.ravel() > REACHED_ABOVE
     assert np.array_equal(reached, v_sparse > REACHED_ABOVE)
     assert np.allclose(v_sparse[reached], v_dense.ravel()[reached], rtol=1e-4, atol=0.05)
+    if transitions == "deterministic":  # label-setting order reaches the same fixed point
+        assert np.allclose(v_label[reached], v_sparse[reached], rtol=1e-9, atol=1e-6)
 
 
 def test_table2_actions_reach_the_target_with_table2_moves_only() -> None:
