@@ -68,6 +68,9 @@ RUN_SCENARIOS: tuple[tuple[str, str, str, str, bool], ...] = (
     ("detour", "detour-sphere", "body", "detour sphere (whole-arm model)", False),
 )
 DRIVERS: tuple[str, ...] = ("sim", "modbus")
+# The simulated servos of Table 4's sim runs: encoder noise (seeded per run) and command lag.
+SIM_NOISE_DEG = 0.01
+SIM_LAG_MS = 20.0
 
 
 def run_cases(drivers: Sequence[str] = DRIVERS) -> list[RunCase]:
@@ -112,6 +115,14 @@ def run_experiments(out: Path, repeats: int, drivers: Sequence[str]) -> list[Exp
             )  # fmt: skip
             if case.driver == "modbus":
                 argv = (*argv, "--driver", "modbus", "--commissioning", "emulator", "--arm")
+            else:
+                noise = (
+                    "--servo-noise-deg",
+                    f"{SIM_NOISE_DEG:g}",
+                    "--servo-lag-ms",
+                    f"{SIM_LAG_MS:g}",
+                )
+                argv = (*argv, *noise)
             ok_codes = (0, EXIT_SAFETY_STOP) if case.may_stop else (0,)
             experiments.append(Experiment(log.stem, argv, log, ok_codes))
     return experiments

@@ -35,6 +35,9 @@ HELP = "plan a scenario and execute it on the simulated arm or on the servo driv
 PLANNERS = ("hmdp", "mdp", "astar", "rrtconnect")
 SHORTCUT_BUFFER_MM = 10.0
 START_TOL_DEG = 0.01
+# A joint standing on its limit may read this far past it (encoder noise, quantisation); the
+# run then starts from the limit itself.
+MEASUREMENT_TOL_DEG = 0.1
 MAX_PHYSICS_STEP_HZ = 240.0  # the sim's physics step: at most 1/240 s, a whole number per period
 
 
@@ -56,6 +59,8 @@ class RunOptions:
     gui: bool = False
     seed: int = 0
     rate_hz: float = 60.0
+    servo_noise_deg: float = 0.0
+    servo_lag_ms: float = 0.0
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -77,6 +82,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="seed for planner and servo noise")
     parser.add_argument("--rate", type=float, default=60.0, help="control rate in Hz (default 60)")
     parser.add_argument(
+        "--servo-noise-deg",
+        type=float,
+        default=0.0,
+        help="sim driver: std. dev. of the joint measurement noise, seeded by --seed (default 0)",
+    )
+    parser.add_argument(
+        "--servo-lag-ms",
+        type=float,
+        default=0.0,
+        help="sim driver: delay before a command reaches the motors (default 0)",
+    )
+    parser.add_argument(
         "--log",
         type=Path,
         metavar="PATH",
@@ -94,6 +111,15 @@ def options_from_args(args: argparse.Namespace) -> RunOptions:
         raise UserError("--gui needs a display, and DISPLAY is not set")
     if args.driver == "modbus" and (args.host is None) == (args.serial is None):
         raise UserError("--driver modbus needs exactly one of --host or --serial")
+    if args.driver == "modbus" and args.commissioning is None:
+        raise UserError(
+            "--driver modbus needs --commissioning FILE (the drives' stations, scale and signal "
+            "bindings); use `--commissioning emulator` with twin servo-sim"
+        )
+    if not 0.0 <= args.servo_noise_deg <= 1.0:
+        raise UserError(f"--servo-noise-deg {args.servo_noise_deg:g} outside [0, 1]°")
+    if not 0.0 <= args.servo_lag_ms <= 500.0:
+        raise UserError(f"--servo-lag-ms {args.servo_lag_ms:g} outside [0, 500] ms")
     return RunOptions(
         planner=args.planner,
         collision=args.collision,
@@ -109,6 +135,8 @@ def options_from_args(args: argparse.Namespace) -> RunOptions:
         gui=args.gui,
         seed=args.seed,
         rate_hz=args.rate,
+        servo_noise_deg=args.servo_noise_deg,
+        servo_lag_ms=args.servo_lag_ms,
     )
 
 
@@ -304,6 +332,8 @@ def make_driver(options: RunOptions, scenario: Scenario) -> Driver:
             initial_position_rad=np.radians(scenario.start_deg),
             physics_step_s=period_s / substeps,
             seed=options.seed,
+            noise_rad=math.radians(options.servo_noise_deg),
+            lag_s=options.servo_lag_ms / 1000.0,
         )
     return drivers.make(
         "modbus",
@@ -330,11 +360,12 @@ def read_only_check(options: RunOptions, scenario: Scenario) -> np.ndarray:
     finally:
         driver.cleanup()
     robot = scenario.robot
-    outside = (q < robot.lower_rad - 1e-6) | (q > robot.upper_rad + 1e-6)
+    tol = math.radians(MEASUREMENT_TOL_DEG)
+    outside = (q < robot.lower_rad - tol) | (q > robot.upper_rad + tol)
     if np.any(outside):
         j = int(np.argmax(outside))
         raise UserError(
             f"measured {robot.joint_names[j]} = {math.degrees(q[j]):.3f}° is outside "
             f"[{robot.lower_deg[j]}, {robot.upper_deg[j]}]°; bring the arm into range first"
         )
-    return q
+    return np.clip(q, robot.lower_rad, robot.upper_rad)
