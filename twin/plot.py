@@ -103,7 +103,7 @@ def trajectory_3d(recordings: list[Recording], out: Path) -> Path:
                 color=color,
                 linestyle="--",
                 linewidth=1,
-                label=f"#{i + 1} plan",
+                label=f"#{i + 1} plan" if len(path) else f"#{i + 1} {rec.label} (plan)",
             )
             points.append(rec.plan.ee_path_mm)
         for mark, where, name in (("o", rec.start_mm, "start"), ("*", rec.target_mm, "target")):
