@@ -11,6 +11,7 @@ a cylinder with a sphere on each end (URDF has no capsule that every tool reads)
 from __future__ import annotations
 
 import math
+import os
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
@@ -25,8 +26,19 @@ PEDESTAL_TOP_MM = -250.0
 
 
 def urdf_path() -> Path:
-    """The committed URDF that PyBullet, the recorder and external tools load."""
-    return URDF_FILE
+    """The committed URDF that PyBullet, the recorder and external tools load.
+
+    Outside a source checkout (an installed wheel has no ``urdf/`` folder) the same text is
+    generated once into the user's cache folder.
+    """
+    if URDF_FILE.is_file():
+        return URDF_FILE
+    cache = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "palletizer-twin"
+    cached = cache / URDF_FILE.name
+    text = generate()
+    if not cached.is_file() or cached.read_text() != text:
+        write(cached)
+    return cached
 
 
 def _f(value: float) -> str:
