@@ -16,16 +16,16 @@ from twin.errors import UserError
 COMMANDS: dict[str, str] = {
     "scenarios": "twin.commands.scenarios",
     "check": "twin.commands.check",
-    "urdf": "twin.commands.urdf",
-    "bench": "twin.commands.bench",
-    "paper": "twin.commands.paper",
     "plan": "twin.commands.plan",
+    "run": "twin.commands.run",
     "servo-sim": "twin.commands.servo_sim",
-    "log": "twin.commands.log",
     "replay": "twin.commands.replay",
     "compare": "twin.commands.compare",
     "plot": "twin.commands.plot",
-    "run": "twin.commands.run",
+    "log": "twin.commands.log",
+    "paper": "twin.commands.paper",
+    "bench": "twin.commands.bench",
+    "urdf": "twin.commands.urdf",
 }
 
 
