@@ -28,8 +28,9 @@ def report_dir(tmp_path_factory) -> Path:
 
 def test_one_recording_per_experiment(report_dir: Path) -> None:
     expected = {f"plan_{c.key}_{p}.mcap" for c in PLAN_CASES for p in PLANNERS}
-    expected |= {f"run_{key}-sim_1.mcap" for key, *_ in RUN_SCENARIOS}
-    assert {p.name for p in report_dir.glob("*.mcap")} == expected
+    runs = {p.name for p in report_dir.glob("run_*.mcap")}
+    assert {p.name for p in report_dir.glob("plan_*.mcap")} == expected
+    assert {name.rsplit("_", 1)[0] for name in runs} == {f"run_{k}-sim" for k, *_ in RUN_SCENARIOS}
     assert (report_dir / "figure3_free.png").stat().st_size > 10_000
     assert (report_dir / "figure4_obstacle.png").stat().st_size > 10_000
 
@@ -44,13 +45,14 @@ def test_report_states_the_two_facts(report_dir: Path) -> None:
 
 def test_table4_rows_are_what_twin_replay_computes(report_dir: Path, twin_cli) -> None:
     text = (report_dir / "report.md").read_text()
-    rows = [line for line in text.splitlines() if re.match(r"\| \d+ \| .* \| sim \| 1 \|", line)]
-    assert len(rows) == len(RUN_SCENARIOS)
-    for key, *_ in RUN_SCENARIOS:
-        replay = twin_cli("replay", str(report_dir / f"run_{key}-sim_1.mcap"), "--json")
+    rows = [line for line in text.splitlines() if re.match(r"\| \d+ \| .* \| sim \| \d+ \|", line)]
+    logs = sorted(report_dir.glob("run_*.mcap"))
+    assert len(rows) == len(logs) == len(RUN_SCENARIOS)
+    for log in logs:
+        replay = twin_cli("replay", str(log), "--json")
         assert replay.returncode == 0, replay.stderr
         error = replay.json()["final_error_mm"]
-        assert any(f"| {error:,.2f} |" in row for row in rows), (key, error, rows)
+        assert any(f"| {error:,.2f} |" in row for row in rows), (log, error, rows)
 
 
 def test_report_rebuilds_from_the_recordings(report_dir: Path, twin_cli) -> None:

@@ -99,14 +99,7 @@ def measure_sim(seconds: float) -> dict[str, Any]:
             d.write(drivers.JointCommand(traj.sample(t + SIM_PERIOD_S)), t, SIM_PERIOD_S)
         driver_wall = time.perf_counter() - wall0
     with World(robot, [OBSTACLE], 50.0) as mirror, World(robot, [OBSTACLE], 50.0) as checker:
-        guard = CommandGuard(
-            robot.joint_names,
-            robot.lower_rad,
-            robot.upper_rad,
-            np.radians(robot.max_velocity_deg_s),
-            ClearanceCheck(checker).violation,
-            armed=True,
-        )
+        guard = CommandGuard.for_robot(robot, ClearanceCheck(checker).violation, armed=True)
         result = execute(
             driver(), traj, mirror, guard, SimClock(SIM_PERIOD_S), robot.forward_deg(GOAL_DEG)
         )
@@ -141,14 +134,7 @@ def loop_rate(commissioning: Path, move_deg: float, **link: Any) -> dict[str, An
     )
     sink = CycleTimes()
     with World(robot, [OBSTACLE], 50.0) as mirror, World(robot, [OBSTACLE], 50.0) as checker:
-        guard = CommandGuard(
-            robot.joint_names,
-            robot.lower_rad,
-            robot.upper_rad,
-            np.radians(robot.max_velocity_deg_s),
-            ClearanceCheck(checker).violation,
-            armed=True,
-        )
+        guard = CommandGuard.for_robot(robot, ClearanceCheck(checker).violation, armed=True)
         result = execute(
             driver,
             traj,

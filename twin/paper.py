@@ -106,8 +106,9 @@ def plan_experiments(out: Path, resolution_deg: float) -> list[Experiment]:
 
 def run_experiments(out: Path, repeats: int, drivers: Sequence[str]) -> list[Experiment]:
     experiments = []
-    for case in run_cases(drivers):
-        for seed in range(1, repeats + 1):
+    for number, case in enumerate(run_cases(drivers)):
+        for repeat in range(1, repeats + 1):
+            seed = 100 * number + repeat  # a different noise sequence for every run
             log = out / f"run_{case.key}_{seed}.mcap"
             argv = (
                 "run", case.scenario, "--planner", "hmdp", "--collision", case.collision,
@@ -116,13 +117,8 @@ def run_experiments(out: Path, repeats: int, drivers: Sequence[str]) -> list[Exp
             if case.driver == "modbus":
                 argv = (*argv, "--driver", "modbus", "--commissioning", "emulator", "--arm")
             else:
-                noise = (
-                    "--servo-noise-deg",
-                    f"{SIM_NOISE_DEG:g}",
-                    "--servo-lag-ms",
-                    f"{SIM_LAG_MS:g}",
-                )
-                argv = (*argv, *noise)
+                noise = f"{SIM_NOISE_DEG:g}", f"{SIM_LAG_MS:g}"
+                argv = (*argv, "--servo-noise-deg", noise[0], "--servo-lag-ms", noise[1])
             ok_codes = (0, EXIT_SAFETY_STOP) if case.may_stop else (0,)
             experiments.append(Experiment(log.stem, argv, log, ok_codes))
     return experiments

@@ -12,6 +12,8 @@ from __future__ import annotations
 import json
 import struct
 import zlib
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, BinaryIO
@@ -314,22 +316,43 @@ def _robot(meta: dict[str, Any]) -> Palletizer:
     return Palletizer(**{k: tuple(v) if isinstance(v, list) else v for k, v in params.items()})
 
 
-def load(path: Path | str) -> Recording:
-    """Read a finished recording; a file without a summary asks for ``twin log recover``."""
-    path = Path(path)
+@dataclass(frozen=True)
+class _Finished:
+    """A finished recording's stream, header, summary, metadata records and attachments."""
+
+    stream: BinaryIO
+    header: Any
+    summary: Summary
+    metadata: dict[str, dict[str, str]]
+    attachments: dict[str, bytes]
+
+
+@contextmanager
+def _open_finished(path: Path) -> Iterator[_Finished]:
+    """Open a recording with its summary (CRCs checked); a one-line UserError otherwise."""
     if not path.is_file():
         raise UserError(f"{path}: no such recording")
     with open(path, "rb") as stream:
         try:
             reader = make_reader(stream, validate_crcs=True)
+            header = reader.get_header()
             summary = reader.get_summary()
             if summary is None:
                 raise McapError("no summary")
-            meta_records = {m.name: m.metadata for m in reader.iter_metadata()}
+            metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
             attachments = {a.name: bytes(a.data) for a in reader.iter_attachments()}
         except (McapError, ValueError, struct.error, EOFError) as exc:
             hint = f"try `twin log recover {path} FIXED`"
             raise UserError(f"{path}: not a finished MCAP recording ({exc}); {hint}") from None
+        yield _Finished(stream, header, summary, metadata, attachments)
+
+
+def load(path: Path | str) -> Recording:
+    """Read a finished recording; a file without a summary asks for ``twin log recover``."""
+    path = Path(path)
+    with _open_finished(path) as opened:
+        stream, summary, meta_records = opened.stream, opened.summary, opened.metadata
+        attachments = opened.attachments
         meta = _decode_metadata(meta_records.get(RUN_METADATA, {}))
         result = meta_records.get(RESULT_METADATA)
         by_topic = {ch.topic: cid for cid, ch in summary.channels.items()}
@@ -446,20 +469,9 @@ def _fill_plan(rec: Recording, topic: Any) -> None:
 
 def summarize(path: Path | str) -> dict[str, Any]:
     """Channels (type, message count), duration, metadata keys and attachment names."""
-    path = Path(path)
-    if not path.is_file():
-        raise UserError(f"{path}: no such recording")
-    with open(path, "rb") as stream:
-        try:
-            reader = make_reader(stream, validate_crcs=True)
-            header = reader.get_header()
-            summary = reader.get_summary()
-            if summary is None:
-                raise McapError("no summary")
-            metadata = {m.name: sorted(m.metadata) for m in reader.iter_metadata()}
-        except (McapError, ValueError, struct.error, EOFError) as exc:
-            hint = f"try `twin log recover {path} FIXED`"
-            raise UserError(f"{path}: not a finished MCAP recording ({exc}); {hint}") from None
+    with _open_finished(Path(path)) as opened:
+        header, summary = opened.header, opened.summary
+        metadata = {name: sorted(values) for name, values in opened.metadata.items()}
     stats = summary.statistics
     counts = stats.channel_message_counts if stats else {}
     span_ns = (stats.message_end_time - stats.message_start_time) if stats else 0

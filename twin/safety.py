@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from drivers.base import Driver, JointCommand
+from planner.kinematics import Palletizer
 from twin.world import CollisionModel, World
 
 # None if the configuration (radians) keeps its clearance, else a one-line description.
@@ -74,6 +75,20 @@ class CommandGuard:
     writes: int = field(default=0, init=False)
     _last_rad: np.ndarray | None = field(default=None, init=False)
     _last_t_s: float = field(default=0.0, init=False)
+
+    @classmethod
+    def for_robot(
+        cls, robot: Palletizer, collision: Violation | None, *, armed: bool
+    ) -> CommandGuard:
+        """A guard with the robot description's joint and speed limits."""
+        return cls(
+            robot.joint_names,
+            robot.lower_rad,
+            robot.upper_rad,
+            np.radians(robot.max_velocity_deg_s),
+            collision,
+            armed,
+        )
 
     def start_from(self, q_rad: np.ndarray, t_s: float) -> None:
         """Take the measured position at activation as the previous command."""

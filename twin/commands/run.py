@@ -213,11 +213,8 @@ def run_scenario(
         World(robot, obstacles, margin) as checker,
     ):
         trajectory = build_trajectory(plan.path_deg, measured_rad, robot, checker, collision)
-        guard = CommandGuard(
-            robot.joint_names,
-            robot.lower_rad,
-            robot.upper_rad,
-            np.radians(robot.max_velocity_deg_s),
+        guard = CommandGuard.for_robot(
+            robot,
             ClearanceCheck(checker, "body").violation,
             armed=options.driver == "sim" or options.arm,
         )
