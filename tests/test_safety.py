@@ -58,6 +58,13 @@ def test_speed_is_the_step_over_the_time_between_commands() -> None:
     g.check(START + np.array([0.0, 0.0, 1.2]) * V_MAX * PERIOD_S, 2 * PERIOD_S)
 
 
+def test_a_command_not_after_the_previous_one_is_refused() -> None:
+    g = guard()
+    with pytest.raises(SafetyStop) as info:
+        g.check(START, 0.0)
+    assert info.value.reason == "command_time" and "not after the previous one" in str(info.value)
+
+
 @settings(max_examples=200, deadline=None)
 @given(
     st.lists(st.floats(-1.5, 1.5), min_size=3, max_size=3),

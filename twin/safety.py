@@ -115,7 +115,13 @@ class CommandGuard:
                 f"[{np.degrees(self.lower_rad[j]):.3f}, {np.degrees(self.upper_rad[j]):.3f}]°",
             )
         if self._last_rad is not None:
-            dt = max(float(t_s) - self._last_t_s, 1e-9)
+            dt = float(t_s) - self._last_t_s
+            if dt <= 0.0:
+                raise SafetyStop(
+                    "command_time",
+                    f"command for t = {t_s:.6f} s is not after the previous one "
+                    f"(t = {self._last_t_s:.6f} s); refusing a step of undefined speed",
+                )
             speed = np.abs(q - self._last_rad) / dt
             too_fast = speed > self.max_velocity_rad_s * self.speed_tolerance
             if np.any(too_fast):
