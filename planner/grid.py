@@ -94,10 +94,6 @@ class JointGrid:
         idx = np.rint(self.to_index(q_deg)).astype(np.int64)
         return np.clip(idx, 0, np.array(self.shape) - 1)
 
-    def contains(self, index: np.ndarray) -> np.ndarray:
-        idx = np.asarray(index)
-        return np.all((idx >= 0) & (idx < np.array(self.shape)), axis=-1)
-
     def ravel(self, index: np.ndarray) -> np.ndarray:
         idx = np.asarray(index, dtype=np.int64)
         return np.ravel_multi_index(tuple(np.moveaxis(idx, -1, 0)), self.shape)

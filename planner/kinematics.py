@@ -15,7 +15,6 @@ from dataclasses import dataclass, field
 import numpy as np
 
 JOINT_NAMES: tuple[str, str, str] = ("joint1", "joint2", "joint3")
-FRAME_NAMES: tuple[str, str, str] = ("shoulder", "elbow", "end_effector")
 
 # Derived from the paper's start (0°, 150°, 210°) -> (1100, 0, 750) mm and target
 # (120°, 30°, 330°) -> (-1850, 3200, 750) mm: both have a horizontal forearm, so

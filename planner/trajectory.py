@@ -63,10 +63,6 @@ class Trajectory:
         return float(self.knots_s[-1])
 
     @property
-    def start_rad(self) -> np.ndarray:
-        return self.waypoints_rad[0].copy()
-
-    @property
     def goal_rad(self) -> np.ndarray:
         return self.waypoints_rad[-1].copy()
 

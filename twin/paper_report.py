@@ -43,7 +43,6 @@ PAPER_TABLE4 = (
 
 @dataclass(frozen=True)
 class PlanRow:
-    case_key: str
     planner: str
     figures: Figures
     metadata: dict[str, Any]
@@ -88,7 +87,7 @@ def _load_all(out: Path) -> tuple[dict[tuple[str, str], PlanRow], list[tuple[str
         kind, key, tag = case_of(log)
         rec: Recording = load(log)
         if kind == "plan":
-            plans[(key, tag)] = PlanRow(key, tag, figures(rec), rec.metadata)
+            plans[(key, tag)] = PlanRow(tag, figures(rec), rec.metadata)
         else:
             runs.append((key, tag, figures(rec)))
     order = [f"{key}-{d}" for d in ("sim", "modbus") for key, *_ in RUN_SCENARIOS]

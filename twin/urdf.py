@@ -19,7 +19,6 @@ from planner.kinematics import LinkShape, Palletizer
 
 MM = 1e-3
 URDF_FILE = Path(__file__).resolve().parent.parent / "urdf" / "palletizer.urdf"
-LINK_NAMES: tuple[str, ...] = ("base_link", "link1", "link2", "link3", "tool0")
 # The moving links the collision model covers, by URDF link name.
 SHAPE_LINKS: dict[str, str] = {"upper_arm": "link2", "forearm": "link3", "end_effector": "tool0"}
 PEDESTAL_TOP_MM = -250.0

@@ -72,7 +72,7 @@ class World:
             self._link_index[info[12].decode()] = i
         self.joint_indices = [self._joint_index[n] for n in self.robot.joint_names]
         self.link_names: tuple[str, ...] = tuple(self._link_index)
-        self._floor_id = self._add_floor()
+        self._add_floor()
         self.obstacle_ids = [self._add_obstacle(o) for o in self.obstacles]
         self._probe_id = self._add_probe()
         self._closed = False
