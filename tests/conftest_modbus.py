@@ -15,7 +15,7 @@ import pytest
 from drivers.base import JointLimits
 from drivers.emulator import Emulator, Faults, RtuServer, TcpServer
 from drivers.profile import Binding, emulator_commissioning_path, load_binding
-from twin import bench_bus
+from twin.bench import bus as bench_bus
 
 JOINTS = ("joint1", "joint2", "joint3")
 

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from twin.urdf import generate
+from twin.model.urdf import generate
 
 PAPER_START_MM = (1100.0, 0.0, 750.0)
 PAPER_GOAL_MM = (-1850.0, 3200.0, 750.0)
@@ -75,7 +75,7 @@ def test_urdf_command_writes_the_generated_file(twin_cli, tmp_path: Path) -> Non
 
 
 def test_every_command_has_help(twin_cli) -> None:
-    from twin.cli import COMMANDS
+    from twin.cli.app import COMMANDS
 
     top = twin_cli("--help")
     assert top.returncode == 0

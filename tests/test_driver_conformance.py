@@ -28,8 +28,8 @@ from drivers.base import (
 )
 from drivers.profile import emulator_commissioning_path
 from planner.kinematics import Palletizer
-from twin.commands.run import joint_limits
-from twin.urdf import urdf_path
+from twin.model.urdf import urdf_path
+from twin.pipeline import joint_limits
 
 ROBOT = Palletizer()
 LIMITS = joint_limits(ROBOT)  # what twin run hands every driver

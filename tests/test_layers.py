@@ -60,3 +60,50 @@ def test_nothing_outside_twin_and_tests_imports_twin() -> None:
     for package in ("planner", "drivers"):
         for path in (REPO / package).rglob("*.py"):
             assert "twin" not in imported_top_levels(path), path
+
+
+def imported_modules(path: Path) -> set[str]:
+    """Every absolute module name a file imports (``from a.b import c`` gives ``a.b``)."""
+    tree = ast.parse(path.read_text(), filename=str(path))
+    names: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            names.add(node.module)
+    return names
+
+
+# Inside twin, data flows model → execution → recording → analysis → paper/bench → cli; a
+# package may import those before it and the top-level library modules, never those after.
+TWIN_LAYERS = ("model", "execution", "recording", "analysis", "paper", "bench", "cli")
+
+
+def twin_package_of(module: str) -> str | None:
+    parts = module.split(".")
+    return parts[1] if parts[0] == "twin" and len(parts) > 1 and parts[1] in TWIN_LAYERS else None
+
+
+def test_nothing_outside_the_cli_imports_it() -> None:
+    offenders = [
+        str(p.relative_to(REPO))
+        for root in ("twin", "tests", "examples")
+        for p in sorted((REPO / root).rglob("*.py"))
+        if "cli" not in p.relative_to(REPO).parts
+        and p.name != "__main__.py"
+        and any(m == "twin.cli" or m.startswith("twin.cli.") for m in imported_modules(p))
+        and not p.name.startswith("test_cli")
+    ]
+    assert not offenders, f"these import the CLI: {offenders}"
+
+
+@pytest.mark.parametrize("package", TWIN_LAYERS[:-1])
+def test_twin_packages_import_only_earlier_layers(package: str) -> None:
+    rank = TWIN_LAYERS.index(package)
+    later = set(TWIN_LAYERS[rank + 1 :])
+    offenders = {}
+    for path in sorted((REPO / "twin" / package).rglob("*.py")):
+        bad = {m for m in imported_modules(path) if twin_package_of(m) in later}
+        if bad:
+            offenders[str(path.relative_to(REPO))] = sorted(bad)
+    assert not offenders, f"{package} imports a later layer: {offenders}"

@@ -37,7 +37,7 @@ from drivers.emulator import Emulator, Faults, TcpServer
 from drivers.modbus import ModbusDriver
 from drivers.modbus_link import ExceptionReply, ModbusLink, TcpEndpoint
 from drivers.profile import emulator_commissioning_path
-from twin import bench_bus
+from twin.bench import bus as bench_bus
 
 GOAL_DEG = np.array([30.0, -20.0, 15.0])
 PERIOD_S = 0.01

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from twin.paper import PLAN_CASES, PLANNERS, RUN_SCENARIOS
+from twin.paper.experiments import PLAN_CASES, PLANNERS, RUN_SCENARIOS
 
 
 @pytest.fixture(scope="module")

@@ -6,7 +6,7 @@ import numpy as np
 
 from planner.kinematics import Palletizer
 from planner.obstacles import Sphere
-from twin.paper_facts import (
+from twin.paper.facts import (
     end_effector_closest,
     reference_path_lengths,
     table2_reachability,

@@ -10,7 +10,7 @@ import pytest
 from planner import PlanningProblem
 from planner.kinematics import Palletizer
 from planner.verify import verify_path
-from twin.scenario import load_scenario
+from twin.model.scenario import load_scenario
 
 KEYS = {
     "planner",

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from planner.obstacles import Box, Cylinder, Sphere
-from twin.bench_record import SyntheticRun, synthetic_info
-from twin.plot import plot_all
-from twin.recorder import RunRecorder, record_plan
-from twin.recording import load
+from twin.analysis.plot import plot_all
+from twin.bench.record import SyntheticRun, synthetic_info
+from twin.recording.reader import load
+from twin.recording.recorder import RunRecorder, record_plan
 
 OBSTACLES = (
     Sphere("ball", (0.0, 1800.0, 900.0), 300.0),

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import math
 import subprocess
 from collections import Counter, defaultdict
 from pathlib import Path
@@ -16,10 +15,11 @@ from mcap.reader import make_reader
 from rosbags.highlevel import AnyReader
 
 from planner.obstacles import Box, Cylinder, Sphere
-from twin import rosmsg
-from twin.bench_record import SyntheticRun, synthetic_info
-from twin.errors import UserError
-from twin.recorder import (
+from twin.bench.record import SyntheticRun, synthetic_info
+from twin.errors import InputError
+from twin.recording import rosmsg
+from twin.recording.reader import _decode_columns, _joint_state_regions, load
+from twin.recording.recorder import (
     CHANNELS,
     CYCLE_TOPICS,
     RESULT_METADATA,
@@ -28,7 +28,6 @@ from twin.recorder import (
     RunRecorder,
     record_plan,
 )
-from twin.recording import _decode_columns, _joint_state_regions, load
 
 CYCLES = 240
 OBSTACLES = (
@@ -274,11 +273,11 @@ def test_signal_handlers_are_restored_after_close(tmp_path: Path) -> None:
 
 
 def test_load_refuses_missing_and_unfinished_files(tmp_path: Path) -> None:
-    with pytest.raises(UserError, match="no such recording"):
+    with pytest.raises(InputError, match="no such recording"):
         load(tmp_path / "nope.mcap")
     broken = tmp_path / "broken.mcap"
     broken.write_bytes(b"\x89MCAP0\r\n" + b"\x00" * 40)
-    with pytest.raises(UserError, match="twin log recover"):
+    with pytest.raises(InputError, match="twin log recover"):
         load(broken)
 
 
@@ -289,4 +288,4 @@ def test_infinite_clearance_survives_the_round_trip(tmp_path: Path) -> None:
         run.feed(rec, info.robot)
     back = load(tmp_path / "free.mcap")
     assert np.all(np.isinf(back.clearance_mm)) and not back.has_obstacles
-    assert math.isinf(back.result["min_clearance_mm"])
+    assert back.result["min_clearance_mm"] is None  # JSON has no infinity: null, no obstacles

@@ -15,18 +15,18 @@ import pytest
 from mcap.reader import make_reader
 from rosbags.highlevel import AnyReader
 
-from twin.errors import UserError
-from twin.mcap_recover import recover
-from twin.recorder import CHANNELS, RUN_METADATA
-from twin.recording import load
+from twin.errors import InputError
+from twin.recording.reader import load
+from twin.recording.recorder import CHANNELS, RUN_METADATA
+from twin.recording.recover import recover
 
 # A recording child: synthetic cycles at 100 Hz of run time, paced at 10x real time; it prints
 # each cycle's run time after recording it, so the parent knows a lower bound of what was sent.
 # With "close" it closes the recorder in a finally block; without, only the exit hook does.
 CHILD = """
 import sys, time
-from twin.bench_record import SyntheticRun, synthetic_info
-from twin.recorder import RunRecorder
+from twin.bench.record import SyntheticRun, synthetic_info
+from twin.recording.recorder import RunRecorder
 info = synthetic_info()
 run = SyntheticRun.make(info.robot, 100_000)
 rec = RunRecorder(sys.argv[1], info)
@@ -76,7 +76,7 @@ def test_sigkill_loses_at_most_the_last_flush_and_recover_fixes_it(
     broken, fixed = tmp_path / "killed.mcap", tmp_path / "fixed.mcap"
     seen_s, code = _record_until(broken, 3.05, signal.SIGKILL, "close")
     assert code == -signal.SIGKILL and seen_s >= 3.05
-    with pytest.raises(UserError, match="recover"):
+    with pytest.raises(InputError, match="recover"):
         load(broken)
     done = twin_cli("log", "recover", str(broken), str(fixed))
     assert done.returncode == 0, done.stderr
@@ -119,19 +119,19 @@ def test_sigint_closes_the_file_too(tmp_path: Path) -> None:
 
 
 def test_recover_refuses_bad_input(tmp_path: Path) -> None:
-    with pytest.raises(UserError, match="no such file"):
+    with pytest.raises(InputError, match="no such file"):
         recover(tmp_path / "missing.mcap", tmp_path / "out.mcap")
     text = tmp_path / "notes.txt"
     text.write_text("hello")
-    with pytest.raises(UserError, match="not an MCAP file"):
+    with pytest.raises(InputError, match="not an MCAP file"):
         recover(text, tmp_path / "out.mcap")
-    with pytest.raises(UserError, match="different file"):
+    with pytest.raises(InputError, match="different file"):
         recover(text, text)
 
 
 def test_recover_of_a_finished_file_keeps_everything(tmp_path: Path) -> None:
-    from twin.bench_record import SyntheticRun, synthetic_info
-    from twin.recorder import RunRecorder
+    from twin.bench.record import SyntheticRun, synthetic_info
+    from twin.recording.recorder import RunRecorder
 
     info = synthetic_info()
     with RunRecorder(tmp_path / "ok.mcap", info, install_signal_handlers=False) as rec:
@@ -154,7 +154,7 @@ def _twin_run_on_the_emulator(tmp_path: Path, log: Path, writes: int, sig: int):
     """`twin run` on the drives (servo emulator, Modbus TCP); ``sig`` once ``writes`` were made."""
     import time
 
-    from twin.bench_bus import servo_sim
+    from twin.bench.bus import servo_sim
 
     with servo_sim(tmp_path, "--start-deg", "0,150,210") as sim:
         run = subprocess.Popen(

@@ -11,11 +11,11 @@ from mcap.reader import make_reader
 from rosbags.highlevel import AnyReader
 
 from planner.obstacles import Sphere
-from twin.bench_record import SyntheticRun, synthetic_info
-from twin.compare import compare, joint_difference
-from twin.recorder import CHANNELS, CYCLE_TOPICS, RunRecorder, record_plan
-from twin.recording import load
-from twin.replay import REQUIREMENT_FREE_MM, REQUIREMENT_OBSTACLES_MM, figures, resimulate
+from twin.analysis.compare import compare, joint_difference
+from twin.analysis.replay import REQUIREMENT_FREE_MM, REQUIREMENT_OBSTACLES_MM, figures, resimulate
+from twin.bench.record import SyntheticRun, synthetic_info
+from twin.recording.reader import load
+from twin.recording.recorder import CHANNELS, CYCLE_TOPICS, RunRecorder, record_plan
 
 RUN_KEYS = (
     "final_error_mm",
@@ -212,7 +212,7 @@ def test_twin_plan_recording_replays_the_plan_figures(tmp_path: Path, twin_cli) 
 
 def test_hardware_run_over_modbus_is_recorded_and_replayed(tmp_path: Path, twin_cli) -> None:
     """twin run on the drives (the servo emulator as a process, Modbus TCP): wall-clock time."""
-    from twin.bench_bus import servo_sim
+    from twin.bench.bus import servo_sim
 
     log = tmp_path / "modbus.mcap"
     with servo_sim(tmp_path, "--start-deg", "0,150,210") as sim:

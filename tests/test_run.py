@@ -26,11 +26,11 @@ from drivers.profile import emulator_commissioning_path
 from planner.kinematics import Palletizer
 from planner.obstacles import Sphere
 from planner.trajectory import Trajectory, retime
-from twin.commands.run import joint_limits
-from twin.run import LoopSettings, RunResult, SimClock, WallClock, execute
-from twin.safety import ClearanceCheck, CommandGuard
-from twin.urdf import urdf_path
-from twin.world import World
+from twin.execution.loop import LoopSettings, RunResult, SimClock, WallClock, execute
+from twin.execution.safety import ClearanceCheck, CommandGuard
+from twin.model.urdf import urdf_path
+from twin.model.world import World
+from twin.pipeline import joint_limits
 
 ROBOT = Palletizer()
 V_MAX = np.radians(ROBOT.max_velocity_deg_s)

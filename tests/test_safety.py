@@ -1,4 +1,5 @@
-"""twin.safety: every command is checked (limits, speed, collision) and nothing goes out unarmed."""
+"""twin.execution.safety: every command is checked (limits, speed, collision); nothing goes out
+unarmed."""
 
 from __future__ import annotations
 
@@ -13,10 +14,10 @@ import drivers
 from drivers.base import JointCommand
 from planner.kinematics import Palletizer
 from planner.obstacles import Sphere
-from twin.commands.run import joint_limits
-from twin.safety import ClearanceCheck, CommandGuard, SafetyStop, Violation
-from twin.urdf import urdf_path
-from twin.world import World
+from twin.execution.safety import ClearanceCheck, CommandGuard, SafetyStop, Violation
+from twin.model.urdf import urdf_path
+from twin.model.world import World
+from twin.pipeline import joint_limits
 
 ROBOT = Palletizer()
 V_MAX = np.radians(ROBOT.max_velocity_deg_s)

@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from twin.errors import UserError
-from twin.scenario import builtin_names, load_scenario
+from twin.errors import InputError, exit_code
+from twin.model.scenario import builtin_names, load_scenario
 
 VALID = """
 name = "mine"
@@ -106,23 +106,23 @@ def test_broken_file_names_file_field_and_range(tmp_path: Path, case: str) -> No
     old, new, expected = BROKEN[case]
     assert old in VALID
     path = write(tmp_path, VALID.replace(old, new, 1))
-    with pytest.raises(UserError) as info:
+    with pytest.raises(InputError) as info:
         load_scenario(str(path))
     message = str(info.value)
     assert str(path) in message and expected in message, message
-    assert info.value.exit_code == 2
+    assert exit_code(info.value) == 2
 
 
 def test_every_problem_is_reported_on_its_own_line(tmp_path: Path) -> None:
     text = VALID.replace("margin_mm = 25", "margin_mm = 5000\nspeed = 1").replace(
         "[0, 150, 210]", "[0, 150]"
     )
-    with pytest.raises(UserError) as info:
+    with pytest.raises(InputError) as info:
         load_scenario(str(write(tmp_path, text)))
     lines = str(info.value).splitlines()
     assert len(lines) == 3 and all(line.startswith(str(tmp_path)) for line in lines)
 
 
 def test_unknown_name_lists_the_builtins() -> None:
-    with pytest.raises(UserError, match=r"not a built-in scenario.*paper-free"):
+    with pytest.raises(InputError, match=r"not a built-in scenario.*paper-free"):
         load_scenario("no-such-scenario")

@@ -13,8 +13,8 @@ import strategies
 from hypothesis import given, settings
 
 from planner.kinematics import Palletizer
-from twin.urdf import generate, urdf_path
-from twin.world import World
+from twin.model.urdf import generate, urdf_path
+from twin.model.world import World
 
 ROBOT = Palletizer()
 joint_configs = strategies.joint_configs(ROBOT)

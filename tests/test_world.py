@@ -7,7 +7,7 @@ import pytest
 
 from planner.kinematics import Palletizer
 from planner.obstacles import Box, Cylinder, Sphere
-from twin.world import World
+from twin.model.world import World
 
 ROBOT = Palletizer()
 PAPER_SPHERE = Sphere("sphere", (0.0, 320.0, 1300.0), 400.0)

@@ -1,22 +1,57 @@
-"""User-facing errors: one line on stderr and a non-zero exit, never a traceback."""
+"""The library's error family: what went wrong, in one line, never how the CLI exits.
+
+The CLI (``twin.cli.app``) maps each class to an exit code and prints the message on one line;
+a script catches ``TwinError`` (or one kind) and decides for itself.
+"""
 
 from __future__ import annotations
 
 
-class UserError(Exception):
-    """A mistake in the user's input (file, field, value) or a refused request.
-
-    ``exit_code`` is 2 for bad input; commands use other codes for answers such as
-    "no path" (3) or a safety stop (4).
-    """
-
-    exit_code = 2
-
-    def __init__(self, message: str, exit_code: int | None = None) -> None:
-        super().__init__(message)
-        if exit_code is not None:
-            self.exit_code = exit_code
+class TwinError(Exception):
+    """Base of every error the library raises on purpose; the message is one line for the user."""
 
 
+class InputError(TwinError):
+    """A mistake in the caller's input: a value out of range, a missing or unreadable file."""
+
+
+class ScenarioError(InputError):
+    """A scenario (or job) file that cannot be used: names the file, the field and the range."""
+
+
+class RecordingError(InputError):
+    """A recording that cannot be read, written or recovered as asked."""
+
+
+class NoPathError(TwinError):
+    """No collision-free path (proven, or not found within a budget: the message says which)."""
+
+
+class DriverFailure(TwinError):
+    """The driver could not connect, configure or read the arm (nothing was moved)."""
+
+
+class SafetyStopError(TwinError):
+    """The run was stopped for safety (the arm was halted); the message names the cause."""
+
+
+# The exit code a `twin` command gives for each kind of error: applied by the CLI in one place
+# (``twin.cli.app.main``) and read by code that runs `twin` as a process (the paper's runs).
+EXIT_USAGE = 2
 EXIT_NO_PATH = 3
 EXIT_SAFETY_STOP = 4
+EXIT_DRIVER = 5
+EXIT_CODES: dict[type[TwinError], int] = {
+    InputError: EXIT_USAGE,
+    NoPathError: EXIT_NO_PATH,
+    SafetyStopError: EXIT_SAFETY_STOP,
+    DriverFailure: EXIT_DRIVER,
+}
+
+
+def exit_code(error: TwinError) -> int:
+    """The exit code for an error: that of its nearest class in ``EXIT_CODES`` (else usage)."""
+    for cls in type(error).__mro__:
+        if cls in EXIT_CODES:
+            return EXIT_CODES[cls]
+    return EXIT_USAGE

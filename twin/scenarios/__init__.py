@@ -1,1 +1,1 @@
-"""Built-in scenarios (TOML), loaded by ``twin.scenario``."""
+"""Built-in scenarios (TOML), loaded by ``twin.model.scenario``."""

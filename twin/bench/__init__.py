@@ -1,0 +1,3 @@
+"""Benchmarks that print measured figures (``twin bench WHAT``): planning, control loop, bus,
+recording.
+"""

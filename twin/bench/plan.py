@@ -1,0 +1,178 @@
+"""``twin bench plan``: every planner on every built-in scenario, Table 3 style, with the paper's.
+
+Planning times are medians over ``--repeat`` runs in this process (the flat MDP and Dijkstra,
+which take seconds, run ``--repeat-slow`` times); the planners run round robin, so load from
+elsewhere on the machine hits them alike. "cpu ms" is the median process CPU time of a whole
+``plan()`` call (verification included): less sensitive to other load than the wall time. The
+first run of each planner on each scenario is reported separately as "first" (nothing is cached
+between runs, so it differs from the median by warm-up effects only). Path cost is the
+end-effector path length in mm; the ratio divides it by the grid optimum (Dijkstra's cost on the
+same problem).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+HELP = "benchmark hmdp, mdp, astar and rrtconnect on the built-in scenarios (Table 3 style)"
+SCENARIOS = ("paper-free", "paper-sphere", "detour-sphere", "pallet")
+PLANNERS = ("hmdp", "rrtconnect", "mdp", "astar")
+SLOW = {"mdp", "astar"}
+# Table 3 of the paper: combination states, planning time (ms), path cost.
+PAPER = {
+    ("paper-free", "mdp"): (3, 64, 7500),
+    ("paper-free", "hmdp"): (3, 64, 7500),
+    ("paper-sphere", "mdp"): (5, 92, 8943),
+    ("paper-sphere", "hmdp"): (4, 65, 7515),
+}
+GOAL_HMDP_MS = 25.0
+GOAL_RATIO = 1.05
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--json", metavar="FILE", help="also write the figures as JSON to FILE")
+    parser.add_argument("--repeat", type=int, default=11, help="runs of hmdp and rrtconnect")
+    parser.add_argument("--repeat-slow", type=int, default=1, help="runs of mdp and astar")
+    parser.add_argument("--scenario", action="append", choices=SCENARIOS, help="only these")
+    parser.add_argument("--planner", action="append", choices=PLANNERS, help="only these")
+    parser.add_argument("--resolution", type=float, default=1.0, metavar="DEG")
+
+
+def run(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from planner.api import plan
+    from twin.errors import InputError
+    from twin.model.planning import problem_from_scenario
+    from twin.model.scenario import load_scenario
+
+    if args.repeat < 1 or args.repeat_slow < 1:
+        raise InputError("--repeat and --repeat-slow must be at least 1")
+    scenarios = args.scenario or list(SCENARIOS)
+    planners = args.planner or list(PLANNERS)
+    if "astar" not in planners:
+        planners.append("astar")  # the optimum every ratio is divided by
+    counts = {p: args.repeat_slow if p in SLOW else args.repeat for p in planners}
+    rows = []
+    with tqdm(
+        total=len(scenarios) * sum(counts.values()), file=sys.stderr, desc="bench plan"
+    ) as bar:
+        for name in scenarios:
+            problem = problem_from_scenario(
+                load_scenario(name, check_collisions=False), resolution_deg=args.resolution
+            )
+            runs: dict[str, list] = {p: [] for p in planners}
+            cpu_ms: dict[str, list[float]] = {p: [] for p in planners}
+            for rep in range(max(counts.values())):  # round robin: planners side by side
+                for planner in planners:
+                    if rep < counts[planner]:
+                        bar.set_postfix_str(f"{name} {planner}")
+                        cpu0 = time.process_time()
+                        result = plan(problem, planner)
+                        cpu_ms[planner].append((time.process_time() - cpu0) * 1e3)
+                        runs[planner].append(result)
+                        bar.update()
+            optimum = runs["astar"][0].path_cost_mm
+            rows.extend(_row(name, p, runs[p], cpu_ms[p], optimum) for p in planners)
+    _speedups(rows)
+    report = {"resolution_deg": args.resolution, "rows": rows, "goals": _goals(rows)}
+    _print_table(rows, report["goals"])
+    if args.json:
+        Path(args.json).write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
+    return 0
+
+
+def _row(
+    scenario: str, planner: str, runs: list, cpu_ms: list[float], optimum: float | None
+) -> dict[str, object]:
+    times_ms = [r.planning_time_s * 1e3 for r in runs]
+    later = times_ms[1:] or times_ms
+    first = runs[0]
+    costs = [r.path_cost_mm for r in runs if r.feasible]
+    cost = statistics.median(costs) if costs else None
+    paper = PAPER.get((scenario, planner))
+    return {
+        "scenario": scenario,
+        "planner": planner,
+        "runs": len(runs),
+        "feasible": all(r.feasible for r in runs),
+        "verified": all(r.feasible for r in runs) if first.feasible else None,
+        "reason": first.reason,
+        "blocking": list(first.blocking) if first.blocking else None,
+        "states": first.states,
+        "clusters": first.clusters,
+        "sequence": len(first.cluster_sequence),
+        "first_ms": times_ms[0],
+        "median_ms": statistics.median(later),
+        "cpu_median_ms": statistics.median(cpu_ms[1:] or cpu_ms),
+        "min_ms": min(later),
+        "max_ms": max(later),
+        "path_cost_mm": cost,
+        "cost_spread_mm": (max(costs) - min(costs)) if costs else None,
+        "ratio": (cost / optimum) if cost is not None and optimum else None,
+        "steps": first.steps,
+        "paper": {"states": paper[0], "time_ms": paper[1], "cost": paper[2]} if paper else None,
+    }
+
+
+def _speedups(rows: list[dict[str, object]]) -> None:
+    """HMDP speed-up over the flat MDP (same scenario, same run)."""
+    mdp = {r["scenario"]: r["median_ms"] for r in rows if r["planner"] == "mdp"}
+    for r in rows:
+        if r["planner"] == "hmdp" and r["scenario"] in mdp:
+            r["speedup_vs_mdp"] = mdp[r["scenario"]] / r["median_ms"]  # type: ignore[operator]
+
+
+def _goals(rows: list[dict[str, object]]) -> dict[str, object]:
+    by = {(r["scenario"], r["planner"]): r for r in rows}
+    goals: dict[str, object] = {}
+    for name in ("paper-free", "detour-sphere"):
+        h, s = by.get((name, "hmdp")), by.get((name, "rrtconnect"))
+        if h:
+            goals[f"{name}: hmdp median ≤ {GOAL_HMDP_MS:g} ms"] = h["median_ms"] <= GOAL_HMDP_MS  # type: ignore[operator]
+        if h and s:
+            goals[f"{name}: hmdp ≤ rrtconnect"] = h["median_ms"] <= s["median_ms"]  # type: ignore[operator]
+    for r in rows:
+        if r["planner"] == "hmdp" and r["ratio"] is not None:
+            goals[f"{r['scenario']}: hmdp cost ≤ {GOAL_RATIO}× optimum"] = r["ratio"] <= GOAL_RATIO  # type: ignore[operator]
+    return goals
+
+
+def _fmt(value: object, spec: str) -> str:
+    return "-" if value is None else format(value, spec)
+
+
+def _print_table(rows: list[dict[str, object]], goals: dict[str, object]) -> None:
+    head = (
+        f"{'scenario':<14}{'planner':<11}{'answer':>18}{'states':>11}{'clusters':>11}{'seq':>5}"
+        f"{'median ms':>11}{'min-max ms':>19}{'cpu ms':>9}{'first ms':>10}{'cost mm':>9}"
+        f"{'ratio':>7}{'verified':>9}   paper (states, ms, cost)"
+    )
+    print(head)
+    print("-" * len(head))
+    for r in rows:
+        paper = r["paper"]
+        paper_s = f"{paper['states']}, {paper['time_ms']}, {paper['cost']}" if paper else ""
+        spread = f"{r['min_ms']:.1f}-{r['max_ms']:.1f}"
+        answer = "path" if r["feasible"] else f"no path: {(r['blocking'] or ['?'])[0]}"
+        verified = "-" if r["verified"] is None else ("yes" if r["verified"] else "NO")
+        print(
+            f"{r['scenario']:<14}{r['planner']:<11}{answer:>18}"
+            f"{r['states']:>11,}{r['clusters']:>11,}{r['sequence']:>5}"
+            f"{r['median_ms']:>11.1f}{spread:>19}{r['cpu_median_ms']:>9.1f}{r['first_ms']:>10.1f}"
+            f"{_fmt(r['path_cost_mm'], ',.0f'):>9}{_fmt(r['ratio'], '.3f'):>7}"
+            f"{verified:>9}   {paper_s}"
+        )
+    for r in rows:
+        if "speedup_vs_mdp" in r:
+            print(f"{r['scenario']}: hmdp is {r['speedup_vs_mdp']:,.0f}× faster than the flat MDP")
+    for r in rows:
+        if not r["feasible"] and r["planner"] == "hmdp":
+            print(f"{r['scenario']}: {r['reason']}")
+    for goal, met in goals.items():
+        print(f"goal {'met' if met else 'MISSED'}: {goal}")

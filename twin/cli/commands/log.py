@@ -1,0 +1,60 @@
+"""``twin log recover BROKEN FIXED`` and ``twin log info FILE``: recordings as files."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from twin.cli.output import add_json_flag, print_json
+
+HELP = "recover a recording cut short by a crash, or summarise a recording"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="log_command", metavar="ACTION", required=True)
+    rec = sub.add_parser("recover", help="rewrite the readable part of a truncated MCAP file")
+    rec.add_argument("broken", type=Path, help="the truncated .mcap")
+    rec.add_argument("fixed", type=Path, help="where to write the valid, indexed copy")
+    add_json_flag(rec)
+    info = sub.add_parser("info", help="channels, message counts, duration and metadata")
+    info.add_argument("file", type=Path, help="a finished .mcap recording")
+    add_json_flag(info)
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.log_command == "recover":
+        return _recover(args)
+    return _info(args)
+
+
+def _recover(args: argparse.Namespace) -> int:
+    from twin.recording.recover import recover
+
+    report = recover(args.broken, args.fixed)
+    if args.json:
+        print_json({"fixed": str(args.fixed), **report.as_dict()})
+    else:
+        print(
+            f"{args.fixed}: {report.messages} messages on {report.channels} channels, "
+            f"{report.attachments} attachments, {report.metadata} metadata records "
+            f"(read stopped at: {report.stopped_by})"
+        )
+    return 0
+
+
+def _info(args: argparse.Namespace) -> int:
+    from twin.recording.reader import summarize
+
+    info = summarize(args.file)
+    if args.json:
+        print_json(info)
+        return 0
+    print(f"{args.file}: profile {info['profile']!r}, {info['duration_s']:.3f} s")
+    width = max((len(c["topic"]) for c in info["channels"]), default=0)
+    for c in info["channels"]:
+        print(f"  {c['topic']:<{width}}  {c['messages']:>8}  {c['type']}")
+    for name, keys in info["metadata"].items():
+        print(f"  metadata {name}: {len(keys)} keys")
+    for name in info["attachments"]:
+        print(f"  attachment {name}")
+    return 0

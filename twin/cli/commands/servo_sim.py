@@ -1,0 +1,196 @@
+"""``twin servo-sim``: emulate the three servo drives on Modbus TCP (loopback) or RTU (serial).
+
+Prints ``servo-sim: ready ...`` on stdout once listening; on SIGINT/SIGTERM it stops and prints
+``servo-sim: N writes received`` on stderr. ``--status-file`` keeps a JSON file with the counts
+and each axis's position in drive units (rewritten twice a second and at exit).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import signal
+import sys
+import threading
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from twin.errors import InputError
+
+if TYPE_CHECKING:
+    from drivers.emulator import Emulator
+    from drivers.profile import Binding
+
+HELP = "emulate the three servo drives (Modbus TCP or RTU), with fault injection"
+STATUS_PERIOD_S = 0.5
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--host", default="127.0.0.1", help="TCP address (default 127.0.0.1)")
+    parser.add_argument("--port", type=int, default=5020, help="TCP port (default 5020; 0 = any)")
+    parser.add_argument("--serial", metavar="DEVICE", help="serve Modbus RTU on this serial device")
+    parser.add_argument("--baud", type=int, default=38400, help="RTU baud rate (default 38400)")
+    parser.add_argument("--parity", choices=("N", "E", "O"), default="N", help="RTU parity")
+    parser.add_argument("--stopbits", type=int, choices=(1, 2), default=1, help="RTU stop bits")
+    parser.add_argument("--profile", type=Path, help="drive profile TOML (default: built-in Fuji)")
+    parser.add_argument(
+        "--commissioning", type=Path, help="commissioning TOML (default: the emulator's)"
+    )
+    parser.add_argument(
+        "--watchdog-s", type=float, default=0.0, help="PA2_95 time-over at start (0 = off)"
+    )
+    parser.add_argument(
+        "--start-deg",
+        metavar="Q1,Q2,Q3",
+        help="joint angles in degrees (commissioning scale) to start at; default 0 units",
+    )
+    parser.add_argument("--status-file", type=Path, help="keep a JSON status file here")
+    parser.add_argument("--duration-s", type=float, help="stop by itself after this long")
+    faults = parser.add_argument_group("fault injection")
+    faults.add_argument("--fault-delay-ms", type=float, default=0.0, help="delay every reply")
+    faults.add_argument(
+        "--fault-drop-every", type=int, default=0, metavar="N", help="drop every Nth reply"
+    )
+    faults.add_argument(
+        "--fault-exception",
+        type=int,
+        metavar="CODE",
+        help="answer every request with this exception",
+    )
+    faults.add_argument(
+        "--fault-after",
+        type=int,
+        default=0,
+        metavar="N",
+        help="delay/drop/exception start after N requests (default 0)",
+    )
+    faults.add_argument(
+        "--fault-alarm-after-s",
+        type=float,
+        metavar="S",
+        help="drive alarm S seconds after servo ON",
+    )
+    faults.add_argument(
+        "--fault-following-error",
+        type=int,
+        metavar="STATION",
+        help="this station's motor stalls (its following error grows)",
+    )
+    faults.add_argument(
+        "--fault-station", type=int, default=1, help="station of --fault-alarm-after-s"
+    )
+    faults.add_argument(
+        "--fault-disconnect-after", type=int, metavar="N", help="go dead after N requests"
+    )
+
+
+def _check_range(name: str, value: float | None, lo: float, hi: float) -> None:
+    if value is not None and not lo <= value <= hi:
+        raise InputError(f"--{name} {value} outside [{lo}, {hi}]")
+
+
+def _build(args: argparse.Namespace) -> Emulator:
+    from drivers.base import ConfigurationError
+    from drivers.emulator import Emulator, Faults
+    from drivers.profile import emulator_commissioning_path, load_binding
+
+    _check_range("port", args.port, 0, 65535)
+    _check_range("watchdog-s", args.watchdog_s, 0.0, 9.99)
+    _check_range("fault-delay-ms", args.fault_delay_ms, 0.0, 10_000.0)
+    _check_range("fault-drop-every", args.fault_drop_every, 0, 1_000_000)
+    _check_range("fault-exception", args.fault_exception, 1, 127)
+    _check_range("fault-after", args.fault_after, 0, 10**9)
+    _check_range("fault-alarm-after-s", args.fault_alarm_after_s, 0.0, 1e6)
+    _check_range("fault-disconnect-after", args.fault_disconnect_after, 0, 10**9)
+    try:
+        binding = load_binding(args.profile, args.commissioning or emulator_commissioning_path())
+    except ConfigurationError as exc:
+        raise InputError(str(exc)) from None
+    if args.serial and args.baud not in binding.profile.baudrates:
+        allowed = ", ".join(map(str, binding.profile.baudrates))
+        raise InputError(f"--baud {args.baud}: the drive supports {allowed}")
+    stations = sorted(a.station for a in binding.commissioning.axes)
+    for flag, station in (
+        ("fault-following-error", args.fault_following_error),
+        ("fault-station", args.fault_station),
+    ):
+        if station is not None and station not in stations:
+            raise InputError(f"--{flag} {station}: not an emulated station {stations}")
+    initial_units = _initial_units(args.start_deg, binding) if args.start_deg else None
+    faults = Faults(
+        delay_s=args.fault_delay_ms / 1000.0,
+        drop_every=args.fault_drop_every,
+        exception_code=args.fault_exception,
+        after_requests=args.fault_after,
+        alarm_after_s=args.fault_alarm_after_s,
+        stall_station=args.fault_following_error,
+        fault_station=args.fault_station,
+        disconnect_after=args.fault_disconnect_after,
+    )
+    return Emulator(binding, faults, watchdog_s=args.watchdog_s, initial_units=initial_units)
+
+
+def _initial_units(text: str, binding: Binding) -> dict[int, int]:
+    axes = binding.commissioning.axes
+    try:
+        angles = [float(v) for v in text.split(",")]
+    except ValueError:
+        angles = []
+    if len(angles) != len(axes) or not all(math.isfinite(a) for a in angles):
+        raise InputError(
+            f"--start-deg {text!r}: give {len(axes)} comma-separated angles in degrees"
+        )
+    try:
+        return {axis.station: axis.to_units(a) for axis, a in zip(axes, angles, strict=True)}
+    except ValueError as exc:
+        raise InputError(f"--start-deg: {exc}") from None
+
+
+def _write_status(path: Path, status: dict[str, Any]) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(status, indent=2))
+    os.replace(tmp, path)
+
+
+def run(args: argparse.Namespace) -> int:
+    from drivers.emulator import RtuServer, TcpServer
+
+    emulator = _build(args)
+    try:
+        if args.serial:
+            server: TcpServer | RtuServer = RtuServer(
+                emulator, args.serial, args.baud, args.parity, args.stopbits
+            )
+            where = f"rtu {args.serial} {args.baud} baud {args.parity}/{args.stopbits}"
+        else:
+            server = TcpServer(emulator, args.host, args.port)
+            where = f"tcp {server.host}:{server.port}"
+    except OSError as exc:
+        target = args.serial or f"{args.host}:{args.port}"
+        raise InputError(f"cannot open {target}: {exc.strerror or exc}") from None
+    except Exception as exc:  # pyserial's SerialException is not an OSError
+        raise InputError(f"cannot open {args.serial}: {exc}") from None
+
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    server.start()
+    stations = ",".join(str(s) for s in emulator.stations)
+    print(f"servo-sim: ready {where} stations {stations}", flush=True)
+    try:
+        waited = 0.0
+        while not stop.wait(STATUS_PERIOD_S):
+            waited += STATUS_PERIOD_S
+            if args.status_file:
+                _write_status(args.status_file, emulator.status())
+            if args.duration_s is not None and waited >= args.duration_s:
+                break
+    finally:
+        server.stop()
+        status = emulator.status()
+        if args.status_file:
+            _write_status(args.status_file, status)
+        print(f"servo-sim: {status['writes']} writes received", file=sys.stderr, flush=True)
+    return 0

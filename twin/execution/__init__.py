@@ -1,0 +1,3 @@
+"""Execution: the fixed-rate run loop (read → update → write), its clocks, and the safety guard
+every command passes.
+"""
