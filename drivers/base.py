@@ -203,11 +203,12 @@ class Driver(ABC):
 DRIVER_KINDS: dict[str, str] = {
     "sim": "drivers.sim:SimDriver",
     "modbus": "drivers.modbus:ModbusDriver",
+    "mock": "drivers.mock:MockDriver",
 }
 
 
 def make(kind: str, **params: Any) -> Driver:
-    """Build a driver by name ("sim" or "modbus"), importing its module only when chosen."""
+    """Build a driver by name (a key of ``DRIVER_KINDS``), importing its module only when chosen."""
     try:
         target = DRIVER_KINDS[kind]
     except KeyError:

@@ -55,3 +55,14 @@ def exit_code(error: TwinError) -> int:
         if cls in EXIT_CODES:
             return EXIT_CODES[cls]
     return EXIT_USAGE
+
+
+def check_range(
+    value: float, lo: float, hi: float, *, flag: str, field: str, unit: str = ""
+) -> None:
+    """InputError unless ``value`` is a number in [lo, hi]; the message names the command-line
+    flag and the API field (``--rate 0 Hz outside [1, 1000] (RunOptions.rate_hz)``)."""
+    number = isinstance(value, int | float) and not isinstance(value, bool)
+    if not number or not lo <= value <= hi:
+        shown = f"{value}{' ' + unit if unit else ''}"
+        raise InputError(f"--{flag} {shown} outside [{lo:g}, {hi:g}] ({field})")

@@ -1,45 +1,109 @@
 """The pipeline as a library: scenario → plan → trajectory → guard → driver → run loop → report.
 
-Order of ``run_scenario``: build the driver and read where the arm is (read-only: nothing is
-written); without ``arm`` on real drives stop there. Then plan from the scenario's start, prepend
-the move from the measured position if the arm is elsewhere, retime the path (shortcuts verified
-against the scenario's collision model, with a clearance buffer when one fits, and never more
-than 1 % longer for the end effector than the planned part they replace, so the executed path
-keeps the plan's shape), and run it with the command guard (whole-arm model) and the twin's
-monitor.
+A notebook's few lines (every name is also importable from ``twin``)::
+
+    import twin
+    scenario = twin.load_scenario("detour-sphere")
+    result = twin.plan(scenario, planner="hmdp")          # a planner.PlanResult
+    report = twin.run(scenario, driver="sim", log="run.mcap")  # a RunReport
+    figures = twin.replay("run.mcap")                      # Table 4's row from the file
+
+``RunOptions`` and ``PlanOptions`` validate their values when built (the CLI builds the same
+objects, so both refuse the same input with the same one-line ``InputError``).
+
+Order of ``run``: build the driver and read where the arm is (read-only: nothing is written);
+without ``arm`` on real drives stop there. Then plan from the scenario's start (``run_plan``
+takes a plan made earlier), prepend the move from the measured position if the arm is
+elsewhere, retime the path (shortcuts verified against the scenario's collision model, with a
+clearance buffer when one fits, and never more than 1 % longer for the end effector than the
+planned part they replace, so the executed path keeps the plan's shape), and run it with the
+command guard (whole-arm model) and the twin's monitor.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
-from collections.abc import Callable
+import os
+import sys
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+from drivers.base import DRIVER_KINDS
+from twin.errors import InputError, check_range
 
 if TYPE_CHECKING:
     from drivers.base import Driver, JointLimits
     from planner.kinematics import Palletizer
     from planner.problem import PlanResult
     from planner.trajectory import Trajectory
+    from twin.analysis.replay import Figures
     from twin.execution.loop import RunSink
     from twin.model.scenario import Scenario
     from twin.model.world import CollisionModel, World
 
 PLANNERS = ("hmdp", "mdp", "astar", "rrtconnect")
+DRIVERS = tuple(DRIVER_KINDS)
+SIMULATED_DRIVERS = ("sim", "mock")  # run on simulated time, need no --arm
 SHORTCUT_BUFFER_MM = 10.0
 START_TOL_DEG = 0.01
 # A joint standing on its limit may read this far past it (encoder noise, quantisation); the
 # run then starts from the limit itself.
 MEASUREMENT_TOL_DEG = 0.1
 MAX_PHYSICS_STEP_HZ = 240.0  # the sim's physics step: at most 1/240 s, a whole number per period
+# RunOptions' numeric ranges: field -> (lo, hi, command-line flag, unit)
+RUN_RANGES: dict[str, tuple[float, float, str, str]] = {
+    "rate_hz": (1.0, 1000.0, "rate", "Hz"),
+    "servo_noise_deg": (0.0, 1.0, "servo-noise-deg", "deg"),
+    "servo_lag_ms": (0.0, 500.0, "servo-lag-ms", "ms"),
+    "port": (0, 65535, "port", ""),
+}
+
+Progress = Callable[[str], None]
+
+
+def _choice(value: object, allowed: tuple[str, ...], flag: str, field_name: str) -> None:
+    if value not in allowed:
+        raise InputError(f"--{flag} {value!r}: choose one of {', '.join(allowed)} ({field_name})")
+
+
+@dataclass(frozen=True)
+class PlanOptions:
+    """How to plan (``twin plan``'s flags); checked when built, InputError naming the field.
+
+    ``optimum`` also runs Dijkstra on the same grid for ``optimum_cost_mm`` (seconds to tens of
+    seconds on the 1° grid)."""
+
+    planner: str = "hmdp"
+    collision: str | None = None
+    resolution_deg: float = 1.0
+    actions: str = "combined26"
+    transitions: str = "deterministic"
+    p_execute: float = 0.9
+    seed: int = 0
+    optimum: bool = False
+
+    def __post_init__(self) -> None:
+        from twin.model.planning import check_plan_settings
+
+        _choice(self.planner, PLANNERS, "planner", "PlanOptions.planner")
+        check_plan_settings(
+            collision=self.collision,
+            resolution_deg=self.resolution_deg,
+            actions=self.actions,
+            transitions=self.transitions,
+            p_execute=self.p_execute,
+        )
 
 
 @dataclass(frozen=True)
 class RunOptions:
-    """Everything ``twin run`` takes besides the scenario."""
+    """Everything ``twin run`` takes besides the scenario; checked when built (InputError)."""
 
     planner: str = "hmdp"
     collision: str | None = None
@@ -58,13 +122,264 @@ class RunOptions:
     servo_noise_deg: float = 0.0
     servo_lag_ms: float = 0.0
 
+    def __post_init__(self) -> None:
+        _choice(self.planner, PLANNERS, "planner", "RunOptions.planner")
+        _choice(self.driver, DRIVERS, "driver", "RunOptions.driver")
+        if self.collision is not None:
+            _choice(self.collision, ("body", "ee"), "collision", "RunOptions.collision")
+        for name, (lo, hi, flag, unit) in RUN_RANGES.items():
+            check_range(
+                getattr(self, name), lo, hi, flag=flag, field=f"RunOptions.{name}", unit=unit
+            )
+        if self.parity is not None:
+            _choice(self.parity, ("N", "E", "O"), "parity", "RunOptions.parity")
+        if self.gui and sys.platform.startswith("linux") and not os.environ.get("DISPLAY"):
+            raise InputError("--gui needs a display, and DISPLAY is not set (RunOptions.gui)")
+        if self.driver == "modbus" and (self.host is None) == (self.serial is None):
+            raise InputError(
+                "--driver modbus needs exactly one of --host or --serial (RunOptions.host/serial)"
+            )
+        if self.driver == "modbus" and self.commissioning is None:
+            raise InputError(
+                "--driver modbus needs --commissioning FILE (the drives' stations, scale and "
+                "signal bindings); use `--commissioning emulator` with twin servo-sim "
+                "(RunOptions.commissioning)"
+            )
 
-def run_scenario(
-    scenario: Scenario, options: RunOptions, sink: RunSink | None = None
-) -> dict[str, object]:
-    """Plan and execute one scenario; returns the ``--json`` report (raises a TwinError)."""
+    def plan_options(self) -> PlanOptions:
+        """The planning part: planner, collision model and seed."""
+        return PlanOptions(planner=self.planner, collision=self.collision, seed=self.seed)
+
+
+@dataclass(frozen=True)
+class RunReport:
+    """One run's figures: the keys of ``twin run --json`` (``to_dict``); lengths mm, times s.
+
+    ``met`` compares ``final_error_mm`` with ``requirement_mm`` (the paper's 3 mm, or 6 mm with
+    obstacles); ``stopped`` is None or the one-line reason of a safety stop; ``log`` is the
+    recording's path, or None when the run was not recorded."""
+
+    scenario: str
+    planner: str
+    collision: str
+    driver: str
+    final_error_mm: float
+    final_position_mm: np.ndarray
+    target_mm: np.ndarray
+    final_joints_deg: np.ndarray
+    requirement_mm: float
+    met: bool
+    max_tracking_error_mm: float
+    min_clearance_mm: float | None
+    planning_time_s: float
+    path_cost_mm: float | None
+    trajectory_duration_s: float
+    waypoints_deg: np.ndarray
+    duration_s: float
+    wall_time_s: float
+    rate_hz: float
+    stopped: str | None
+    stop_kind: str | None
+    settled: bool
+    cycles: int
+    commands_sent: int
+    log: str | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON values (lists, numbers, None for NaN), as ``twin run --json`` prints."""
+        from twin.jsonable import to_jsonable
+
+        return to_jsonable(dataclasses.asdict(self))
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """A built-in scenario by name (``twin scenarios``) or a TOML file; ScenarioError if broken.
+
+    Start and goal are checked to be collision-free under the scenario's collision model."""
+    from twin.model.scenario import load_scenario as load
+
+    return load(str(name_or_path))
+
+
+def make_scenario(**tables: Any) -> Scenario:
+    """A scenario from Python, validated like a file: the file's keys as keyword arguments.
+
+    ``make_scenario(start={"joints_deg": [0, 150, 210]}, goal={"position_mm": [300, 2600,
+    -1100]}, obstacles=[{"type": "sphere", "center_mm": [900, 600, 750], "radius_mm": 200}],
+    margin_mm=50)``; start and goal are checked to be collision-free."""
+    from twin.model.scenario import check_start_goal_clear, from_dict
+
+    scenario = from_dict(dict(tables))
+    check_start_goal_clear(scenario)
+    return scenario
+
+
+def _scenario(scenario: Scenario | str | Path) -> Scenario:
+    from twin.model.scenario import Scenario
+
+    if isinstance(scenario, Scenario):
+        return scenario
+    if isinstance(scenario, str | Path):
+        return load_scenario(scenario)
+    raise InputError(f"scenario must be a Scenario, a built-in name or a path, got {scenario!r}")
+
+
+def _options(cls: type, options: Any, overrides: Mapping[str, Any]) -> Any:
+    if options is not None and not isinstance(options, cls):
+        raise InputError(f"options must be a {cls.__name__}, got {type(options).__name__}")
+    known = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(overrides) - known)
+    if unknown:
+        raise InputError(f"{cls.__name__} has no field {', '.join(unknown)}")
+    return dataclasses.replace(options or cls(), **overrides)
+
+
+def plan(
+    scenario: Scenario | str | Path,
+    options: PlanOptions | None = None,
+    *,
+    progress: Progress | None = None,
+    **overrides: Any,
+) -> PlanResult:
+    """Plan a path for the scenario; ``planner.PlanResult`` (``feasible`` False with a reason
+    when there is no path). Options as a ``PlanOptions`` and/or its fields as keywords;
+    ``progress(message)`` is called as each phase starts ("planning …", "grid optimum …")."""
+    import planner
+    from planner.api import with_optimum
+    from twin.model.planning import problem_from_scenario
+    from twin.model.scenario import check_start_goal_clear
+
+    scenario = _scenario(scenario)
+    opts: PlanOptions = _options(PlanOptions, options, overrides)
+    problem = problem_from_scenario(
+        scenario,
+        collision=opts.collision,
+        resolution_deg=opts.resolution_deg,
+        actions=opts.actions,
+        transitions=opts.transitions,
+        p_execute=opts.p_execute,
+        seed=opts.seed,
+    )
+    check_start_goal_clear(scenario, problem.collision)
+    if progress is not None:
+        progress(f"planning {scenario.name} with {opts.planner} ({problem.collision} model)")
+    result = planner.plan(problem, opts.planner)
+    if result.feasible and opts.optimum:
+        if opts.planner != "astar" and progress is not None:
+            progress("computing the grid optimum (Dijkstra on the same grid)")
+        reference = result if opts.planner == "astar" else planner.plan(problem, "astar")
+        result = with_optimum(result, reference)
+    return result
+
+
+def plan_summary(scenario: Scenario, result: PlanResult, options: PlanOptions) -> dict[str, Any]:
+    """The ``twin plan --json`` object: scenario, collision model, resolution, plan figures."""
+    return {
+        "scenario": scenario.name,
+        "collision": options.collision or scenario.collision,
+        "resolution_deg": options.resolution_deg,
+        **result.summary(),
+    }
+
+
+def log_plan(
+    scenario: Scenario,
+    result: PlanResult,
+    options: PlanOptions | None = None,
+    path: Path | str | None = None,
+) -> Path:
+    """Record a plan (feasible or not) as a plan-only MCAP file; ``path`` None: the default
+    name in ``twin.paths.logs_dir()``. Returns the file's path."""
+    from twin.recording.recorder import record_planned_path
+
+    options = options or PlanOptions()
+    summary = plan_summary(scenario, result, options)
+    return record_planned_path(
+        path,
+        scenario,
+        result.path_deg if result.feasible else np.zeros((0, 3)),
+        planner=result.planner,
+        planning_time_s=result.planning_time_s,
+        path_cost_mm=result.path_cost_mm,
+        collision=summary["collision"],
+        resolution_deg=options.resolution_deg,
+        plan_summary=summary,
+    )
+
+
+def run(
+    scenario: Scenario | str | Path,
+    options: RunOptions | None = None,
+    *,
+    sink: RunSink | None = None,
+    log: Path | str | bool = False,
+    **overrides: Any,
+) -> RunReport:
+    """Plan the scenario and execute it on a driver (default: the PyBullet sim); a RunReport.
+
+    Options as a ``RunOptions`` and/or its fields as keywords (``driver="mock"``). ``log``:
+    False records nothing, True records to the default file in ``twin.paths.logs_dir()``, a
+    path records there; ``sink`` is your own ``RunSink`` instead. Raises NoPathError,
+    DriverFailure, InputError; a safety stop is reported in ``stopped`` (the arm was halted)."""
+    return _run(_scenario(scenario), None, _options(RunOptions, options, overrides), sink, log)
+
+
+def run_plan(
+    scenario: Scenario | str | Path,
+    result: PlanResult,
+    options: RunOptions | None = None,
+    *,
+    sink: RunSink | None = None,
+    log: Path | str | bool = False,
+    **overrides: Any,
+) -> RunReport:
+    """Execute a plan made earlier (``plan(...)``) on a driver: the same path on the sim and
+    on the drives. Arguments as ``run``; ``options.planner`` is ignored for the plan's own."""
+    from twin.errors import NoPathError
+
+    if not result.feasible:
+        raise NoPathError(f"no path ({result.planner}): {result.reason}")
+    opts = _options(RunOptions, options, {"planner": result.planner, **overrides})
+    return _run(_scenario(scenario), result, opts, sink, log)
+
+
+def _run(
+    scenario: Scenario,
+    result: PlanResult | None,
+    options: RunOptions,
+    sink: RunSink | None,
+    log: Path | str | bool,
+) -> RunReport:
+    if log is False or log is None:
+        return _execute(scenario, result, options, sink)
+    if sink is not None:
+        raise InputError("give either sink or log, not both")
+    with record_run(scenario, options, None if log is True else log) as recorder:
+        report = dataclasses.replace(
+            _execute(scenario, result, options, recorder), log=str(recorder.path)
+        )
+        recorder.set_result(report.to_dict())
+    return report
+
+
+@contextmanager
+def record_run(
+    scenario: Scenario, options: RunOptions, path: Path | str | None = None
+) -> Iterator[Any]:
+    """The run's recorder (a ``RunSink`` writing one MCAP file), closed when the block ends;
+    ``path`` None: the default name in ``twin.paths.logs_dir()``."""
+    from twin.recording.recorder import start_run_recording
+
+    with start_run_recording(path, scenario, options) as recorder:
+        yield recorder
+
+
+def _execute(
+    scenario: Scenario, result: PlanResult | None, options: RunOptions, sink: RunSink | None
+) -> RunReport:
     from drivers.base import DriverError
-    from twin.errors import DriverFailure, InputError
+    from twin.analysis.replay import requirement_mm
+    from twin.errors import DriverFailure, NoPathError
     from twin.execution.loop import SimClock, WallClock, execute
     from twin.execution.safety import ClearanceCheck, CommandGuard
     from twin.model.world import World
@@ -74,20 +389,23 @@ def run_scenario(
         measured_rad = read_only_check(options, scenario)
     except DriverError as exc:
         raise DriverFailure(f"{options.driver} driver: {exc}") from None
-    if options.driver == "modbus" and not options.arm:
+    if options.driver not in SIMULATED_DRIVERS and not options.arm:
         deg = ", ".join(f"{d:.3f}" for d in np.degrees(measured_rad))
         raise InputError(
             f"not armed: read-only check passed (measured joints {deg}°); "
             "refusing to move without --arm"
         )
-    plan = plan_path(scenario, options)
+    if result is None:
+        result = plan(scenario, options.plan_options())
+        if not result.feasible:
+            raise NoPathError(f"no path ({result.planner}): {result.reason}")
     if sink is not None:  # logged (and flushed) now, so a crashed run still has them
         sink.event(
             0.0,
             "planned",
-            planner=plan.planner,
-            planning_time_s=plan.planning_time_s,
-            path_cost_mm=plan.path_cost_mm,
+            planner=result.planner,
+            planning_time_s=result.planning_time_s,
+            path_cost_mm=result.path_cost_mm,
         )
     collision = options.collision or scenario.collision
     obstacles, margin = scenario.obstacles, scenario.margin_mm
@@ -95,30 +413,47 @@ def run_scenario(
         World(robot, obstacles, margin, gui=options.gui) as mirror,
         World(robot, obstacles, margin) as checker,
     ):
-        trajectory = build_trajectory(plan.path_deg, measured_rad, robot, checker, collision)
+        trajectory = build_trajectory(result.path_deg, measured_rad, robot, checker, collision)
         guard = CommandGuard.for_robot(
             robot,
             ClearanceCheck(checker, "body").violation,
-            armed=options.driver == "sim" or options.arm,
+            armed=options.driver in SIMULATED_DRIVERS or options.arm,
         )
         period = 1.0 / options.rate_hz
-        realtime = options.driver != "sim" or options.gui
+        realtime = options.driver not in SIMULATED_DRIVERS or options.gui
         clock = WallClock(period) if realtime else SimClock(period)
         driver = make_driver(options, scenario)
-        result = execute(driver, trajectory, mirror, guard, clock, scenario.goal_mm, sink=sink)
-    report = result.summary()
-    report.update(
+        outcome = execute(driver, trajectory, mirror, guard, clock, scenario.goal_mm, sink=sink)
+    required_mm = requirement_mm(scenario.has_obstacles)
+    return RunReport(
+        **outcome.summary(),  # type: ignore[arg-type]
         scenario=scenario.name,
-        planner=plan.planner,
+        planner=result.planner,
         collision=collision,
-        planning_time_s=plan.planning_time_s,
-        path_cost_mm=plan.path_cost_mm,
+        requirement_mm=required_mm,
+        met=bool(outcome.final_error_mm <= required_mm),
+        planning_time_s=result.planning_time_s,
+        path_cost_mm=result.path_cost_mm,
         trajectory_duration_s=trajectory.duration_s,
         waypoints_deg=np.degrees(trajectory.waypoints_rad),
         rate_hz=options.rate_hz,
-        log=None,
     )
-    return report
+
+
+def replay(path: Path | str, tolerance_mm: float | None = None) -> Figures:
+    """Table 4's figures from a recording alone (``twin replay``): ``twin.analysis.replay``'s
+    ``Figures``; ``tolerance_mm`` overrides the 3 / 6 mm requirement."""
+    from twin.analysis.replay import figures
+    from twin.recording.reader import load
+
+    return figures(load(path), tolerance_mm)
+
+
+def load_recording(path: Path | str) -> Any:
+    """A finished (or recovered) MCAP recording as arrays: ``twin.recording.reader.Recording``."""
+    from twin.recording.reader import load
+
+    return load(path)
 
 
 def build_trajectory(
@@ -131,7 +466,7 @@ def build_trajectory(
     """Retime the plan, starting from the measured pose (approaching the start if need be).
 
     Shortcuts and blends are checked under the plan's collision model, first with a clearance
-    buffer and, if the plan itself runs closer than that, without. No trajectory: exit 3.
+    buffer and, if the plan itself runs closer than that, without. No trajectory: NoPathError.
     """
     from planner.trajectory import TrajectoryError, retime
     from twin.errors import NoPathError
@@ -170,20 +505,8 @@ def ee_path_length(robot: Palletizer) -> Callable[[np.ndarray], float]:
     return length
 
 
-def plan_path(scenario: Scenario, options: RunOptions) -> PlanResult:
-    """Run the chosen planner on the scenario; no path raises NoPathError."""
-    import planner
-    from twin.errors import NoPathError
-    from twin.model.planning import problem_from_scenario
-
-    problem = problem_from_scenario(scenario, collision=options.collision, seed=options.seed)
-    result = planner.plan(problem, options.planner)
-    if not result.feasible or len(result.path_deg) == 0:
-        raise NoPathError(f"no path ({result.planner}): {result.reason}")
-    return result
-
-
 def joint_limits(robot: Palletizer) -> JointLimits:
+    """The limits every driver gets, from the robot description the URDF is generated from."""
     from drivers.base import JointLimits
 
     return JointLimits(
@@ -197,11 +520,17 @@ def joint_limits(robot: Palletizer) -> JointLimits:
 def make_driver(options: RunOptions, scenario: Scenario) -> Driver:
     """The chosen driver, its limits from the robot description the URDF is generated from.
 
-    The sim driver's physics step divides the control period evenly (240 Hz or finer)."""
+    The sim driver's physics step divides the control period evenly (240 Hz or finer); the
+    sim and mock drivers start at the scenario's start."""
     import drivers
     from twin.model.urdf import urdf_path
 
-    common = {"joint_names": scenario.robot.joint_names, "limits": joint_limits(scenario.robot)}
+    common: dict[str, Any] = {
+        "joint_names": scenario.robot.joint_names,
+        "limits": joint_limits(scenario.robot),
+    }
+    if options.driver == "mock":
+        return drivers.make("mock", **common, initial_position_rad=np.radians(scenario.start_deg))
     if options.driver == "sim":
         period_s = 1.0 / options.rate_hz
         substeps = max(1, math.ceil(period_s * MAX_PHYSICS_STEP_HZ))
@@ -231,8 +560,6 @@ def make_driver(options: RunOptions, scenario: Scenario) -> Driver:
 
 def read_only_check(options: RunOptions, scenario: Scenario) -> np.ndarray:
     """Connect, read the joints once, disconnect: nothing is written. Checks the limits."""
-    from twin.errors import InputError
-
     driver = make_driver(options, scenario)
     try:
         driver.configure()
@@ -249,3 +576,10 @@ def read_only_check(options: RunOptions, scenario: Scenario) -> np.ndarray:
             f"[{robot.lower_deg[j]}, {robot.upper_deg[j]}]°; bring the arm into range first"
         )
     return np.clip(q, robot.lower_rad, robot.upper_rad)
+
+
+def run_scenario(
+    scenario: Scenario, options: RunOptions, sink: RunSink | None = None
+) -> dict[str, Any]:
+    """``run(...).to_dict()``, the name the benchmarks and the job runner called before ``run``."""
+    return run(scenario, options, sink=sink).to_dict()

@@ -21,6 +21,17 @@ REQUIREMENT_FREE_MM = 3.0  # the paper's Table 4: error without obstacles
 REQUIREMENT_OBSTACLES_MM = 6.0  # and with
 
 
+def requirement_mm(has_obstacles: bool) -> float:
+    """The paper's Table 4 bound on the final error: 3 mm without obstacles, 6 mm with."""
+    return REQUIREMENT_OBSTACLES_MM if has_obstacles else REQUIREMENT_FREE_MM
+
+
+def requirement_text(requirement_mm: float, met: bool | None) -> str:
+    """The requirement and its verdict as ``twin replay`` and ``twin run`` print it."""
+    verdict = "—" if met is None else ("met" if met else "NOT met")
+    return f"≤ {requirement_mm:g} mm: {verdict}"
+
+
 def _optional(value: Any) -> float | None:
     if value is None:
         return None
@@ -103,7 +114,7 @@ def figures(rec: Recording, tolerance_mm: float | None = None) -> Figures:
     """Table 4's figures for one recording; ``tolerance_mm`` overrides the 3 / 6 mm rule."""
     meta = rec.metadata
     if tolerance_mm is None:
-        tolerance_mm = REQUIREMENT_OBSTACLES_MM if rec.has_obstacles else REQUIREMENT_FREE_MM
+        tolerance_mm = requirement_mm(rec.has_obstacles)
     final_deg = duration = None
     if len(rec.t_s):
         final_deg = np.degrees(rec.measured_rad[-1])
@@ -212,7 +223,6 @@ def _num(v: float | None, unit: str, digits: int = 2) -> str:
 
 def table_rows(f: Figures) -> list[tuple[str, str]]:
     """The figures as (name, value) text rows, in Table 4's order first."""
-    verdict = "—" if f.met is None else ("met" if f.met else "NOT met")
     return [
         (
             "recording",
@@ -222,7 +232,7 @@ def table_rows(f: Figures) -> list[tuple[str, str]]:
         ("target", _xyz(f.target_mm)),
         ("actual final position", _xyz(f.final_position_mm)),
         ("error", _num(f.final_error_mm, "mm")),
-        ("requirement", f"≤ {f.requirement_mm:g} mm: {verdict}"),
+        ("requirement", requirement_text(f.requirement_mm, f.met)),
         ("max tracking error", _num(f.max_tracking_error_mm, "mm")),
         ("min clearance", _num(f.min_clearance_mm, "mm", 1)),
         ("planning time", _num(f.planning_time_s, "s", 3)),

@@ -1,13 +1,48 @@
-"""Scenario → planning problem: the one place the twin turns a scenario into planner input."""
+"""Scenario → planning problem: the one place the twin turns a scenario into planner input.
+
+``check_plan_settings`` holds the planning settings' allowed values, used by
+``problem_from_scenario`` and by ``twin.pipeline.PlanOptions`` (so the API and the CLI agree).
+"""
 
 from __future__ import annotations
 
 from planner.problem import PlanningProblem
-from twin.errors import InputError
-from twin.model.scenario import Scenario
+from twin.errors import InputError, check_range
+from twin.model.scenario import COLLISION_MODELS, Scenario
 
 RESOLUTION_RANGE_DEG = (0.5, 30.0)
 P_EXECUTE_RANGE = (0.5, 1.0)
+ACTION_SETS = ("combined26", "table2")
+TRANSITION_MODELS = ("deterministic", "stochastic")
+
+
+def _choice(value: object, allowed: tuple[str, ...], flag: str, field: str) -> None:
+    if value not in allowed:
+        raise InputError(f"--{flag} {value!r}: choose one of {', '.join(allowed)} ({field})")
+
+
+def check_plan_settings(
+    *,
+    collision: str | None,
+    resolution_deg: float,
+    actions: str,
+    transitions: str,
+    p_execute: float,
+    owner: str = "PlanOptions",
+) -> None:
+    """InputError naming the flag and the field of the first setting out of its range."""
+    if collision is not None:
+        _choice(collision, COLLISION_MODELS, "collision", f"{owner}.collision")
+    check_range(
+        resolution_deg,
+        *RESOLUTION_RANGE_DEG,
+        flag="resolution",
+        field=f"{owner}.resolution_deg",
+        unit="deg",
+    )
+    _choice(actions, ACTION_SETS, "actions", f"{owner}.actions")
+    _choice(transitions, TRANSITION_MODELS, "transitions", f"{owner}.transitions")
+    check_range(p_execute, *P_EXECUTE_RANGE, flag="p-execute", field=f"{owner}.p_execute")
 
 
 def problem_from_scenario(
@@ -21,12 +56,14 @@ def problem_from_scenario(
     seed: int = 0,
 ) -> PlanningProblem:
     """The PlanningProblem for a scenario; InputError naming the option if out of range."""
-    lo, hi = RESOLUTION_RANGE_DEG
-    if not lo <= resolution_deg <= hi:
-        raise InputError(f"--resolution: {resolution_deg:g} is outside [{lo:g}, {hi:g}] degrees")
-    lo, hi = P_EXECUTE_RANGE
-    if not lo <= p_execute <= hi:
-        raise InputError(f"--p-execute: {p_execute:g} is outside [{lo:g}, {hi:g}]")
+    check_plan_settings(
+        collision=collision,
+        resolution_deg=resolution_deg,
+        actions=actions,
+        transitions=transitions,
+        p_execute=p_execute,
+        owner="problem_from_scenario",
+    )
     return PlanningProblem(
         robot=scenario.robot,
         obstacles=tuple(scenario.obstacles),

@@ -3,8 +3,11 @@
 Built-in scenarios ship inside the package (``twin/scenarios/*.toml``); a user's own file is
 accepted wherever a built-in name is. Start and goal are given in joint degrees
 (``joints_deg``) or as a point-A position in mm (``position_mm``; inverse kinematics picks the
-solution and says which). Every problem is reported on one line naming the file, the field and
-the allowed range; all problems in a file are collected before raising.
+solution and says which). A position up to ``IK_SNAP_TOL_MM`` outside the reachable workspace
+(e.g. a value rounded to whole mm on a joint limit) is snapped onto its boundary, and the note
+says by how much. Every problem is reported on one line naming the file, the field and the
+allowed range; all problems in a file are collected before raising. ``from_dict`` validates the
+same tables built in Python.
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ from twin.errors import ScenarioError
 COLLISION_MODELS = ("body", "ee")
 MAX_MARGIN_MM = 1000.0
 MAX_EXTENT_MM = 20000.0
+IK_SNAP_TOL_MM = 5.0  # a position_mm this close to the reachable workspace is snapped onto it
 TOP_KEYS = {"name", "description", "collision", "margin_mm", "start", "goal", "obstacles"}
 POSE_KEYS = {"joints_deg", "position_mm"}
 OBSTACLE_KEYS = {
@@ -156,12 +160,23 @@ def _pose(
         return None, None
     solutions = robot.inverse(p)
     if not solutions:
-        problems.add(
-            f"{which}.position_mm",
-            f"{p.tolist()} mm is out of reach inside the joint limits "
-            f"{list(zip(robot.lower_deg, robot.upper_deg, strict=True))}°",
+        q, gap_mm = nearest_reachable(robot, p)
+        reach = ", ".join(f"{v:.1f}" for v in robot.forward_deg(q))
+        if gap_mm > IK_SNAP_TOL_MM:
+            limits = list(zip(robot.lower_deg, robot.upper_deg, strict=True))
+            problems.add(
+                f"{which}.position_mm",
+                f"{p.tolist()} mm is out of reach inside the joint limits {limits}°: "
+                f"{gap_mm:.1f} mm from the nearest reachable point ({reach}) mm, more than "
+                f"the {IK_SNAP_TOL_MM:g} mm tolerance",
+            )
+            return None, None
+        note = (
+            f"{which}: {p.tolist()} mm is {gap_mm:.2f} mm outside the reachable workspace "
+            f"(tolerance {IK_SNAP_TOL_MM:g} mm): snapped onto its boundary at ({reach}) mm, "
+            f"θ = ({q[0]:.3f}, {q[1]:.3f}, {q[2]:.3f})°"
         )
-        return None, None
+        return q, note
     if prefer is not None:
         solutions.sort(key=lambda s: float(np.abs(s - prefer).sum()))
     q = solutions[0]
@@ -171,6 +186,26 @@ def _pose(
         + (" (closest to the start)" if prefer is not None and len(solutions) > 1 else "")
     )
     return q, note
+
+
+def nearest_reachable(robot: Palletizer, p_mm: np.ndarray) -> tuple[np.ndarray, float]:
+    """The joint angles (deg, inside the limits) whose point A is nearest p_mm, and the gap (mm).
+
+    A coarse grid over the joint ranges picks the starting points of a bounded least-squares fit.
+    """
+    from scipy.optimize import least_squares
+
+    lo, hi = np.asarray(robot.lower_deg, float), np.asarray(robot.upper_deg, float)
+    axes = [np.linspace(a, b, 13) for a, b in zip(lo, hi, strict=True)]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    gaps = np.linalg.norm(robot.forward_deg(grid) - p_mm, axis=1)
+    best_q, best_gap = grid[int(np.argmin(gaps))], float(np.min(gaps))
+    for q0 in grid[np.argsort(gaps)[:4]]:
+        fit = least_squares(lambda q: robot.forward_deg(q) - p_mm, q0, bounds=(lo, hi), xtol=1e-12)
+        gap = float(np.linalg.norm(robot.forward_deg(fit.x) - p_mm))
+        if gap < best_gap:
+            best_q, best_gap = fit.x, gap
+    return np.clip(best_q, lo, hi), best_gap
 
 
 def _obstacle(problems: _Problems, index: int, table: Any) -> Obstacle | None:
@@ -209,12 +244,54 @@ def _obstacle(problems: _Problems, index: int, table: Any) -> Obstacle | None:
 
 def parse(path: Path, text: str, robot: Palletizer | None = None) -> Scenario:
     """Validate a scenario's TOML text; raises ScenarioError listing every problem."""
-    robot = robot or Palletizer()
-    problems = _Problems(path)
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
+    return _validate(path, text, data, robot or Palletizer())
+
+
+def from_dict(data: dict[str, Any], robot: Palletizer | None = None) -> Scenario:
+    """A scenario from the tables of a scenario file built in Python, validated the same way.
+
+    Its ``text`` is the equivalent TOML (recordings attach it); ``path`` is ``<python>``.
+    """
+    text = to_toml(data)
+    return _validate(Path("<python>"), text, tomllib.loads(text), robot or Palletizer())
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, str):
+        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, list | tuple | np.ndarray):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    if isinstance(value, int | float | np.integer | np.floating):
+        return repr(float(value)) if isinstance(value, float | np.floating) else str(int(value))
+    raise ScenarioError(f"<python>: cannot write {value!r} into a scenario")
+
+
+def to_toml(data: dict[str, Any]) -> str:
+    """A scenario's tables as TOML text (plain keys, tables, arrays of tables)."""
+    lines = [f"{k} = {_toml_value(v)}" for k, v in data.items() if not isinstance(v, dict | list)]
+    lines += [f"{k} = {_toml_value(v)}" for k, v in data.items() if _is_array(v)]
+    for key, value in data.items():
+        tables = [value] if isinstance(value, dict) else value if isinstance(value, list) else []
+        if _is_array(value) or not all(isinstance(t, dict) for t in tables):
+            continue
+        for table in tables:
+            lines.append(f"\n[{key}]" if isinstance(value, dict) else f"\n[[{key}]]")
+            lines += [f"{k} = {_toml_value(v)}" for k, v in table.items()]
+    return "\n".join(lines) + "\n"
+
+
+def _is_array(value: Any) -> bool:
+    return isinstance(value, list) and not any(isinstance(v, dict) for v in value)
+
+
+def _validate(path: Path, text: str, data: dict[str, Any], robot: Palletizer) -> Scenario:
+    problems = _Problems(path)
     _unknown_keys(problems, "", data, TOP_KEYS)
     name = data.get("name", path.stem)
     if not isinstance(name, str) or not name:

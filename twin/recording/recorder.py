@@ -46,6 +46,7 @@ from planner.kinematics import Palletizer
 from planner.obstacles import Obstacle
 from twin.errors import RecordingError
 from twin.jsonable import to_jsonable
+from twin.paths import logs_dir
 from twin.recording import rosmsg
 
 FORMAT = "palletizer-twin recording 1"
@@ -168,7 +169,8 @@ class RunInfo:
 
 
 def log_path(requested: Path | str | None, *name_parts: str | None) -> Path:
-    """``requested``, or logs/<UTC time>_<parts>.mcap (a free name); refuses a folder."""
+    """``requested``, or <logs>/<UTC time>_<parts>.mcap (a free name; ``twin.paths.logs_dir``);
+    refuses a folder."""
     if requested is not None:
         path = Path(requested)
         if path.is_dir():
@@ -176,7 +178,7 @@ def log_path(requested: Path | str | None, *name_parts: str | None) -> Path:
         return path
     stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
     safe = [re.sub(r"[^A-Za-z0-9_-]+", "-", p) for p in name_parts if p]
-    base = Path("logs") / "_".join([stamp, *safe])
+    base = logs_dir() / "_".join([stamp, *safe])
     path, n = base.with_suffix(".mcap"), 1
     while path.exists():
         path, n = base.with_name(f"{base.name}-{n}.mcap"), n + 1

@@ -1,17 +1,17 @@
 """``twin run SCENARIO``: plan, time-parameterise, execute on the sim arm or the drives, report.
 
-The work is ``twin.pipeline.run_scenario``; this module parses, calls it and prints.
+The work is ``twin.pipeline.run``; this module parses, calls it and prints (the report, and
+whether the paper's requirement was met, in ``twin replay``'s words).
 Exit 3: no path; 4: safety stop.
 """
 
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from pathlib import Path
 
-from twin.pipeline import PLANNERS, RunOptions
+from twin.pipeline import DRIVERS, PLANNERS, RunOptions, RunReport
 
 HELP = "plan a scenario and execute it on the simulated arm or on the servo drives"
 
@@ -22,7 +22,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scenario", help="built-in scenario name or a TOML file")
     parser.add_argument("--planner", choices=PLANNERS, default="hmdp")
     parser.add_argument("--collision", choices=("body", "ee"), help="override the scenario's")
-    parser.add_argument("--driver", choices=("sim", "modbus"), default="sim")
+    parser.add_argument("--driver", choices=DRIVERS, default="sim", help="mock: no physics")
     parser.add_argument("--host", help="Modbus TCP host (e.g. 127.0.0.1)")
     parser.add_argument("--port", type=int, default=5020, help="Modbus TCP port (default 5020)")
     parser.add_argument("--serial", metavar="DEV", help="Modbus RTU serial device")
@@ -50,29 +50,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--log",
         type=Path,
         metavar="PATH",
-        help="recording to write (default logs/<UTC time>_<scenario>_<planner>_<driver>.mcap)",
+        help="recording to write (default <logs>/<UTC time>_<scenario>_<planner>_<driver>.mcap, "
+        "<logs> = the checkout's logs/ or $XDG_DATA_HOME/palletizer-twin/logs)",
     )
     add_json_flag(parser)
 
 
 def options_from_args(args: argparse.Namespace) -> RunOptions:
-    from twin.errors import InputError
-
-    if not 1.0 <= args.rate <= 1000.0:
-        raise InputError(f"--rate {args.rate} Hz outside [1, 1000]")
-    if args.gui and sys.platform.startswith("linux") and not os.environ.get("DISPLAY"):
-        raise InputError("--gui needs a display, and DISPLAY is not set")
-    if args.driver == "modbus" and (args.host is None) == (args.serial is None):
-        raise InputError("--driver modbus needs exactly one of --host or --serial")
-    if args.driver == "modbus" and args.commissioning is None:
-        raise InputError(
-            "--driver modbus needs --commissioning FILE (the drives' stations, scale and signal "
-            "bindings); use `--commissioning emulator` with twin servo-sim"
-        )
-    if not 0.0 <= args.servo_noise_deg <= 1.0:
-        raise InputError(f"--servo-noise-deg {args.servo_noise_deg:g} outside [0, 1]°")
-    if not 0.0 <= args.servo_lag_ms <= 500.0:
-        raise InputError(f"--servo-lag-ms {args.servo_lag_ms:g} outside [0, 500] ms")
+    """The flags as RunOptions (which checks their ranges)."""
     return RunOptions(
         planner=args.planner,
         collision=args.collision,
@@ -96,35 +81,33 @@ def options_from_args(args: argparse.Namespace) -> RunOptions:
 def run(args: argparse.Namespace) -> int:
     from twin.cli.output import print_json
     from twin.errors import EXIT_SAFETY_STOP
-    from twin.model.scenario import load_scenario
-    from twin.pipeline import run_scenario
-    from twin.recording.recorder import start_run_recording
+    from twin.pipeline import load_scenario
+    from twin.pipeline import run as run_scenario
 
     options = options_from_args(args)
-    scenario = load_scenario(args.scenario)
-    with start_run_recording(args.log, scenario, options) as recorder:
-        report = run_scenario(scenario, options, sink=recorder)
-        report["log"] = str(recorder.path)
-        recorder.set_result(report)
+    report = run_scenario(load_scenario(args.scenario), options, log=args.log or True)
     if args.json:
-        print_json(report)
+        print_json(report.to_dict())
     else:
         print_text(report)
-        print(f"log                {report['log']}")
-    if report["stopped"] is not None:
-        print(f"twin run: safety stop: {report['stopped']}", file=sys.stderr)
+    if report.stopped is not None:
+        print(f"twin run: safety stop: {report.stopped}", file=sys.stderr)
         return EXIT_SAFETY_STOP
     return 0
 
 
-def print_text(report: dict[str, object]) -> None:
-    clearance = report["min_clearance_mm"]
+def print_text(report: RunReport) -> None:
+    from twin.analysis.replay import requirement_text
+
+    clearance = report.min_clearance_mm
     lines = [
-        f"scenario {report['scenario']}  planner {report['planner']}  driver {report['driver']}",
-        f"final error        {report['final_error_mm']:.2f} mm",
-        f"max tracking error {report['max_tracking_error_mm']:.2f} mm",
+        f"scenario {report.scenario}  planner {report.planner}  driver {report.driver}",
+        f"final error        {report.final_error_mm:.2f} mm",
+        f"requirement        {requirement_text(report.requirement_mm, report.met)}",
+        f"max tracking error {report.max_tracking_error_mm:.2f} mm",
         "min clearance      "
         + ("no obstacles" if clearance is None else f"{clearance:.1f} mm (margin included)"),
-        f"duration           {report['duration_s']:.2f} s (wall {report['wall_time_s']:.2f} s)",
+        f"duration           {report.duration_s:.2f} s (wall {report.wall_time_s:.2f} s)",
+        f"log                {report.log}",
     ]
     print("\n".join(lines))
