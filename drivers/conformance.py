@@ -202,7 +202,7 @@ def _check_convergence(
     """A ramp to a point step_rad away (towards mid-range), then a hold, reaches it."""
     lo, hi = driver.limits.lower_rad, driver.limits.upper_rad
     start = _position(driver, clock, tol)
-    target = start + np.sign(0.5 * (lo + hi) - start) * step_rad
+    target = start + np.where(start <= 0.5 * (lo + hi), step_rad, -step_rad)
     target = np.clip(target, lo, hi)
     speed = np.maximum(driver.limits.max_velocity_rad_s, 1e-6)
     cycles = max(20, math.ceil(float(np.max(np.abs(target - start) / speed)) * 2 / clock.period_s))

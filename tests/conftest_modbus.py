@@ -85,6 +85,8 @@ def mbpoll_value(out: subprocess.CompletedProcess[str], reference: int) -> int:
 
 @contextmanager
 def servo_sim(directory: Path, *args: str) -> Iterator[bench_bus.ServoSimProcess]:
-    """``twin servo-sim`` as a separate process (TCP on a free port unless --serial)."""
-    with bench_bus.servo_sim(directory, *args) as sim:
+    """``twin servo-sim`` as a separate process (TCP on a free port unless --serial), at 0 units
+    unless ``--start-deg`` is given: these tests' limits are around 0, not the paper's."""
+    start = () if "--start-deg" in args else ("--start-deg", "0,0,0")
+    with bench_bus.servo_sim(directory, *start, *args) as sim:
         yield sim

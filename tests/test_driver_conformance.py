@@ -1,193 +1,145 @@
-"""One conformance suite for every driver: sim (PyBullet) and modbus (``twin servo-sim`` process).
+"""Every registered driver kind passes ``drivers.conformance.check_driver``, and the kit fails
+drivers that break a rule (so a passing check means something).
 
-The rules come from the driver interface (drivers/base.py): write before activate raises;
-after configure, read gives finite positions inside the limits; a held command converges; a
-command outside the limits raises DriverError and leaves the arm holding; cleanup twice is fine.
-The modbus driver talks to a real emulator process on a free loopback port.
+The sim driver runs PyBullet on simulated time, the modbus driver talks to a real
+``twin servo-sim`` process on a free loopback port, the mock driver copies commands to state.
+A new kind in ``drivers.base.DRIVER_KINDS`` without a factory here fails the suite.
 """
 
 from __future__ import annotations
 
-import time
+import math
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest_modbus import servo_sim
-
 import drivers
-from drivers.base import (
-    CommandRejected,
-    Driver,
-    DriverError,
-    JointCommand,
-    Lifecycle,
-    LifecycleError,
-)
+from drivers.base import DRIVER_KINDS, Driver, DriverError, JointCommand, Lifecycle
+from drivers.conformance import NonConformant, check_driver
+from drivers.mock import MockDriver
 from drivers.profile import emulator_commissioning_path
 from planner.kinematics import Palletizer
+from twin.bench.bus import servo_sim
 from twin.model.urdf import urdf_path
 from twin.pipeline import joint_limits
 
 ROBOT = Palletizer()
 LIMITS = joint_limits(ROBOT)  # what twin run hands every driver
 START_DEG = np.array([0.0, 150.0, 210.0])
-START_ARG = "0,150,210"
-PERIOD_S = 1.0 / 60.0
-
-
-@dataclass
-class Rig:
-    """A driver under test and the time base it runs on (simulated or wall clock)."""
-
-    make: Callable[..., Driver]
-    now_s: Callable[[], float]
-    wait: Callable[[], None]
-    hold_tol_rad: float
 
 
 @pytest.fixture(scope="module")
-def modbus_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[int]:
-    """One ``twin servo-sim`` process for the module, its arm powered up at START_DEG."""
-    directory = tmp_path_factory.mktemp("servo-sim")
-    with servo_sim(directory, "--start-deg", START_ARG) as sim:
+def modbus_port(tmp_path_factory: pytest.TempPathFactory) -> Iterator[int]:
+    """One ``twin servo-sim`` process for the module, started without ``--start-deg``: it
+    starts where the built-in scenarios do (START_DEG, checked below)."""
+    with servo_sim(tmp_path_factory.mktemp("servo-sim")) as sim:
         yield sim.port
         sim.stop()
 
 
-def sim_rig() -> Rig:
-    clock = {"t": 0.0}
-
-    def make(**extra: object) -> Driver:
-        clock["t"] = 0.0
-        params = {"urdf_path": urdf_path(), "initial_position_rad": np.radians(START_DEG)}
-        params.update(extra)
-        return drivers.make(
-            "sim", joint_names=ROBOT.joint_names, limits=joint_limits(ROBOT), **params
+def factory(kind: str, request: pytest.FixtureRequest, **extra: object) -> Callable[[], Driver]:
+    """A factory of fresh drivers of one kind, as ``twin run`` would build them."""
+    common: dict[str, object] = {"joint_names": ROBOT.joint_names, "limits": LIMITS}
+    if kind == "sim":
+        common.update(urdf_path=urdf_path(), initial_position_rad=np.radians(START_DEG))
+    elif kind == "mock":
+        common.update(initial_position_rad=np.radians(START_DEG))
+    elif kind == "modbus":
+        port = request.getfixturevalue("modbus_port")
+        common.update(
+            commissioning=emulator_commissioning_path(), host="127.0.0.1", port=port, armed=True
         )
-
-    def wait() -> None:
-        clock["t"] += PERIOD_S
-
-    return Rig(make, lambda: clock["t"], wait, np.radians(0.01))
-
-
-def modbus_rig(port: int) -> Rig:
-    t0 = time.monotonic()
-
-    def make(**extra: object) -> Driver:
-        params = {"commissioning": emulator_commissioning_path(), "host": "127.0.0.1", "port": port}
-        params.update(extra)
-        return drivers.make(
-            "modbus",
-            joint_names=ROBOT.joint_names,
-            limits=joint_limits(ROBOT),
-            armed=True,
-            **params,
-        )
-
-    return Rig(make, lambda: time.monotonic() - t0, lambda: time.sleep(PERIOD_S), np.radians(0.01))
+    else:
+        pytest.fail(f"driver kind {kind!r} is registered but has no conformance factory here")
+    common.update(extra)
+    return lambda: drivers.make(kind, **common)
 
 
-@pytest.fixture(params=["sim", "modbus"])
-def rig(request: pytest.FixtureRequest) -> Rig:
-    if request.param == "sim":
-        return sim_rig()
-    return modbus_rig(request.getfixturevalue("modbus_server"))
+REALTIME = {"modbus"}  # drives behind a bus run on the wall clock
 
 
-def hold(rig: Rig, driver: Driver, target_rad: np.ndarray, seconds: float) -> np.ndarray:
-    """Stream one command for a while; returns the last measured position."""
-    end = rig.now_s() + seconds
-    q = driver.read(rig.now_s(), PERIOD_S).position_rad
-    while rig.now_s() < end:
-        t = rig.now_s()
-        q = driver.read(t, PERIOD_S).position_rad
-        driver.write(JointCommand(target_rad, np.zeros(3)), t, PERIOD_S)
-        rig.wait()
-    return np.asarray(q)
-
-
-def test_write_before_activate_raises(rig: Rig) -> None:
-    driver = rig.make()
-    command = JointCommand(np.radians(START_DEG))
-    with pytest.raises(LifecycleError):
-        driver.write(command, 0.0, PERIOD_S)
-    try:
-        driver.configure()
-        with pytest.raises(LifecycleError):
-            driver.write(command, rig.now_s(), PERIOD_S)
-    finally:
-        driver.cleanup()
-
-
-def test_read_after_configure_is_finite_and_within_limits(rig: Rig) -> None:
-    driver = rig.make()
-    with pytest.raises(LifecycleError):
-        driver.read(0.0, PERIOD_S)
+@pytest.mark.parametrize("kind", sorted(DRIVER_KINDS))
+def test_the_first_read_is_where_the_arm_was_started(
+    kind: str, request: pytest.FixtureRequest
+) -> None:
+    """Runs before the conformance walk moves the shared servo-sim's arm."""
+    driver = factory(kind, request)()
     with drivers.session(driver, activate=False):
-        state = driver.read(rig.now_s(), PERIOD_S)
-        q = np.asarray(state.position_rad)
-        assert q.shape == (3,) and np.all(np.isfinite(q))
-        assert np.all(q >= ROBOT.lower_rad - 1e-6) and np.all(q <= ROBOT.upper_rad + 1e-6)
-        np.testing.assert_allclose(np.degrees(q), START_DEG, atol=0.01)
+        q = driver.read(0.0, 1.0 / 60.0).position_rad
+    np.testing.assert_allclose(np.degrees(q), START_DEG, atol=0.01)
 
 
-def test_held_command_converges(rig: Rig) -> None:
-    driver = rig.make()
-    target = np.radians(START_DEG + np.array([2.0, -2.0, 2.0]))
-    with drivers.session(driver):
-        start = driver.read(rig.now_s(), PERIOD_S).position_rad
-        path = [start + s * (target - start) for s in np.linspace(0.0, 1.0, 20)[1:]]
-        for q_cmd in path:  # a ramp, within every speed limit, then hold
-            t = rig.now_s()
-            driver.read(t, PERIOD_S)
-            driver.write(JointCommand(q_cmd), t, PERIOD_S)
-            rig.wait()
-        q = hold(rig, driver, target, 1.0)
-    assert np.max(np.abs(q - target)) < rig.hold_tol_rad
-    assert driver.state is Lifecycle.UNCONFIGURED
-
-
-def test_command_outside_limits_raises_and_the_arm_holds(rig: Rig) -> None:
-    driver = rig.make()
-    with drivers.session(driver):
-        here = driver.read(rig.now_s(), PERIOD_S).position_rad
-        bad = np.asarray(here).copy()
-        bad[1] = ROBOT.upper_rad[1] + np.radians(5.0)
-        with pytest.raises(DriverError) as info:
-            driver.write(JointCommand(bad), rig.now_s(), PERIOD_S)
-        assert isinstance(info.value, CommandRejected)
-        for _ in range(10):
-            rig.wait()
-        after = driver.read(rig.now_s(), PERIOD_S).position_rad
-        assert np.max(np.abs(np.asarray(after) - here)) < np.radians(0.05)
-        driver.deactivate()
-        assert driver.state is Lifecycle.INACTIVE
-
-
-def test_cleanup_twice_is_fine(rig: Rig) -> None:
-    driver = rig.make()
-    driver.cleanup()
-    driver.configure()
-    driver.activate()
-    driver.cleanup()
-    driver.cleanup()
-    assert driver.state is Lifecycle.UNCONFIGURED
-    with pytest.raises(LifecycleError):
-        driver.read(0.0, PERIOD_S)
-
-
-def test_bad_configuration_raises_driver_error(rig: Rig, tmp_path: Path) -> None:
-    extra = (
-        {"urdf_path": tmp_path / "missing.urdf"}
-        if rig.make().kind == "sim"
-        else {"port": 1}  # nothing listens there
+@pytest.mark.parametrize("kind", sorted(DRIVER_KINDS))
+def test_every_registered_driver_conforms(kind: str, request: pytest.FixtureRequest) -> None:
+    checked = check_driver(
+        factory(kind, request), realtime=kind in REALTIME, hold_tol_rad=math.radians(0.01)
     )
-    driver = rig.make(**extra)
+    assert checked == [
+        "unconfigured",
+        "inactive",
+        "refusals",
+        "convergence",
+        "deactivated",
+        "cleanup",
+        "reconfigure",
+    ]
+
+
+@pytest.mark.parametrize("kind", ["sim", "modbus"])
+def test_bad_configuration_raises_driver_error(
+    kind: str, request: pytest.FixtureRequest, tmp_path: Path
+) -> None:
+    extra = {"urdf_path": tmp_path / "missing.urdf"} if kind == "sim" else {"port": 1}
+    driver = factory(kind, request, **extra)()
     with pytest.raises(DriverError):
         driver.configure()
     assert driver.state is Lifecycle.UNCONFIGURED
     driver.cleanup()
+
+
+class _AcceptsAnything(MockDriver):
+    """Breaks the rule: writes a command outside the limits."""
+
+    def check_command(self, command: JointCommand) -> None:
+        return None
+
+
+class _Sluggish(MockDriver):
+    """Breaks the rule: never moves."""
+
+    def _on_write(self, command: JointCommand, time_s: float, period_s: float) -> None:
+        return None
+
+
+class _StaysActive(MockDriver):
+    """Breaks the rule: deactivate leaves the state ACTIVE."""
+
+    def deactivate(self) -> None:
+        return None
+
+
+@pytest.mark.parametrize(
+    ("cls", "rule"),
+    [
+        (_AcceptsAnything, "above a joint's upper limit is refused"),
+        (_Sluggish, "a held command converges"),
+        (_StaysActive, "after deactivate the state is inactive"),
+    ],
+)
+def test_the_kit_names_the_rule_a_broken_driver_breaks(cls: type, rule: str) -> None:
+    def make() -> Driver:
+        return cls(joint_names=ROBOT.joint_names, limits=LIMITS)
+
+    with pytest.raises(NonConformant, match=rule):
+        check_driver(make)
+
+
+def test_mock_driver_copies_commands_to_state() -> None:
+    driver = drivers.make("mock", joint_names=ROBOT.joint_names, limits=LIMITS)
+    target = np.radians([10.0, 100.0, 250.0])
+    with drivers.session(driver):
+        driver.write(JointCommand(target), 0.0, 0.01)
+        state = driver.read(0.01, 0.01)
+    np.testing.assert_array_equal(state.position_rad, target)
+    assert state.following_error_rad is not None and not np.any(state.following_error_rad)

@@ -44,6 +44,7 @@ def test_plan_json_and_out_file(plan_cli, tmp_path, planner) -> None:
         planner,
         "--resolution",
         "6",
+        "--optimum",
         "--json",
         "--out",
         str(out),

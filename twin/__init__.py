@@ -28,6 +28,7 @@ _EXPORTS: dict[str, str] = {
             "make_scenario",
             "plan",
             "plan_summary",
+            "plot",
             "record_run",
             "replay",
             "run",

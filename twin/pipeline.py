@@ -26,7 +26,7 @@ import dataclasses
 import math
 import os
 import sys
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -454,6 +454,18 @@ def load_recording(path: Path | str) -> Any:
     from twin.recording.reader import load
 
     return load(path)
+
+
+def plot(recordings: Sequence[Path | str], out: Path | str) -> list[Path]:
+    """``twin plot``'s PNG figures of recordings into the folder ``out`` (created): the 3D
+    end-effector paths with the obstacles, joint angles, tracking error. Returns their paths."""
+    from twin.analysis.plot import plot_all
+    from twin.recording.reader import load
+
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {out}: exists and is not a folder")
+    return plot_all([load(p) for p in recordings], out)
 
 
 def build_trajectory(

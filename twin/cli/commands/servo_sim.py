@@ -25,6 +25,7 @@ if TYPE_CHECKING:
 
 HELP = "emulate the three servo drives (Modbus TCP or RTU), with fault injection"
 STATUS_PERIOD_S = 0.5
+DEFAULT_START_DEG = "0,150,210"  # the paper's start, as in twin/scenarios/paper-free.toml
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -44,7 +45,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--start-deg",
         metavar="Q1,Q2,Q3",
-        help="joint angles in degrees (commissioning scale) to start at; default 0 units",
+        default=DEFAULT_START_DEG,
+        help="joint angles in degrees (commissioning scale) to start at; default "
+        f"{DEFAULT_START_DEG}, where the built-in scenarios (paper-free, ...) start",
     )
     parser.add_argument("--status-file", type=Path, help="keep a JSON status file here")
     parser.add_argument("--duration-s", type=float, help="stop by itself after this long")
@@ -118,7 +121,7 @@ def _build(args: argparse.Namespace) -> Emulator:
     ):
         if station is not None and station not in stations:
             raise InputError(f"--{flag} {station}: not an emulated station {stations}")
-    initial_units = _initial_units(args.start_deg, binding) if args.start_deg else None
+    initial_units = _initial_units(args.start_deg, binding)
     faults = Faults(
         delay_s=args.fault_delay_ms / 1000.0,
         drop_every=args.fault_drop_every,
