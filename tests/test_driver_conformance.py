@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 import drivers
 from drivers.base import DRIVER_KINDS, Driver, DriverError, JointCommand, Lifecycle
 from drivers.conformance import NonConformant, check_driver
