@@ -107,3 +107,48 @@ def test_twin_packages_import_only_earlier_layers(package: str) -> None:
         if bad:
             offenders[str(path.relative_to(REPO))] = sorted(bad)
     assert not offenders, f"{package} imports a later layer: {offenders}"
+
+
+# twin's top-level modules: the leaves every layer may use, and the pipeline that composes them.
+LEAVES = ("twin.errors", "twin.jsonable", "twin.paths")
+
+
+def module_level_imports(path: Path) -> set[str]:
+    """Absolute module names imported at module level (not inside functions or TYPE_CHECKING)."""
+    tree = ast.parse(path.read_text(), filename=str(path))
+    names: set[str] = set()
+    for node in tree.body:
+        if isinstance(node, ast.Import):
+            names.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            names.add(node.module)
+    return names
+
+
+@pytest.mark.parametrize("leaf", LEAVES)
+def test_the_leaf_modules_import_nothing_of_twin(leaf: str) -> None:
+    path = REPO / (leaf.replace(".", "/") + ".py")
+    assert not {m for m in imported_modules(path) if m.split(".")[0] == "twin"}, path
+
+
+@pytest.mark.parametrize("package", ("model", "execution", "recording", "analysis"))
+def test_the_layers_the_pipeline_composes_do_not_import_it(package: str) -> None:
+    offenders = [
+        str(p.relative_to(REPO))
+        for p in sorted((REPO / "twin" / package).rglob("*.py"))
+        if "twin.pipeline" in imported_modules(p) or "twin" in imported_modules(p)
+    ]
+    assert not offenders, f"import twin.pipeline (or twin): {offenders}"
+
+
+def test_the_pipeline_and_the_package_load_their_layers_lazily() -> None:
+    """``import twin`` and ``twin --help`` stay quick: layers are imported inside functions."""
+    for path in (REPO / "twin" / "pipeline.py", REPO / "twin" / "__init__.py"):
+        eager = {m for m in module_level_imports(path) if m.split(".")[0] == "twin"}
+        assert eager <= set(LEAVES), f"{path.name} imports {sorted(eager - set(LEAVES))} eagerly"
+
+
+def test_examples_use_only_the_public_api() -> None:
+    for path in sorted((REPO / "examples").glob("*.py")):
+        internal = {m for m in imported_modules(path) if m.startswith("twin.")}
+        assert not internal, f"{path.relative_to(REPO)} imports {sorted(internal)}; use `twin`"

@@ -14,7 +14,6 @@ import numpy as np
 import pytest
 
 from twin import paths
-from twin.cli.commands.servo_sim import DEFAULT_START_DEG
 from twin.errors import ScenarioError
 from twin.model.scenario import IK_SNAP_TOL_MM, builtin_names, from_dict, load_scenario
 
@@ -83,10 +82,13 @@ def test_ik_snaps_a_target_just_outside_the_workspace() -> None:
 
 
 def test_servo_sim_starts_where_the_scenarios_start(twin_cli) -> None:
-    start = [float(v) for v in DEFAULT_START_DEG.split(",")]
-    np.testing.assert_array_equal(start, load_scenario("paper-free").start_deg)
+    """The default in --help is the built-in start; the conformance suite reads it back."""
     help_text = " ".join(twin_cli("servo-sim", "--help").stdout.split())
-    assert f"default {DEFAULT_START_DEG}, where the built-in scenarios" in help_text
+    default = re.search(r"default ([\d.,]+), where the built-in scenarios", help_text)
+    assert default, help_text
+    start = [float(v) for v in default.group(1).split(",")]
+    for name in ("paper-free", "paper-sphere", "detour-sphere"):
+        np.testing.assert_array_equal(start, load_scenario(name).start_deg)
 
 
 def test_plan_computes_the_optimum_only_when_asked(twin_cli, tmp_path: Path) -> None:
