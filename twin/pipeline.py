@@ -114,7 +114,7 @@ class RunOptions:
     baud: int = 38400
     parity: str | None = None
     profile: Path | None = None
-    commissioning: Path | None = None
+    commissioning: Path | str | None = None  # "emulator": the one for twin servo-sim
     arm: bool = False
     gui: bool = False
     seed: int = 0
