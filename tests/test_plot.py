@@ -28,7 +28,7 @@ def recordings(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
     for i, lag_s in enumerate((0.05, 0.2)):
         info = synthetic_info(OBSTACLES)
         run = SyntheticRun.make(info.robot, 150, obstacles=OBSTACLES, margin_mm=50.0, lag_s=lag_s)
-        with RunRecorder(folder / f"r{i}.mcap", info, install_signal_handlers=False) as rec:
+        with RunRecorder(folder / f"r{i}.mcap", info) as rec:
             run.feed(rec, info.robot)
         out.append(folder / f"r{i}.mcap")
     plan = synthetic_info(kind="plan")

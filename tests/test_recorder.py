@@ -18,16 +18,10 @@ from planner.obstacles import Box, Cylinder, Sphere
 from twin.bench.record import SyntheticRun, synthetic_info
 from twin.errors import InputError
 from twin.recording import rosmsg
+from twin.recording.metadata import RESULT_METADATA, RUN_METADATA
 from twin.recording.reader import _decode_columns, _joint_state_regions, load
-from twin.recording.recorder import (
-    CHANNELS,
-    CYCLE_TOPICS,
-    RESULT_METADATA,
-    RUN_METADATA,
-    McapRecordingWriter,
-    RunRecorder,
-    record_plan,
-)
+from twin.recording.recorder import CHANNELS, CYCLE_TOPICS, RunRecorder, record_plan
+from twin.recording.writer import McapWriter
 
 CYCLES = 240
 OBSTACLES = (
@@ -42,7 +36,7 @@ def recorded(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, SyntheticR
     path = tmp_path_factory.mktemp("rec") / "run.mcap"
     info = synthetic_info(OBSTACLES)
     run = SyntheticRun.make(info.robot, CYCLES, obstacles=OBSTACLES, margin_mm=info.margin_mm)
-    rec = RunRecorder(path, info, install_signal_handlers=False)
+    rec = RunRecorder(path, info)
     run.feed(rec, info.robot)
     rec.set_result({"final_error_mm": 1.25, "stopped": None})
     rec.close()
@@ -121,7 +115,7 @@ def test_mcap_reader_with_crcs_sees_every_channel_and_count(recorded) -> None:
     assert set(counts) == set(CHANNELS)
     for topic in CYCLE_TOPICS:
         assert counts[topic] == CYCLES, topic
-    assert counts["/events"] == 3  # activated, settled, servo_off
+    assert counts["/events"] == 4  # activated, settled, servo_off, closed
     for topic, (_type, latched) in CHANNELS.items():
         assert sequences[topic] == list(range(counts[topic]))
         qos = next(c for c in summary.channels.values() if c.topic == topic).metadata
@@ -209,7 +203,8 @@ def test_load_gives_back_the_arrays_that_were_recorded(recorded) -> None:
     assert np.allclose(rec.plan.times_s, run.plan_times_s)
     assert np.allclose(rec.plan.path_deg, run.plan_deg)
     assert np.allclose(rec.plan.ee_path_mm, rec.robot.forward_deg(run.plan_deg))
-    assert [e.kind for e in rec.events] == ["activated", "settled", "servo_off"]
+    assert [e.kind for e in rec.events] == ["activated", "settled", "servo_off", "closed"]
+    assert rec.events[-1].fields == {"outcome": "completed", "reason": None}
     assert rec.events[0].fields == {"driver": "synthetic", "armed": False}
     assert rec.result["final_error_mm"] == 1.25
     assert rec.counts["/tf"] == CYCLES
@@ -229,7 +224,10 @@ def test_column_decoder_refuses_messages_whose_layout_differs() -> None:
 def test_load_falls_back_to_rosbags_for_mixed_layouts(tmp_path: Path, frames: list[str]) -> None:
     """Joint states whose layouts differ (frame ids: other sizes, or same size other bytes)."""
     path = tmp_path / "mixed.mcap"
-    out = McapRecordingWriter(path, install_signal_handlers=False)
+    out = McapWriter(path)
+    cid = out.add_channel(
+        "/joint_states", rosmsg.JOINT_STATE, rosmsg.msgdef(rosmsg.JOINT_STATE).decode(), "cdr"
+    )
     T = rosmsg.T
     for k, frame in enumerate(frames):
         msg = T[rosmsg.JOINT_STATE](
@@ -239,7 +237,7 @@ def test_load_falls_back_to_rosbags_for_mixed_layouts(tmp_path: Path, frames: li
             velocity=np.zeros(0),
             effort=np.zeros(0),
         )
-        out.write("/joint_states", k * 10**9, rosmsg.serialize(msg))
+        out.write(cid, k * 10**9, rosmsg.serialize(msg))
     out.close()
     rec = load(path)
     assert np.allclose(rec.measured_rad, [[0, 0, 0], [1, 2, 3], [2, 4, 6]])
@@ -258,18 +256,23 @@ def test_plan_only_recording(tmp_path: Path) -> None:
     assert rec.kind == "plan" and len(rec.t_s) == 0
     assert np.allclose(rec.plan.path_deg, path_deg) and np.allclose(rec.plan.times_s, times)
     assert rec.counts["/tf"] == 11 and rec.counts["/joint_states"] == 0
-    assert rec.result == {"cycles": 0}
+    assert rec.result == {"cycles": 0, "outcome": "completed"}
 
 
-def test_signal_handlers_are_restored_after_close(tmp_path: Path) -> None:
+def test_the_library_installs_no_signal_handler_and_the_cli_restores_its_own(
+    tmp_path: Path,
+) -> None:
     import signal
+
+    from twin.recording.signals import stop_on_signals
 
     before = signal.getsignal(signal.SIGTERM)
     rec = RunRecorder(tmp_path / "r.mcap", synthetic_info())
-    assert signal.getsignal(signal.SIGTERM) != before
-    rec.close()
-    rec.close()
     assert signal.getsignal(signal.SIGTERM) == before
+    with stop_on_signals(rec):
+        assert signal.getsignal(signal.SIGTERM) != before
+    assert rec.file.closed and signal.getsignal(signal.SIGTERM) == before
+    rec.close()  # twice is fine
 
 
 def test_load_refuses_missing_and_unfinished_files(tmp_path: Path) -> None:
@@ -284,7 +287,7 @@ def test_load_refuses_missing_and_unfinished_files(tmp_path: Path) -> None:
 def test_infinite_clearance_survives_the_round_trip(tmp_path: Path) -> None:
     info = synthetic_info()
     run = SyntheticRun.make(info.robot, 20)
-    with RunRecorder(tmp_path / "free.mcap", info, install_signal_handlers=False) as rec:
+    with RunRecorder(tmp_path / "free.mcap", info) as rec:
         run.feed(rec, info.robot)
     back = load(tmp_path / "free.mcap")
     assert np.all(np.isinf(back.clearance_mm)) and not back.has_obstacles

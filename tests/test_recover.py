@@ -22,26 +22,24 @@ from twin.recording.recover import recover
 
 # A recording child: synthetic cycles at 100 Hz of run time, paced at 10x real time; it prints
 # each cycle's run time after recording it, so the parent knows a lower bound of what was sent.
-# With "close" it closes the recorder in a finally block; without, only the exit hook does.
+# The signal handlers are the CLI's (twin.recording.signals), the library installs none.
 CHILD = """
 import sys, time
 from twin.bench.record import SyntheticRun, synthetic_info
+from twin.recording.signals import stop_on_signals
 from twin.recording.recorder import RunRecorder
 info = synthetic_info()
 run = SyntheticRun.make(info.robot, 100_000)
-rec = RunRecorder(sys.argv[1], info)
 try:
-    rec.plan(0.0, run.plan_deg, run.plan_times_s, info.robot.forward_deg(run.plan_deg))
-    for k in range(len(run.t_s)):
-        rec.cycle(float(run.t_s[k]), run.measured_rad[k], run.commanded_rad[k],
-                  run.velocity_rad_s[k], run.ee_mm[k], 1.0, 500.0)
-        print(run.t_s[k], flush=True)
-        time.sleep(0.001)
+    with stop_on_signals(RunRecorder(sys.argv[1], info)) as rec:
+        rec.plan(0.0, run.plan_deg, run.plan_times_s, info.robot.forward_deg(run.plan_deg))
+        for k in range(len(run.t_s)):
+            rec.cycle(float(run.t_s[k]), run.measured_rad[k], run.commanded_rad[k],
+                      run.velocity_rad_s[k], run.ee_mm[k], 1.0, 500.0)
+            print(run.t_s[k], flush=True)
+            time.sleep(0.001)
 except KeyboardInterrupt:
     sys.exit(130)
-finally:
-    if "close" in sys.argv:
-        rec.close()
 """
 
 LOSS_BOUND_S = 1.5
@@ -74,7 +72,7 @@ def test_sigkill_loses_at_most_the_last_flush_and_recover_fixes_it(
     tmp_path: Path, twin_cli
 ) -> None:
     broken, fixed = tmp_path / "killed.mcap", tmp_path / "fixed.mcap"
-    seen_s, code = _record_until(broken, 3.05, signal.SIGKILL, "close")
+    seen_s, code = _record_until(broken, 3.05, signal.SIGKILL)
     assert code == -signal.SIGKILL and seen_s >= 3.05
     with pytest.raises(InputError, match="recover"):
         load(broken)
@@ -101,19 +99,20 @@ def test_sigkill_loses_at_most_the_last_flush_and_recover_fixes_it(
 
 
 def test_sigterm_closes_a_complete_file_with_the_stop_in_it(tmp_path: Path) -> None:
-    """No finally block in the child: the SystemExit raised by the handler, then the exit hook."""
+    """The handler raises SystemExit between two writes; the with block closes the file."""
     path = tmp_path / "terminated.mcap"
     seen_s, code = _record_until(path, 0.5, signal.SIGTERM)
     assert code == 128 + signal.SIGTERM
     rec = load(path)  # finished: summary and index present
     assert rec.t_s[-1] >= seen_s
     assert rec.result["stopped"] == "SIGTERM"
-    assert rec.events[-1].kind == "signal" and rec.events[-1].fields == {"signal": "SIGTERM"}
+    assert rec.events[-2].kind == "signal" and rec.events[-2].fields == {"signal": "SIGTERM"}
+    assert rec.events[-1].kind == "closed" and rec.result["outcome"] == "failed"
 
 
 def test_sigint_closes_the_file_too(tmp_path: Path) -> None:
     path = tmp_path / "interrupted.mcap"
-    _seen, code = _record_until(path, 0.3, signal.SIGINT, "close")
+    _seen, code = _record_until(path, 0.3, signal.SIGINT)
     assert code == 130
     assert load(path).result["stopped"] == "SIGINT"
 
@@ -134,7 +133,7 @@ def test_recover_of_a_finished_file_keeps_everything(tmp_path: Path) -> None:
     from twin.recording.recorder import RunRecorder
 
     info = synthetic_info()
-    with RunRecorder(tmp_path / "ok.mcap", info, install_signal_handlers=False) as rec:
+    with RunRecorder(tmp_path / "ok.mcap", info) as rec:
         SyntheticRun.make(info.robot, 50).feed(rec, info.robot)
     report = recover(tmp_path / "ok.mcap", tmp_path / "copy.mcap")
     assert report.stopped_by == "end of file"

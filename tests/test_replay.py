@@ -33,7 +33,7 @@ RUN_KEYS = (
 
 def _write(path: Path, run: SyntheticRun, obstacles=()) -> Path:
     info = synthetic_info(obstacles)
-    with RunRecorder(path, info, install_signal_handlers=False) as rec:
+    with RunRecorder(path, info) as rec:
         run.feed(rec, info.robot)
     return path
 
@@ -80,7 +80,7 @@ def test_replay_reproduces_what_twin_run_printed(
         )
     assert decoded == counts
     kinds = [e.kind for e in load(log).events]
-    assert kinds[:2] == ["planned", "activated"] and kinds[-1] == "servo_off"
+    assert kinds[:2] == ["planned", "activated"] and kinds[-2:] == ["servo_off", "closed"]
 
 
 def test_final_error_comes_from_the_last_measured_joints(tmp_path: Path) -> None:
@@ -226,7 +226,14 @@ def test_hardware_run_over_modbus_is_recorded_and_replayed(tmp_path: Path, twin_
     rep = twin_cli("replay", str(log), "--json").json()
     assert rep["driver"] == "modbus" and rep["cycles"] == run["cycles"]
     assert rep["final_error_mm"] == pytest.approx(run["final_error_mm"], abs=0.01)
-    assert rep["duration_s"] == pytest.approx(run["duration_s"], abs=1e-6)
+    # the recording stamps a cycle when it receives the sample, the loop when it asked for it
+    assert rep["duration_s"] == pytest.approx(run["duration_s"], abs=0.05)
     rec = load(log)
     assert np.all(np.diff(rec.t_s) > 0)  # monotonic wall time, one stamp per cycle
+    # wall time: the closing event is stamped when the file was closed (it was ~0.9 s early,
+    # the epoch having been taken before planning and the clock started after it)
+    assert rec.metadata["time_base"] == "wall" and rec.events[-1].kind == "closed"
+    closed_ns = rec.epoch_ns + round(rec.events[-1].t_s * 1e9)
+    assert -0.02e9 < log.stat().st_mtime_ns - closed_ns < 0.3e9  # mtime: a coarse clock
+    assert rec.t_s[0] > rec.events[0].t_s  # the first sample after the planning, not at 0
     assert rec.metadata["options"]["arm"] is True

@@ -183,6 +183,21 @@ def plan_path(scenario: Scenario, options: RunOptions) -> PlanResult:
     return result
 
 
+def timed_plan(path_deg: np.ndarray, robot: Palletizer) -> tuple[np.ndarray, np.ndarray]:
+    """A grid path retimed within the arm's limits and sampled as the run loop samples its
+    plan (``PLAN_SAMPLE_S``): (times in s, joint angles in deg), for a plan-only recording."""
+    from planner.trajectory import retime
+    from twin.execution.loop import PLAN_SAMPLE_S
+
+    path_deg = np.asarray(path_deg, dtype=float).reshape(-1, 3)
+    if len(path_deg) < 2:
+        return np.zeros(len(path_deg)), path_deg
+    v_max = np.radians(robot.max_velocity_deg_s)
+    traj = retime(path_deg, v_max, np.radians(robot.max_acceleration_deg_s2))
+    times = np.append(np.arange(0.0, traj.duration_s, PLAN_SAMPLE_S), traj.duration_s)
+    return times, np.degrees(traj.sample(times))
+
+
 def joint_limits(robot: Palletizer) -> JointLimits:
     from drivers.base import JointLimits
 

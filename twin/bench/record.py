@@ -22,7 +22,8 @@ import numpy as np
 
 from planner.kinematics import Palletizer
 from planner.obstacles import Obstacle, Sphere
-from twin.recording.recorder import RunInfo, RunRecorder
+from twin.recording.metadata import RunInfo
+from twin.recording.recorder import RunRecorder
 
 HELP = "recording overhead as a fraction of run wall time, and replay read rate"
 
@@ -180,7 +181,7 @@ def measure_read_rate(cycles: int, folder: Path) -> dict[str, Any]:
 
     info = synthetic_info()
     path = folder / "read_rate.mcap"
-    with RunRecorder(path, info, install_signal_handlers=False) as rec:
+    with RunRecorder(path, info) as rec:
         SyntheticRun.make(info.robot, cycles).feed(rec, info.robot)
     t0 = time.perf_counter()
     recording = load(path)

@@ -10,7 +10,6 @@ rosbags. Times are run time ``t_s`` = (log_time − epoch_ns) / 1e9; lengths com
 
 from __future__ import annotations
 
-import json
 import struct
 import zlib
 from collections.abc import Iterator
@@ -31,7 +30,7 @@ from planner.kinematics import Palletizer
 from planner.obstacles import Box, Cylinder, Obstacle, Sphere
 from twin.errors import RecordingError
 from twin.recording import rosmsg
-from twin.recording.recorder import RESULT_METADATA, RUN_METADATA
+from twin.recording.metadata import RESULT_METADATA, RUN_METADATA, decode_metadata
 
 _MESSAGE_OPCODE = 0x05
 _MESSAGE_INDEX_OPCODE = 0x07
@@ -130,16 +129,6 @@ class Recording:
 
 def _array_or_none(value: Any) -> np.ndarray | None:
     return None if value is None else np.asarray(value, dtype=float)
-
-
-def _decode_metadata(values: dict[str, str]) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for key, text in values.items():
-        try:
-            out[key] = json.loads(text)
-        except ValueError:
-            out[key] = text
-    return out
 
 
 # ---------------------------------------------------------------- CDR layouts
@@ -354,7 +343,7 @@ def load(path: Path | str) -> Recording:
     with _open_finished(path) as opened:
         stream, summary, meta_records = opened.stream, opened.summary, opened.metadata
         attachments = opened.attachments
-        meta = _decode_metadata(meta_records.get(RUN_METADATA, {}))
+        meta = decode_metadata(meta_records.get(RUN_METADATA, {}))
         result = meta_records.get(RESULT_METADATA)
         by_topic = {ch.topic: cid for cid, ch in summary.channels.items()}
         stats = summary.statistics
@@ -368,7 +357,7 @@ def load(path: Path | str) -> Recording:
     rec = Recording(
         path=path,
         metadata=meta,
-        result=None if result is None else _decode_metadata(result),
+        result=None if result is None else decode_metadata(result),
         robot=_robot(meta),
         obstacles=tuple(_obstacle(dict(d)) for d in meta.get("obstacles", [])),
         epoch_ns=epoch_ns,
@@ -386,7 +375,7 @@ def load(path: Path | str) -> Recording:
     t_ev, logs = topic("/events")
     for t, raw in zip(t_ev, logs, strict=True):
         msg = rosmsg.deserialize(raw, rosmsg.LOG)
-        body = _decode_metadata({"m": msg.msg})["m"]
+        body = decode_metadata({"m": msg.msg})["m"]
         body = body if isinstance(body, dict) else {"text": body}
         body.pop("t_s", None)
         rec.events.append(Event(float(t), int(msg.level), str(body.pop("kind", "")), body))

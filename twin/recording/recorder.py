@@ -1,80 +1,64 @@
-"""Records a run (or a plan) to one ros2-profile MCAP file, crash-bounded.
+"""The run loop's sink: a run (or a plan) as ROS 2 messages, written to one MCAP file.
 
-Layout (see ../shared/notes/mcap-conventions.md §6): every channel is CDR with a full
-``ros2msg`` definition (``CHANNELS``). Latched, once: /robot_description (the URDF),
-/tf_static (world→base_link, link3→tool0), /obstacles (markers), /plan/joint_trajectory and
-/plan/ee_path. Every cycle: /joint_states (measured), /joint_commands, /tf (base_link→link1→
-link2→link3 from the measured joints), /ee_pose (point A in base_link), /metrics
-(tracking error and clearance, mm). On events: /events (rcl_interfaces/Log, JSON text).
-Metadata ``palletizer.run`` at the start (``run_metadata``) and ``palletizer.result`` at
-close; attachments: the URDF, the scenario TOML, plan.json.
+``RunRecorder`` implements ``RunSink`` (docs/CONTRACTS.md): it turns plans, cycles and events
+into CDR messages (see ../shared/notes/mcap-conventions.md §6) and writes them to a
+``FanOut`` whose first sink is the ``McapWriter``; more ``MessageSink``s (a live viewer) may
+be given or attached, and get the very same bytes.
 
-Time base: log_time = publish_time = header.stamp = ``epoch_ns`` + run time, where
-``epoch_ns`` is the wall clock when the recording started (stored in the ``palletizer.run``
-metadata). Lengths in messages are metres (ROS), in metadata millimetres (``_mm`` keys).
+Latched, once: /robot_description (the URDF), /tf_static (world→base_link, link3→tool0),
+/obstacles (markers), /plan/joint_trajectory and /plan/ee_path. Every cycle: /joint_states
+(measured), /joint_commands, /tf (base_link→link1→link2→link3 from the measured joints),
+/ee_pose (point A in base_link), /metrics (tracking error and clearance, mm). On events:
+/events (rcl_interfaces/Log, JSON text). Metadata ``palletizer.run`` at the start and
+``palletizer.result`` at close, after a ``closed`` event; attachments: the URDF, the scenario
+TOML, plan.json. Lengths in messages are metres (ROS), in metadata millimetres (``_mm`` keys).
 
-Crash safety: ``Writer.flush()`` closes the open chunk and flushes the file after the
-latched messages, after each event, and every ``flush_period_s`` of run time or wall time
-(or ``flush_every_cycles`` cycles), so a SIGKILL loses at most that much. While recording,
-SIGINT/SIGTERM handlers write a ``signal`` event (flushed) and raise KeyboardInterrupt /
-SystemExit, so the run loop's ``finally`` still stops the drives and logs it; ``close()`` then
-runs from the caller's ``finally``/``with``, or at interpreter exit as a last resort.
+Time base (stored as ``time_base`` in ``palletizer.run``): ``"sim"`` stamps a message at
+``epoch_ns`` + its simulated run time ``t_s``, ``epoch_ns`` being the wall clock when the
+recording started; ``"wall"`` (hardware runs) stamps each message with the wall clock at the
+moment the recorder receives it — for a cycle, right after the driver's read returned —
+measured as the start's wall clock plus the monotonic time since, so a clock step during the
+run cannot reorder the file.
+
+Crash safety: the file is flushed after the latched messages, after each event, and every
+``flush_period_s`` of run or wall time (or ``flush_every_cycles`` cycles), so a SIGKILL loses
+at most that much. Signals are the process owner's business (``twin.recording.signals``,
+which the CLI uses): ``call_when_idle`` runs its callback between writes, never inside one.
 """
 
 from __future__ import annotations
 
-import atexit
 import contextlib
-import dataclasses
-import hashlib
-import importlib.metadata
 import json
-import platform
-import re
-import signal
-import threading
 import time
-from collections.abc import Iterator, Mapping, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
-from typing import Any, BinaryIO
+from typing import Any
 
 import numpy as np
-from mcap.writer import CompressionType, Writer
 
-from planner.kinematics import Palletizer
-from planner.obstacles import Obstacle
-from twin.errors import RecordingError
+from twin.errors import NoPathError, SafetyStopError
 from twin.jsonable import to_jsonable
 from twin.recording import rosmsg
+from twin.recording.metadata import (
+    COMPLETED,
+    FAILED,
+    NO_PATH,
+    RESULT_METADATA,
+    RUN_METADATA,
+    STOPPED,
+    RunInfo,
+    log_path,
+    marked_name,
+    metadata_strings,
+    run_metadata,
+)
+from twin.recording.sinks import ROS2_MESSAGE_ENCODING, FanOut, MessageSink
+from twin.recording.writer import CHUNK_SIZE, McapWriter
 
-FORMAT = "palletizer-twin recording 1"
-RUN_METADATA = "palletizer.run"
-RESULT_METADATA = "palletizer.result"
 BASE_FRAME = "base_link"  # the D-H base frame (shoulder height) = the URDF's root link
 WORLD_FRAME = "world"
 NODE_NAME = "palletizer"
-CHUNK_SIZE = 1 << 20
-
-# rosbag2's offered_qos_profiles: reliable + transient_local (latched) or volatile.
-_QOS = """- history: 3
-  depth: 0
-  reliability: 1
-  durability: {durability}
-  deadline:
-    sec: 2147483647
-    nsec: 4294967295
-  lifespan:
-    sec: 2147483647
-    nsec: 4294967295
-  liveliness: 1
-  liveliness_lease_duration:
-    sec: 2147483647
-    nsec: 4294967295
-  avoid_ros_namespace_conventions: false
-"""
-LATCHED_QOS = _QOS.format(durability=1)
-VOLATILE_QOS = _QOS.format(durability=2)
 
 # topic -> (type, latched)
 CHANNELS: dict[str, tuple[str, bool]] = {
@@ -90,309 +74,51 @@ CHANNELS: dict[str, tuple[str, bool]] = {
     "/metrics": (rosmsg.FLOAT64_ARRAY, False),
     "/events": (rosmsg.LOG, False),
 }
-CYCLE_TOPICS = (
-    "/tf",
-    "/joint_states",
-    "/joint_commands",
-    "/ee_pose",
-    "/metrics",
-)
+CYCLE_TOPICS = ("/tf", "/joint_states", "/joint_commands", "/ee_pose", "/metrics")
 # /metrics is a Float64MultiArray of these, one per cycle (its layout names them too).
 METRICS = ("tracking_error_mm", "clearance_mm")
-
-
-@dataclass
-class RunInfo:
-    """What a recording needs to be replayed alone: the robot, the task and how it was run."""
-
-    kind: str  # "run" or "plan"
-    scenario: str
-    planner: str
-    robot: Palletizer
-    urdf_text: str
-    start_deg: Sequence[float]
-    goal_deg: Sequence[float]
-    start_mm: Sequence[float]
-    target_mm: Sequence[float]
-    obstacles: tuple[Obstacle, ...] = ()
-    margin_mm: float = 0.0
-    collision: str = "body"
-    driver: str | None = None
-    planning_time_s: float | None = None
-    path_cost_mm: float | None = None
-    scenario_file: str | None = None
-    scenario_text: str | None = None
-    parameters: dict[str, Any] = field(
-        default_factory=dict
-    )  # planner settings, profile, seed, dt_s...
-
-    @property
-    def has_obstacles(self) -> bool:
-        return bool(self.obstacles)
-
-    @classmethod
-    def from_scenario(
-        cls,
-        scenario: Any,
-        *,
-        kind: str,
-        planner: str,
-        driver: str | None = None,
-        collision: str | None = None,
-        plan_result: Any = None,
-        **parameters: Any,
-    ) -> RunInfo:
-        """Fill from a ``twin.model.scenario.Scenario`` (and a ``PlanResult`` if planned)."""
-        from twin.model.urdf import urdf_path
-
-        return cls(
-            kind=kind,
-            scenario=scenario.name,
-            planner=planner,
-            robot=scenario.robot,
-            urdf_text=urdf_path().read_text(),
-            start_deg=scenario.start_deg,
-            goal_deg=scenario.goal_deg,
-            start_mm=scenario.start_mm,
-            target_mm=scenario.goal_mm,
-            obstacles=tuple(scenario.obstacles),
-            margin_mm=float(scenario.margin_mm),
-            collision=collision or scenario.collision,
-            driver=driver,
-            planning_time_s=None if plan_result is None else plan_result.planning_time_s,
-            path_cost_mm=None if plan_result is None else plan_result.path_cost_mm,
-            scenario_file=str(scenario.path),
-            scenario_text=scenario.text,
-            parameters=parameters,
-        )
-
-
-def log_path(requested: Path | str | None, *name_parts: str | None) -> Path:
-    """``requested``, or logs/<UTC time>_<parts>.mcap (a free name); refuses a folder."""
-    if requested is not None:
-        path = Path(requested)
-        if path.is_dir():
-            raise RecordingError(f"--log {path}: is a folder; give a file name such as run.mcap")
-        return path
-    stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
-    safe = [re.sub(r"[^A-Za-z0-9_-]+", "-", p) for p in name_parts if p]
-    base = Path("logs") / "_".join([stamp, *safe])
-    path, n = base.with_suffix(".mcap"), 1
-    while path.exists():
-        path, n = base.with_name(f"{base.name}-{n}.mcap"), n + 1
-    return path
-
-
-def obstacle_to_dict(ob: Obstacle) -> dict[str, Any]:
-    return {"type": type(ob).__name__.lower(), **dataclasses.asdict(ob)}
-
-
-def _versions() -> dict[str, str]:
-    out = {"python": platform.python_version()}
-    for dist in ("palletizer-twin", "numpy", "mcap", "rosbags", "pybullet", "pymodbus"):
-        try:
-            out[dist] = importlib.metadata.version(dist)
-        except importlib.metadata.PackageNotFoundError:
-            continue
-    return out
-
-
-def _git_sha() -> str:
-    """The checkout's commit, read from .git (no subprocess in a control program); "" if none."""
-    git = Path(__file__).resolve().parents[2] / ".git"
-    try:
-        head = (git / "HEAD").read_text().strip()
-        if not head.startswith("ref: "):
-            return head
-        ref = head.removeprefix("ref: ")
-        if (git / ref).is_file():
-            return (git / ref).read_text().strip()
-        for line in (git / "packed-refs").read_text().splitlines():
-            if line.endswith(" " + ref):
-                return line.split()[0]
-    except OSError:
-        pass
-    return ""
-
-
-def _metadata_strings(values: Mapping[str, Any]) -> dict[str, str]:
-    """MCAP metadata is str -> str: strings stay, everything else is JSON."""
-    return {
-        k: v if isinstance(v, str) else json.dumps(to_jsonable(v), allow_nan=True, default=str)
-        for k, v in values.items()
-        if v is not None
-    }
-
-
-def run_metadata(info: RunInfo, epoch_ns: int, extra: Mapping[str, Any] = ()) -> dict[str, str]:
-    """The ``palletizer.run`` record."""
-    fields = {
-        "format": FORMAT,
-        "kind": info.kind,
-        "scenario": info.scenario,
-        "scenario_file": info.scenario_file,
-        "planner": info.planner,
-        "driver": info.driver,
-        "start_deg": list(info.start_deg),
-        "goal_deg": list(info.goal_deg),
-        "start_mm": list(info.start_mm),
-        "target_mm": list(info.target_mm),
-        "planning_time_s": info.planning_time_s,
-        "path_cost_mm": info.path_cost_mm,
-        "has_obstacles": info.has_obstacles,
-        "obstacles": [obstacle_to_dict(o) for o in info.obstacles],
-        "margin_mm": info.margin_mm,
-        "collision": info.collision,
-        "robot": dataclasses.asdict(info.robot),
-        "joint_names": list(info.robot.joint_names),
-        "epoch_ns": str(epoch_ns),
-        "time_base": "log_time = publish_time = header.stamp = epoch_ns + run time t_s "
-        "(t_s: simulated time for sim, monotonic wall time since start for hardware)",
-        "units": "messages SI (m, rad); metadata mm and deg as named",
-        "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(epoch_ns / 1e9)),
-        "urdf_sha256": hashlib.sha256(info.urdf_text.encode()).hexdigest(),
-        "git_sha": _git_sha(),
-        "versions": _versions(),
-        **info.parameters,
-        **dict(extra),
-    }
-    return _metadata_strings(fields)
-
-
-class McapRecordingWriter:
-    """An ``mcap.writer.Writer`` with our channels, per-channel sequences and signal-safe close."""
-
-    def __init__(self, path: Path | str, *, install_signal_handlers: bool = True) -> None:
-        self.path = Path(path)
-        try:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._file: BinaryIO = open(self.path, "wb")  # noqa: SIM115 - closed in close()
-        except OSError as exc:
-            raise RecordingError(
-                f"{self.path}: cannot write the recording: {exc.strerror}"
-            ) from None
-        self._writer = Writer(self._file, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD)
-        self._writer.start(profile="ros2", library=f"palletizer-twin ({FORMAT})")
-        self._channels: dict[str, int] = {}
-        self._sequence: dict[int, int] = {}
-        schemas: dict[str, int] = {}
-        for topic, (msgtype, latched) in CHANNELS.items():
-            if msgtype not in schemas:
-                schemas[msgtype] = self._writer.register_schema(
-                    msgtype, "ros2msg", rosmsg.msgdef(msgtype)
-                )
-            qos = LATCHED_QOS if latched else VOLATILE_QOS
-            cid = self._writer.register_channel(
-                topic, "cdr", schemas[msgtype], {"offered_qos_profiles": qos}
-            )
-            self._channels[topic] = cid
-            self._sequence[cid] = 0
-        self.closed = False
-        self._busy = 0
-        self._pending_signal: int | None = None
-        self._signal_callbacks: list[Any] = []
-        self._previous_handlers: dict[int, Any] = {}
-        if install_signal_handlers and threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                self._previous_handlers[sig] = signal.signal(sig, self._on_signal)
-
-    def write(self, topic: str, stamp_ns: int, data: bytes) -> None:
-        self.write_cycle(stamp_ns, ((topic, data),))
-
-    def write_cycle(self, stamp_ns: int, messages: Sequence[tuple[str, bytes]]) -> None:
-        """Messages sharing one stamp."""
-        if self.closed:
-            return
-        add, channels, sequence = self._writer.add_message, self._channels, self._sequence
-        with self.deferring_signals():
-            for topic, data in messages:
-                cid = channels[topic]
-                seq = sequence[cid]
-                sequence[cid] = seq + 1
-                add(cid, stamp_ns, data, stamp_ns, seq)
-
-    @contextlib.contextmanager
-    def deferring_signals(self) -> Iterator[None]:
-        """SIGINT/SIGTERM arriving inside (nestable) are handled after it, not mid-write."""
-        self._busy += 1
-        try:
-            yield
-        finally:
-            self._busy -= 1
-            if not self._busy and self._pending_signal is not None:
-                self._handle_signal()
-
-    def attach(self, name: str, media_type: str, data: bytes, stamp_ns: int) -> None:
-        if not self.closed:
-            self._writer.add_attachment(stamp_ns, stamp_ns, name, media_type, data)
-
-    def metadata(self, name: str, values: Mapping[str, str]) -> None:
-        if not self.closed:
-            self._writer.add_metadata(name, dict(values))
-
-    def flush(self) -> None:
-        if not self.closed:
-            self._writer.flush()
-
-    def close(self, before_finish: Any = None) -> None:
-        """Finish the file (summary and index) once; ``before_finish()`` may still write."""
-        if self.closed:
-            return
-        try:
-            if before_finish is not None:
-                before_finish()
-            self._writer.finish()
-        finally:
-            self.closed = True
-            self._file.close()
-            for sig, handler in self._previous_handlers.items():
-                signal.signal(sig, handler)
-            self._previous_handlers.clear()
-
-    def on_signal(self, callback: Any) -> None:
-        """Register ``callback(signum)``, called before a handled signal raises."""
-        self._signal_callbacks.append(callback)
-
-    def _on_signal(self, signum: int, _frame: Any) -> None:
-        self._pending_signal = signum
-        if not self._busy:
-            self._handle_signal()
-
-    def _handle_signal(self) -> None:
-        signum, self._pending_signal = self._pending_signal, None
-        for callback in self._signal_callbacks:
-            callback(signum)
-        if signum == signal.SIGINT:
-            raise KeyboardInterrupt
-        raise SystemExit(128 + int(signum or 0))
+TIME_BASE_SIM, TIME_BASE_WALL = "sim", "wall"
 
 
 class RunRecorder:
-    """The run loop's sink (``RunSink`` in docs/CONTRACTS.md) writing one MCAP file."""
+    """The run loop's sink (``RunSink`` in docs/CONTRACTS.md) writing one MCAP file.
+
+    ``mark_outcome`` renames the file at close when the run did not succeed
+    (``…_STOPPED.mcap``, ``…_FAILED.mcap``); the outcome is in ``palletizer.result`` always.
+    """
 
     def __init__(
         self,
         path: Path | str,
         info: RunInfo,
         *,
+        time_base: str = TIME_BASE_SIM,
+        sinks: Iterable[MessageSink] = (),
+        mark_outcome: bool = False,
         epoch_ns: int | None = None,
         flush_period_s: float = 1.0,
         flush_every_cycles: int = 1000,
-        install_signal_handlers: bool = True,
+        chunk_size: int = CHUNK_SIZE,
     ) -> None:
+        if time_base not in (TIME_BASE_SIM, TIME_BASE_WALL):
+            raise ValueError(f"time_base {time_base!r}: 'sim' or 'wall'")
         self.info = info
         self.path = Path(path)
+        self.time_base = time_base
+        self._mono0_ns = time.monotonic_ns()
         self.epoch_ns = time.time_ns() if epoch_ns is None else int(epoch_ns)
         self.flush_period_s = flush_period_s
         self.flush_every_cycles = flush_every_cycles
+        self.mark_outcome = mark_outcome
         self.cycles = 0
+        self.outcome: str | None = None  # set at close
         self._result: dict[str, Any] = {}
+        self._failure: tuple[str, str] | None = None  # (outcome, reason) of an abnormal end
         self._last: tuple[float, list[float]] | None = None
         self._max_tracking_mm = -np.inf
         self._min_clearance_mm = np.inf
-        self._out = McapRecordingWriter(self.path, install_signal_handlers=install_signal_handlers)
-        self._out.on_signal(self._note_signal)
-        atexit.register(self.close)
+        self._busy = 0
+        self._when_idle: list[Callable[[], None]] = []
         names = info.robot.joint_names
         root, joints = rosmsg.parse_urdf_joints(info.urdf_text)
         self._root = root
@@ -405,13 +131,29 @@ class RunRecorder:
         self._tf = rosmsg.tf_packer([(j.parent, j.child) for j in self._moving])
         self._pose = rosmsg.pose_packer(BASE_FRAME)
         self._metrics = rosmsg.float64_array_packer(",".join(METRICS), len(METRICS))
-        # cycles since the last flush: (t_s, q, cmd, vel, ee_mm, tracking_mm, clearance_mm)
+        # cycles since the last flush: (stamp_ns, t_s, q, cmd, vel, ee_mm, tracking, clearance)
         self._pending: list[tuple[Any, ...]] = []
         self._last_flush_t_s = 0.0
         self._last_flush_wall = time.monotonic()
         self._cycles_since_flush = 0
         rosmsg.prepare_codecs()
-        self._write_start()
+        self.file = McapWriter(self.path, chunk_size=chunk_size)
+        self.out = FanOut([self.file, *sinks])
+        self._channels = {
+            topic: self.out.add_channel(
+                topic,
+                msgtype,
+                rosmsg.msgdef(msgtype).decode(),
+                ROS2_MESSAGE_ENCODING,
+                latched=latched,
+            )
+            for topic, (msgtype, latched) in CHANNELS.items()
+        }
+        try:
+            self._write_start()
+        except BaseException:
+            self.file.close()
+            raise
 
     # ------------------------------------------------------------ RunSink
     def plan(
@@ -422,32 +164,31 @@ class RunRecorder:
         ``times_s`` count from the trajectory's start at run time ``t_s`` (JointTrajectory's
         header.stamp + time_from_start).
         """
-        self._drain()
-        stamp = self._stamp(t_s)
-        path_deg = np.asarray(path_deg, dtype=float)
-        times_s = np.asarray(times_s, dtype=float)
-        ee_path_mm = np.asarray(ee_path_mm, dtype=float)
-        traj = rosmsg.joint_trajectory(
-            stamp, BASE_FRAME, self.info.robot.joint_names, times_s, np.radians(path_deg)
-        )
-        self._out.write("/plan/joint_trajectory", stamp, rosmsg.serialize(traj))
-        path = rosmsg.path_msg(
-            stamp, BASE_FRAME, [self._stamp(t_s + t) for t in times_s], ee_path_mm / 1000.0
-        )
-        self._out.write("/plan/ee_path", stamp, rosmsg.serialize(path))
-        plan_json = {
-            "planner": self.info.planner,
-            "planning_time_s": self.info.planning_time_s,
-            "path_cost_mm": self.info.path_cost_mm,
-            "t_s": t_s,
-            "times_s": times_s,
-            "path_deg": path_deg,
-            "ee_path_mm": ee_path_mm,
-        }
-        self._out.attach(
-            "plan.json", "application/json", json.dumps(to_jsonable(plan_json)).encode(), stamp
-        )
-        self._out.flush()
+        with self._critical():
+            self._drain()
+            stamp = self._stamp(t_s)
+            path_deg = np.asarray(path_deg, dtype=float)
+            times_s = np.asarray(times_s, dtype=float)
+            ee_path_mm = np.asarray(ee_path_mm, dtype=float)
+            traj = rosmsg.joint_trajectory(
+                stamp, BASE_FRAME, self.info.robot.joint_names, times_s, np.radians(path_deg)
+            )
+            self._write("/plan/joint_trajectory", stamp, rosmsg.serialize(traj))
+            waypoint_stamps = [stamp + round(t * 1e9) for t in times_s]
+            path = rosmsg.path_msg(stamp, BASE_FRAME, waypoint_stamps, ee_path_mm / 1000.0)
+            self._write("/plan/ee_path", stamp, rosmsg.serialize(path))
+            plan_json = {
+                "planner": self.info.planner,
+                "planning_time_s": self.info.planning_time_s,
+                "path_cost_mm": self.info.path_cost_mm,
+                "t_s": t_s,
+                "times_s": times_s,
+                "path_deg": path_deg,
+                "ee_path_mm": ee_path_mm,
+            }
+            data = json.dumps(to_jsonable(plan_json)).encode()
+            self.file.attach("plan.json", "application/json", data, stamp)
+            self.out.flush()
 
     def cycle(
         self,
@@ -459,49 +200,83 @@ class RunRecorder:
         tracking_error_mm: float,
         clearance_mm: float,
     ) -> None:
-        q = np.asarray(measured_rad, dtype=float).tolist()
-        self._pending.append(
-            (
-                t_s,
-                q,
-                np.asarray(commanded_rad, dtype=float).tolist(),
-                None if velocity_rad_s is None else np.asarray(velocity_rad_s, float).tolist(),
-                np.asarray(ee_position_mm, dtype=float).tolist(),
-                float(tracking_error_mm),
-                float(clearance_mm),
+        with self._critical():
+            q = np.asarray(measured_rad, dtype=float).tolist()
+            self._pending.append(
+                (
+                    self._stamp(t_s),
+                    t_s,
+                    q,
+                    np.asarray(commanded_rad, dtype=float).tolist(),
+                    None if velocity_rad_s is None else np.asarray(velocity_rad_s, float).tolist(),
+                    np.asarray(ee_position_mm, dtype=float).tolist(),
+                    float(tracking_error_mm),
+                    float(clearance_mm),
+                )
             )
-        )
-        self._last = (t_s, q)
-        self._max_tracking_mm = max(self._max_tracking_mm, float(tracking_error_mm))
-        self._min_clearance_mm = min(self._min_clearance_mm, float(clearance_mm))
-        self.cycles += 1
-        self._cycles_since_flush += 1
-        if (
-            t_s - self._last_flush_t_s >= self.flush_period_s
-            or self._cycles_since_flush >= self.flush_every_cycles
-            or time.monotonic() - self._last_flush_wall >= self.flush_period_s
-        ):
-            self._flush(t_s)
+            self._last = (t_s, q)
+            self._max_tracking_mm = max(self._max_tracking_mm, float(tracking_error_mm))
+            self._min_clearance_mm = min(self._min_clearance_mm, float(clearance_mm))
+            self.cycles += 1
+            self._cycles_since_flush += 1
+            if (
+                t_s - self._last_flush_t_s >= self.flush_period_s
+                or self._cycles_since_flush >= self.flush_every_cycles
+                or time.monotonic() - self._last_flush_wall >= self.flush_period_s
+            ):
+                self._flush(t_s)
 
     def event(self, t_s: float, kind: str, level: str = "info", **fields: object) -> None:
         """One /events Log message with a JSON text {"kind", "t_s", ...}; flushed at once."""
-        self._drain()
-        stamp = self._stamp(t_s)
-        text = json.dumps(to_jsonable({"kind": kind, "t_s": t_s, **fields}), default=str)
-        self._out.write(
-            "/events", stamp, rosmsg.serialize(rosmsg.log_msg(stamp, level, NODE_NAME, text))
-        )
-        self._flush(t_s)
+        with self._critical():
+            self._drain()
+            stamp = self._stamp(t_s)
+            text = json.dumps(to_jsonable({"kind": kind, "t_s": t_s, **fields}), default=str)
+            log = rosmsg.log_msg(stamp, level, NODE_NAME, text)
+            self._write("/events", stamp, rosmsg.serialize(log))
+            self._flush(t_s)
 
     def close(self) -> None:
-        """Write the result record and finish the file; safe to call twice."""
-        atexit.unregister(self.close)
-        self._out.close(before_finish=self._finish)
+        """Write the ``closed`` event and the result record, finish the file (once), and
+        rename it when ``mark_outcome`` and the run did not succeed."""
+        if self.file.closed:
+            return
+        with self._critical():
+            self.outcome = self._outcome()
+            final = marked_name(self.path, self.outcome) if self.mark_outcome else self.path
+            try:
+                self.file.close(before_finish=lambda: self._finish(final))
+            finally:
+                self.out.close()
+            if final != self.path and self.file.failure is None:
+                self.path = self.path.rename(final)
 
     # ------------------------------------------------------------ extras
     def set_result(self, result: Mapping[str, Any]) -> None:
         """The run's own result (``twin run --json``), stored in ``palletizer.result`` at close."""
         self._result.update(result)
+
+    def attach_sink(self, sink: MessageSink) -> None:
+        """Feed ``sink`` too from now on (it first gets the channels and latched messages)."""
+        self.out.attach(sink)
+
+    def call_when_idle(self, callback: Callable[[], None]) -> None:
+        """Run ``callback`` now, or right after the write in progress (for signal handlers)."""
+        if self._busy:
+            self._when_idle.append(callback)
+        else:
+            callback()
+
+    def set_outcome(self, outcome: str, reason: str) -> None:
+        """Record that the run ended abnormally (``failed``, ``no path``, ``stopped``): the
+        first call wins; ``reason`` goes into the result as ``stopped``."""
+        self._failure = self._failure or (outcome, reason)
+        self._result.setdefault("stopped", reason)
+
+    def note_signal(self, name: str) -> None:
+        """A signal ended the run: logged as a ``signal`` event, the outcome is ``failed``."""
+        self.set_outcome(FAILED, name)
+        self.event(self._last_t_s(), "signal", "warn", signal=name)
 
     def __enter__(self) -> RunRecorder:
         return self
@@ -509,55 +284,107 @@ class RunRecorder:
     def __exit__(
         self, exc_type: type[BaseException] | None, exc: BaseException | None, _tb: object
     ) -> None:
-        """Close; an exception leaving the block (no path, a crash) is logged as ``aborted``."""
-        if exc is not None and not self._out.closed:
+        """Close; an exception leaving the block (no path, a crash) is logged as ``aborted``,
+        unless it is the interrupt a logged signal raised."""
+        signalled = isinstance(exc, KeyboardInterrupt | SystemExit) and self._failure is not None
+        if exc is not None and not self.file.dead and not signalled:
             message = str(exc) or type(exc).__name__
-            self._result.setdefault("stopped", message)
-            self.event(
-                self._last[0] if self._last else 0.0,
-                "aborted",
-                "error",
-                error=type(exc).__name__,
-                message=message,
-            )
-        self.close()
+            outcome = {NoPathError: NO_PATH, SafetyStopError: STOPPED}.get(type(exc), FAILED)
+            self.set_outcome(outcome, message)
+            with contextlib.suppress(Exception):  # the original error matters more
+                self.event(
+                    self._last_t_s(),
+                    "aborted",
+                    "error",
+                    error=type(exc).__name__,
+                    message=message,
+                )
+        if exc is None:
+            self.close()
+            return
+        with contextlib.suppress(Exception):
+            self.close()
 
     def tf_only(self, t_s: float, q_rad: Sequence[float]) -> None:
         """/tf alone (a plan-only recording animates the arm along its plan)."""
-        stamp = self._stamp(t_s)
-        head = np.array([divmod(stamp, 1_000_000_000)], dtype=float)
-        tf, _ = self._tf_rows(head, np.asarray(q_rad, dtype=float).reshape(1, -1))
-        self._out.write("/tf", stamp, tf[0])
+        with self._critical():
+            stamp = self._stamp(t_s)
+            head = np.array([divmod(stamp, 1_000_000_000)], dtype=float)
+            tf, _ = self._tf_rows(head, np.asarray(q_rad, dtype=float).reshape(1, -1))
+            self._write("/tf", stamp, tf[0])
+
+    def summary(self) -> dict[str, Any]:
+        """The recorder's own figures over the cycles it saw (the result record's base)."""
+        out: dict[str, Any] = {"cycles": self.cycles}
+        if self._last is not None:
+            t_s, q = self._last
+            final = self.info.robot.forward(np.asarray(q))
+            out.update(
+                duration_s=t_s,
+                final_joints_deg=np.degrees(q),
+                final_position_mm=final,
+                final_error_mm=float(np.linalg.norm(final - np.asarray(self.info.target_mm))),
+                max_tracking_error_mm=self._max_tracking_mm,
+                min_clearance_mm=self._min_clearance_mm,
+            )
+        return out
 
     # ------------------------------------------------------------ internals
+    @contextlib.contextmanager
+    def _critical(self) -> Iterator[None]:
+        """A write in progress: callbacks asked for meanwhile run when the outermost ends."""
+        self._busy += 1
+        try:
+            yield
+        finally:
+            self._busy -= 1
+            while not self._busy and self._when_idle:
+                self._when_idle.pop(0)()
+
+    def _outcome(self) -> str:
+        if self._failure is not None:
+            return self._failure[0]
+        if self._result.get("stopped"):
+            return STOPPED
+        return COMPLETED
+
+    def _last_t_s(self) -> float:
+        return self._last[0] if self._last else 0.0
+
+    def _stamp(self, t_s: float) -> int:
+        if self.time_base == TIME_BASE_WALL:
+            return self.epoch_ns + time.monotonic_ns() - self._mono0_ns
+        return self.epoch_ns + round(t_s * 1e9)
+
+    def _write(self, topic: str, stamp_ns: int, data: bytes) -> None:
+        self.out.write(self._channels[topic], stamp_ns, data)
+
     def _drain(self) -> None:
         """Encode the buffered cycles as one batch and write them (cheaper than per cycle)."""
-        with self._out.deferring_signals():
-            batch, self._pending = self._pending, []
-            if not batch:
-                return
-            t_s = np.array([b[0] for b in batch])
-            stamps = self.epoch_ns + np.round(t_s * 1e9).astype(np.int64)
-            head = np.column_stack(np.divmod(stamps, 1_000_000_000)).astype(float)
-            q = np.array([b[1] for b in batch])
-            cmd = np.array([b[2] for b in batch])
-            joints = self._joint_states(head, q, [b[3] for b in batch])
-            commands = self._js_positions.pack_rows(np.hstack((head, cmd)))
-            tf, orientation = self._tf_rows(head, q)
-            ee_m = np.array([b[4] for b in batch]) / 1000.0
-            poses = self._pose.pack_rows(np.hstack((head, ee_m, orientation)))
-            metrics = self._metrics.pack_rows(np.array([b[5:7] for b in batch]))
-            for k, stamp in enumerate(stamps.tolist()):
-                self._out.write_cycle(
-                    stamp,
-                    (
-                        ("/joint_states", joints[k]),
-                        ("/joint_commands", commands[k]),
-                        ("/tf", tf[k]),
-                        ("/ee_pose", poses[k]),
-                        ("/metrics", metrics[k]),
-                    ),
-                )
+        batch, self._pending = self._pending, []
+        if not batch:
+            return
+        stamps = np.array([b[0] for b in batch], dtype=np.int64)
+        head = np.column_stack(np.divmod(stamps, 1_000_000_000)).astype(float)
+        q = np.array([b[2] for b in batch])
+        cmd = np.array([b[3] for b in batch])
+        joints = self._joint_states(head, q, [b[4] for b in batch])
+        commands = self._js_positions.pack_rows(np.hstack((head, cmd)))
+        tf, orientation = self._tf_rows(head, q)
+        ee_m = np.array([b[5] for b in batch]) / 1000.0
+        poses = self._pose.pack_rows(np.hstack((head, ee_m, orientation)))
+        metrics = self._metrics.pack_rows(np.array([b[6:8] for b in batch]))
+        write, ids = self.out.write, self._channels
+        topics = [(ids[t], rows) for t, rows in (
+            ("/joint_states", joints),
+            ("/joint_commands", commands),
+            ("/tf", tf),
+            ("/ee_pose", poses),
+            ("/metrics", metrics),
+        )]  # fmt: skip
+        for k, stamp in enumerate(stamps.tolist()):
+            for cid, rows in topics:
+                write(cid, stamp, rows[k])
 
     def _joint_states(
         self, head: np.ndarray, q: np.ndarray, velocities: list[list[float] | None]
@@ -591,30 +418,22 @@ class RunRecorder:
         quat = np.column_stack(np.broadcast_arrays(*orientation))
         return self._tf.pack_rows(np.hstack(columns)), quat
 
-    def _stamp(self, t_s: float) -> int:
-        return self.epoch_ns + round(t_s * 1e9)
-
     def _flush(self, t_s: float) -> None:
         self._drain()
-        self._out.flush()
+        self.out.flush()
         self._last_flush_t_s = t_s
         self._last_flush_wall = time.monotonic()
         self._cycles_since_flush = 0
 
     def _write_start(self) -> None:
-        info, stamp, out = self.info, self.epoch_ns, self._out
-        out.metadata(
-            RUN_METADATA,
-            run_metadata(
-                info,
-                self.epoch_ns,
-                {
-                    "flush_period_s": self.flush_period_s,
-                    "flush_every_cycles": self.flush_every_cycles,
-                },
-            ),
-        )
-        out.write("/robot_description", stamp, rosmsg.serialize(rosmsg.string_msg(info.urdf_text)))
+        info, stamp, out = self.info, self.epoch_ns, self.file
+        settings = {
+            "flush_period_s": self.flush_period_s,
+            "flush_every_cycles": self.flush_every_cycles,
+        }
+        out.metadata(RUN_METADATA, run_metadata(info, self.epoch_ns, self.time_base, settings))
+        description = rosmsg.string_msg(info.urdf_text)
+        self._write("/robot_description", stamp, rosmsg.serialize(description))
         statics = [
             rosmsg.transform_stamped(
                 stamp, WORLD_FRAME, self._root, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0)
@@ -624,42 +443,24 @@ class RunRecorder:
             rosmsg.transform_stamped(stamp, j.parent, j.child, j.xyz_m, j.rotation)
             for j in self._static
         ]
-        out.write("/tf_static", stamp, rosmsg.serialize(rosmsg.tf_message(statics)))
+        self._write("/tf_static", stamp, rosmsg.serialize(rosmsg.tf_message(statics)))
         markers = rosmsg.obstacle_markers(stamp, BASE_FRAME, info.obstacles, info.margin_mm)
-        out.write("/obstacles", stamp, rosmsg.serialize(markers))
+        self._write("/obstacles", stamp, rosmsg.serialize(markers))
         out.attach("urdf/palletizer.urdf", "application/xml", info.urdf_text.encode(), stamp)
         if info.scenario_text is not None:
             name = Path(info.scenario_file).name if info.scenario_file else f"{info.scenario}.toml"
             out.attach(f"scenario/{name}", "application/toml", info.scenario_text.encode(), stamp)
-        out.flush()
+        self.out.flush()
 
-    def summary(self) -> dict[str, Any]:
-        """The recorder's own figures over the cycles it saw (the result record's base)."""
-        out: dict[str, Any] = {"cycles": self.cycles}
-        if self._last is not None:
-            t_s, q = self._last
-            final = self.info.robot.forward(np.asarray(q))
-            out.update(
-                duration_s=t_s,
-                final_joints_deg=np.degrees(q),
-                final_position_mm=final,
-                final_error_mm=float(np.linalg.norm(final - np.asarray(self.info.target_mm))),
-                max_tracking_error_mm=self._max_tracking_mm,
-                min_clearance_mm=self._min_clearance_mm,
-            )
-        return out
-
-    def _finish(self) -> None:
+    def _finish(self, final_path: Path) -> None:
+        """The ``closed`` event and the result record, the last things in the file."""
         self._drain()
-        self._write_result()
-
-    def _write_result(self) -> None:
-        self._out.metadata(RESULT_METADATA, _metadata_strings({**self.summary(), **self._result}))
-
-    def _note_signal(self, signum: int) -> None:
-        name = signal.Signals(signum).name
-        self._result.setdefault("stopped", name)
-        self.event(self._last[0] if self._last else 0.0, "signal", "warn", signal=name)
+        reason = None if self._failure is None else self._failure[1]
+        self.event(self._last_t_s(), "closed", outcome=self.outcome, reason=reason)
+        result = {**self.summary(), **self._result, "outcome": self.outcome}
+        if "log" in result:
+            result["log"] = str(final_path)
+        self.file.metadata(RESULT_METADATA, metadata_strings(result))
 
 
 def record_plan(
@@ -669,20 +470,81 @@ def record_plan(
     times_s: np.ndarray,
     ee_path_mm: np.ndarray,
     *,
+    no_path: str | None = None,
+    mark_outcome: bool = False,
     epoch_ns: int | None = None,
 ) -> Path:
-    """A plan-only recording: latched topics, the plan, and /tf along the plan for viewers."""
-    with RunRecorder(path, info, epoch_ns=epoch_ns, install_signal_handlers=False) as rec:
-        rec.plan(0.0, path_deg, times_s, ee_path_mm)
+    """A plan-only recording: latched topics, the plan, and /tf along the plan for viewers.
+
+    ``no_path`` (the planner's reason) records a failed plan: outcome ``no path``.
+    """
+    with RunRecorder(path, info, epoch_ns=epoch_ns, mark_outcome=mark_outcome) as rec:
+        if no_path is not None:
+            rec.set_outcome(NO_PATH, f"no path: {no_path}")
+        if len(path_deg):
+            rec.plan(0.0, path_deg, times_s, ee_path_mm)
         q_rad = np.radians(np.asarray(path_deg, dtype=float))
         for t_s, q in zip(np.asarray(times_s, dtype=float), q_rad, strict=True):
             rec.tf_only(t_s, q)
-    return Path(path)
+    return rec.path
 
 
-def start_run_recording(requested: Path | str | None, scenario: Any, options: Any) -> RunRecorder:
-    """The recorder for ``twin run``: ``options`` is its ``RunOptions`` (all kept as metadata)."""
-    path = log_path(requested, scenario.name, options.planner, options.driver)
+def record_planned_path(
+    requested: Path | str | None,
+    scenario: Any,
+    times_s: np.ndarray,
+    q_deg: np.ndarray,
+    *,
+    grid_path_deg: np.ndarray,
+    planner: str,
+    planning_time_s: float | None,
+    path_cost_mm: float | None,
+    no_path: str | None = None,
+    collision: str | None = None,
+    force: bool = False,
+    **parameters: Any,
+) -> Path:
+    """The plan-only recording of ``twin plan``: the plan as timed samples (``times_s``,
+    ``q_deg``, see ``twin.pipeline.timed_plan``), the grid path itself in the metadata."""
+    info = RunInfo.from_scenario(
+        scenario,
+        kind="plan",
+        planner=planner,
+        collision=collision,
+        planning_time_s=planning_time_s,
+        path_cost_mm=path_cost_mm,
+        grid_path_deg=np.asarray(grid_path_deg, dtype=float),
+        **parameters,
+    )
+    path = log_path(requested, scenario.name, planner, "plan", force=force)
+    q_deg = np.asarray(q_deg, dtype=float).reshape(-1, 3)
+    return record_plan(
+        path,
+        info,
+        q_deg,
+        times_s,
+        scenario.robot.forward_deg(q_deg),
+        no_path=no_path,
+        mark_outcome=requested is None,
+    )
+
+
+def start_run_recording(
+    requested: Path | str | None,
+    scenario: Any,
+    options: Any,
+    *,
+    force: bool = False,
+    sinks: Iterable[MessageSink] = (),
+) -> RunRecorder:
+    """The recorder for ``twin run``: ``options`` is its ``RunOptions`` (all kept as metadata).
+
+    A run on the wall clock (the drives, or the GUI: as ``twin.pipeline.run_scenario`` picks
+    its clock) is stamped in wall time; a default-named file is renamed if the run fails.
+    """
+    import dataclasses
+
+    path = log_path(requested, scenario.name, options.planner, options.driver, force=force)
     info = RunInfo.from_scenario(
         scenario,
         kind="run",
@@ -693,49 +555,11 @@ def start_run_recording(requested: Path | str | None, scenario: Any, options: An
         rate_hz=options.rate_hz,
         options=dataclasses.asdict(options),
     )
-    return RunRecorder(path, info)
-
-
-def record_planned_path(
-    requested: Path | str | None,
-    scenario: Any,
-    path_deg: np.ndarray,
-    *,
-    planner: str,
-    planning_time_s: float | None,
-    path_cost_mm: float | None,
-    collision: str | None = None,
-    **parameters: Any,
-) -> Path:
-    """The plan-only recording of ``twin plan``: the grid path, timed as ``twin run`` would.
-
-    The path is retimed within the arm's velocity/acceleration limits and sampled like the
-    run loop's plan (``twin.execution.loop.PLAN_SAMPLE_S``), so viewers can play it back in real
-    time; the grid path itself goes into the metadata.
-    """
-    from planner.trajectory import retime
-    from twin.execution.loop import PLAN_SAMPLE_S
-
-    robot = scenario.robot
-    path_deg = np.asarray(path_deg, dtype=float)
-    if len(path_deg) > 1:
-        traj = retime(
-            path_deg,
-            np.radians(robot.max_velocity_deg_s),
-            np.radians(robot.max_acceleration_deg_s2),
-        )
-        times = np.append(np.arange(0.0, traj.duration_s, PLAN_SAMPLE_S), traj.duration_s)
-        q_deg = np.degrees(traj.sample(times))
-    else:
-        times, q_deg = np.zeros(len(path_deg)), path_deg
-    info = RunInfo.from_scenario(
-        scenario,
-        kind="plan",
-        planner=planner,
-        collision=collision,
-        grid_path_deg=path_deg,
-        **parameters,
+    wall = options.driver != "sim" or options.gui
+    return RunRecorder(
+        path,
+        info,
+        time_base=TIME_BASE_WALL if wall else TIME_BASE_SIM,
+        sinks=sinks,
+        mark_outcome=requested is None,
     )
-    info.planning_time_s, info.path_cost_mm = planning_time_s, path_cost_mm
-    path = log_path(requested, scenario.name, planner, "plan")
-    return record_plan(path, info, q_deg, times, robot.forward_deg(q_deg))

@@ -18,7 +18,7 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from twin.errors import RecordingError
-from twin.recording.recorder import CHUNK_SIZE
+from twin.recording.writer import CHUNK_SIZE
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 

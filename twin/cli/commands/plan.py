@@ -45,6 +45,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="PATH",
         help="plan-only recording (default logs/<UTC time>_<scenario>_<planner>_plan.mcap)",
     )
+    parser.add_argument("--force", action="store_true", help="overwrite an existing --log file")
     add_json_flag(parser)
 
 
@@ -54,6 +55,7 @@ def run(args: argparse.Namespace) -> int:
     from planner.api import plan, with_optimum
     from twin.model.planning import problem_from_scenario
     from twin.model.scenario import check_start_goal_clear, load_scenario
+    from twin.pipeline import timed_plan
     from twin.recording.recorder import record_planned_path
 
     scenario = load_scenario(args.scenario, check_collisions=False)
@@ -74,15 +76,19 @@ def run(args: argparse.Namespace) -> int:
     summary = {"scenario": scenario.name, "collision": problem.collision, **result.summary()}
     if args.out and result.feasible:
         _write_path(Path(args.out), result.path_deg.tolist())
+    grid_path_deg = result.path_deg if result.feasible else np.zeros((0, 3))
     summary["log"] = str(
         record_planned_path(
             args.log,
             scenario,
-            result.path_deg if result.feasible else np.zeros((0, 3)),
+            *timed_plan(grid_path_deg, scenario.robot),
+            grid_path_deg=grid_path_deg,
             planner=result.planner,
             planning_time_s=result.planning_time_s,
             path_cost_mm=result.path_cost_mm,
+            no_path=None if result.feasible else result.reason,
             collision=problem.collision,
+            force=args.force,
             resolution_deg=problem.resolution_deg,
             plan_summary=summary,
         )

@@ -50,8 +50,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--log",
         type=Path,
         metavar="PATH",
-        help="recording to write (default logs/<UTC time>_<scenario>_<planner>_<driver>.mcap)",
+        help="recording to write (default logs/<UTC time>_<scenario>_<planner>_<driver>.mcap, "
+        "renamed …_STOPPED.mcap or …_FAILED.mcap if the run does not succeed)",
     )
+    parser.add_argument("--force", action="store_true", help="overwrite an existing --log file")
     add_json_flag(parser)
 
 
@@ -99,13 +101,16 @@ def run(args: argparse.Namespace) -> int:
     from twin.model.scenario import load_scenario
     from twin.pipeline import run_scenario
     from twin.recording.recorder import start_run_recording
+    from twin.recording.signals import stop_on_signals
 
     options = options_from_args(args)
     scenario = load_scenario(args.scenario)
-    with start_run_recording(args.log, scenario, options) as recorder:
+    recording = start_run_recording(args.log, scenario, options, force=args.force)
+    with stop_on_signals(recording) as recorder:
         report = run_scenario(scenario, options, sink=recorder)
         report["log"] = str(recorder.path)
         recorder.set_result(report)
+    report["log"] = str(recorder.path)  # renamed at close if the run failed (…_STOPPED.mcap)
     if args.json:
         print_json(report)
     else:
