@@ -292,3 +292,60 @@ def test_infinite_clearance_survives_the_round_trip(tmp_path: Path) -> None:
     back = load(tmp_path / "free.mcap")
     assert np.all(np.isinf(back.clearance_mm)) and not back.has_obstacles
     assert back.result["min_clearance_mm"] is None  # JSON has no infinity: null, no obstacles
+
+
+def _rewrite(src: Path, dst: Path, **writer_options: object) -> None:
+    """``src`` copied record by record by the mcap package's own writer, with its options."""
+    from mcap.writer import Writer
+
+    with open(src, "rb") as f, open(dst, "wb") as out:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        writer = Writer(out, **writer_options)
+        writer.start(profile="ros2", library="mcap python")
+        for sid, schema in summary.schemas.items():
+            writer.register_schema(schema.name, schema.encoding, schema.data)
+            assert sid == schema.id
+        for channel in summary.channels.values():
+            writer.register_channel(
+                channel.topic, channel.message_encoding, channel.schema_id, channel.metadata
+            )
+        for _schema, channel, m in reader.iter_messages(log_time_order=False):
+            writer.add_message(channel.id, m.log_time, m.data, m.publish_time, m.sequence)
+        for meta in reader.iter_metadata():
+            writer.add_metadata(meta.name, meta.metadata)
+        for a in reader.iter_attachments():
+            writer.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)
+        writer.finish()
+
+
+@pytest.mark.parametrize(
+    "options",
+    [
+        {"use_chunking": False},
+        {"compression": "lz4"},
+        {"compression": "zstd", "chunk_size": 4096},
+        {"index_types": "chunk"},  # chunk indexes, but no message indexes
+    ],
+    ids=["unchunked", "lz4", "zstd-4KiB", "no-message-index"],
+)
+def test_any_valid_mcap_reads_the_same(recorded, tmp_path: Path, options: dict) -> None:
+    """The same recording rewritten by the mcap package's writer reads back identically."""
+    from mcap.writer import CompressionType, IndexType
+
+    path, run, _rec = recorded
+    if "compression" in options:
+        options["compression"] = CompressionType[options["compression"].upper()]
+    if "index_types" in options:
+        options["index_types"] = IndexType.CHUNK
+    other = tmp_path / "other.mcap"
+    _rewrite(path, other, **options)
+    mine, theirs = load(path), load(other)
+    assert len(theirs.t_s) == CYCLES == theirs.counts["/joint_states"]
+    assert theirs.counts == mine.counts
+    for field in ("t_s", "measured_rad", "commanded_rad", "velocity_rad_s", "ee_mm",
+                  "tracking_error_mm", "clearance_mm"):  # fmt: skip
+        assert np.array_equal(getattr(theirs, field), getattr(mine, field)), field
+    assert np.array_equal(theirs.plan.path_deg, mine.plan.path_deg)
+    assert [e.kind for e in theirs.events] == [e.kind for e in mine.events]
+    assert theirs.result == mine.result and theirs.complete

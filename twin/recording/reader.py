@@ -1,11 +1,13 @@
 """Reads a recording (``twin.recording.recorder``'s MCAP) back into numpy arrays, needing
 nothing else.
 
-The per-cycle channels are read fast: chunks are decompressed and CRC-checked, their
-records scanned with ``struct``, and same-layout CDR messages decoded column-wise with
-numpy (checked: bytes outside the numeric fields must not vary, or the channel falls back
-to rosbags' decoder). The rest (metadata, events, the plan) goes through mcap's reader and
-rosbags. Times are run time ``t_s`` = (log_time − epoch_ns) / 1e9; lengths come back in mm.
+The per-cycle channels are read fast where the file allows it (chunked, with message indexes
+and statistics, as our writer makes it): chunks are decompressed and CRC-checked, their
+records located through the message indexes, and same-layout CDR messages decoded column-wise
+with numpy (checked: bytes outside the numeric fields must not vary, or the channel falls
+back to rosbags' decoder). Any other valid MCAP (unchunked, no message indexes, another
+writer's layout) is read record by record through mcap's reader, with the same result. The
+rest (metadata, events, the plan) goes through mcap's reader and rosbags. Times are run time ``t_s`` = (log_time − epoch_ns) / 1e9; lengths come back in mm.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ from typing import Any, BinaryIO
 import numpy as np
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
-from mcap.reader import make_reader
+from mcap.reader import NonSeekingReader, make_reader
 from mcap.records import Chunk
 from mcap.summary import Summary
 from numpy.lib.stride_tricks import sliding_window_view
@@ -30,7 +32,12 @@ from planner.kinematics import Palletizer
 from planner.obstacles import Box, Cylinder, Obstacle, Sphere
 from twin.errors import RecordingError
 from twin.recording import rosmsg
-from twin.recording.metadata import RESULT_METADATA, RUN_METADATA, decode_metadata
+from twin.recording.metadata import (
+    RECOVERY_METADATA,
+    RESULT_METADATA,
+    RUN_METADATA,
+    decode_metadata,
+)
 
 _MESSAGE_OPCODE = 0x05
 _MESSAGE_INDEX_OPCODE = 0x07
@@ -100,6 +107,13 @@ class Recording:
     clearance_mm: np.ndarray = field(default_factory=lambda: np.zeros(0))
     plan: PlanTrace | None = None
     events: list[Event] = field(default_factory=list)
+    recovery: dict[str, Any] | None = None  # what ``twin log recover`` said it lost
+    end_t_s: float | None = None  # run time of the last message in the file
+
+    @property
+    def complete(self) -> bool:
+        """Closed by its writer: the ``palletizer.result`` record is there."""
+        return self.result is not None
 
     @property
     def kind(self) -> str:
@@ -251,6 +265,48 @@ def _message_index(stream: BinaryIO, offset: int) -> tuple[np.ndarray, np.ndarra
     return pairs[:, 0], pairs[:, 1]
 
 
+def _read_indexed(
+    stream: BinaryIO, summary: Summary, channel_ids: set[int]
+) -> dict[int, tuple[np.ndarray, Payloads]] | None:
+    """The fast path, where it applies: chunks with message indexes, and statistics whose
+    per-channel counts the indexes account for; None otherwise (unchunked, no indexes)."""
+    stats = summary.statistics
+    if not summary.chunk_indexes or stats is None:
+        return None
+    found = _read_channels(stream, summary, channel_ids)
+    for cid in channel_ids:
+        if len(found[cid][0]) != stats.channel_message_counts.get(cid, 0):
+            return None
+    return found
+
+
+def _read_linear(
+    path: Path, stream: BinaryIO, channel_ids: set[int]
+) -> tuple[dict[int, tuple[np.ndarray, Payloads]], dict[int, int]]:
+    """Any valid MCAP through mcap's reader (CRCs checked): the chosen channels' log times and
+    payloads in log-time order, and every channel's message count."""
+    stream.seek(0)
+    times: dict[int, list[int]] = {cid: [] for cid in channel_ids}
+    data: dict[int, list[bytes]] = {cid: [] for cid in channel_ids}
+    counts: dict[int, int] = {}
+    try:
+        for _schema, channel, message in make_reader(stream, validate_crcs=True).iter_messages(
+            log_time_order=False
+        ):
+            counts[channel.id] = counts.get(channel.id, 0) + 1
+            if channel.id in times:
+                times[channel.id].append(message.log_time)
+                data[channel.id].append(bytes(message.data))
+    except (McapError, ValueError, struct.error, EOFError) as exc:
+        raise RecordingError(f"{path}: cannot read the messages ({exc}): damaged") from None
+    out: dict[int, tuple[np.ndarray, Payloads]] = {}
+    for cid in channel_ids:
+        t = np.array(times[cid], dtype=np.int64)
+        order = np.argsort(t, kind="stable")
+        out[cid] = (t[order], [data[cid][k] for k in order.tolist()])
+    return out, counts
+
+
 def _read_channels(
     stream: BinaryIO, summary: Summary, channel_ids: set[int]
 ) -> dict[int, tuple[np.ndarray, Payloads]]:
@@ -317,6 +373,11 @@ class _Finished:
     attachments: dict[str, bytes]
 
 
+def _in_order(stream: BinaryIO) -> NonSeekingReader:
+    stream.seek(0)
+    return NonSeekingReader(stream, validate_crcs=True)
+
+
 @contextmanager
 def _open_finished(path: Path) -> Iterator[_Finished]:
     """Open a recording with its summary (CRCs checked); a one-line RecordingError otherwise."""
@@ -329,8 +390,11 @@ def _open_finished(path: Path) -> Iterator[_Finished]:
             summary = reader.get_summary()
             if summary is None:
                 raise McapError("no summary")
-            metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
-            attachments = {a.name: bytes(a.data) for a in reader.iter_attachments()}
+            # records the summary does not index are found by reading the file in order
+            metas = reader if summary.metadata_indexes else _in_order(stream)
+            metadata = {m.name: dict(m.metadata) for m in metas.iter_metadata()}
+            files = reader if summary.attachment_indexes else _in_order(stream)
+            attachments = {a.name: bytes(a.data) for a in files.iter_attachments()}
         except (McapError, ValueError, struct.error, EOFError) as exc:
             hint = f"try `twin log recover {path} FIXED`"
             raise RecordingError(f"{path}: not a finished MCAP recording ({exc}); {hint}") from None
@@ -352,8 +416,14 @@ def load(path: Path | str) -> Recording:
             for cid, ch in summary.channels.items()
         }
         wanted = {cid for name, cid in by_topic.items() if name in _DECODED_TOPICS}
-        scanned = _read_channels(stream, summary, wanted)
+        scanned = _read_indexed(stream, summary, wanted)
+        if scanned is None:  # not our writer's layout: mcap's own reader, record by record
+            scanned, all_counts = _read_linear(path, stream, wanted)
+            counts = {ch.topic: all_counts.get(cid, 0) for cid, ch in summary.channels.items()}
     epoch_ns = int(meta.get("epoch_ns", 0) or (stats.message_start_time if stats else 0))
+    end_ns = max((int(t[-1]) for t, _p in scanned.values() if len(t)), default=None)
+    if stats is not None and stats.message_count:
+        end_ns = int(stats.message_end_time)
     rec = Recording(
         path=path,
         metadata=meta,
@@ -364,6 +434,12 @@ def load(path: Path | str) -> Recording:
         joint_names=tuple(meta.get("joint_names", ("joint1", "joint2", "joint3"))),
         counts=counts,
         attachments=attachments,
+        recovery=(
+            None
+            if RECOVERY_METADATA not in meta_records
+            else decode_metadata(meta_records[RECOVERY_METADATA])
+        ),
+        end_t_s=None if end_ns is None else (end_ns - epoch_ns) / 1e9,
     )
 
     def topic(name: str) -> tuple[np.ndarray, Payloads]:
