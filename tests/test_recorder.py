@@ -333,7 +333,7 @@ def test_any_valid_mcap_reads_the_same(recorded, tmp_path: Path, options: dict) 
     """The same recording rewritten by the mcap package's writer reads back identically."""
     from mcap.writer import CompressionType, IndexType
 
-    path, run, _rec = recorded
+    path, _run, _rec = recorded
     if "compression" in options:
         options["compression"] = CompressionType[options["compression"].upper()]
     if "index_types" in options:

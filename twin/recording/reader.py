@@ -7,7 +7,8 @@ records located through the message indexes, and same-layout CDR messages decode
 with numpy (checked: bytes outside the numeric fields must not vary, or the channel falls
 back to rosbags' decoder). Any other valid MCAP (unchunked, no message indexes, another
 writer's layout) is read record by record through mcap's reader, with the same result. The
-rest (metadata, events, the plan) goes through mcap's reader and rosbags. Times are run time ``t_s`` = (log_time − epoch_ns) / 1e9; lengths come back in mm.
+rest (metadata, events, the plan) goes through mcap's reader and rosbags. Times are run time
+``t_s`` = (log_time − epoch_ns) / 1e9 (see the recording's ``time_base``); lengths are mm.
 """
 
 from __future__ import annotations
