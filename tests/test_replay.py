@@ -134,12 +134,17 @@ def test_plan_only_recording_replays_its_plan(tmp_path: Path, twin_cli) -> None:
         tmp_path / "plan.mcap", info, path_deg, np.arange(7.0), info.robot.forward_deg(path_deg)
     )
     done = twin_cli("replay", str(log), "--json")
-    assert done.returncode == 0, done.stderr
+    assert done.returncode == 7, done.stderr  # nothing was run: the requirement cannot be judged
+    assert done.stderr.strip() == (
+        "twin replay: cannot be judged: a plan-only recording: nothing was executed"
+    )
     rep = done.json()
     final = info.robot.forward_deg(path_deg[-1])
     assert rep["kind"] == "plan" and rep["cycles"] == 0
-    assert rep["final_position_mm"] == pytest.approx(final.tolist())
-    assert rep["final_error_mm"] == pytest.approx(float(np.linalg.norm(final - info.target_mm)))
+    assert rep["final_position_mm"] is None and rep["final_error_mm"] is None
+    assert rep["final_reason"] == "a plan-only recording: nothing was executed"
+    assert rep["met"] is None and rep["verdict"] == "cannot be judged"
+    assert rep["planned_error_mm"] == pytest.approx(float(np.linalg.norm(final - info.target_mm)))
     assert rep["max_tracking_error_mm"] is None and rep["duration_s"] == pytest.approx(6.0)
 
 
@@ -204,7 +209,7 @@ def test_twin_plan_recording_replays_the_plan_figures(tmp_path: Path, twin_cli) 
     assert rep["kind"] == "plan" and rep["planner"] == plan["planner"]
     assert rep["planning_time_s"] == pytest.approx(plan["planning_time_s"])
     assert rep["path_cost_mm"] == pytest.approx(plan["path_cost_mm"])
-    assert rep["final_error_mm"] < 1.0 and rep["met"] is True
+    assert rep["planned_error_mm"] < 1.0 and rep["final_error_mm"] is None and rep["met"] is None
     rec = load(log)
     assert rec.metadata["grid_path_deg"][0] == pytest.approx([0.0, 150.0, 210.0])
     assert rec.counts["/tf"] == len(rec.plan.times_s) > 2
@@ -237,3 +242,97 @@ def test_hardware_run_over_modbus_is_recorded_and_replayed(tmp_path: Path, twin_
     assert -0.02e9 < log.stat().st_mtime_ns - closed_ns < 0.3e9  # mtime: a coarse clock
     assert rec.t_s[0] > rec.events[0].t_s  # the first sample after the planning, not at 0
     assert rec.metadata["options"]["arm"] is True
+
+
+def _killed_copy(rec: RunRecorder, dst: Path) -> Path:
+    """What a SIGKILL would leave now: the bytes flushed so far, no summary, no result."""
+    rec.out.flush()
+    dst.write_bytes(rec.path.read_bytes())
+    return dst
+
+
+def test_a_run_killed_before_its_loop_replays_as_incomplete(tmp_path: Path, twin_cli) -> None:
+    from twin.recording.recover import recover
+
+    info = synthetic_info()
+    with RunRecorder(tmp_path / "run.mcap", info) as rec:
+        rec.event(0.0, "planned", planner="hmdp", planning_time_s=0.02, path_cost_mm=5100.0)
+        _killed_copy(rec, tmp_path / "killed.mcap")
+    recover(tmp_path / "killed.mcap", tmp_path / "fixed.mcap")
+    done = twin_cli("replay", str(tmp_path / "fixed.mcap"), "--json")
+    assert done.returncode == 7 and "Traceback" not in done.stderr
+    assert done.stderr.startswith("twin replay: cannot be judged: incomplete recording: the run")
+    assert len(done.stderr.strip().splitlines()) == 1
+    rep = done.json()
+    assert rep["complete"] is False and rep["cycles"] == 0
+    assert rep["final_position_mm"] is None and rep["final_error_mm"] is None and rep["met"] is None
+    assert rep["final_reason"].startswith("incomplete recording: the run was cut at t = 0.00 s")
+    assert rep["planning_time_s"] == 0.05 and rep["path_cost_mm"] == 6004.0  # still known
+
+
+def test_a_run_cut_mid_move_says_where_and_gives_what_it_can(tmp_path: Path, twin_cli) -> None:
+    """The recovered prefix of a killed run: the last measured sample, never a final one."""
+    from twin.recording.recover import recover
+
+    info = synthetic_info()
+    run = SyntheticRun.make(info.robot, 400)
+    with RunRecorder(tmp_path / "run.mcap", info, flush_period_s=0.5) as rec:
+        rec.plan(0.0, run.plan_deg, run.plan_times_s, info.robot.forward_deg(run.plan_deg))
+        for k in range(251):  # flushed at 0.5 s of run time: 2.50 s is on disk after the last
+            tracking = float(run.tracking_error_mm[k])
+            rec.cycle(float(run.t_s[k]), run.measured_rad[k], run.commanded_rad[k],
+                      run.velocity_rad_s[k], run.ee_mm[k], tracking, 1e9)  # fmt: skip
+        _killed_copy(rec, tmp_path / "killed.mcap")
+    recover(tmp_path / "killed.mcap", tmp_path / "fixed.mcap")
+    done = twin_cli("replay", str(tmp_path / "fixed.mcap"))
+    assert done.returncode == 7, done.stderr
+    assert "incomplete recording: the run was cut at t = 2.50 s" in done.stderr
+    assert "INCOMPLETE" in done.stdout and "stopped" in done.stdout
+    rep = twin_cli("replay", str(tmp_path / "fixed.mcap"), "--json").json()
+    last = info.robot.forward(run.measured_rad[250])
+    assert rep["cycles"] == 251 and rep["cut_at_s"] == pytest.approx(2.5)
+    assert rep["final_position_mm"] is None and rep["stopped"] is None
+    assert rep["last_position_mm"] == pytest.approx(last.tolist())
+    assert rep["last_error_mm"] == pytest.approx(float(np.linalg.norm(last - info.target_mm)))
+    assert rep["max_tracking_error_mm"] == pytest.approx(float(run.tracking_error_mm[:251].max()))
+
+
+def test_a_closed_run_with_no_sample_is_not_a_success(tmp_path: Path, twin_cli) -> None:
+    info = synthetic_info()
+    with RunRecorder(tmp_path / "empty.mcap", info) as rec:
+        rec.set_result({"stopped": None})
+    done = twin_cli("replay", str(tmp_path / "empty.mcap"), "--json")
+    assert done.returncode == 7
+    assert done.json()["final_reason"] == "the run recorded no measured sample"
+
+
+def test_the_approach_to_the_start_is_its_own_phase(tmp_path: Path) -> None:
+    """An arm standing off the start moves there first: measured initial position, two phases."""
+    info = synthetic_info()
+    robot = info.robot
+    run = SyntheticRun.make(robot, 300, lag_s=0.0)
+    off_deg = np.asarray(info.start_deg) + np.array([5.0, -4.0, 3.0])
+    approach = 60  # cycles, 0.6 s: a straight joint move from off_deg to the start
+    s = np.linspace(0.0, 1.0, approach, endpoint=False)[:, None]
+    ramp = np.radians(off_deg + s * (np.asarray(info.start_deg) - off_deg))
+    q = np.vstack((ramp, run.measured_rad))
+    t = np.arange(len(q)) * 0.01
+    with RunRecorder(tmp_path / "approach.mcap", info) as rec:
+        rec.plan(0.0, np.degrees(q[::10]), t[::10], robot.forward(q[::10]))
+        for k in range(len(q)):
+            rec.cycle(float(t[k]), q[k], q[k], None, robot.forward(q[k]), 0.5, np.inf)
+        rec.set_result({"stopped": None})
+    fig = figures(load(tmp_path / "approach.mcap"))
+    assert np.allclose(fig.initial_position_mm, robot.forward_deg(off_deg))
+    assert not np.allclose(fig.initial_position_mm, fig.start_mm)
+    assert [p.name for p in fig.phases] == ["approach", "plan"]
+    first, second = fig.phases
+    assert first.start_s == 0.0 and first.end_s == pytest.approx(0.6)
+    assert first.samples == approach and second.samples == len(q) - approach
+    expected = robot.forward(ramp)
+    travel = float(np.sum(np.linalg.norm(np.diff(expected, axis=0), axis=1)))
+    assert first.ee_travel_mm == pytest.approx(travel)
+    assert np.allclose(second.start_position_mm, robot.forward_deg(info.start_deg))
+    assert fig.verdict == "met" and fig.final_error_mm < 1e-6
+    plain = figures(load(_write(tmp_path / "plain.mcap", run)))
+    assert [p.name for p in plain.phases] == ["plan"]

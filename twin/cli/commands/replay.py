@@ -1,16 +1,30 @@
-"""``twin replay LOG.mcap``: the paper's Table 4 figures from a recording alone."""
+"""``twin replay LOG.mcap``: the paper's Table 4 figures from a recording alone.
+
+Exit codes: 0 requirement met; 4 the run was stopped for safety; 6 requirement not met;
+7 it cannot be judged (incomplete recording, plan only, no measured sample, interrupted run);
+2 bad input (a missing, damaged or unfinished file).
+"""
 
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from twin.cli.output import add_json_flag, print_json
 
 HELP = "Table 4 figures (target, actual final position, error) from a recording alone"
+EPILOG = (
+    "exit codes: 0 requirement met; 4 the run was stopped for safety; 6 requirement not met; "
+    "7 cannot be judged (incomplete recording, plan only, no measured sample, interrupted run); "
+    "2 bad input"
+)
+EXIT_NOT_MET = 6
+EXIT_UNJUDGED = 7
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.epilog = EPILOG
     parser.add_argument("log", type=Path, help="a .mcap recording from twin run or twin plan")
     parser.add_argument(
         "--tolerance",
@@ -27,8 +41,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from twin.analysis.replay import figures, resimulate, table_rows
-    from twin.errors import InputError
+    from twin.analysis.replay import MET, NOT_MET, STOPPED, figures, resimulate, table_rows
+    from twin.errors import EXIT_SAFETY_STOP, InputError
     from twin.recording.reader import load
 
     if args.tolerance is not None and not 0.0 < args.tolerance <= 10_000.0:
@@ -50,9 +64,14 @@ def run(args: argparse.Namespace) -> int:
             rows.append(("twin min clearance", f"{sim.min_clearance_mm:.1f} mm ({sim.model})"))
     if args.json:
         print_json(report)
-        return 0
-    width = max(len(name) for name, _ in rows)
-    print(f"{args.log}")
-    for name, value in rows:
-        print(f"  {name:<{width}}  {value}")
-    return 0
+    else:
+        width = max(len(name) for name, _ in rows)
+        print(f"{args.log}")
+        for name, value in rows:
+            print(f"  {name:<{width}}  {value}")
+    code = {MET: 0, STOPPED: EXIT_SAFETY_STOP, NOT_MET: EXIT_NOT_MET}.get(
+        fig.verdict, EXIT_UNJUDGED
+    )
+    if code:
+        print(f"twin replay: {fig.verdict}: {fig.verdict_reason}", file=sys.stderr)
+    return code
