@@ -92,11 +92,11 @@ def test_servo_sim_starts_where_the_scenarios_start(twin_cli) -> None:
 
 
 def test_plan_computes_the_optimum_only_when_asked(twin_cli, tmp_path: Path) -> None:
-    args = ("plan", "paper-free", "--resolution", "5", "--json", "--log", str(tmp_path / "p.mcap"))
-    quick = twin_cli(*args)
+    args = ("plan", "paper-free", "--resolution", "5", "--json")
+    quick = twin_cli(*args, "--log", str(tmp_path / "quick.mcap"))
     assert quick.returncode == 0 and quick.json()["optimum_cost_mm"] is None
     assert quick.stderr == ""  # no progress lines when stderr is not a terminal
-    full = twin_cli(*args, "--optimum")
+    full = twin_cli(*args, "--optimum", "--log", str(tmp_path / "full.mcap"))
     assert full.json()["ratio_to_optimum"] >= 1.0
 
 

@@ -26,8 +26,7 @@ import dataclasses
 import math
 import os
 import sys
-from collections.abc import Callable, Iterator, Mapping, Sequence
-from contextlib import contextmanager
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -46,6 +45,7 @@ if TYPE_CHECKING:
     from twin.execution.loop import RunSink
     from twin.model.scenario import Scenario
     from twin.model.world import CollisionModel, World
+    from twin.recording.recorder import RunRecorder
 
 PLANNERS = ("hmdp", "mdp", "astar", "rrtconnect")
 DRIVERS = tuple(DRIVER_KINDS)
@@ -287,21 +287,28 @@ def log_plan(
     result: PlanResult,
     options: PlanOptions | None = None,
     path: Path | str | None = None,
+    *,
+    force: bool = False,
 ) -> Path:
     """Record a plan (feasible or not) as a plan-only MCAP file; ``path`` None: the default
-    name in ``twin.paths.logs_dir()``. Returns the file's path."""
+    name in ``twin.paths.logs_dir()`` (an existing file is refused unless ``force``). Returns
+    the file's path."""
     from twin.recording.recorder import record_planned_path
 
     options = options or PlanOptions()
     summary = plan_summary(scenario, result, options)
+    grid_path_deg = result.path_deg if result.feasible else np.zeros((0, 3))
     return record_planned_path(
         path,
         scenario,
-        result.path_deg if result.feasible else np.zeros((0, 3)),
+        *timed_plan(grid_path_deg, scenario.robot),
+        grid_path_deg=grid_path_deg,
         planner=result.planner,
         planning_time_s=result.planning_time_s,
         path_cost_mm=result.path_cost_mm,
+        no_path=None if result.feasible else result.reason,
         collision=summary["collision"],
+        force=force,
         resolution_deg=options.resolution_deg,
         plan_summary=summary,
     )
@@ -313,15 +320,21 @@ def run(
     *,
     sink: RunSink | None = None,
     log: Path | str | bool = False,
+    force: bool = False,
+    handle_signals: bool = False,
     **overrides: Any,
 ) -> RunReport:
     """Plan the scenario and execute it on a driver (default: the PyBullet sim); a RunReport.
 
     Options as a ``RunOptions`` and/or its fields as keywords (``driver="mock"``). ``log``:
     False records nothing, True records to the default file in ``twin.paths.logs_dir()``, a
-    path records there; ``sink`` is your own ``RunSink`` instead. Raises NoPathError,
-    DriverFailure, InputError; a safety stop is reported in ``stopped`` (the arm was halted)."""
-    return _run(_scenario(scenario), None, _options(RunOptions, options, overrides), sink, log)
+    path records there (an existing file is refused unless ``force``); ``sink`` is your own
+    ``RunSink`` instead. ``handle_signals``: SIGINT/SIGTERM while recording are logged and stop
+    the run safely (the command line opts in; a library call leaves the process's handlers
+    alone). Raises NoPathError, DriverFailure, InputError; a safety stop is reported in
+    ``stopped`` (the arm was halted)."""
+    opts = _options(RunOptions, options, overrides)
+    return _run(_scenario(scenario), None, opts, sink, log, force, handle_signals)
 
 
 def run_plan(
@@ -331,6 +344,8 @@ def run_plan(
     *,
     sink: RunSink | None = None,
     log: Path | str | bool = False,
+    force: bool = False,
+    handle_signals: bool = False,
     **overrides: Any,
 ) -> RunReport:
     """Execute a plan made earlier (``plan(...)``) on a driver: the same path on the sim and
@@ -340,7 +355,7 @@ def run_plan(
     if not result.feasible:
         raise NoPathError(f"no path ({result.planner}): {result.reason}")
     opts = _options(RunOptions, options, {"planner": result.planner, **overrides})
-    return _run(_scenario(scenario), result, opts, sink, log)
+    return _run(_scenario(scenario), result, opts, sink, log, force, handle_signals)
 
 
 def _run(
@@ -349,29 +364,32 @@ def _run(
     options: RunOptions,
     sink: RunSink | None,
     log: Path | str | bool,
+    force: bool = False,
+    handle_signals: bool = False,
 ) -> RunReport:
     if log is False or log is None:
         return _execute(scenario, result, options, sink)
     if sink is not None:
         raise InputError("give either sink or log, not both")
-    with record_run(scenario, options, None if log is True else log) as recorder:
-        report = dataclasses.replace(
-            _execute(scenario, result, options, recorder), log=str(recorder.path)
-        )
-        recorder.set_result(report.to_dict())
-    return report
+    from twin.recording.signals import stop_on_signals
+
+    recording = record_run(scenario, options, None if log is True else log, force=force)
+    with stop_on_signals(recording) if handle_signals else recording as recorder:
+        report = _execute(scenario, result, options, recorder)
+        recorder.set_result(dataclasses.replace(report, log=str(recorder.path)).to_dict())
+    # a default-named file is renamed at close when the run failed (…_STOPPED.mcap)
+    return dataclasses.replace(report, log=str(recorder.path))
 
 
-@contextmanager
 def record_run(
-    scenario: Scenario, options: RunOptions, path: Path | str | None = None
-) -> Iterator[Any]:
-    """The run's recorder (a ``RunSink`` writing one MCAP file), closed when the block ends;
-    ``path`` None: the default name in ``twin.paths.logs_dir()``."""
+    scenario: Scenario, options: RunOptions, path: Path | str | None = None, *, force: bool = False
+) -> RunRecorder:
+    """The run's recorder (a ``RunSink`` writing one MCAP file; use it in a ``with`` block);
+    ``path`` None: the default name in ``twin.paths.logs_dir()``, an existing file refused
+    unless ``force``."""
     from twin.recording.recorder import start_run_recording
 
-    with start_run_recording(path, scenario, options) as recorder:
-        yield recorder
+    return start_run_recording(path, scenario, options, force=force)
 
 
 def _execute(
@@ -515,6 +533,21 @@ def ee_path_length(robot: Palletizer) -> Callable[[np.ndarray], float]:
         return float(np.sum(np.linalg.norm(np.diff(points, axis=0), axis=1)))
 
     return length
+
+
+def timed_plan(path_deg: np.ndarray, robot: Palletizer) -> tuple[np.ndarray, np.ndarray]:
+    """A grid path retimed within the arm's limits and sampled as the run loop samples its
+    plan (``PLAN_SAMPLE_S``): (times in s, joint angles in deg), for a plan-only recording."""
+    from planner.trajectory import retime
+    from twin.execution.loop import PLAN_SAMPLE_S
+
+    path_deg = np.asarray(path_deg, dtype=float).reshape(-1, 3)
+    if len(path_deg) < 2:
+        return np.zeros(len(path_deg)), path_deg
+    v_max = np.radians(robot.max_velocity_deg_s)
+    traj = retime(path_deg, v_max, np.radians(robot.max_acceleration_deg_s2))
+    times = np.append(np.arange(0.0, traj.duration_s, PLAN_SAMPLE_S), traj.duration_s)
+    return times, np.degrees(traj.sample(times))
 
 
 def joint_limits(robot: Palletizer) -> JointLimits:

@@ -46,6 +46,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="PATH",
         help="plan-only recording (default <logs>/<UTC time>_<scenario>_<planner>_plan.mcap)",
     )
+    parser.add_argument("--force", action="store_true", help="overwrite an existing --log file")
     add_json_flag(parser)
 
 
@@ -73,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
     summary = plan_summary(scenario, result, options)
     if args.out and result.feasible:
         _write_path(Path(args.out), result.path_deg.tolist())
-    summary["log"] = str(log_plan(scenario, result, options, args.log))
+    summary["log"] = str(log_plan(scenario, result, options, args.log, force=args.force))
     if args.json:
         print_json(summary)
     else:

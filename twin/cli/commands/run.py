@@ -51,8 +51,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=Path,
         metavar="PATH",
         help="recording to write (default <logs>/<UTC time>_<scenario>_<planner>_<driver>.mcap, "
-        "<logs> = the checkout's logs/ or $XDG_DATA_HOME/palletizer-twin/logs)",
+        "<logs> = the checkout's logs/ or $XDG_DATA_HOME/palletizer-twin/logs; a default name "
+        "is renamed …_STOPPED.mcap or …_FAILED.mcap if the run does not succeed)",
     )
+    parser.add_argument("--force", action="store_true", help="overwrite an existing --log file")
     add_json_flag(parser)
 
 
@@ -85,7 +87,13 @@ def run(args: argparse.Namespace) -> int:
     from twin.pipeline import run as run_scenario
 
     options = options_from_args(args)
-    report = run_scenario(load_scenario(args.scenario), options, log=args.log or True)
+    report = run_scenario(
+        load_scenario(args.scenario),
+        options,
+        log=args.log or True,
+        force=args.force,
+        handle_signals=True,
+    )
     if args.json:
         print_json(report.to_dict())
     else:
@@ -97,13 +105,18 @@ def run(args: argparse.Namespace) -> int:
 
 
 def print_text(report: RunReport) -> None:
-    from twin.analysis.replay import requirement_text
+    from twin.analysis.replay import MET, NOT_MET, STOPPED, requirement_text
 
     clearance = report.min_clearance_mm
     lines = [
         f"scenario {report.scenario}  planner {report.planner}  driver {report.driver}",
         f"final error        {report.final_error_mm:.2f} mm",
-        f"requirement        {requirement_text(report.requirement_mm, report.met)}",
+        "requirement        "
+        + requirement_text(
+            report.requirement_mm,
+            STOPPED if report.stopped else MET if report.met else NOT_MET,
+            report.stopped,
+        ),
         f"max tracking error {report.max_tracking_error_mm:.2f} mm",
         "min clearance      "
         + ("no obstacles" if clearance is None else f"{clearance:.1f} mm (margin included)"),
