@@ -75,6 +75,9 @@ class ServoSimProcess:
         return json.loads(self.status_file.read_text())
 
 
+AT_ZERO = ("--start-deg", "0,0,0")  # the bench's axes move around 0 (limits ±170°)
+
+
 @contextmanager
 def servo_sim(directory: Path, *args: str) -> Iterator[ServoSimProcess]:
     """Start ``twin servo-sim`` (TCP on a free loopback port unless ``--serial``)."""
@@ -281,7 +284,7 @@ def run(args: argparse.Namespace) -> int:
     }
     with tempfile.TemporaryDirectory() as tmp:
         directory = Path(tmp)
-        with servo_sim(directory) as sim:
+        with servo_sim(directory, *AT_ZERO) as sim:
             tcp_args = {"host": "127.0.0.1", "port": sim.port}
             figures["measured"]["tcp"] = measure_transport(sim, tcp_args, args.tcp_cycles)
         if shutil.which("socat") is None:
@@ -290,7 +293,9 @@ def run(args: argparse.Namespace) -> int:
             for baud in (38400, 115200):
                 with (
                     socat_pair(directory) as (server_end, client_end),
-                    servo_sim(directory, "--serial", server_end, "--baud", str(baud)) as sim,
+                    servo_sim(
+                        directory, "--serial", server_end, "--baud", str(baud), *AT_ZERO
+                    ) as sim,
                 ):
                     rtu_args = {"serial": client_end, "baud": baud, "parity": "N"}
                     result = measure_transport(sim, rtu_args, args.rtu_cycles)
