@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import signal
+import struct
 import subprocess
 import sys
 from collections import Counter
@@ -77,8 +79,10 @@ def test_sigkill_loses_at_most_the_last_flush_and_recover_fixes_it(
     with pytest.raises(InputError, match="recover"):
         load(broken)
     done = twin_cli("log", "recover", str(broken), str(fixed))
-    assert done.returncode == 0, done.stderr
+    assert done.returncode == 6, done.stderr  # what the killed writer still held is lost
     assert "messages on 11 channels" in done.stdout
+    assert "lost: after byte" in done.stdout and "never closed" in done.stdout
+    assert done.stderr.startswith("twin log recover: an unknown number of messages lost in 1")
 
     with open(fixed, "rb") as f:
         reader = make_reader(f, validate_crcs=True)
@@ -136,7 +140,7 @@ def test_recover_of_a_finished_file_keeps_everything(tmp_path: Path) -> None:
     with RunRecorder(tmp_path / "ok.mcap", info) as rec:
         SyntheticRun.make(info.robot, 50).feed(rec, info.robot)
     report = recover(tmp_path / "ok.mcap", tmp_path / "copy.mcap")
-    assert report.stopped_by == "end of file"
+    assert report.finished and not report.lost and not report.repairs
     a, b = load(tmp_path / "ok.mcap"), load(tmp_path / "copy.mcap")
     assert a.counts == b.counts and np.array_equal(a.measured_rad, b.measured_rad)
     assert b.result == a.result
@@ -190,8 +194,125 @@ def test_killed_twin_run_recovers_into_a_replayable_log(tmp_path: Path, twin_cli
     broken, fixed = tmp_path / "killed.mcap", tmp_path / "fixed.mcap"
     code, err, _status = _twin_run_on_the_emulator(tmp_path, broken, 500, signal.SIGKILL)
     assert code == -signal.SIGKILL, err
-    assert twin_cli("log", "recover", str(broken), str(fixed)).returncode == 0
-    rep = twin_cli("replay", str(fixed), "--json").json()
+    assert twin_cli("log", "recover", str(broken), str(fixed)).returncode == 6
+    replayed = twin_cli("replay", str(fixed), "--json")
+    assert replayed.returncode == 7  # incomplete: the requirement cannot be judged
+    assert "incomplete recording: the run was cut at t = " in replayed.stderr
+    rep = replayed.json()
     assert rep["planning_time_s"] is not None and rep["path_cost_mm"] is not None
-    assert rep["cycles"] > 0 and rep["final_error_mm"] is not None
-    assert rep["driver"] == "modbus"
+    assert rep["cycles"] > 0 and rep["final_error_mm"] is None and rep["stopped"] is None
+    assert rep["last_error_mm"] > 10.0  # mid-move: far from the target, and said so
+    assert rep["driver"] == "modbus" and rep["complete"] is False and rep["lost"]
+
+
+# ---------------------------------------------------------------- damaged files
+@pytest.fixture(scope="module")
+def chunked(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list, dict]:
+    """A finished 10 s recording flushed every second (one chunk each), and its chunk index."""
+    from twin.bench.record import SyntheticRun, synthetic_info
+    from twin.recording.recorder import RunRecorder
+
+    path = tmp_path_factory.mktemp("chunks") / "run.mcap"
+    info = synthetic_info()
+    with RunRecorder(path, info, flush_every_cycles=100) as rec:
+        SyntheticRun.make(info.robot, 1000).feed(rec, info.robot)
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    chunks = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
+    return path, chunks, {cid: ch.topic for cid, ch in summary.channels.items()}
+
+
+def _messages(path: Path) -> set[tuple[str, int, int]]:
+    with open(path, "rb") as f:
+        return {
+            (c.topic, m.log_time, m.sequence)
+            for _s, c, m in make_reader(f, validate_crcs=True).iter_messages(log_time_order=False)
+        }
+
+
+def _chunk_messages(data: bytes, chunk_index, topics: dict) -> Counter:
+    """The messages in one chunk, counted per topic by mcap's own chunk reader."""
+    from mcap.data_stream import ReadDataStream
+    from mcap.records import Chunk, Message
+    from mcap.stream_reader import breakup_chunk
+
+    stream = ReadDataStream(io.BytesIO(data[chunk_index.chunk_start_offset + 9 :]))
+    records = breakup_chunk(Chunk.read(stream), validate_crc=True)
+    return Counter(topics[r.channel_id] for r in records if isinstance(r, Message))
+
+
+def _without_summary(data: bytes) -> bytes:
+    """The data section only, as a killed writer leaves it (no data end, summary or footer)."""
+    (summary_start,) = struct.unpack_from("<Q", data, len(data) - 8 - 20)
+    return data[: summary_start - 13]  # DataEnd: opcode, length, crc = 13 bytes
+
+
+@pytest.mark.parametrize("summary", [True, False], ids=["summary", "no-summary"])
+def test_a_flipped_bit_loses_one_chunk_exactly(chunked, tmp_path: Path, twin_cli, summary) -> None:
+    path, chunks, topics = chunked
+    assert len(chunks) >= 9
+    data = bytearray(path.read_bytes())
+    victim = chunks[4]
+    data[victim.chunk_start_offset + victim.chunk_length // 2] ^= 0x10
+    broken = tmp_path / "broken.mcap"
+    broken.write_bytes(bytes(data) if summary else _without_summary(bytes(data)))
+    fixed = tmp_path / "fixed.mcap"
+    done = twin_cli("log", "recover", str(broken), str(fixed), "--json")
+    assert done.returncode == 6, done.stderr
+    report = done.json()
+    lost_here = _chunk_messages(path.read_bytes(), victim, topics)
+    damaged = report["lost"][0]
+    assert damaged["start_byte"] == victim.chunk_start_offset
+    assert damaged["channels"] == dict(lost_here) and damaged["messages"] == sum(lost_here.values())
+    assert (damaged["start_ns"], damaged["end_ns"]) == (
+        victim.message_start_time,
+        victim.message_end_time,
+    )
+    epoch_ns = load(path).epoch_ns  # and in run time
+    assert damaged["start_s"] == pytest.approx((victim.message_start_time - epoch_ns) / 1e9)
+    assert damaged["end_s"] == pytest.approx((victim.message_end_time - epoch_ns) / 1e9)
+    assert 0.0 < damaged["start_s"] < damaged["end_s"] < 10.0
+    assert len(report["lost"]) == (1 if summary else 2)  # + what a killed writer still held
+    original, kept = _messages(path), _messages(fixed)
+    assert kept < original and len(original - kept) == sum(lost_here.values())
+    assert all(
+        victim.message_start_time <= t <= victim.message_end_time for _, t, _ in original - kept
+    )
+    rec = load(fixed)
+    assert rec.recovery["lost"][0]["messages"] == sum(lost_here.values())
+    assert len(rec.t_s) == 1000 - lost_here["/joint_states"]
+
+
+def test_a_flipped_opcode_is_repaired_by_the_chunk_crc(chunked, tmp_path: Path, twin_cli) -> None:
+    path, chunks, _topics = chunked
+    data = bytearray(path.read_bytes())
+    data[chunks[4].chunk_start_offset] ^= 0x01  # chunk 0x06 reads as a message index 0x07
+    broken, fixed = tmp_path / "broken.mcap", tmp_path / "fixed.mcap"
+    broken.write_bytes(bytes(data))
+    done = twin_cli("log", "recover", str(broken), str(fixed))
+    assert done.returncode == 0, done.stderr
+    assert f"repaired: byte {chunks[4].chunk_start_offset}: opcode 0x07 damaged" in done.stdout
+    assert _messages(fixed) == _messages(path)
+    # without the summary, the same: nothing but what a killed writer holds is lost
+    broken.write_bytes(_without_summary(bytes(data)))
+    report = recover(broken, fixed, force=True)
+    assert report.repairs and [loss.why for loss in report.losses] == [
+        "the file was never closed: what its writer still held is lost"
+    ]
+    assert _messages(fixed) == _messages(path)
+
+
+def test_a_damaged_length_is_skipped_by_scanning(chunked, tmp_path: Path) -> None:
+    """No summary and the chunk's own length is garbage: the next valid record is searched."""
+    path, chunks, topics = chunked
+    data = bytearray(_without_summary(path.read_bytes()))
+    victim = chunks[4]
+    data[victim.chunk_start_offset + 1 : victim.chunk_start_offset + 9] = b"\xff" * 8
+    broken = tmp_path / "broken.mcap"
+    broken.write_bytes(bytes(data))
+    report = recover(broken, tmp_path / "fixed.mcap")
+    lost_here = _chunk_messages(path.read_bytes(), victim, topics)
+    assert report.losses[0].start_byte == victim.chunk_start_offset
+    assert report.losses[0].end_byte == victim.chunk_start_offset + victim.chunk_length
+    assert report.losses[0].channels == dict(lost_here)
+    assert len(_messages(path) - _messages(tmp_path / "fixed.mcap")) == sum(lost_here.values())

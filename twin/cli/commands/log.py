@@ -3,18 +3,29 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from twin.cli.output import add_json_flag, print_json
 
 HELP = "recover a recording cut short by a crash, or summarise a recording"
+EXIT_LOST = 6
+RECOVER_EPILOG = (
+    "exit codes: 0 nothing was lost; 6 something was lost (listed; the rest is in FIXED); "
+    "2 bad input (no such file, FIXED exists without --force, cannot write FIXED)"
+)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="log_command", metavar="ACTION", required=True)
-    rec = sub.add_parser("recover", help="rewrite the readable part of a truncated MCAP file")
-    rec.add_argument("broken", type=Path, help="the truncated .mcap")
+    rec = sub.add_parser(
+        "recover",
+        help="copy every intact record of a cut or damaged MCAP file, and say what was lost",
+        epilog=RECOVER_EPILOG,
+    )
+    rec.add_argument("broken", type=Path, help="the cut or damaged .mcap")
     rec.add_argument("fixed", type=Path, help="where to write the valid, indexed copy")
+    rec.add_argument("--force", action="store_true", help="overwrite FIXED if it exists")
     add_json_flag(rec)
     info = sub.add_parser("info", help="channels, message counts, duration and metadata")
     info.add_argument("file", type=Path, help="a finished .mcap recording")
@@ -30,16 +41,29 @@ def run(args: argparse.Namespace) -> int:
 def _recover(args: argparse.Namespace) -> int:
     from twin.recording.recover import recover
 
-    report = recover(args.broken, args.fixed)
+    report = recover(args.broken, args.fixed, force=args.force)
     if args.json:
         print_json({"fixed": str(args.fixed), **report.as_dict()})
     else:
         print(
-            f"{args.fixed}: {report.messages} messages on {report.channels} channels, "
-            f"{report.attachments} attachments, {report.metadata} metadata records "
-            f"(read stopped at: {report.stopped_by})"
+            f"{args.fixed}: {report.messages} messages on {report.channels} channels "
+            f"({report.chunks} intact chunks), {report.attachments} attachments, "
+            f"{report.metadata} metadata records"
         )
-    return 0
+        for repair in report.repairs:
+            print(f"  repaired: {repair}")
+        for loss in report.losses:
+            print(f"  lost: {loss.summary()}")
+    if not report.lost:
+        return 0
+    known = report.messages_lost
+    count = "an unknown number of messages" if known is None else f"{known} messages"
+    print(
+        f"twin log recover: {count} lost in {len(report.losses)} place(s); "
+        f"the rest is in {args.fixed}",
+        file=sys.stderr,
+    )
+    return EXIT_LOST
 
 
 def _info(args: argparse.Namespace) -> int:
