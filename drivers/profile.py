@@ -303,6 +303,8 @@ def _read_toml(path: Path, what: str) -> dict[str, Any]:
             return tomllib.load(f)
     except FileNotFoundError:
         raise ConfigurationError(f"{what} file not found: {path}") from None
+    except OSError as exc:  # a folder, no permission...
+        raise ConfigurationError(f"{what} file {path}: {exc.strerror or exc}") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigurationError(f"{path}: not valid TOML: {exc}") from None
 

@@ -170,12 +170,28 @@ def ee_path_length(robot: Palletizer) -> Callable[[np.ndarray], float]:
     return length
 
 
+def require_planner(method: str) -> None:
+    """An InputError, saying how to install it, if ``method`` needs a missing optional package."""
+    from twin.errors import InputError
+
+    if method != "rrtconnect":
+        return
+    try:
+        import ompl.geometric  # noqa: F401 - only checks that it imports
+    except ImportError:
+        raise InputError(
+            "the rrtconnect planner needs the optional 'ompl' package, which is not installed: "
+            "pip install 'palletizer-twin[ompl]'"
+        ) from None
+
+
 def plan_path(scenario: Scenario, options: RunOptions) -> PlanResult:
     """Run the chosen planner on the scenario; no path raises NoPathError."""
     import planner
     from twin.errors import NoPathError
     from twin.model.planning import problem_from_scenario
 
+    require_planner(options.planner)
     problem = problem_from_scenario(scenario, collision=options.collision, seed=options.seed)
     result = planner.plan(problem, options.planner)
     if not result.feasible or len(result.path_deg) == 0:

@@ -20,6 +20,7 @@ from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
 from planner.obstacles import Box, Cylinder, Obstacle, Sphere
 from twin.analysis.compare import joint_trajectory_deg, trajectory_start_s
+from twin.errors import InputError
 from twin.recording.reader import Recording
 
 COLORS = plt.rcParams["axes.prop_cycle"].by_key()["color"]
@@ -190,14 +191,21 @@ def tracking(recordings: list[Recording], out: Path) -> Path:
 
 def _save(fig, path: Path) -> Path:
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    try:
+        fig.savefig(path, dpi=110)
+    except OSError as exc:
+        raise InputError(f"{path}: cannot write the figure: {exc.strerror or exc}") from None
+    finally:
+        plt.close(fig)
     return path
 
 
 def plot_all(recordings: list[Recording], out: Path) -> list[Path]:
     """Write every figure into ``out`` (created); returns the PNG paths."""
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"{out}: cannot create the folder: {exc.strerror or exc}") from None
     paths = [trajectory_3d(recordings, out)]
     paths += [joints(rec, out, i + 1) for i, rec in enumerate(recordings)]
     if any(len(r.metrics_t_s) for r in recordings):

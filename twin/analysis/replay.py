@@ -251,6 +251,9 @@ def figures(rec: Recording, tolerance_mm: float | None = None) -> Figures:
     if rec.plan is not None and len(rec.plan.path_deg):
         planned_error = _error(rec.robot.forward_deg(rec.plan.path_deg[-1]), target)
     verdict, reason = _verdict(rec, error, tolerance_mm, stopped, cut)
+    lost = None if rec.recovery is None else rec.recovery.get("lost")
+    if lost:
+        reason += f"; recovered file: {len(lost)} loss(es), the figures cover what remains"
     tracking = rec.tracking_error_mm[np.isfinite(rec.tracking_error_mm)]
     if measured:
         duration = last_s
@@ -291,7 +294,7 @@ def figures(rec: Recording, tolerance_mm: float | None = None) -> Figures:
         cycles=len(rec.t_s),
         stopped=stopped,
         phases=_phases(rec, t0_s, last_s) if last_s is not None else [],
-        lost=None if rec.recovery is None else rec.recovery.get("lost"),
+        lost=lost,
     )
 
 

@@ -535,10 +535,13 @@ def _fill_plan(rec: Recording, topic: Any) -> None:
 
 
 def summarize(path: Path | str) -> dict[str, Any]:
-    """Channels (type, message count), duration, metadata keys and attachment names."""
+    """Channels (type, message count), duration, metadata keys and attachment names; whether
+    the writer closed it (``complete``), its ``outcome``, and what a recovery lost."""
     with _open_finished(Path(path)) as opened:
         header, summary = opened.header, opened.summary
         metadata = {name: sorted(values) for name, values in opened.metadata.items()}
+        result = decode_metadata(opened.metadata.get(RESULT_METADATA, {}))
+        recovery = decode_metadata(opened.metadata.get(RECOVERY_METADATA, {}))
     stats = summary.statistics
     counts = stats.channel_message_counts if stats else {}
     span_ns = (stats.message_end_time - stats.message_start_time) if stats else 0
@@ -555,4 +558,9 @@ def summarize(path: Path | str) -> dict[str, Any]:
         ],
         "metadata": metadata,
         "attachments": [a.name for a in summary.attachment_indexes],
+        "complete": RESULT_METADATA in metadata,
+        "outcome": result.get("outcome"),
+        "stopped": result.get("stopped"),
+        "recovered_from": recovery.get("source"),
+        "lost": [loss.get("summary") for loss in recovery.get("lost", [])],
     }

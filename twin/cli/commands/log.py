@@ -74,6 +74,15 @@ def _info(args: argparse.Namespace) -> int:
         print_json(info)
         return 0
     print(f"{args.file}: profile {info['profile']!r}, {info['duration_s']:.3f} s")
+    if not info["complete"]:
+        print("  INCOMPLETE: no result record (its writer never closed it)")
+    elif info["outcome"]:
+        why = f": {info['stopped']}" if info["stopped"] and info["outcome"] != "completed" else ""
+        print(f"  outcome {info['outcome'].upper() if why else info['outcome']}{why}")
+    if info["recovered_from"]:
+        print(f"  recovered from {info['recovered_from']}")
+        for loss in info["lost"]:
+            print(f"  lost: {loss}")
     width = max((len(c["topic"]) for c in info["channels"]), default=0)
     for c in info["channels"]:
         print(f"  {c['topic']:<{width}}  {c['messages']:>8}  {c['type']}")

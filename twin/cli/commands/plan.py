@@ -55,9 +55,10 @@ def run(args: argparse.Namespace) -> int:
     from planner.api import plan, with_optimum
     from twin.model.planning import problem_from_scenario
     from twin.model.scenario import check_start_goal_clear, load_scenario
-    from twin.pipeline import timed_plan
+    from twin.pipeline import require_planner, timed_plan
     from twin.recording.recorder import record_planned_path
 
+    require_planner(args.planner)
     scenario = load_scenario(args.scenario, check_collisions=False)
     problem = problem_from_scenario(
         scenario,
