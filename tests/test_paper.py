@@ -50,7 +50,7 @@ def test_table4_rows_are_what_twin_replay_computes(report_dir: Path, twin_cli) -
     assert len(rows) == len(logs) == len(RUN_SCENARIOS)
     for log in logs:
         replay = twin_cli("replay", str(log), "--json")
-        assert replay.returncode == 0, replay.stderr
+        assert replay.returncode in (0, 4), replay.stderr  # 4: a run the guard stopped
         error = replay.json()["final_error_mm"]
         assert any(f"| {error:,.2f} |" in row for row in rows), (log, error, rows)
 

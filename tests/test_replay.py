@@ -336,3 +336,35 @@ def test_the_approach_to_the_start_is_its_own_phase(tmp_path: Path) -> None:
     assert fig.verdict == "met" and fig.final_error_mm < 1e-6
     plain = figures(load(_write(tmp_path / "plain.mcap", run)))
     assert [p.name for p in plain.phases] == ["plan"]
+
+
+@pytest.mark.slow
+def test_a_drive_run_off_the_start_reports_its_approach(tmp_path: Path, twin_cli) -> None:
+    """The drives stand 4-6° off the scenario's start: the run moves there first, and the
+    replay says so: the measured initial position, then the approach as its own phase."""
+    from twin.bench.bus import servo_sim
+
+    log = tmp_path / "off.mcap"
+    with servo_sim(tmp_path, "--start-deg", "6,146,215") as sim:
+        ran = twin_cli(
+            "run", "paper-free", "--driver", "modbus", "--host", "127.0.0.1", "--port",
+            str(sim.port), "--commissioning", "emulator", "--arm", "--json", "--log", str(log),
+        )  # fmt: skip
+        sim.stop()
+    assert ran.returncode == 0, ran.stderr
+    replayed = twin_cli("replay", str(log), "--json")
+    assert replayed.returncode == 0, replayed.stderr
+    rep = replayed.json()
+    robot = synthetic_info().robot
+    assert rep["initial_position_mm"] == pytest.approx(
+        robot.forward_deg([6.0, 146.0, 215.0]).tolist(), abs=1.0
+    )
+    assert rep["start_mm"] == pytest.approx([1100.0, 0.0, 750.555], abs=0.01)
+    approach, planned = rep["phases"]
+    assert (approach["name"], planned["name"]) == ("approach", "plan")
+    assert approach["start_s"] == 0.0 < approach["end_s"] == planned["start_s"]
+    # it ends when the command reaches the start; the measured arm follows a few mm behind
+    assert approach["end_position_mm"] == pytest.approx([1100.0, 0.0, 750.555], abs=20.0)
+    assert approach["ee_travel_mm"] > 100.0 and planned["ee_travel_mm"] > 4000.0
+    text = twin_cli("replay", str(log)).stdout
+    assert "approach " in text and "initial position" in text and "measured" in text

@@ -98,7 +98,8 @@ def plan_experiments(out: Path, resolution_deg: float) -> list[Experiment]:
             log = out / f"plan_{case.key}_{planner}.mcap"
             argv = (
                 "plan", case.scenario, "--planner", planner, "--collision", case.collision,
-                "--resolution", f"{resolution_deg:g}", "--no-optimum", "--json", "--log", str(log),
+                "--resolution", f"{resolution_deg:g}", "--no-optimum", "--json", "--force", "--log",
+                str(log),
             )  # fmt: skip
             experiments.append(Experiment(log.stem, argv, log, ok_codes=(0, EXIT_NO_PATH)))
     return experiments
@@ -112,7 +113,7 @@ def run_experiments(out: Path, repeats: int, drivers: Sequence[str]) -> list[Exp
             log = out / f"run_{case.key}_{seed}.mcap"
             argv = (
                 "run", case.scenario, "--planner", "hmdp", "--collision", case.collision,
-                "--seed", str(seed), "--json", "--log", str(log),
+                "--seed", str(seed), "--json", "--log", str(log), "--force",
             )  # fmt: skip
             if case.driver == "modbus":
                 argv = (*argv, "--driver", "modbus", "--commissioning", "emulator", "--arm")
