@@ -251,6 +251,7 @@ def plan(
 
     scenario = _scenario(scenario)
     opts: PlanOptions = _options(PlanOptions, options, overrides)
+    require_planner(opts.planner)
     problem = problem_from_scenario(
         scenario,
         collision=opts.collision,
@@ -533,6 +534,21 @@ def ee_path_length(robot: Palletizer) -> Callable[[np.ndarray], float]:
         return float(np.sum(np.linalg.norm(np.diff(points, axis=0), axis=1)))
 
     return length
+
+
+def require_planner(method: str) -> None:
+    """An InputError, saying how to install it, if ``method`` needs a missing optional package."""
+    from twin.errors import InputError
+
+    if method != "rrtconnect":
+        return
+    try:
+        import ompl.geometric  # noqa: F401 - only checks that it imports
+    except ImportError:
+        raise InputError(
+            "the rrtconnect planner needs the optional 'ompl' package, which is not installed: "
+            "pip install 'palletizer-twin[ompl]'"
+        ) from None
 
 
 def timed_plan(path_deg: np.ndarray, robot: Palletizer) -> tuple[np.ndarray, np.ndarray]:
