@@ -27,7 +27,7 @@ from planner.kinematics import Palletizer
 from planner.obstacles import Sphere
 from planner.trajectory import Trajectory, retime
 from twin.execution.loop import LoopSettings, RunResult, SimClock, WallClock, execute
-from twin.execution.safety import ClearanceCheck, CommandGuard
+from twin.execution.safety import ClearanceCheck, CommandGuard, MonitorLimits
 from twin.model.urdf import urdf_path
 from twin.model.world import World
 from twin.pipeline import joint_limits
@@ -67,7 +67,11 @@ class CollectingSink:
         ee_position_mm: np.ndarray,
         tracking_error_mm: float,
         clearance_mm: float,
+        *,
+        path_deviation_mm: float | None = None,
+        time_lag_mm: float | None = None,
     ) -> None:
+        assert path_deviation_mm is not None and time_lag_mm == tracking_error_mm
         self.cycles.append((t_s, tracking_error_mm, clearance_mm))
 
     def event(self, t_s: float, kind: str, level: str = "info", **fields: object) -> None:
@@ -180,14 +184,16 @@ def test_guard_refuses_the_command_before_the_arm_gets_there(blocked_world: Worl
     assert result.min_clearance_mm >= 0.0  # the measured arm never entered the margin
 
 
-def test_following_error_over_the_limit_stops(free_world: World) -> None:
-    """A servo tuned far too soft cannot keep up: its own following error trips the stop."""
-    settings = LoopSettings(following_error_limit_rad=np.radians(1.0))
-    result, _ = run_sim(
-        free_world, straight(), settings=settings, position_gain=0.002, velocity_gain=0.05
-    )
+def test_following_error_over_the_bound_stops(free_world: World) -> None:
+    """A drive that trails its set-points by 150 ms stays on the path but not on time: the
+    loop's own following error (against the profile) trips the stop at v·(dt + T + 50 ms) + 1°
+    = 6.00° at 60 Hz, whatever the drive reports about itself."""
+    sink = CollectingSink()
+    result, _ = run_sim(free_world, straight(), sink=sink, lag_s=0.15)
     assert result.stop_kind == "following_error"
-    assert result.stopped.startswith("joint") and "over the limit 1.00°" in result.stopped
+    assert result.stopped.startswith("joint") and "over the bound 6.00°" in result.stopped
+    assert result.max_path_deviation_mm < 5.0 < 200.0 < result.max_time_lag_mm
+    assert sink.kinds()[-2:] == ["safety_stop", "servo_off"]
 
 
 def test_settle_timeout_is_reported_without_a_stop(free_world: World) -> None:
@@ -240,26 +246,27 @@ def wait_for_servo_off(status_file: Path, timeout_s: float) -> None:
 
 
 @pytest.mark.parametrize(
-    ("faults", "kind"),
+    ("faults", "kinds"),
     [
-        (["--fault-alarm-after-s", "0.3"], "drive_alarm"),
-        (["--fault-following-error", "2"], "following_error"),
-        (["--fault-disconnect-after", "250"], "link_lost"),
-        (["--fault-delay-ms", "400", "--fault-after", "250"], "link_lost"),
-        (["--fault-drop-every", "200"], "link_lost"),
-        (["--fault-exception", "4", "--fault-after", "250"], None),
+        (["--fault-alarm-after-s", "0.3"], {"drive_alarm"}),
+        # the stalled joint leaves the path long before its drive reports 5° of deviation
+        (["--fault-following-error", "2"], {"path_deviation"}),
+        (["--fault-disconnect-after", "250"], {"link_lost"}),
+        # a late reply either times out, or comes in time for a cycle far over its period
+        (["--fault-delay-ms", "400", "--fault-after", "250"], {"link_lost", "cycle_overrun"}),
+        (["--fault-drop-every", "200"], {"link_lost", "cycle_overrun"}),
+        (["--fault-exception", "4", "--fault-after", "250"], {"modbus_exception"}),
     ],
 )
 def test_every_injected_fault_ends_in_a_safe_stop(
-    tmp_path: Path, faults: list[str], kind: str | None
+    tmp_path: Path, faults: list[str], kinds: set[str]
 ) -> None:
     with servo_sim(tmp_path, "--start-deg", START_ARG, *faults) as sim:
         result = modbus_run(sim.port, straight())
         wait_for_servo_off(sim.status_file, WATCHDOG_S + 1.0)
         status = sim.stop()
     assert result.stopped is not None and "\n" not in result.stopped
-    if kind is not None:
-        assert result.stop_kind == kind
+    assert result.stop_kind in kinds, result.stopped
     assert not result.settled and result.commands_sent <= result.cycles
     # servo OFF everywhere (by the driver, or by the drives' watchdog when the link is dead),
     # and no position write after the stop beyond the one hold per axis
@@ -341,12 +348,13 @@ def test_twin_run_modbus_rtu_over_a_socat_pty_pair(
     twin_cli: Callable[..., CliResult], tmp_path: Path
 ) -> None:
     scenario, baud = "detour-sphere", "115200"
+    # a pty pair carries a streamed cycle in about 65 ms: run the loop at a rate it can hold
     with socat_pair(tmp_path) as (server_tty, client_tty):
         serial = ["--baud", baud, "--parity", "N"]
         with servo_sim(tmp_path, "--serial", server_tty, *serial, "--start-deg", START_ARG) as sim:
             out = twin_cli(
                 "run", scenario, "--driver", "modbus", "--serial", client_tty, *serial,
-                "--commissioning", "emulator", "--arm", "--json",
+                "--commissioning", "emulator", "--arm", "--json", "--rate", "20",
                 "--log", str(tmp_path / "run.mcap"),
             )  # fmt: skip
             check_report(out, scenario, "modbus")

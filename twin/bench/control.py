@@ -52,7 +52,7 @@ class CycleTimes:
     def plan(self, *args: object) -> None:
         return None
 
-    def cycle(self, t_s: float, *args: object) -> None:
+    def cycle(self, t_s: float, *args: object, **metrics: object) -> None:
         self.t_s.append(t_s)
 
     def event(self, *args: object, **fields: object) -> None:

@@ -1,11 +1,14 @@
-"""The single run loop: read → update → write at a fixed control period, with the twin watching.
+"""The single run loop: read → check → write at a fixed control period, with the twin watching.
 
-Every cycle reads the driver, mirrors the measured joints into the twin's ``World`` (hardware
-in the loop) and asks it for the whole-arm clearance of the *measured* arm (margin included),
-samples the trajectory, checks the following error, and sends the next set-point through the
-``CommandGuard``. A lost link, a drive alarm, a following error over its limit, a collision
-seen by the twin or a refused command stops the run: servo stop then servo OFF (the driver's
-``deactivate``), an event to the sink, and a one-line reason in ``RunResult.stopped``. After
+Every cycle reads the driver and hands the *measured* joints to the ``MotionMonitor``
+(``twin.execution.safety``): joint limits, the measured step against the speed limits, the
+cycle time, a swept whole-arm collision check of the motion since the previous sample (the
+twin's mirror ends at the measured pose), the loop's own following error against the
+trajectory's profile at the measurement time, and the distance from the checked path. Then it
+sends the next set-point through the ``CommandGuard``. A breach, a refused command or a driver
+failure (lost link, drive alarm) stops the run: servo stop then servo OFF (the driver's
+``deactivate``), events to the sink (``servo_off`` only when the driver confirmed it, else
+``servo_off_failed`` with what happened), and a one-line reason in ``RunResult.stopped``. After
 the trajectory the loop holds the goal until the arm is in position or a timeout passes.
 
 Time: ``SimClock`` runs as fast as the physics (simulated time), ``WallClock`` paces cycles on
@@ -24,10 +27,17 @@ import numpy as np
 from drivers.base import Driver, DriverError, JointCommand, JointState
 from planner.kinematics import Palletizer
 from planner.trajectory import Trajectory
-from twin.execution.safety import CommandGuard, SafetyStop
+from twin.execution.safety import (
+    CommandGuard,
+    CycleFigures,
+    MonitorLimits,
+    MotionMonitor,
+    SafetyStop,
+)
 from twin.model.world import World
 
 PLAN_SAMPLE_S = 0.05
+NO_CYCLE_REASON = "no cycle measured the arm: the run stopped before its first cycle"
 
 
 class RunSink(Protocol):
@@ -46,6 +56,9 @@ class RunSink(Protocol):
         ee_position_mm: np.ndarray,
         tracking_error_mm: float,
         clearance_mm: float,
+        *,
+        path_deviation_mm: float | None = None,
+        time_lag_mm: float | None = None,
     ) -> None: ...
 
     def event(self, t_s: float, kind: str, level: str = "info", **fields: object) -> None: ...
@@ -97,58 +110,87 @@ class WallClock:
 
 @dataclass(frozen=True)
 class LoopSettings:
-    """Run-loop limits. The following error is per joint; the in-position test too."""
+    """Run-loop limits: the monitor's bounds on the measured arm, the in-position test (per
+    joint) and how long the goal is held for it."""
 
-    following_error_limit_rad: float = math.radians(3.0)
+    monitor: MonitorLimits = field(default_factory=MonitorLimits)
     in_position_tol_rad: float = math.radians(0.005)
     settle_timeout_s: float = 3.0
 
 
 @dataclass
 class RunResult:
-    """What a run achieved; ``stopped`` is None or the one-line reason of a safety stop."""
+    """What a run achieved; ``stopped`` is None or the one-line reason of a safety stop.
 
-    final_error_mm: float
-    final_position_mm: np.ndarray
+    ``final_error_mm`` is None when no cycle measured the arm (``final_error_reason`` says why);
+    ``servo_off`` is None when the driver confirmed servo OFF, else what happened instead.
+    """
+
+    final_error_mm: float | None
+    final_error_reason: str | None
+    final_position_mm: np.ndarray | None
     target_mm: np.ndarray
     max_tracking_error_mm: float
+    max_path_deviation_mm: float
+    max_time_lag_mm: float
     min_clearance_mm: float | None
     duration_s: float
     wall_time_s: float
     driver: str
     stopped: str | None
     stop_kind: str | None
+    servo_off: str | None
     settled: bool
     cycles: int
     commands_sent: int
-    final_joints_deg: np.ndarray
+    final_joints_deg: np.ndarray | None
+    measured_range_deg: np.ndarray | None
 
     def summary(self) -> dict[str, object]:
         """The fields of ``twin run --json`` that come from the loop."""
         return {
             "final_error_mm": self.final_error_mm,
+            "final_error_reason": self.final_error_reason,
             "final_position_mm": self.final_position_mm,
             "target_mm": self.target_mm,
             "max_tracking_error_mm": self.max_tracking_error_mm,
+            "max_path_deviation_mm": self.max_path_deviation_mm,
+            "max_time_lag_mm": self.max_time_lag_mm,
             "min_clearance_mm": self.min_clearance_mm,
             "duration_s": self.duration_s,
             "wall_time_s": self.wall_time_s,
             "driver": self.driver,
             "stopped": self.stopped,
             "stop_kind": self.stop_kind,
+            "servo_off": self.servo_off,
             "settled": self.settled,
             "cycles": self.cycles,
             "commands_sent": self.commands_sent,
             "final_joints_deg": self.final_joints_deg,
+            "measured_range_deg": self.measured_range_deg,
         }
 
 
 @dataclass
 class _Tally:
     max_tracking_mm: float = 0.0
+    max_path_deviation_mm: float = 0.0
     min_clearance_mm: float = math.inf
     cycles: int = 0
     last: JointState | None = None
+    low_rad: np.ndarray | None = None
+    high_rad: np.ndarray | None = None
+
+    def add(self, state: JointState, figures: CycleFigures) -> None:
+        q = np.asarray(state.position_rad, dtype=float)
+        self.last = state
+        self.cycles += 1
+        self.max_tracking_mm = max(self.max_tracking_mm, figures.time_lag_mm)
+        self.max_path_deviation_mm = max(self.max_path_deviation_mm, figures.path_deviation_mm)
+        if figures.clearance_mm is not None:
+            self.min_clearance_mm = min(self.min_clearance_mm, figures.clearance_mm)
+        self.low_rad = q if self.low_rad is None else np.minimum(self.low_rad, q)
+        self.high_rad = q if self.high_rad is None else np.maximum(self.high_rad, q)
 
 
 def send_plan(sink: RunSink, robot: Palletizer, trajectory: Trajectory, t_s: float) -> None:
@@ -182,23 +224,25 @@ def execute(
     settled = False
     period = clock.period_s
     goal = trajectory.goal_rad
+    monitor = MotionMonitor(world, trajectory, period, settings.monitor)
     t = t0 = clock.now_s()
     try:
         driver.configure()
         driver.activate()
-        t = t0 = clock.now_s()
-        start_state = driver.read(t, period)
-        guard.start_from(start_state.position_rad, t)
-        last_sent = start_state.position_rad
+        t = clock.now_s()
         if sink is not None:
             send_plan(sink, robot, trajectory, t)
             sink.event(t, "activated", driver=driver.kind, armed=guard.armed)
+        t = t0 = clock.now_s()
+        start_state = driver.read(t, period)
+        guard.start_from(start_state.position_rad, t)
+        monitor.start(start_state.position_rad, t)
         while True:
             t = clock.now_s()
             tau = t - t0
             state = driver.read(t, period)
-            _observe(state, trajectory.sample(tau), world, tally, sink, t)
-            _check_following(state, last_sent, settings, driver.joint_names)
+            read_s = clock.now_s() - t
+            _observe(monitor, state, trajectory.sample(tau), t, tau, read_s, tally, sink)
             if tau >= trajectory.duration_s:
                 if _in_position(state, goal, settings):
                     settled = True
@@ -208,7 +252,6 @@ def execute(
             nxt = tau + period  # the set-point is for the next read, one period on
             command = JointCommand(trajectory.sample(nxt), trajectory.velocity(nxt))
             guard.send(driver, command, t, period)
-            last_sent = command.position_rad
             clock.wait_next()
         if sink is not None:
             sink.event(t, "settled" if settled else "settle_timeout", level="info")
@@ -217,57 +260,43 @@ def execute(
     except DriverError as exc:
         stopped = (exc.reason, f"{exc.reason}: {exc}")
     finally:
-        _safe_stop(driver, sink, t, stopped)
+        servo_off = _safe_stop(driver, sink, t, stopped)
     wall_s = time.perf_counter() - wall0
-    return _result(robot, tally, guard, target_mm, driver.kind, t - t0, wall_s, stopped, settled)
+    return _result(
+        robot, tally, guard, target_mm, driver.kind, t - t0, wall_s, stopped, settled, servo_off
+    )
 
 
 def _observe(
+    monitor: MotionMonitor,
     state: JointState,
     desired_rad: np.ndarray,
-    world: World,
+    t_s: float,
+    tau_s: float,
+    read_s: float,
     tally: _Tally,
     sink: RunSink | None,
-    t_s: float,
 ) -> None:
-    """Mirror the measured arm into the twin, tally and report the cycle, and stop if the twin
-    sees the measured arm inside an obstacle's margin (whole-arm model)."""
-    robot = world.robot
-    tally.last = state
-    tally.cycles += 1
-    q = np.asarray(state.position_rad, dtype=float)
-    world.set_joint_positions(q)
-    closest = world.min_clearance("body")
-    clearance = closest.clearance_mm if closest is not None else math.inf
-    tally.min_clearance_mm = min(tally.min_clearance_mm, clearance)
-    ee = robot.forward(q)
-    tracking = float(np.linalg.norm(robot.forward(desired_rad) - ee))
-    tally.max_tracking_mm = max(tally.max_tracking_mm, tracking)
-    if sink is not None:
-        sink.cycle(t_s, q, desired_rad, state.velocity_rad_s, ee, tracking, clearance)
-    if closest is not None and clearance < 0.0:
-        raise SafetyStop(
-            "collision",
-            f"twin sees {closest.link} {-clearance:.1f} mm inside the margin of {closest.obstacle}",
+    """Check the measured arm; the cycle is tallied and recorded before any stop is raised."""
+
+    def record(figures: CycleFigures) -> None:
+        tally.add(state, figures)
+        if sink is None:
+            return
+        clearance = math.inf if figures.clearance_mm is None else figures.clearance_mm
+        sink.cycle(
+            t_s,
+            np.asarray(state.position_rad, dtype=float),
+            desired_rad,
+            state.velocity_rad_s,
+            figures.ee_position_mm,
+            figures.time_lag_mm,
+            clearance,
+            path_deviation_mm=figures.path_deviation_mm,
+            time_lag_mm=figures.time_lag_mm,
         )
 
-
-def _check_following(
-    state: JointState, last_sent: np.ndarray, settings: LoopSettings, names: tuple[str, ...]
-) -> None:
-    """The drive's own following error if it reports one, else command minus measurement."""
-    if state.following_error_rad is not None:
-        error = np.abs(np.asarray(state.following_error_rad, dtype=float))
-    else:
-        error = np.abs(np.asarray(last_sent) - np.asarray(state.position_rad))
-    over = error > settings.following_error_limit_rad
-    if np.any(over):
-        j = int(np.argmax(over))
-        raise SafetyStop(
-            "following_error",
-            f"{names[j]} following error {math.degrees(error[j]):.2f}° over the limit "
-            f"{math.degrees(settings.following_error_limit_rad):.2f}°",
-        )
+    monitor.observe(state.position_rad, t_s, tau_s, record, read_s)
 
 
 def _in_position(state: JointState, goal_rad: np.ndarray, settings: LoopSettings) -> bool:
@@ -279,23 +308,29 @@ def _in_position(state: JointState, goal_rad: np.ndarray, settings: LoopSettings
 
 def _safe_stop(
     driver: Driver, sink: RunSink | None, t_s: float, stopped: tuple[str, str] | None
-) -> None:
-    """Servo stop then OFF (deactivate), tell the sink, and close the driver."""
+) -> str | None:
+    """Servo stop then OFF (deactivate), tell the sink, close the driver.
+
+    Returns None when the driver confirmed servo OFF, else what happened instead (one line).
+    """
+    if sink is not None and stopped is not None:
+        sink.event(t_s, "safety_stop", level="error", reason=stopped[0], message=stopped[1])
+    failure: str | None = None
     try:
-        try:
-            driver.deactivate()
-        finally:
-            if sink is not None:
-                if stopped is not None:
-                    sink.event(
-                        t_s, "safety_stop", level="error", reason=stopped[0], message=stopped[1]
-                    )
-                sink.event(t_s, "servo_off", level="info")
+        driver.deactivate()
     except DriverError as exc:
-        if sink is not None:
-            sink.event(t_s, "deactivate_failed", level="error", message=str(exc))
+        failure = f"{exc.reason}: {exc}"
     finally:
-        driver.cleanup()
+        try:
+            driver.cleanup()
+        except DriverError as exc:
+            failure = failure or f"{exc.reason}: {exc}"
+    if sink is not None:
+        if failure is None:
+            sink.event(t_s, "servo_off", level="info")
+        else:
+            sink.event(t_s, "servo_off_failed", level="error", message=failure)
+    return failure
 
 
 def _result(
@@ -308,23 +343,33 @@ def _result(
     wall_s: float,
     stopped: tuple[str, str] | None,
     settled: bool,
+    servo_off: str | None,
 ) -> RunResult:
     last = tally.last
-    q = np.full(3, np.nan) if last is None else np.asarray(last.position_rad, dtype=float)
-    final = robot.forward(q)
+    target = np.asarray(target_mm, dtype=float)
+    q = None if last is None else np.asarray(last.position_rad, dtype=float)
+    final = None if q is None else robot.forward(q)
+    ranges = None
+    if tally.low_rad is not None and tally.high_rad is not None:
+        ranges = np.degrees(np.vstack((tally.low_rad, tally.high_rad)))
     return RunResult(
-        final_error_mm=float(np.linalg.norm(final - target_mm)),
+        final_error_mm=None if final is None else float(np.linalg.norm(final - target)),
+        final_error_reason=None if final is not None else NO_CYCLE_REASON,
         final_position_mm=final,
-        target_mm=np.asarray(target_mm, dtype=float),
+        target_mm=target,
         max_tracking_error_mm=tally.max_tracking_mm,
+        max_path_deviation_mm=tally.max_path_deviation_mm,
+        max_time_lag_mm=tally.max_tracking_mm,
         min_clearance_mm=None if math.isinf(tally.min_clearance_mm) else tally.min_clearance_mm,
         duration_s=duration_s,
         wall_time_s=wall_s,
         driver=driver_kind,
         stopped=None if stopped is None else stopped[1],
         stop_kind=None if stopped is None else stopped[0],
+        servo_off=servo_off,
         settled=settled,
         cycles=tally.cycles,
         commands_sent=guard.writes,
-        final_joints_deg=np.degrees(q),
+        final_joints_deg=None if q is None else np.degrees(q),
+        measured_range_deg=ranges,
     )

@@ -9,6 +9,7 @@ servo stop. ``SafetyStop.reason`` is a short tag for events; its message is one 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -16,7 +17,8 @@ import numpy as np
 
 from drivers.base import Driver, JointCommand
 from planner.kinematics import Palletizer
-from twin.model.world import CollisionModel, World
+from planner.trajectory import Trajectory
+from twin.model.world import Clearance, CollisionModel, World
 
 # None if the configuration (radians) keeps its clearance, else a one-line description.
 Violation = Callable[[np.ndarray], str | None]
@@ -147,3 +149,259 @@ class CommandGuard:
         self.writes += 1
         self._last_rad = np.asarray(command.position_rad, dtype=float).copy()
         self._last_t_s = float(t_s + period_s)
+
+
+# ---------------------------------------------------------------------- the measured arm
+
+
+@dataclass(frozen=True)
+class MonitorLimits:
+    """What the run loop allows the *measured* arm, every cycle (formulas in ``MotionMonitor``).
+
+    ``response_s`` is the drive's allowed response time (the time it may trail a set-point);
+    ``path_deviation_limit_mm`` bounds the end effector's distance from the checked path;
+    ``resolution_deg`` is the collision model's resolution (the trajectory is checked at the
+    same step), the step of the swept check between two measurements.
+    """
+
+    limit_tolerance_deg: float = 0.1
+    following_static_deg: float = 1.0
+    response_s: float = 0.05
+    overrun_factor: float = 6.0
+    speed_slack: float = 1.5
+    step_tolerance_deg: float = 0.1
+    path_deviation_limit_mm: float = 30.0
+    resolution_deg: float = 0.25
+
+
+@dataclass(frozen=True)
+class CycleFigures:
+    """One cycle's figures for the measured arm: the swept clearance (None without obstacles),
+    the following error per joint (deg), the path deviation (deg in joint space, mm at the end
+    effector) and the time lag (mm at the end effector)."""
+
+    clearance_mm: float | None
+    following_deg: np.ndarray
+    path_deviation_deg: float
+    path_deviation_mm: float
+    time_lag_mm: float
+    ee_position_mm: np.ndarray
+
+
+@dataclass
+class _Sample:
+    q_rad: np.ndarray
+    t_s: float
+
+
+class MotionMonitor:
+    """Checks what the arm does, from the measured joints, whatever the drive says of itself.
+
+    Each cycle ``observe(q, t, tau)`` (``q`` measured at run time ``t``, ``tau`` into the
+    trajectory), after the previous measurement ``q_prev`` at ``t_prev`` (dt = t − t_prev), with
+    the control period T, per joint j (v_j its speed limit):
+
+    - joint limits: lower_j − tol ≤ q_j ≤ upper_j + tol (tol = ``limit_tolerance_deg``);
+    - measured step: |q_j − q_prev_j| ≤ slack · v_j · min(dt + r, F·T) + step_tol (F the
+      overrun factor, r the read's duration: two readings of a joint are at most dt + r apart;
+      slack covers the drive's own speed margin, 1.2 on the Fuji profile): a larger step is faster than the joint may move, or more than the mirror can
+      have checked between two samples;
+    - cycle time: dt ≤ F · T (a longer gap leaves the arm unwatched);
+    - swept collision: poses interpolated from q_prev to q at ``resolution_deg`` (whole-arm
+      model, the world's margin); the cycle's clearance is the minimum over them;
+    - following error against the trajectory's profile at the measurement time,
+      |q_j − q_plan_j(tau)| ≤ v_j · (dt + T + t_r) + e_static: a set-point is sent one period
+      ahead, the drive may trail it by its response time t_r, and the arm may have moved at
+      most v_j · (dt + r) since it was last seen (60°/s at 60 Hz, r = 0: 6.0°);
+    - path deviation: the distance of q from the checked path (the trajectory sampled at
+      ``resolution_deg``, as a joint-space polyline): the offset from the nearest point, less
+      v_j · r per joint (the skew of a sequential read), mapped to the end effector, ≤
+      ``path_deviation_limit_mm``. The time lag (end effector from q_plan(tau)) is reported.
+
+    Any breach raises ``SafetyStop`` with one line naming the joint, the value and the bound;
+    ``observe`` computes the cycle's figures first and hands them to ``report`` so that the
+    breaching cycle is recorded too.
+    """
+
+    def __init__(
+        self,
+        world: World,
+        trajectory: Trajectory,
+        period_s: float,
+        limits: MonitorLimits | None = None,
+    ) -> None:
+        self.world = world
+        self.robot = world.robot
+        self.trajectory = trajectory
+        self.period_s = float(period_s)
+        self.limits = limits or MonitorLimits()
+        self.v_max_rad_s = np.radians(self.robot.max_velocity_deg_s)
+        self._path_rad = checked_path(trajectory, self.limits.resolution_deg, self.v_max_rad_s)
+        self._path_ee_mm = self.robot.forward(self._path_rad)
+        self._previous: _Sample | None = None
+
+    @property
+    def joint_names(self) -> tuple[str, ...]:
+        return self.robot.joint_names
+
+    def start(self, q_rad: np.ndarray, t_s: float) -> None:
+        """The measurement before the first cycle (at activation)."""
+        self._previous = _Sample(np.asarray(q_rad, dtype=float).copy(), float(t_s))
+
+    def observe(
+        self,
+        q_rad: np.ndarray,
+        t_s: float,
+        tau_s: float,
+        report: Callable[[CycleFigures], None] | None = None,
+        read_s: float = 0.0,
+    ) -> CycleFigures:
+        """Check one measurement taken over ``read_s`` from ``t_s`` (axes are read one after
+        the other); ``report`` gets the figures before any breach is raised."""
+        q = np.asarray(q_rad, dtype=float)
+        if q.shape != self.robot.lower_rad.shape or not np.all(np.isfinite(q)):
+            raise SafetyStop("measurement_invalid", f"measured joints {q!r} are not 3 angles")
+        previous = self._previous or _Sample(q.copy(), float(t_s))
+        dt = max(float(t_s) - previous.t_s, 0.0)
+        read_s = max(read_s, 0.0)
+        step_limit = self._step_limit_rad(dt + read_s)
+        step = np.abs(q - previous.q_rad)
+        swept = previous.q_rad if np.all(step <= step_limit) else q
+        clearance, closest = self._swept_clearance(swept, q)
+        plan = self.trajectory.sample(tau_s)
+        following = np.abs(q - plan)
+        skew_rad = self.v_max_rad_s * read_s
+        nearest, deviation_rad = self._path_deviation(q, skew_rad)
+        nearest_ee = self.robot.forward(nearest)
+        ee = self.robot.forward(q)
+        figures = CycleFigures(
+            clearance_mm=clearance,
+            following_deg=np.degrees(following),
+            path_deviation_deg=math.degrees(float(np.linalg.norm(deviation_rad))),
+            path_deviation_mm=float(
+                np.linalg.norm(self.robot.forward(nearest + deviation_rad) - nearest_ee)
+            ),
+            time_lag_mm=float(np.linalg.norm(ee - self.robot.forward(plan))),
+            ee_position_mm=ee,
+        )
+        self._previous = _Sample(q.copy(), float(t_s))
+        if report is not None:
+            report(figures)
+        self._check_limits(q)
+        self._check_cycle(dt)
+        self._check_step(step, step_limit, dt + read_s)
+        if closest is not None and closest.clearance_mm < 0.0:
+            raise SafetyStop(
+                "collision",
+                f"twin sees {closest.link} {-closest.clearance_mm:.1f} mm inside the margin of "
+                f"{closest.obstacle} (swept from the previous sample)",
+            )
+        self._check_following(following, dt + read_s)
+        self._check_path(figures, deviation_rad)
+        return figures
+
+    def following_bound_rad(self, dt_s: float) -> np.ndarray:
+        """v_j · (dt + T + t_r) + e_static, per joint."""
+        static = math.radians(self.limits.following_static_deg)
+        window_s = dt_s + self.period_s + self.limits.response_s
+        return self.v_max_rad_s * window_s + static
+
+    def _step_limit_rad(self, dt_s: float) -> np.ndarray:
+        window = min(dt_s, self.limits.overrun_factor * self.period_s)
+        tol = math.radians(self.limits.step_tolerance_deg)
+        return self.limits.speed_slack * self.v_max_rad_s * window + tol
+
+    def _swept_clearance(
+        self, q_from: np.ndarray, q_to: np.ndarray
+    ) -> tuple[float | None, Clearance | None]:
+        """The closest (link, obstacle) over poses from ``q_from`` to ``q_to`` (both included)."""
+        if not self.world.obstacles:
+            return None, None
+        resolution = math.radians(self.limits.resolution_deg)
+        n = max(1, math.ceil(float(np.max(np.abs(q_to - q_from))) / resolution))
+        closest: Clearance | None = None
+        for s in np.linspace(0.0, 1.0, n + 1)[1:] if n > 1 else (1.0,):
+            self.world.set_joint_positions(q_from + (q_to - q_from) * s)
+            c = self.world.min_clearance("body")
+            if c is not None and (closest is None or c.clearance_mm < closest.clearance_mm):
+                closest = c
+        if n > 1:  # the start pose was the previous cycle's end: checked then
+            self.world.set_joint_positions(q_to)
+        return (None if closest is None else closest.clearance_mm), closest
+
+    def _path_deviation(self, q: np.ndarray, skew_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The nearest point of the checked polyline, and q's offset from it (rad) beyond what
+        the read's skew explains (each joint may have been read up to ``skew_rad`` of motion
+        away from the others)."""
+        a, b = self._path_rad[:-1], self._path_rad[1:]
+        ab = b - a
+        length2 = np.einsum("ij,ij->i", ab, ab)
+        s = np.clip(np.einsum("ij,ij->i", q - a, ab) / np.where(length2 > 0, length2, 1.0), 0, 1)
+        points = a + ab * s[:, None]
+        k = int(np.argmin(np.linalg.norm(q - points, axis=1)))
+        offset = q - points[k]
+        return points[k], np.sign(offset) * np.maximum(np.abs(offset) - skew_rad, 0.0)
+
+    def _check_limits(self, q: np.ndarray) -> None:
+        tol = math.radians(self.limits.limit_tolerance_deg)
+        lower, upper = self.robot.lower_rad, self.robot.upper_rad
+        excess = np.maximum(lower - tol - q, q - upper - tol)
+        if np.any(excess > 0):
+            j = int(np.argmax(excess))
+            raise SafetyStop(
+                "joint_limit",
+                f"{self.joint_names[j]} measured {math.degrees(q[j]):.3f}° outside "
+                f"[{math.degrees(lower[j]):.3f}, {math.degrees(upper[j]):.3f}]° "
+                f"± {self.limits.limit_tolerance_deg:g}°",
+            )
+
+    def _check_step(self, step: np.ndarray, limit: np.ndarray, dt_s: float) -> None:
+        if np.any(step > limit):
+            j = int(np.argmax(step - limit))
+            raise SafetyStop(
+                "measured_step",
+                f"{self.joint_names[j]} moved {math.degrees(step[j]):.3f}° in {dt_s * 1000:.1f} ms "
+                f"between two samples, over the bound {math.degrees(limit[j]):.3f}° "
+                f"({self.limits.speed_slack:g} × {math.degrees(self.v_max_rad_s[j]):.0f}°/s)",
+            )
+
+    def _check_cycle(self, dt_s: float) -> None:
+        bound = self.limits.overrun_factor * self.period_s
+        if dt_s > bound:
+            raise SafetyStop(
+                "cycle_overrun",
+                f"cycle took {dt_s * 1000:.1f} ms, over the bound {bound * 1000:.1f} ms "
+                f"({self.limits.overrun_factor:g} × the period {self.period_s * 1000:.1f} ms)",
+            )
+
+    def _check_following(self, error: np.ndarray, dt_s: float) -> None:
+        bound = self.following_bound_rad(dt_s)
+        if np.any(error > bound):
+            j = int(np.argmax(error - bound))
+            raise SafetyStop(
+                "following_error",
+                f"{self.joint_names[j]} following error {math.degrees(error[j]):.2f}° from the "
+                f"profile over the bound {math.degrees(bound[j]):.2f}°",
+            )
+
+    def _check_path(self, figures: CycleFigures, deviation_rad: np.ndarray) -> None:
+        bound = self.limits.path_deviation_limit_mm
+        if figures.path_deviation_mm > bound:
+            j = int(np.argmax(np.abs(deviation_rad)))
+            raise SafetyStop(
+                "path_deviation",
+                f"end effector {figures.path_deviation_mm:.1f} mm from the checked path, over "
+                f"the bound {bound:g} mm ({self.joint_names[j]} "
+                f"{math.degrees(deviation_rad[j]):+.2f}° off it)",
+            )
+
+
+def checked_path(
+    trajectory: Trajectory, resolution_deg: float, v_max_rad_s: np.ndarray
+) -> np.ndarray:
+    """The trajectory sampled so that no joint moves more than ``resolution_deg`` between
+    samples (as the collision check samples it): the checked path, (N ≥ 2, 3) rad."""
+    dt = math.radians(resolution_deg) / float(np.max(v_max_rad_s))
+    times = np.append(np.arange(0.0, trajectory.duration_s, dt), trajectory.duration_s)
+    q = np.atleast_2d(trajectory.sample(times))
+    return q if len(q) > 1 else np.vstack((q, q))

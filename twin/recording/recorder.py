@@ -29,6 +29,7 @@ import dataclasses
 import hashlib
 import importlib.metadata
 import json
+import math
 import platform
 import re
 import signal
@@ -98,7 +99,7 @@ CYCLE_TOPICS = (
     "/metrics",
 )
 # /metrics is a Float64MultiArray of these, one per cycle (its layout names them too).
-METRICS = ("tracking_error_mm", "clearance_mm")
+METRICS = ("tracking_error_mm", "clearance_mm", "path_deviation_mm", "time_lag_mm")
 
 
 @dataclass
@@ -458,6 +459,9 @@ class RunRecorder:
         ee_position_mm: np.ndarray,
         tracking_error_mm: float,
         clearance_mm: float,
+        *,
+        path_deviation_mm: float | None = None,
+        time_lag_mm: float | None = None,
     ) -> None:
         q = np.asarray(measured_rad, dtype=float).tolist()
         self._pending.append(
@@ -469,6 +473,8 @@ class RunRecorder:
                 np.asarray(ee_position_mm, dtype=float).tolist(),
                 float(tracking_error_mm),
                 float(clearance_mm),
+                math.nan if path_deviation_mm is None else float(path_deviation_mm),
+                math.nan if time_lag_mm is None else float(time_lag_mm),
             )
         )
         self._last = (t_s, q)
@@ -546,7 +552,7 @@ class RunRecorder:
             tf, orientation = self._tf_rows(head, q)
             ee_m = np.array([b[4] for b in batch]) / 1000.0
             poses = self._pose.pack_rows(np.hstack((head, ee_m, orientation)))
-            metrics = self._metrics.pack_rows(np.array([b[5:7] for b in batch]))
+            metrics = self._metrics.pack_rows(np.array([b[5:9] for b in batch]))
             for k, stamp in enumerate(stamps.tolist()):
                 self._out.write_cycle(
                     stamp,
