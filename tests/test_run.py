@@ -27,7 +27,7 @@ from planner.kinematics import Palletizer
 from planner.obstacles import Sphere
 from planner.trajectory import Trajectory, retime
 from twin.execution.loop import LoopSettings, RunResult, SimClock, WallClock, execute
-from twin.execution.safety import ClearanceCheck, CommandGuard, MonitorLimits
+from twin.execution.safety import ClearanceCheck, CommandGuard
 from twin.model.urdf import urdf_path
 from twin.model.world import World
 from twin.pipeline import joint_limits

@@ -204,8 +204,9 @@ class MotionMonitor:
     - joint limits: lower_j − tol ≤ q_j ≤ upper_j + tol (tol = ``limit_tolerance_deg``);
     - measured step: |q_j − q_prev_j| ≤ slack · v_j · min(dt + r, F·T) + step_tol (F the
       overrun factor, r the read's duration: two readings of a joint are at most dt + r apart;
-      slack covers the drive's own speed margin, 1.2 on the Fuji profile): a larger step is faster than the joint may move, or more than the mirror can
-      have checked between two samples;
+      slack covers the drive's own speed margin, 1.2 on the Fuji profile): a larger step is
+      faster than the joint may move, or more than the mirror can have checked between two
+      samples;
     - cycle time: dt ≤ F · T (a longer gap leaves the arm unwatched);
     - swept collision: poses interpolated from q_prev to q at ``resolution_deg`` (whole-arm
       model, the world's margin); the cycle's clearance is the minimum over them;
