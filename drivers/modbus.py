@@ -52,6 +52,14 @@ IMMEDIATE_STATUS_ABS = 0x00FF0000  # status HH = 0 (bit0 = 0: ABS), M code HL = 
 SPEED_MARGIN = 1.2
 VELOCITY_SLACK = 1.5
 SETTLED_DEVIATION_UNITS = 1
+POLL_S = 0.01  # the stop sequence's and activation's polling pace (bus replies come first)
+SERVO_OFF_TRIES = 3
+
+
+class ServoOffFailed(DriverError):
+    """A drive did not confirm servo OFF after the retries; the message says which and why."""
+
+    reason = "servo_off_failed"
 
 
 @dataclass(frozen=True)
@@ -86,6 +94,7 @@ class ModbusDriver(Driver):
     binding: Binding = field(init=False)
     link: ModbusLink | None = field(default=None, init=False)
     stopped_by: DriverError | None = field(default=None, init=False)
+    servo_off_failure: str | None = field(default=None, init=False)
     _last_command_rad: np.ndarray | None = field(default=None, init=False)
     _last_command_s: float = field(default=0.0, init=False)
     _last_readings: list[AxisReading] = field(default_factory=list, init=False)
@@ -160,15 +169,14 @@ class ModbusDriver(Driver):
             )
         self.binding.require_motion_ready()
         self.stopped_by = None
+        self.servo_off_failure = None
         self._last_command_rad = None
         try:
-            readings = self._read_all()
-            speeds_deg_s = np.degrees(self.limits.max_velocity_rad_s)
-            for axis, reading, speed in zip(self.axes, readings, speeds_deg_s, strict=True):
-                self._prepare_axis(axis, reading.feedback_units, float(speed))
-            self._wait_ready()
+            self._activate_all()
         except DriverError as exc:
             self._safe_stop(exc)
+            if self.servo_off_failure is not None:
+                raise ServoOffFailed(f"{exc}; {self.servo_off_failure}") from exc
             raise
 
     def _on_read(self, time_s: float, period_s: float) -> JointState:
@@ -217,19 +225,22 @@ class ModbusDriver(Driver):
 
     def _on_deactivate(self) -> None:
         """Servo stop, then OFF: a settled arm keeps its target, a moving one holds where it
-        is; servo OFF waits (up to ``hold_time_s``) until the motors have caught up."""
-        if self.stopped_by is not None:
-            return
-        if not self._settled(self._last_readings):
-            self._hold_all()
-        deadline = time.monotonic() + self.hold_time_s
-        while time.monotonic() < deadline:
-            try:
-                if self._settled(self._read_all(), SETTLED_DEVIATION_UNITS):
+        is; servo OFF waits (up to ``hold_time_s``, polling every ``POLL_S``) until the motors
+        have caught up. Raises ``ServoOffFailed`` if a drive did not confirm servo OFF."""
+        if self.stopped_by is None:
+            if not self._settled(self._last_readings):
+                self._hold_all()
+            deadline = time.monotonic() + self.hold_time_s
+            while time.monotonic() < deadline:
+                try:
+                    if self._settled(self._read_all(), SETTLED_DEVIATION_UNITS):
+                        break
+                except DriverError:
                     break
-            except DriverError:
-                break
-        self._servo_off_all()
+                time.sleep(POLL_S)
+            self._servo_off_all()
+        if self.servo_off_failure is not None:
+            raise ServoOffFailed(self.servo_off_failure)
 
     def _settled(self, readings: list[AxisReading], max_deviation_units: int | None = None) -> bool:
         in_pos = self.binding.signals["in_position"]
@@ -323,29 +334,39 @@ class ModbusDriver(Driver):
                 f"{reference}, allowed {math.degrees(allowed[j]):.3f}°"
             )
 
-    def _prepare_axis(self, axis: AxisScale, feedback_units: int, max_speed_deg_s: float) -> None:
-        """Watchdog time, immediate-value data (ABS, hold here, the joint's speed limit with
-        a margin), alarm reset, servo ON."""
+    def _activate_all(self) -> None:
+        """In phases across the stations, so that none waits on the others with its CONT word
+        set (its watchdog counts only then): the data of every axis with CONT = 0 (watchdog
+        time, immediate value: ABS, hold here, the joint's speed limit with a margin), the
+        alarm-reset pulse of each, servo ON of each back to back, then reading every station
+        in turn until all are ready."""
         c = self.binding.commissioning
         sig = self.binding.signals
         imm = self.binding.immediate
-        st = axis.station
-        if c.watchdog_timeout_s is not None and c.watchdog_address is not None:
-            self._write_item(st, c.watchdog_address, round(c.watchdog_timeout_s * 100), False)
-        rpm = min(axis.rpm_for(max_speed_deg_s) * SPEED_MARGIN, c.max_motor_speed_rpm)
+        readings = self._read_all()
+        speeds_deg_s = np.degrees(self.limits.max_velocity_rad_s)
         accel = round(c.accel_time_ms * 10)
-        values = {
-            imm.status_mcode: (IMMEDIATE_STATUS_ABS, False),
-            imm.position: (feedback_units, True),
-            imm.speed: (round(rpm * 100), False),
-            imm.accel_time: (accel, False),
-            imm.decel_time: (accel, False),
-        }
-        for address, (value, signed) in values.items():
-            self._write_item(st, address, value, signed)
-        self._write_item(st, self._cont, sig["alarm_reset"].mask, False)
-        self._write_item(st, self._cont, 0, False)
-        self._write_item(st, self._cont, sig["servo_on"].mask, False)
+        for axis, reading, speed in zip(self.axes, readings, speeds_deg_s, strict=True):
+            st = axis.station
+            if c.watchdog_timeout_s is not None and c.watchdog_address is not None:
+                self._write_item(st, c.watchdog_address, round(c.watchdog_timeout_s * 100), False)
+            rpm = min(axis.rpm_for(float(speed)) * SPEED_MARGIN, c.max_motor_speed_rpm)
+            values = {
+                imm.status_mcode: (IMMEDIATE_STATUS_ABS, False),
+                imm.position: (reading.feedback_units, True),
+                imm.speed: (round(rpm * 100), False),
+                imm.accel_time: (accel, False),
+                imm.decel_time: (accel, False),
+            }
+            for address, (value, signed) in values.items():
+                self._write_item(st, address, value, signed)
+        for axis in self.axes:
+            self._write_item(axis.station, self._cont, sig["alarm_reset"].mask, False)
+            self._write_item(axis.station, self._cont, 0, False)
+        self._link().reset_gaps()
+        for axis in self.axes:
+            self._write_item(axis.station, self._cont, sig["servo_on"].mask, False)
+        self._wait_ready()
 
     def _wait_ready(self) -> None:
         sig = self.binding.signals
@@ -358,29 +379,101 @@ class ModbusDriver(Driver):
             if all(sig["ready"].is_on(r.out_word) for r in readings):
                 return
             if time.monotonic() > deadline:
-                raise DriveAlarm(f"drives not ready {self.ready_timeout_s:.2f} s after servo ON")
-            time.sleep(0.01)
+                raise DriveAlarm(
+                    f"drives not ready {self.ready_timeout_s:.2f} s after servo ON"
+                    + self._watchdog_cause()
+                )
+            time.sleep(POLL_S)
+
+    def _watchdog_cause(self) -> str:
+        """Which station went longer without a query than its watchdog allows, if one did."""
+        timeout_s = self.binding.commissioning.watchdog_timeout_s
+        link = self._link()
+        gaps = [(link.max_gap_s(axis.station), axis) for axis in self.axes]
+        gap_s, axis = max(gaps, key=lambda g: g[0])
+        if timeout_s is None or gap_s <= timeout_s:
+            return ""
+        return (
+            f": {axis.name} (station {axis.station}) went {gap_s:.2f} s without a query, over "
+            f"its watchdog {timeout_s:.2f} s (PA2_95; a reply takes "
+            f"{link.mean_reply_s() * 1000:.0f} ms)"
+        )
+
+    def _live_stations(self) -> set[int]:
+        """Stations that answer now with servo ON in their CONT word, ready and no alarm: the
+        only ones a servo stop may write a target and a START to."""
+        sig = self.binding.signals
+        p = self.binding.profile
+        live = set()
+        for axis in self.axes:
+            try:
+                (cont,) = p.decode_items(
+                    self._link().read_registers(axis.station, self._cont, 2), False
+                )
+                reading = self._read_axis(axis)
+            except DriverError:
+                continue
+            if (
+                cont & sig["servo_on"].mask
+                and sig["ready"].is_on(reading.out_word)
+                and not sig["alarm"].is_on(reading.out_word)
+            ):
+                live.add(axis.station)
+        return live
 
     def _hold_all(self) -> None:
-        """Servo stop: each axis's target becomes its last measured position."""
+        """Servo stop: each live axis (``_live_stations``) gets its measured position as an
+        absolute target (ABS status rewritten, in case another client changed it) and a START
+        edge; a dropped or alarmed drive gets nothing here: a stop never turns a drive on or
+        starts one."""
         sig = self.binding.signals
         on, start = sig["servo_on"].mask, sig["start"].mask
-        imm = self.binding.immediate.position
+        imm = self.binding.immediate
+        live = self._live_stations()
         for axis, units in zip(self.axes, self._last_feedback_units, strict=True):
+            if axis.station not in live:
+                continue
             try:
                 self._write_item(axis.station, self._cont, on, False)
-                self._write_item(axis.station, imm, units, True)
+                self._write_item(axis.station, imm.status_mcode, IMMEDIATE_STATUS_ABS, False)
+                self._write_item(axis.station, imm.position, units, True)
                 self._write_item(axis.station, self._cont, on | start, False)
             except DriverError:
                 continue
 
     def _servo_off_all(self) -> None:
-        """Servo OFF on every axis, each tried once (a late reply may still mean it was done)."""
+        """Servo OFF on every axis, each retried up to ``SERVO_OFF_TRIES`` times at the bus's
+        pace, then confirmed by reading its OUT word; what failed is kept in
+        ``servo_off_failure`` (one line) and raised by ``deactivate``."""
+        sig = self.binding.signals
+        unconfirmed: list[str] = []
+        last_error = ""
         for axis in self.axes:
-            try:
-                self._write_item(axis.station, self._cont, 0, False)
-            except DriverError:
-                continue
+            for attempt in range(SERVO_OFF_TRIES):
+                if attempt:
+                    time.sleep(POLL_S)
+                try:
+                    self._write_item(axis.station, self._cont, 0, False)
+                    break
+                except DriverError as exc:
+                    last_error = str(exc)
+            else:
+                try:
+                    ready = sig["ready"].is_on(self._read_axis(axis).out_word)
+                    state = "still ready" if ready else "reports not ready"
+                except DriverError:
+                    state = "unreadable"
+                unconfirmed.append(f"{axis.name} (station {axis.station}) {state}")
+        if unconfirmed:
+            watchdog = self.binding.commissioning.watchdog_timeout_s
+            backstop = (
+                "" if watchdog is None else f"; the drives' watchdog ({watchdog:.2f} s) is left"
+            )
+            self.servo_off_failure = (
+                f"servo OFF not confirmed after {SERVO_OFF_TRIES} tries each: "
+                + ", ".join(unconfirmed)
+                + f" (last: {last_error}){backstop}"
+            )
 
     def _safe_stop(self, cause: DriverError) -> None:
         """Best effort after a failure: hold, then servo OFF; afterwards nothing is sent."""

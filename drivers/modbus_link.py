@@ -13,6 +13,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import socket
+import struct
 import time
 from collections import Counter
 from collections.abc import Callable, Sequence
@@ -80,6 +81,9 @@ class ModbusLink:
         self.backoff_s = backoff_s
         self.stats: Counter[str] = Counter()
         self._last_reply_s = 0.0
+        self._contact_s: dict[int, float] = {}
+        self._max_gap_s: dict[int, float] = {}
+        self._reply_s_total = 0.0
         self._client: ModbusTcpClient | ModbusSerialClient = self._new_client()
 
     def _new_client(self) -> ModbusTcpClient | ModbusSerialClient:
@@ -97,7 +101,8 @@ class ModbusLink:
         )
 
     def connect(self) -> None:
-        """Open the transport, retrying with doubling backoff; LinkLost if it stays closed."""
+        """Open the transport, retrying with doubling backoff; LinkLost if it stays closed
+        (naming the serial port's own error when it is one)."""
         delay = self.backoff_s
         for attempt in range(self.reconnect_attempts + 1):
             if self._client.connect():
@@ -108,7 +113,24 @@ class ModbusLink:
                 self.stats["reconnect_waits"] += 1
                 time.sleep(delay)
                 delay *= 2
-        raise LinkLost(f"cannot open {self.endpoint.describe()}")
+        why = self._serial_open_error()
+        raise LinkLost(f"cannot open {self.endpoint.describe()}" + (f": {why}" if why else ""))
+
+    def _serial_open_error(self) -> str:
+        """Why pyserial cannot open the serial endpoint with its settings ("" if it can, or
+        for TCP): pymodbus only logs it."""
+        ep = self.endpoint
+        if not isinstance(ep, SerialEndpoint):
+            return ""
+        import serial
+
+        try:
+            serial.Serial(
+                ep.device, baudrate=ep.baud, parity=ep.parity, stopbits=ep.stopbits, timeout=0
+            ).close()
+        except (serial.SerialException, OSError, ValueError) as exc:
+            return _short(exc)
+        return ""
 
     def _prepare_transport(self) -> None:
         """TCP: no Nagle delay (a broadcast gets no reply to flush it). Serial: drop bytes
@@ -121,14 +143,49 @@ class ModbusLink:
         else:
             transport.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
 
-    def close(self) -> None:
-        """Close the socket or serial port (pymodbus' own error path does not)."""
-        self._client.close()
+    def close(self, abort: bool = False) -> None:
+        """Close the socket or serial port (pymodbus' own error path does not). ``abort``
+        drops what is still queued: TCP closes with a reset (a server that was not reading,
+        e.g. a stopped process, never carries out the unanswered requests), a serial port
+        discards its unsent output."""
         transport = getattr(self._client, "socket", None)
+        if abort and transport is not None:
+            with contextlib.suppress(OSError, AttributeError, ValueError):
+                if isinstance(self.endpoint, SerialEndpoint):
+                    transport.reset_output_buffer()
+                else:
+                    transport.setsockopt(
+                        socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0)
+                    )
+        self._client.close()
         if transport is not None:
             with contextlib.suppress(OSError):
                 transport.close()
         self._client = self._new_client()
+
+    def reset_gaps(self) -> None:
+        """Start measuring the longest silence per station afresh (from now)."""
+        now = time.monotonic()
+        self._contact_s = dict.fromkeys(self._contact_s, now)
+        self._max_gap_s = {}
+
+    def max_gap_s(self, station: int) -> float:
+        """The longest time a station went without a query since ``reset_gaps``, counting up to
+        now."""
+        now = time.monotonic()
+        since = now - self._contact_s.get(station, now)
+        return max(self._max_gap_s.get(station, 0.0), since)
+
+    def mean_reply_s(self) -> float:
+        """Mean duration of a transaction so far."""
+        return self._reply_s_total / max(self.stats["requests"], 1)
+
+    def _touch(self, station: int) -> None:
+        now = time.monotonic()
+        previous = self._contact_s.get(station)
+        if previous is not None:
+            self._max_gap_s[station] = max(self._max_gap_s.get(station, 0.0), now - previous)
+        self._contact_s[station] = now
 
     def read_registers(self, station: int, address: int, count: int) -> list[int]:
         """FC03; retried once after a reconnect if no answer came."""
@@ -136,6 +193,7 @@ class ModbusLink:
             lambda: self._client.read_holding_registers(address, count=count, device_id=station),
             f"station {station} read 0x{address:04X}",
             retry=True,
+            station=station,
         )
         if len(reply.registers) != count:
             raise LinkLost(
@@ -149,6 +207,7 @@ class ModbusLink:
             lambda: self._client.write_registers(address, list(values), device_id=station),
             f"station {station} write 0x{address:04X}",
             retry=False,
+            station=station,
         )
 
     def broadcast_registers(self, station: int, address: int, values: Sequence[int]) -> None:
@@ -175,8 +234,13 @@ class ModbusLink:
         message = reply.message
         return message if isinstance(message, int) else int.from_bytes(bytes(message or b""), "big")
 
-    def _call(self, request: Callable[[], T], what: str, retry: bool) -> T:
-        """One transaction; a read (``retry``) gets one more try after a reconnect."""
+    def _call(
+        self, request: Callable[[], T], what: str, retry: bool, station: int | None = None
+    ) -> T:
+        """One transaction; a read (``retry``) gets one more try after a reconnect. The
+        station's silence clock restarts when the request goes out."""
+        if station is not None:
+            self._touch(station)
         try:
             reply: Any = self._transact(request)
         except (ModbusException, OSError, LinkLost) as exc:
@@ -198,16 +262,18 @@ class ModbusLink:
         """Send after the T2 gap; on any failure close the transport before re-raising."""
         self._respect_t2()
         self.stats["requests"] += 1
+        sent_s = time.monotonic()
         try:
             if not self._client.connected:
                 self.connect()
             return request()
         except (ModbusException, OSError, LinkLost):
             self.stats["failures"] += 1
-            self.close()
+            self.close(abort=True)
             raise
         finally:
             self._last_reply_s = time.monotonic()
+            self._reply_s_total += self._last_reply_s - sent_s
 
     def _lost(self, what: str, exc: BaseException) -> LinkLost:
         if isinstance(exc, ModbusIOException):

@@ -3,6 +3,7 @@ TCP on loopback and RTU on a socat pty pair; faults, arming, bindings and timeou
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import shutil
@@ -34,7 +35,7 @@ from drivers.base import (
     NotArmed,
 )
 from drivers.emulator import Emulator, Faults, TcpServer
-from drivers.modbus import ModbusDriver
+from drivers.modbus import ModbusDriver, ServoOffFailed
 from drivers.modbus_link import ExceptionReply, ModbusLink, TcpEndpoint
 from drivers.profile import emulator_commissioning_path
 from twin.bench import bus as bench_bus
@@ -178,7 +179,10 @@ def test_every_fault_ends_in_a_safe_stop_and_no_further_writes(
         writes = emulator.status()["writes"]
         with pytest.raises(DriverError, match="stopped after"):
             driver.write(JointCommand(np.radians(GOAL_DEG)), 9.0, PERIOD_S)
-        driver.deactivate()
+        try:  # a drive that cannot answer cannot confirm servo OFF: deactivate says so
+            driver.deactivate()
+        except ServoOffFailed as exc:
+            assert "servo OFF not confirmed" in str(exc) and "\n" not in str(exc)
         driver.cleanup()
         if watchdog_needed:  # the link is unusable: the drive's own PA2_95 time-over acts
             time.sleep(0.6)
@@ -205,7 +209,8 @@ def test_rtu_faults_end_in_link_lost_and_servo_off(
         driver.activate()
         with pytest.raises(LinkLost, match="no answer"):
             stream_to(driver, GOAL_DEG, move_s=1.5, settle_s=1.0)
-        driver.deactivate()
+        with contextlib.suppress(ServoOffFailed):  # replies too late to confirm it
+            driver.deactivate()
         driver.cleanup()
         status = sim.stop()
     assert not any(s["servo_on"] for s in status["stations"].values()), status["stations"]
