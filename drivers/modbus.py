@@ -442,27 +442,35 @@ class ModbusDriver(Driver):
                 continue
 
     def _servo_off_all(self) -> None:
-        """Servo OFF on every axis, each retried up to ``SERVO_OFF_TRIES`` times at the bus's
-        pace, then confirmed by reading its OUT word; what failed is kept in
-        ``servo_off_failure`` (one line) and raised by ``deactivate``."""
-        sig = self.binding.signals
+        """Servo OFF on every axis, retried up to ``SERVO_OFF_TRIES`` times at the bus's pace.
+
+        A write is only sent while the link answers: after a request went unanswered, a read
+        probes the station first, and a station that does not answer gets no write (it would
+        only wait in the line and act late, after the run; the drive's watchdog stops it).
+        What failed is kept in ``servo_off_failure`` (one line) and raised by ``deactivate``."""
         unconfirmed: list[str] = []
         last_error = ""
         for axis in self.axes:
+            state = ""
             for attempt in range(SERVO_OFF_TRIES):
                 if attempt:
                     time.sleep(POLL_S)
                 try:
-                    self._write_item(axis.station, self._cont, 0, False)
+                    if not self._link().answered:
+                        self._read_axis(axis)
+                except LinkLost as exc:
+                    last_error, state = str(exc), "no answer, nothing sent"
                     break
                 except DriverError as exc:
                     last_error = str(exc)
-            else:
                 try:
-                    ready = sig["ready"].is_on(self._read_axis(axis).out_word)
-                    state = "still ready" if ready else "reports not ready"
-                except DriverError:
-                    state = "unreadable"
+                    self._write_item(axis.station, self._cont, 0, False)
+                    state = ""
+                    break
+                except DriverError as exc:
+                    last_error = str(exc)
+                    state = f"refused {attempt + 1} times"
+            if state:
                 unconfirmed.append(f"{axis.name} (station {axis.station}) {state}")
         if unconfirmed:
             watchdog = self.binding.commissioning.watchdog_timeout_s
@@ -470,7 +478,7 @@ class ModbusDriver(Driver):
                 "" if watchdog is None else f"; the drives' watchdog ({watchdog:.2f} s) is left"
             )
             self.servo_off_failure = (
-                f"servo OFF not confirmed after {SERVO_OFF_TRIES} tries each: "
+                "servo OFF not confirmed: "
                 + ", ".join(unconfirmed)
                 + f" (last: {last_error}){backstop}"
             )

@@ -11,9 +11,9 @@ reply and the next query. Registers are 16-bit; the profile turns them into item
 from __future__ import annotations
 
 import contextlib
+import errno
 import logging
 import socket
-import struct
 import time
 from collections import Counter
 from collections.abc import Callable, Sequence
@@ -81,6 +81,7 @@ class ModbusLink:
         self.backoff_s = backoff_s
         self.stats: Counter[str] = Counter()
         self._last_reply_s = 0.0
+        self.answered = True  # did the last transaction get an answer (a reply or an exception)
         self._contact_s: dict[int, float] = {}
         self._max_gap_s: dict[int, float] = {}
         self._reply_s_total = 0.0
@@ -124,12 +125,24 @@ class ModbusLink:
             return ""
         import serial
 
+        settings_error: type[BaseException] = OSError
+        with contextlib.suppress(ImportError):
+            import termios  # pyserial's tcsetattr raises termios.error, not an OSError
+
+            settings_error = termios.error
         try:
             serial.Serial(
                 ep.device, baudrate=ep.baud, parity=ep.parity, stopbits=ep.stopbits, timeout=0
             ).close()
-        except (serial.SerialException, OSError, ValueError) as exc:
+        except (serial.SerialException, ValueError) as exc:
             return _short(exc)
+        except settings_error as exc:
+            number, text = exc.args if len(exc.args) == 2 else (None, str(exc))
+            code = errno.errorcode.get(number, "") if isinstance(number, int) else ""
+            return (
+                f"the device refused the line settings {ep.baud} 8{ep.parity}{ep.stopbits} "
+                f"({text}{', ' + code if code else ''})"
+            )
         return ""
 
     def _prepare_transport(self) -> None:
@@ -145,18 +158,13 @@ class ModbusLink:
 
     def close(self, abort: bool = False) -> None:
         """Close the socket or serial port (pymodbus' own error path does not). ``abort``
-        drops what is still queued: TCP closes with a reset (a server that was not reading,
-        e.g. a stopped process, never carries out the unanswered requests), a serial port
-        discards its unsent output."""
+        (after a failed transaction): a serial port first discards output not yet sent. A
+        request already delivered cannot be recalled (a TCP server that was not reading, e.g.
+        a stopped process, still finds it in its socket when it resumes)."""
         transport = getattr(self._client, "socket", None)
-        if abort and transport is not None:
+        if abort and transport is not None and isinstance(self.endpoint, SerialEndpoint):
             with contextlib.suppress(OSError, AttributeError, ValueError):
-                if isinstance(self.endpoint, SerialEndpoint):
-                    transport.reset_output_buffer()
-                else:
-                    transport.setsockopt(
-                        socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0)
-                    )
+                transport.reset_output_buffer()
         self._client.close()
         if transport is not None:
             with contextlib.suppress(OSError):
@@ -266,14 +274,17 @@ class ModbusLink:
         try:
             if not self._client.connected:
                 self.connect()
-            return request()
+            reply = request()
         except (ModbusException, OSError, LinkLost):
             self.stats["failures"] += 1
+            self.answered = False
             self.close(abort=True)
             raise
         finally:
             self._last_reply_s = time.monotonic()
             self._reply_s_total += self._last_reply_s - sent_s
+        self.answered = True
+        return reply
 
     def _lost(self, what: str, exc: BaseException) -> LinkLost:
         if isinstance(exc, ModbusIOException):

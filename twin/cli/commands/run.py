@@ -1,7 +1,7 @@
 """``twin run SCENARIO``: plan, time-parameterise, execute on the sim arm or the drives, report.
 
 The work is ``twin.pipeline.run_scenario``; this module parses, calls it and prints.
-Exit 3: no path; 4: safety stop.
+Exit 3: no path; 4: safety stop, or servo OFF not confirmed by every drive.
 """
 
 from __future__ import annotations
@@ -113,16 +113,22 @@ def run(args: argparse.Namespace) -> int:
         print(f"log                {report['log']}")
     if report["stopped"] is not None:
         print(f"twin run: safety stop: {report['stopped']}", file=sys.stderr)
+    if report["servo_off"] is not None:
+        print(f"twin run: {report['servo_off']}", file=sys.stderr)
+    if report["stopped"] is not None or report["servo_off"] is not None:
         return EXIT_SAFETY_STOP
     return 0
 
 
 def print_text(report: dict[str, object]) -> None:
     clearance = report["min_clearance_mm"]
+    final = report["final_error_mm"]
     lines = [
         f"scenario {report['scenario']}  planner {report['planner']}  driver {report['driver']}",
-        f"final error        {report['final_error_mm']:.2f} mm",
+        "final error        "
+        + (f"{final:.2f} mm" if final is not None else f"none ({report['final_error_reason']})"),
         f"max tracking error {report['max_tracking_error_mm']:.2f} mm",
+        f"max path deviation {report['max_path_deviation_mm']:.2f} mm from the checked path",
         "min clearance      "
         + ("no obstacles" if clearance is None else f"{clearance:.1f} mm (margin included)"),
         f"duration           {report['duration_s']:.2f} s (wall {report['wall_time_s']:.2f} s)",
