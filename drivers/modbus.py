@@ -363,7 +363,7 @@ class ModbusDriver(Driver):
         for axis in self.axes:
             self._write_item(axis.station, self._cont, sig["alarm_reset"].mask, False)
             self._write_item(axis.station, self._cont, 0, False)
-        self._link().reset_gaps()
+        self._link().reset_gaps(c.watchdog_timeout_s)
         for axis in self.axes:
             self._write_item(axis.station, self._cont, sig["servo_on"].mask, False)
         self._wait_ready()
@@ -386,16 +386,16 @@ class ModbusDriver(Driver):
             time.sleep(POLL_S)
 
     def _watchdog_cause(self) -> str:
-        """Which station went longer without a query than its watchdog allows, if one did."""
-        timeout_s = self.binding.commissioning.watchdog_timeout_s
+        """The first station that went longer without a query than its watchdog allows."""
         link = self._link()
-        gaps = [(link.max_gap_s(axis.station), axis) for axis in self.axes]
-        gap_s, axis = max(gaps, key=lambda g: g[0])
-        if timeout_s is None or gap_s <= timeout_s:
+        silence = link.silence_over_limit()
+        if silence is None:
             return ""
+        station, gap_s = silence
+        name = next(a.name for a in self.axes if a.station == station)
         return (
-            f": {axis.name} (station {axis.station}) went {gap_s:.2f} s without a query, over "
-            f"its watchdog {timeout_s:.2f} s (PA2_95; a reply takes "
+            f": {name} (station {station}) went {gap_s:.2f} s without a query, over its watchdog "
+            f"{self.binding.commissioning.watchdog_timeout_s:.2f} s (PA2_95; a reply takes "
             f"{link.mean_reply_s() * 1000:.0f} ms)"
         )
 

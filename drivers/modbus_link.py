@@ -83,7 +83,8 @@ class ModbusLink:
         self._last_reply_s = 0.0
         self.answered = True  # did the last transaction get an answer (a reply or an exception)
         self._contact_s: dict[int, float] = {}
-        self._max_gap_s: dict[int, float] = {}
+        self._silence_limit_s: float | None = None
+        self.first_silence: tuple[int, float] | None = None
         self._reply_s_total = 0.0
         self._client: ModbusTcpClient | ModbusSerialClient = self._new_client()
 
@@ -171,18 +172,24 @@ class ModbusLink:
                 transport.close()
         self._client = self._new_client()
 
-    def reset_gaps(self) -> None:
-        """Start measuring the longest silence per station afresh (from now)."""
+    def reset_gaps(self, limit_s: float | None) -> None:
+        """Watch the silences per station afresh from now: ``first_silence`` will be the first
+        (station, seconds) a station went without a query for longer than ``limit_s``."""
         now = time.monotonic()
         self._contact_s = dict.fromkeys(self._contact_s, now)
-        self._max_gap_s = {}
+        self._silence_limit_s = limit_s
+        self.first_silence = None
 
-    def max_gap_s(self, station: int) -> float:
-        """The longest time a station went without a query since ``reset_gaps``, counting up to
-        now."""
+    def silence_over_limit(self) -> tuple[int, float] | None:
+        """The first silence over the limit since ``reset_gaps``, or a station silent that long
+        up to now, or None."""
+        if self.first_silence is not None or self._silence_limit_s is None:
+            return self.first_silence
         now = time.monotonic()
-        since = now - self._contact_s.get(station, now)
-        return max(self._max_gap_s.get(station, 0.0), since)
+        for station, contact_s in self._contact_s.items():
+            if now - contact_s > self._silence_limit_s:
+                return station, now - contact_s
+        return None
 
     def mean_reply_s(self) -> float:
         """Mean duration of a transaction so far."""
@@ -191,8 +198,11 @@ class ModbusLink:
     def _touch(self, station: int) -> None:
         now = time.monotonic()
         previous = self._contact_s.get(station)
-        if previous is not None:
-            self._max_gap_s[station] = max(self._max_gap_s.get(station, 0.0), now - previous)
+        limit = self._silence_limit_s
+        late = previous is not None and limit is not None and now - previous > limit
+        if late and self.first_silence is None:
+            assert previous is not None
+            self.first_silence = (station, now - previous)
         self._contact_s[station] = now
 
     def read_registers(self, station: int, address: int, count: int) -> list[int]:
