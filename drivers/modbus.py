@@ -52,8 +52,15 @@ IMMEDIATE_STATUS_ABS = 0x00FF0000  # status HH = 0 (bit0 = 0: ABS), M code HL = 
 SPEED_MARGIN = 1.2
 VELOCITY_SLACK = 1.5
 SETTLED_DEVIATION_UNITS = 1
+STALE_READING_S = 0.25  # without a commissioned watchdog
 POLL_S = 0.01  # the stop sequence's and activation's polling pace (bus replies come first)
 SERVO_OFF_TRIES = 3
+
+
+class ReadingsStale(DriverError):
+    """The last reading is too old to write a CONT word on (a drive may have dropped since)."""
+
+    reason = "stale_readings"
 
 
 class ServoOffFailed(DriverError):
@@ -98,6 +105,7 @@ class ModbusDriver(Driver):
     _last_command_rad: np.ndarray | None = field(default=None, init=False)
     _last_command_s: float = field(default=0.0, init=False)
     _last_readings: list[AxisReading] = field(default_factory=list, init=False)
+    _last_read_s: float = field(default=0.0, init=False)
 
     def __post_init__(self) -> None:
         if (self.host is None) == (self.serial is None):
@@ -208,14 +216,18 @@ class ModbusDriver(Driver):
         targets = [axis.to_units(math.degrees(a)) for axis, a in zip(self.axes, q, strict=True)]
         try:
             if self._broadcast_start:
+                self._check_fresh()
                 self._broadcast_cont(on)
                 for axis, units in zip(self.axes, targets, strict=True):
                     self._write_item(axis.station, imm, units, signed=True)
+                self._check_fresh()
                 self._broadcast_cont(on | start)
             else:
                 for axis, units in zip(self.axes, targets, strict=True):
+                    self._check_fresh()
                     self._write_item(axis.station, self._cont, on, signed=False)
                     self._write_item(axis.station, imm, units, signed=True)
+                    self._check_fresh()
                     self._write_item(axis.station, self._cont, on | start, signed=False)
         except DriverError as exc:
             self._safe_stop(exc)
@@ -293,7 +305,21 @@ class ModbusDriver(Driver):
     def _read_all(self) -> list[AxisReading]:
         readings = [self._read_axis(axis) for axis in self.axes]
         self._last_readings = readings
+        self._last_read_s = time.monotonic()
         return readings
+
+    def _check_fresh(self) -> None:
+        """Refuse to write a CONT word (which carries servo ON) on readings older than half the
+        drives' watchdog: a drive may have dropped since (a paused process, a stalled link),
+        and the word would switch it back on."""
+        c = self.binding.commissioning
+        limit_s = STALE_READING_S if c.watchdog_timeout_s is None else c.watchdog_timeout_s / 2
+        age_s = time.monotonic() - self._last_read_s
+        if age_s > limit_s:
+            raise ReadingsStale(
+                f"last reading {age_s:.2f} s old, over {limit_s:.2f} s (half the drives' "
+                "watchdog): not writing servo ON to drives that may have dropped"
+            )
 
     def _supervise(self, readings: list[AxisReading]) -> None:
         sig = self.binding.signals

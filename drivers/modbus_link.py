@@ -40,7 +40,12 @@ class ExceptionReply(DriverError):
         self.code = code
 
 
-EXCEPTION_NAMES = {1: "function not supported", 2: "bad address", 3: "bad data"}
+EXCEPTION_NAMES = {
+    1: "function not supported",
+    2: "bad address",
+    3: "bad data",
+    4: "server device failure",
+}
 
 
 @dataclass(frozen=True)

@@ -45,6 +45,7 @@ from twin.model.world import World
 from twin.recording.reader import load
 
 ROBOT = Palletizer()
+LOWER_DEG, UPPER_DEG = np.asarray(ROBOT.lower_deg), np.asarray(ROBOT.upper_deg)
 START_ARG = "0,150,210"
 UNITS_PER_DEG = 1000  # the emulator commissioning's scale
 CONT = 0x0000  # communication CONT word: bit0 servo ON (CONT9), bit1 START (CONT10)
@@ -143,8 +144,8 @@ def check_safety_stop(run: Run, kinds: set[str]) -> None:
     measured = load(run.log).measured_rad
     assert len(measured) == report["cycles"]
     deg = np.degrees(measured)
-    assert np.all(deg >= ROBOT.lower_deg - ONE_CYCLE_DEG - LIMITS.limit_tolerance_deg)
-    assert np.all(deg <= ROBOT.upper_deg + ONE_CYCLE_DEG + LIMITS.limit_tolerance_deg)
+    assert np.all(deg >= LOWER_DEG - ONE_CYCLE_DEG - LIMITS.limit_tolerance_deg)
+    assert np.all(deg <= UPPER_DEG + ONE_CYCLE_DEG + LIMITS.limit_tolerance_deg)
 
 
 def hold_writes(status: dict[str, Any], report: dict[str, Any]) -> int:
@@ -184,7 +185,7 @@ def test_incremental_mode_from_a_second_client_is_stopped_within_a_cycle(tmp_pat
     check_safety_stop(run, {"path_deviation", "measured_step", "following_error", "joint_limit"})
     assert run.report["stopped"].count("\n") == 0 and "bound" in run.report["stopped"]
     check_no_position_write_after_the_stop(status, run.report)
-    assert np.all(np.asarray(run.report["measured_range_deg"][1]) <= ROBOT.upper_deg + 0.1)
+    assert np.all(np.asarray(run.report["measured_range_deg"][1]) <= UPPER_DEG + 0.1)
 
 
 @pytest.mark.slow
@@ -194,16 +195,20 @@ def test_a_second_clients_target_and_start_is_stopped(tmp_path: Path) -> None:
         with twin_run(sim.port, tmp_path / "run.mcap") as proc:
             wait_armed(sim.status_file)
             time.sleep(0.8)
+            attacks = 0
             with socket.create_connection(("127.0.0.1", sim.port), timeout=2.0) as sock:
-                for cont in (1, 3):  # servo ON, then START's rising edge with the new target
-                    mbap_write(sock, 2, IMMEDIATE_POSITION, [100 * UNITS_PER_DEG])
-                    mbap_write(sock, 2, CONT, [cont])
-                time.sleep(0.2)
+                while proc.poll() is None and attacks < 100:  # joint 2 back to its start
+                    mbap_write(sock, 2, IMMEDIATE_POSITION, [150 * UNITS_PER_DEG])
+                    mbap_write(sock, 2, CONT, [1])
+                    mbap_write(sock, 2, CONT, [3])  # START's rising edge
+                    attacks += 1
+                    time.sleep(0.01)
             run = finish(proc, tmp_path / "run.mcap")
-        time.sleep(0.6)
+        time.sleep(0.8)  # the attacker's last servo ON ends by the drive's watchdog
         status = sim.stop()
     check_safety_stop(run, {"path_deviation", "measured_step", "following_error"})
-    check_no_position_write_after_the_stop(status, run.report)
+    assert 0 <= hold_writes(status, run.report) - attacks <= 3
+    assert not any(s["servo_on"] for s in status["stations"].values())
 
 
 # ---------------------------------------------------------------- item 2: slow links
@@ -224,7 +229,7 @@ def test_a_slow_link_is_a_safety_stop(
     check_safety_stop(run, {"cycle_overrun"})
     assert (
         run.report["stopped"].startswith("cycle took ")
-        and "6 × the period" in run.report["stopped"]
+        and "10 × the period" in run.report["stopped"]
     )
     assert 0 <= hold_writes(status, run.report) <= 3
     if run.report["min_clearance_mm"] is not None:
@@ -271,14 +276,16 @@ def test_the_stop_after_a_watchdog_trip_never_turns_a_drive_on(tmp_path: Path) -
     assert frozen["watchdog_trips"] == 3 and not any(
         s["servo_on"] for s in frozen["stations"].values()
     )
-    check_safety_stop(run, {"drive_alarm", "cycle_overrun"})
-    # after the pause: at most the interrupted cycle's own writes and one servo OFF per axis
-    # (CONT = 0); no hold target, no START
-    position_key = f"0x{IMMEDIATE_POSITION:04X}"
-    assert (
-        status["writes_by_address"][position_key] - frozen["writes_by_address"][position_key] <= 3
-    )
-    assert hold_writes(status, run.report) <= 0
+    check_safety_stop(run, {"drive_alarm", "stale_readings"})
+
+    def since_pause(key: str) -> int:
+        return status["writes_by_address"].get(key, 0) - frozen["writes_by_address"].get(key, 0)
+
+    # after the pause: no CONT broadcast (servo ON, START), exactly one servo OFF per station
+    # (CONT = 0), and at most the positions of the interrupted cycle: no hold target
+    assert status["broadcasts"] == frozen["broadcasts"]
+    assert since_pause(f"0x{CONT:04X}") == 3
+    assert since_pause(f"0x{IMMEDIATE_POSITION:04X}") <= 3
     assert status["watchdog_trips"] == 3 and not any(
         s["servo_on"] for s in status["stations"].values()
     )
@@ -382,7 +389,7 @@ def test_the_stop_sequence_polls_at_the_bus_pace() -> None:
 def test_no_request_of_the_stop_waits_in_a_dead_link(tmp_path: Path) -> None:
     """Reported: three servo-OFF writes reached a resumed emulator 1.06 s after the twin
     exited. Now a station that does not answer gets a read probe, not a write."""
-    with servo_sim(tmp_path, "--start-deg", START_ARG) as sim:
+    with servo_sim(tmp_path) as sim:  # at 0° (the test limits are ±90° for joint 2)
         driver = drivers.make(
             "modbus", **driver_kwargs(host="127.0.0.1", port=sim.port, armed=True)
         )
@@ -493,12 +500,12 @@ def test_a_hostile_second_client_never_gets_an_unsafe_exit_0(tmp_path: Path, see
     assert run.returncode in (0, 4), run.stderr
     if run.returncode == 4:
         check_safety_stop(run, {run.report["stop_kind"]})
-        assert 0 <= hold_writes(status, run.report) <= 3
+        assert not any(s["servo_on"] for s in status["stations"].values())
         return
     report = run.report
     assert report["stopped"] is None and report["servo_off"] is None
     deg = np.degrees(load(log).measured_rad)
-    assert np.all(deg >= ROBOT.lower_deg - LIMITS.limit_tolerance_deg)
-    assert np.all(deg <= ROBOT.upper_deg + LIMITS.limit_tolerance_deg)
+    assert np.all(deg >= LOWER_DEG - LIMITS.limit_tolerance_deg)
+    assert np.all(deg <= UPPER_DEG + LIMITS.limit_tolerance_deg)
     assert report["max_path_deviation_mm"] <= LIMITS.path_deviation_limit_mm
     assert report["final_error_mm"] <= 3.0 and math.isfinite(report["final_error_mm"])

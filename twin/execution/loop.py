@@ -319,12 +319,12 @@ def _safe_stop(
     try:
         driver.deactivate()
     except DriverError as exc:
-        failure = f"{exc.reason}: {exc}"
+        failure = str(exc) if exc.reason == "servo_off_failed" else f"servo OFF failed: {exc}"
     finally:
         try:
             driver.cleanup()
         except DriverError as exc:
-            failure = failure or f"{exc.reason}: {exc}"
+            failure = failure or f"servo OFF failed: {exc}"
     if sink is not None:
         if failure is None:
             sink.event(t_s, "servo_off", level="info")

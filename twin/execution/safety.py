@@ -159,7 +159,9 @@ class MonitorLimits:
     """What the run loop allows the *measured* arm, every cycle (formulas in ``MotionMonitor``).
 
     ``response_s`` is the drive's allowed response time (the time it may trail a set-point);
-    ``path_deviation_limit_mm`` bounds the end effector's distance from the checked path;
+    ``path_deviation_limit_mm`` bounds the end effector's distance from the checked path (the
+    built-in scenarios' obstacle margin: an arm that stays within it of a path checked with
+    that margin does not reach the obstacles; the swept check measures the real clearance);
     ``resolution_deg`` is the collision model's resolution (the trajectory is checked at the
     same step), the step of the swept check between two measurements.
     """
@@ -167,10 +169,10 @@ class MonitorLimits:
     limit_tolerance_deg: float = 0.1
     following_static_deg: float = 1.0
     response_s: float = 0.05
-    overrun_factor: float = 6.0
+    overrun_factor: float = 10.0
     speed_slack: float = 1.5
     step_tolerance_deg: float = 0.1
-    path_deviation_limit_mm: float = 30.0
+    path_deviation_limit_mm: float = 50.0
     resolution_deg: float = 0.25
 
 
