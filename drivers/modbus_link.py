@@ -11,6 +11,7 @@ reply and the next query. Registers are 16-bit; the profile turns them into item
 from __future__ import annotations
 
 import contextlib
+import errno
 import logging
 import socket
 import time
@@ -39,7 +40,12 @@ class ExceptionReply(DriverError):
         self.code = code
 
 
-EXCEPTION_NAMES = {1: "function not supported", 2: "bad address", 3: "bad data"}
+EXCEPTION_NAMES = {
+    1: "function not supported",
+    2: "bad address",
+    3: "bad data",
+    4: "server device failure",
+}
 
 
 @dataclass(frozen=True)
@@ -80,6 +86,11 @@ class ModbusLink:
         self.backoff_s = backoff_s
         self.stats: Counter[str] = Counter()
         self._last_reply_s = 0.0
+        self.answered = True  # did the last transaction get an answer (a reply or an exception)
+        self._contact_s: dict[int, float] = {}
+        self._silence_limit_s: float | None = None
+        self.first_silence: tuple[int, float] | None = None
+        self._reply_s_total = 0.0
         self._client: ModbusTcpClient | ModbusSerialClient = self._new_client()
 
     def _new_client(self) -> ModbusTcpClient | ModbusSerialClient:
@@ -97,7 +108,8 @@ class ModbusLink:
         )
 
     def connect(self) -> None:
-        """Open the transport, retrying with doubling backoff; LinkLost if it stays closed."""
+        """Open the transport, retrying with doubling backoff; LinkLost if it stays closed
+        (naming the serial port's own error when it is one)."""
         delay = self.backoff_s
         for attempt in range(self.reconnect_attempts + 1):
             if self._client.connect():
@@ -108,7 +120,36 @@ class ModbusLink:
                 self.stats["reconnect_waits"] += 1
                 time.sleep(delay)
                 delay *= 2
-        raise LinkLost(f"cannot open {self.endpoint.describe()}")
+        why = self._serial_open_error()
+        raise LinkLost(f"cannot open {self.endpoint.describe()}" + (f": {why}" if why else ""))
+
+    def _serial_open_error(self) -> str:
+        """Why pyserial cannot open the serial endpoint with its settings ("" if it can, or
+        for TCP): pymodbus only logs it."""
+        ep = self.endpoint
+        if not isinstance(ep, SerialEndpoint):
+            return ""
+        import serial
+
+        settings_error: type[BaseException] = OSError
+        with contextlib.suppress(ImportError):
+            import termios  # pyserial's tcsetattr raises termios.error, not an OSError
+
+            settings_error = termios.error
+        try:
+            serial.Serial(
+                ep.device, baudrate=ep.baud, parity=ep.parity, stopbits=ep.stopbits, timeout=0
+            ).close()
+        except (serial.SerialException, ValueError) as exc:
+            return _short(exc)
+        except settings_error as exc:
+            number, text = exc.args if len(exc.args) == 2 else (None, str(exc))
+            code = errno.errorcode.get(number, "") if isinstance(number, int) else ""
+            return (
+                f"the device refused the line settings {ep.baud} 8{ep.parity}{ep.stopbits} "
+                f"({text}{', ' + code if code else ''})"
+            )
+        return ""
 
     def _prepare_transport(self) -> None:
         """TCP: no Nagle delay (a broadcast gets no reply to flush it). Serial: drop bytes
@@ -121,14 +162,53 @@ class ModbusLink:
         else:
             transport.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
 
-    def close(self) -> None:
-        """Close the socket or serial port (pymodbus' own error path does not)."""
-        self._client.close()
+    def close(self, abort: bool = False) -> None:
+        """Close the socket or serial port (pymodbus' own error path does not). ``abort``
+        (after a failed transaction): a serial port first discards output not yet sent. A
+        request already delivered cannot be recalled (a TCP server that was not reading, e.g.
+        a stopped process, still finds it in its socket when it resumes)."""
         transport = getattr(self._client, "socket", None)
+        if abort and transport is not None and isinstance(self.endpoint, SerialEndpoint):
+            with contextlib.suppress(OSError, AttributeError, ValueError):
+                transport.reset_output_buffer()
+        self._client.close()
         if transport is not None:
             with contextlib.suppress(OSError):
                 transport.close()
         self._client = self._new_client()
+
+    def reset_gaps(self, limit_s: float | None) -> None:
+        """Watch the silences per station afresh from now: ``first_silence`` will be the first
+        (station, seconds) a station went without a query for longer than ``limit_s``."""
+        now = time.monotonic()
+        self._contact_s = dict.fromkeys(self._contact_s, now)
+        self._silence_limit_s = limit_s
+        self.first_silence = None
+
+    def silence_over_limit(self) -> tuple[int, float] | None:
+        """The first silence over the limit since ``reset_gaps``, or a station silent that long
+        up to now, or None."""
+        if self.first_silence is not None or self._silence_limit_s is None:
+            return self.first_silence
+        now = time.monotonic()
+        for station, contact_s in self._contact_s.items():
+            if now - contact_s > self._silence_limit_s:
+                return station, now - contact_s
+        return None
+
+    def mean_reply_s(self) -> float:
+        """Mean duration of a transaction so far."""
+        return self._reply_s_total / max(self.stats["requests"], 1)
+
+    def _touch(self, station: int) -> None:
+        now = time.monotonic()
+        previous = self._contact_s.get(station)
+        limit = self._silence_limit_s
+        late = previous is not None and limit is not None and now - previous > limit
+        if late and self.first_silence is None:
+            assert previous is not None
+            self.first_silence = (station, now - previous)
+        self._contact_s[station] = now
 
     def read_registers(self, station: int, address: int, count: int) -> list[int]:
         """FC03; retried once after a reconnect if no answer came."""
@@ -136,6 +216,7 @@ class ModbusLink:
             lambda: self._client.read_holding_registers(address, count=count, device_id=station),
             f"station {station} read 0x{address:04X}",
             retry=True,
+            station=station,
         )
         if len(reply.registers) != count:
             raise LinkLost(
@@ -149,6 +230,7 @@ class ModbusLink:
             lambda: self._client.write_registers(address, list(values), device_id=station),
             f"station {station} write 0x{address:04X}",
             retry=False,
+            station=station,
         )
 
     def broadcast_registers(self, station: int, address: int, values: Sequence[int]) -> None:
@@ -175,8 +257,13 @@ class ModbusLink:
         message = reply.message
         return message if isinstance(message, int) else int.from_bytes(bytes(message or b""), "big")
 
-    def _call(self, request: Callable[[], T], what: str, retry: bool) -> T:
-        """One transaction; a read (``retry``) gets one more try after a reconnect."""
+    def _call(
+        self, request: Callable[[], T], what: str, retry: bool, station: int | None = None
+    ) -> T:
+        """One transaction; a read (``retry``) gets one more try after a reconnect. The
+        station's silence clock restarts when the request goes out."""
+        if station is not None:
+            self._touch(station)
         try:
             reply: Any = self._transact(request)
         except (ModbusException, OSError, LinkLost) as exc:
@@ -198,16 +285,21 @@ class ModbusLink:
         """Send after the T2 gap; on any failure close the transport before re-raising."""
         self._respect_t2()
         self.stats["requests"] += 1
+        sent_s = time.monotonic()
         try:
             if not self._client.connected:
                 self.connect()
-            return request()
+            reply = request()
         except (ModbusException, OSError, LinkLost):
             self.stats["failures"] += 1
-            self.close()
+            self.answered = False
+            self.close(abort=True)
             raise
         finally:
             self._last_reply_s = time.monotonic()
+            self._reply_s_total += self._last_reply_s - sent_s
+        self.answered = True
+        return reply
 
     def _lost(self, what: str, exc: BaseException) -> LinkLost:
         if isinstance(exc, ModbusIOException):

@@ -156,20 +156,26 @@ class RunReport:
     """One run's figures: the keys of ``twin run --json`` (``to_dict``); lengths mm, times s.
 
     ``met`` compares ``final_error_mm`` with ``requirement_mm`` (the paper's 3 mm, or 6 mm with
-    obstacles); ``stopped`` is None or the one-line reason of a safety stop; ``log`` is the
-    recording's path, or None when the run was not recorded."""
+    obstacles; None when there is no final position: ``final_error_reason`` says why);
+    ``stopped`` is None or the one-line reason of a safety stop; ``servo_off`` is None or what
+    the drives did not confirm at servo OFF; path deviation is the measured arm's distance from
+    the checked path, time lag its distance from where the plan expected it then (both at the
+    end effector); ``log`` is the recording's path, or None when the run was not recorded."""
 
     scenario: str
     planner: str
     collision: str
     driver: str
-    final_error_mm: float
-    final_position_mm: np.ndarray
+    final_error_mm: float | None
+    final_error_reason: str | None
+    final_position_mm: np.ndarray | None
     target_mm: np.ndarray
     final_joints_deg: np.ndarray
     requirement_mm: float
-    met: bool
+    met: bool | None
     max_tracking_error_mm: float
+    max_path_deviation_mm: float
+    max_time_lag_mm: float
     min_clearance_mm: float | None
     planning_time_s: float
     path_cost_mm: float | None
@@ -180,9 +186,11 @@ class RunReport:
     rate_hz: float
     stopped: str | None
     stop_kind: str | None
+    servo_off: str | None
     settled: bool
     cycles: int
     commands_sent: int
+    measured_range_deg: np.ndarray | None
     log: str | None = None
 
     def to_dict(self) -> dict[str, Any]:
@@ -450,7 +458,7 @@ def _execute(
         planner=result.planner,
         collision=collision,
         requirement_mm=required_mm,
-        met=bool(outcome.final_error_mm <= required_mm),
+        met=None if outcome.final_error_mm is None else bool(outcome.final_error_mm <= required_mm),
         planning_time_s=result.planning_time_s,
         path_cost_mm=result.path_cost_mm,
         trajectory_duration_s=trajectory.duration_s,

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import time
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
@@ -76,7 +77,7 @@ CHANNELS: dict[str, tuple[str, bool]] = {
 }
 CYCLE_TOPICS = ("/tf", "/joint_states", "/joint_commands", "/ee_pose", "/metrics")
 # /metrics is a Float64MultiArray of these, one per cycle (its layout names them too).
-METRICS = ("tracking_error_mm", "clearance_mm")
+METRICS = ("tracking_error_mm", "clearance_mm", "path_deviation_mm", "time_lag_mm")
 TIME_BASE_SIM, TIME_BASE_WALL = "sim", "wall"
 
 
@@ -199,6 +200,9 @@ class RunRecorder:
         ee_position_mm: np.ndarray,
         tracking_error_mm: float,
         clearance_mm: float,
+        *,
+        path_deviation_mm: float | None = None,
+        time_lag_mm: float | None = None,
     ) -> None:
         with self._critical():
             q = np.asarray(measured_rad, dtype=float).tolist()
@@ -212,6 +216,8 @@ class RunRecorder:
                     np.asarray(ee_position_mm, dtype=float).tolist(),
                     float(tracking_error_mm),
                     float(clearance_mm),
+                    math.nan if path_deviation_mm is None else float(path_deviation_mm),
+                    math.nan if time_lag_mm is None else float(time_lag_mm),
                 )
             )
             self._last = (t_s, q)
@@ -373,7 +379,7 @@ class RunRecorder:
         tf, orientation = self._tf_rows(head, q)
         ee_m = np.array([b[5] for b in batch]) / 1000.0
         poses = self._pose.pack_rows(np.hstack((head, ee_m, orientation)))
-        metrics = self._metrics.pack_rows(np.array([b[6:8] for b in batch]))
+        metrics = self._metrics.pack_rows(np.array([b[6:10] for b in batch]))
         write, ids = self.out.write, self._channels
         topics = [(ids[t], rows) for t, rows in (
             ("/joint_states", joints),

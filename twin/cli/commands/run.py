@@ -2,7 +2,7 @@
 
 The work is ``twin.pipeline.run``; this module parses, calls it and prints (the report, and
 whether the paper's requirement was met, in ``twin replay``'s words).
-Exit 3: no path; 4: safety stop.
+Exit 3: no path; 4: safety stop, or servo OFF not confirmed by every drive.
 """
 
 from __future__ import annotations
@@ -100,24 +100,32 @@ def run(args: argparse.Namespace) -> int:
         print_text(report)
     if report.stopped is not None:
         print(f"twin run: safety stop: {report.stopped}", file=sys.stderr)
+    if report.servo_off is not None:
+        print(f"twin run: {report.servo_off}", file=sys.stderr)
+    if report.stopped is not None or report.servo_off is not None:
         return EXIT_SAFETY_STOP
     return 0
 
 
 def print_text(report: RunReport) -> None:
-    from twin.analysis.replay import MET, NOT_MET, STOPPED, requirement_text
+    from twin.analysis.replay import MET, NOT_MET, STOPPED, UNJUDGED, requirement_text
 
     clearance = report.min_clearance_mm
+    final = report.final_error_mm
+    verdict = (
+        STOPPED if report.stopped else UNJUDGED if report.met is None else
+        MET if report.met else NOT_MET
+    )  # fmt: skip
     lines = [
         f"scenario {report.scenario}  planner {report.planner}  driver {report.driver}",
-        f"final error        {report.final_error_mm:.2f} mm",
+        "final error        "
+        + (f"{final:.2f} mm" if final is not None else f"none ({report.final_error_reason})"),
         "requirement        "
         + requirement_text(
-            report.requirement_mm,
-            STOPPED if report.stopped else MET if report.met else NOT_MET,
-            report.stopped,
+            report.requirement_mm, verdict, report.stopped or report.final_error_reason
         ),
         f"max tracking error {report.max_tracking_error_mm:.2f} mm",
+        f"max path deviation {report.max_path_deviation_mm:.2f} mm from the checked path",
         "min clearance      "
         + ("no obstacles" if clearance is None else f"{clearance:.1f} mm (margin included)"),
         f"duration           {report.duration_s:.2f} s (wall {report.wall_time_s:.2f} s)",
