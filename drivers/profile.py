@@ -121,11 +121,17 @@ class DriveProfile:
     positioning_base: int
     positioning_stride: int
     positioning_sets: int
+    positioning_batch_base: int
+    positioning_batch_registers: int
+    max_sets_positioning: int
+    data_select: tuple[int, ...]
     free_read_range: tuple[int, int]
     free_write_range: tuple[int, int]
     timeout_s: float
     t2_s_by_baud: dict[int, float]
     t0_min_s_at_38400: float
+    slow_write_t1_s_per_set: float
+    slow_write_t1_base_sets: int
 
     def item(self, name: str) -> Item:
         try:
@@ -220,6 +226,7 @@ class Commissioning:
     watchdog_timeout_s: float | None
     watchdog_address: int | None
     servo_model: ServoModelParams
+    data_select: tuple[int, ...] | None = None
 
 
 @dataclass(frozen=True)
@@ -230,6 +237,12 @@ class Binding:
     commissioning: Commissioning
     signals: dict[str, Signal]
     immediate: ImmediateValue
+
+    @property
+    def data_select(self) -> tuple[int, ...]:
+        """CONT numbers of AD0.. (positioning data set select; all OFF = immediate value)."""
+        chosen = self.commissioning.data_select
+        return self.profile.data_select if chosen is None else chosen
 
     def unbound(self) -> list[str]:
         """Roles and data that are still unconfirmed guesses from the profile."""
@@ -411,12 +424,35 @@ def load_profile(path: Path | None = None) -> DriveProfile:
         positioning_base=pos.int("divided_base", 0, 0xFFFF),
         positioning_stride=pos.int("divided_stride", 1, 0x100),
         positioning_sets=pos.int("sets", 1, 255),
+        positioning_batch_base=pos.int("batch_base", 0, 0xFFFF),
+        positioning_batch_registers=pos.int("batch_registers_per_set", 2, 60),
+        max_sets_positioning=addressing.int("max_sets_positioning", 1, 15),
+        data_select=_cont_list(sig, "data_select"),
         free_read_range=pair(free, "read_range"),
         free_write_range=pair(free, "write_range"),
         timeout_s=timing.float("timeout_ms", 1.0, 10_000.0) / 1000.0,
         t2_s_by_baud=t2_s_by_baud,
         t0_min_s_at_38400=timing.float("t0_min_ms_at_38400", 0.0, 1000.0) / 1000.0,
+        slow_write_t1_s_per_set=timing.float("param_write_t1_ms_per_set", 0.0, 1000.0) / 1000.0,
+        slow_write_t1_base_sets=timing.int("param_write_t1_ms_base_sets", 0, 100),
     )
+
+
+def _cont_list(fields: _Fields, key: str) -> tuple[int, ...]:
+    """A ``{ cont = [n, ...] }`` entry (the data-select bits AD0..AD3), or () if absent."""
+    if not fields.has(key):
+        return ()
+    value = fields.sub(key).table.get("cont")
+    ok = isinstance(value, list) and all(
+        isinstance(n, int) and not isinstance(n, bool) and CONT_FIRST <= n <= CONT_LAST
+        for n in value
+    )
+    if not ok or not value:
+        raise ConfigurationError(
+            f"{fields.path}: {fields.prefix}{key}.cont: a list of CONT numbers in "
+            f"[{CONT_FIRST}, {CONT_LAST}]"
+        )
+    return tuple(value)
 
 
 def load_commissioning(path: Path | str | None, profile: DriveProfile) -> Commissioning:
@@ -442,7 +478,7 @@ def load_commissioning(path: Path | str | None, profile: DriveProfile) -> Commis
     top = _Fields(path, _read_toml(path, "commissioning"), "")
     sig = top.sub("signals", required=False)
     signals = {role: _signal(sig, role, True) for role in MOTION_ROLES if sig.has(role)}
-    extra = set(sig.table) - set(MOTION_ROLES)
+    extra = set(sig.table) - set(MOTION_ROLES) - {"data_select"}
     if extra:
         raise ConfigurationError(
             f"{path}: signals.{sorted(extra)[0]}: unknown role; allowed: {', '.join(MOTION_ROLES)}"
@@ -490,6 +526,7 @@ def load_commissioning(path: Path | str | None, profile: DriveProfile) -> Commis
             watchdog.float("timeout_s", 0.01, 9.99) if watchdog.has("timeout_s") else None
         ),
         watchdog_address=(watchdog.int("address", 0, 0xFFFF) if watchdog.has("address") else None),
+        data_select=_cont_list(sig, "data_select") or None,
         servo_model=ServoModelParams(
             max_speed_rpm=model.float("max_speed_rpm", 1.0, 100_000.0, defaults.max_speed_rpm),
             max_accel_rpm_s=model.float("max_accel_rpm_s", 1.0, 1e8, defaults.max_accel_rpm_s),

@@ -1,11 +1,18 @@
 """One emulated servo axis: a position profile generator, a lagging motor, a quantising encoder.
 
-The drive's internal *command position* moves toward the latched target within a speed and an
-acceleration limit (time-optimal, brake-in-time profile). The motor follows the command
-position with a first-order lag, and the encoder reports the motor position quantised to whole
-encoder pulses and then to whole user units. ``advance(t_s)`` integrates in fixed steps up to a
-time, so the axis moves in real time when called with the wall clock and deterministically in
-tests. Positions are in drive units (floats inside, integers on the bus).
+The drive's internal *command position* moves toward the latched target with the drive's own
+trapezoidal profile: it accelerates at the move's acceleration up to the move's speed and
+brakes in time at its deceleration to stop on the target (time-optimal within those limits,
+a triangle when the move is too short to reach the speed). Acceleration and deceleration come
+from the move's accel/decel times, read as the time from standstill to the move's speed
+(a guess about the drive: see the profile's ``accel_time_reference``). Scaled copies stay
+scaled: two axes whose distance, speed and accelerations share one ratio follow one normalised
+profile step for step, so a synchronised move stays on its straight joint-space line. The
+motor follows the command position with a first-order lag (the same on every axis, so it
+delays a synchronised move along its line), and the encoder reports the motor position
+quantised to whole encoder pulses and then to whole user units. ``advance(t_s)`` integrates
+in fixed steps up to a time, so the axis moves in real time when called with the wall clock
+and deterministically in tests. Positions are in drive units (floats inside, integers on the bus).
 """
 
 from __future__ import annotations
@@ -33,10 +40,11 @@ class ServoAxis:
     stalled: bool = False
     speed_units_s: float = 0.0
     accel_units_s2: float = 0.0
+    decel_units_s2: float = 0.0
 
     def __post_init__(self) -> None:
         self.speed_units_s = self.max_speed_units_s
-        self.accel_units_s2 = self.max_accel_units_s2
+        self.accel_units_s2 = self.decel_units_s2 = self.max_accel_units_s2
 
     @property
     def max_speed_units_s(self) -> float:
@@ -51,12 +59,20 @@ class ServoAxis:
         self.motor_units = self.command_units = self.target_units = float(units)
         self.velocity_units_s = 0.0
 
-    def set_profile(self, speed_rpm: float, accel_time_s: float) -> None:
-        """Speed and acceleration of the next moves (bounded by the motor's limits)."""
+    def set_profile(
+        self, speed_rpm: float, accel_time_s: float, decel_time_s: float | None = None
+    ) -> None:
+        """Speed, acceleration and deceleration of the next moves (bounded by the motor's
+        limits); the times run from standstill to ``speed_rpm``."""
         speed = min(max(speed_rpm, 0.0) / 60.0 * self.units_per_motor_rev, self.max_speed_units_s)
         self.speed_units_s = speed if speed > 0 else self.max_speed_units_s
-        accel = self.speed_units_s / accel_time_s if accel_time_s > 0 else math.inf
-        self.accel_units_s2 = min(accel, self.max_accel_units_s2)
+
+        def rate(time_s: float) -> float:
+            wanted = self.speed_units_s / time_s if time_s > 0 else math.inf
+            return min(wanted, self.max_accel_units_s2)
+
+        self.accel_units_s2 = rate(accel_time_s)
+        self.decel_units_s2 = rate(accel_time_s if decel_time_s is None else decel_time_s)
 
     def start(self, target_units: float) -> None:
         """A START edge: move to a new absolute target (ignored while the servo is off)."""
@@ -79,15 +95,17 @@ class ServoAxis:
     def _step(self, dt: float) -> None:
         if not self.servo_on:
             return
-        a = self.accel_units_s2
+        a, d = self.accel_units_s2, self.decel_units_s2
         error = self.target_units - self.command_units
-        if abs(error) <= 0.5 * a * dt * dt and abs(self.velocity_units_s) <= a * dt:
+        if abs(error) <= 0.5 * d * dt * dt and abs(self.velocity_units_s) <= d * dt:
             self.command_units, self.velocity_units_s = self.target_units, 0.0
         else:
-            braking = math.sqrt(2.0 * a * abs(error))
+            braking = math.sqrt(2.0 * d * abs(error))
             wanted = math.copysign(min(self.speed_units_s, braking), error)
-            dv = max(-a * dt, min(a * dt, wanted - self.velocity_units_s))
-            self.velocity_units_s += dv
+            v = self.velocity_units_s
+            speeding_up = abs(wanted) > abs(v) and wanted * v >= 0.0
+            step = (a if speeding_up else d) * dt
+            self.velocity_units_s += max(-step, min(step, wanted - v))
             self.command_units += self.velocity_units_s * dt
         if not self.stalled:
             alpha = 1.0 - math.exp(-dt / self.params.lag_time_constant_s)

@@ -4,7 +4,10 @@ silence, the watchdog, the servo model, and Debian's mbpoll as an independent cl
 from __future__ import annotations
 
 import math
+import os
+import select
 import shutil
+import socket
 import struct
 import subprocess
 import threading
@@ -24,7 +27,16 @@ from conftest_modbus import (
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from drivers.emulator import Emulator, Faults, TcpServer, crc16, request_length, rtu_frame
+from drivers.emulator import (
+    Emulator,
+    Faults,
+    RtuServer,
+    TcpServer,
+    crc16,
+    mbap_frame,
+    request_length,
+    rtu_frame,
+)
 from drivers.modbus_link import ModbusLink, TcpEndpoint
 from drivers.profile import ServoModelParams, load_profile
 from drivers.servo_model import ServoAxis
@@ -78,7 +90,9 @@ def rtu_port(tmp_path: Path):
 
 
 def transact(port: serial.Serial, query: bytes) -> bytes:
-    """Send one RTU query and read exactly one reply frame (sized from its header)."""
+    """Send one RTU query after the gap T2 a master leaves, and read exactly one reply frame
+    (sized from its header)."""
+    time.sleep(PROFILE.t2_s(38400) + 0.001)
     port.reset_input_buffer()
     port.write(query)
     head = port.read(3)
@@ -301,19 +315,209 @@ def test_concurrent_clients_get_their_own_station_despite_delays() -> None:
 
 @pytest.mark.skipif(shutil.which("mbpoll") is None, reason="mbpoll not installed")
 def test_mbpoll_reads_every_station_over_rtu(tmp_path: Path) -> None:
+    """One mbpoll call per station: libmodbus sends the next station's query without the
+    drive's T2 gap, which this emulator (like the drive) ignores."""
     with (
         socat_pair(tmp_path) as (server_end, client_end),
         servo_sim(tmp_path, "--serial", server_end, "--start-deg", "12.5,40,210") as sim,
     ):
-        args = ["-m", "rtu", "-b", "38400", "-P", "none", "-a", "1:3", "-r", "4103", "-c", "1"]
-        out = subprocess.run(
-            ["mbpoll", *args, "-t", "4:int", "-B", "-1", client_end],
-            capture_output=True,
-            text=True,
-            timeout=20,
-        )
+        values = []
+        for station in (1, 2, 3):
+            args = ["-m", "rtu", "-b", "38400", "-P", "none", "-a", str(station), "-r", "4103"]
+            out = subprocess.run(
+                ["mbpoll", *args, "-c", "1", "-t", "4:int", "-B", "-1", client_end],
+                capture_output=True,
+                text=True,
+                timeout=20,
+            )
+            assert out.returncode == 0, out.stdout
+            values.append(int(out.stdout.split("[4103]:")[1].split()[0]))
         status = sim.stop()
-    assert out.returncode == 0, out.stdout
-    values = [int(part.split()[0]) for part in out.stdout.split("[4103]:")[1:]]
     assert values == [12500, 40000, 210000]
     assert status["writes"] == 0 and status["crc_errors"] == 0
+
+
+# ---------------------------------------------------------------- the drive's wire behaviour
+
+
+@pytest.fixture
+def wire(request: pytest.FixtureRequest):
+    """The emulator's RTU server on a pty made here (no socat in between, so the writes of
+    this test reach it with their own timing); yields (master fd, server). ``request.param``
+    is (baud, pace)."""
+    baud, pace = getattr(request, "param", (38400, False))
+    master, slave = os.openpty()
+    server = RtuServer(Emulator(emulator_binding()), os.ttyname(slave), baud, "N", 1, pace=pace)
+    server.start()
+    try:
+        yield master, server
+    finally:
+        server.stop()
+        os.close(master)
+        os.close(slave)
+
+
+def read_reply(fd: int, timeout_s: float = 0.3, size: int = 256) -> bytes:
+    """What arrives on ``fd`` within the timeout: ``size`` bytes, or fewer after 20 ms of
+    silence following the first byte."""
+    data = b""
+    deadline = time.monotonic() + timeout_s
+    while len(data) < size and (left := deadline - time.monotonic()) > 0:
+        ready, _, _ = select.select([fd], [], [], min(left, 0.02) if data else left)
+        if not ready:
+            if data:
+                break
+            continue
+        data += os.read(fd, size - len(data))
+    return data
+
+
+READ_FB = rtu_frame(1, frame("03 10 06 00 02"))
+
+
+def test_frames_back_to_back_without_the_gap_are_one_bad_frame(wire) -> None:
+    fd, server = wire
+    os.write(fd, READ_FB + rtu_frame(2, frame("03 10 06 00 02")))
+    assert read_reply(fd, 0.15) == b""
+    assert server.emulator.counts["crc_errors"] == 1
+    time.sleep(0.01)
+    os.write(fd, READ_FB)
+    assert read_reply(fd) == rtu_frame(1, frame("03 04 00 00 00 00"))
+
+
+def test_a_query_inside_t2_after_a_reply_is_ignored(wire) -> None:
+    fd, server = wire
+    os.write(fd, READ_FB)
+    assert read_reply(fd, 0.3, size=9)[:2] == b"\x01\x03"
+    os.write(fd, READ_FB)  # at once: T2 (5 ms at 38400) has not passed
+    assert read_reply(fd, 0.15) == b""
+    assert server.emulator.counts["t2_violations"] == 1
+    time.sleep(PROFILE.t2_s(38400))
+    os.write(fd, READ_FB)
+    assert read_reply(fd)[:2] == b"\x01\x03"
+
+
+def test_reply_delay_is_t0_and_n_plus_2_times_10_ms_for_positioning_data(wire) -> None:
+    fd, _ = wire
+    delays = []
+    queries = ((READ_FB, 9), (rtu_frame(1, frame("10 52 00 00 02 04 00 00 00 00")), 8))
+    for query, size in queries:
+        time.sleep(0.01)
+        t0 = time.perf_counter()
+        os.write(fd, query)
+        reply = read_reply(fd, size=size)
+        delays.append(time.perf_counter() - t0)
+        assert reply[:2] == query[:2]
+    assert delays[0] >= PROFILE.t0_min_s_at_38400 - 1e-4
+    assert delays[1] >= (1 + 2) * 0.010 - 1e-4  # one positioning data set: (1 + 2) x 10 ms
+
+
+def test_messages_over_200_bytes_are_dropped(wire) -> None:
+    fd, server = wire
+    items = 48  # 9 + 4 x 48 + ... = 203 bytes, a valid frame but too long for the drive
+    pdu = bytes([0x10]) + struct.pack(">HHB", 0x6000, 2 * items, 4 * items) + bytes(4 * items)
+    long_frame = rtu_frame(1, pdu)
+    assert len(long_frame) > 200
+    os.write(fd, long_frame)
+    assert read_reply(fd, 0.15) == b""
+    assert server.emulator.counts["too_long"] == 1
+
+
+@pytest.mark.parametrize("wire", [(38400, True), (115200, True)], indirect=True)
+def test_paced_line_takes_the_byte_times_of_its_baud_rate(wire) -> None:
+    fd, server = wire
+    samples = []
+    for _ in range(8):
+        time.sleep(0.012)
+        t0 = time.perf_counter()
+        os.write(fd, READ_FB)
+        assert read_reply(fd, size=9)[:2] == b"\x01\x03"
+        samples.append(time.perf_counter() - t0)
+    frames_s = (8 + 9) * server.char_s
+    t1_s = server.emulator.reply_delay_s(1, READ_FB[1:-2], server.baud, server.bits)
+    assert sorted(samples)[len(samples) // 2] >= frames_s + t1_s - 1e-4
+
+
+@pytest.mark.parametrize(
+    "header",
+    [
+        struct.pack(">HHHB", 1, 1, 6, 1),  # protocol id 1, not Modbus
+        struct.pack(">HHHB", 1, 0, 261, 1),  # length over 260
+    ],
+)
+def test_bad_mbap_headers_close_the_connection(header: bytes) -> None:
+    server = TcpServer(Emulator(emulator_binding()), "127.0.0.1", 0).start()
+    try:
+        with socket.create_connection(("127.0.0.1", server.port), timeout=1.0) as sock:
+            sock.sendall(header + frame("03 10 06 00 02"))
+            try:
+                answer = sock.recv(64)
+            except ConnectionResetError:  # closed with the PDU unread
+                answer = b""
+            assert answer == b""  # closed, no reply
+        with socket.create_connection(("127.0.0.1", server.port), timeout=1.0) as sock:
+            sock.sendall(mbap_frame(7, 1, frame("03 10 06 00 02")))
+            assert sock.recv(64)[:2] == b"\x00\x07"  # a good header still gets its answer
+    finally:
+        server.stop()
+    assert server.emulator.counts["bad_mbap"] == 1
+
+
+def test_only_accepted_writes_count() -> None:
+    emulator = Emulator(emulator_binding())
+    assert emulator.handle(1, frame("10 10 06 00 02 04 00 00 00 01")) == bytes([0x90, 0x02])
+    assert emulator.handle(0, frame("10 10 06 00 02 04 00 00 00 01")) is None
+    assert emulator.status()["writes"] == 0
+    assert emulator.handle(1, frame("10 00 00 00 02 04 00 00 00 01")) == frame("10 00 00 00 02")
+    assert emulator.status()["writes"] == 1
+
+
+def trapezoid_units(t_s: float, distance: float, speed: float, accel_s: float) -> float:
+    """Position along a trapezoid from rest to rest (the analytic reference)."""
+    accel = speed / accel_s
+    if distance < speed * accel_s:  # a triangle
+        accel_s = math.sqrt(distance / accel)
+        speed = accel * accel_s
+    total_s = distance / speed + accel_s
+    if t_s <= accel_s:
+        return 0.5 * accel * t_s**2
+    if t_s <= total_s - accel_s:
+        return 0.5 * speed * accel_s + speed * (t_s - accel_s)
+    rest_s = max(total_s - t_s, 0.0)
+    return distance - 0.5 * accel * rest_s**2
+
+
+def test_positioning_data_written_in_batch_runs_the_drives_profile() -> None:
+    """Set 2 written at D001h (batch form), read back in split form at 5210h, selected with
+    AD1 (CONT13) and started: the axis follows the trapezoid its data describe."""
+    clock = Clock()
+    emulator = Emulator(emulator_binding(), clock=clock)
+    units_per_rev = 3600
+    speed_rpm, accel_s, target = 500.0, 0.2, 90_000  # 30000 units/s, 0.2 s ramps, 3 s move
+    record = struct.pack(">BBHiIII", 0x00, 0xFF, 0, target, round(speed_rpm * 100), 2000, 2000)
+    pdu = bytes([0x10]) + struct.pack(">HHB", 0xD001, 10, 20) + record
+    assert emulator.handle(1, pdu) == pdu[:5]
+    split = emulator.handle(1, frame("03 52 10 00 0C"))
+    assert split is not None
+    assert PROFILE.decode_items(list(struct.unpack(">12H", split[2:])), True) == [
+        0x00FF,
+        0,
+        target,
+        50_000,
+        2000,
+        2000,
+    ]
+    ad1 = 1 << (13 - 9)
+    emulator.handle(1, frame("10 00 00 00 02 04 00 00 00 01"))  # servo ON
+    emulator.handle(1, frame("10 00 00 00 02 04 00 00") + struct.pack(">H", 0x01 | ad1))
+    emulator.handle(1, frame("10 00 00 00 02 04 00 00") + struct.pack(">H", 0x03 | ad1))
+    speed = speed_rpm / 60 * units_per_rev
+    axis = emulator.stations[1].axis
+    worst = 0.0
+    for k in range(1, 36):
+        clock.t = 0.1 * k
+        emulator.status()
+        expected = trapezoid_units(clock.t, target, speed, accel_s)
+        worst = max(worst, abs(axis.command_units - expected))
+    assert worst < speed * 0.002  # within two 1 ms steps of the profile
+    assert axis.command_position_units == target

@@ -1,13 +1,17 @@
 """``twin servo-sim``: emulate the three servo drives on Modbus TCP (loopback) or RTU (serial).
 
-Prints ``servo-sim: ready ...`` on stdout once listening; on SIGINT/SIGTERM it stops and prints
-``servo-sim: N writes received`` on stderr. ``--status-file`` keeps a JSON file with the counts
-and each axis's position in drive units (rewritten twice a second and at exit).
+Prints ``servo-sim: ready ...`` (where it listens) on stdout once listening; on SIGINT/SIGTERM
+it stops and prints ``servo-sim: N writes received`` on stderr. ``--status-file`` keeps a JSON
+file with the counts and each axis's position in drive units (rewritten twice a second and at
+exit). TCP binds loopback only unless ``--allow-remote``. RTU is paced by the baud rate and the
+character format unless ``--no-pace``; if its serial port dies (socat killed) it says so and
+exits 5.
 """
 
 from __future__ import annotations
 
 import argparse
+import ipaddress
 import json
 import math
 import os
@@ -17,7 +21,7 @@ import threading
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from twin.errors import InputError
+from twin.errors import DriverFailure, InputError
 
 if TYPE_CHECKING:
     from drivers.emulator import Emulator
@@ -29,11 +33,28 @@ STATUS_PERIOD_S = 0.5
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--host", default="127.0.0.1", help="TCP address (default 127.0.0.1)")
+    parser.add_argument(
+        "--allow-remote",
+        action="store_true",
+        help="allow a --host that is not a loopback address (anyone on that network can "
+        "then move the emulated drives)",
+    )
     parser.add_argument("--port", type=int, default=5020, help="TCP port (default 5020; 0 = any)")
     parser.add_argument("--serial", metavar="DEVICE", help="serve Modbus RTU on this serial device")
     parser.add_argument("--baud", type=int, default=38400, help="RTU baud rate (default 38400)")
     parser.add_argument("--parity", choices=("N", "E", "O"), default="N", help="RTU parity")
     parser.add_argument("--stopbits", type=int, choices=(1, 2), default=1, help="RTU stop bits")
+    parser.add_argument(
+        "--no-pace",
+        dest="pace",
+        action="store_false",
+        help="RTU: do not pace bytes by the baud rate (a pty has no byte times of its own)",
+    )
+    parser.add_argument(
+        "--reply-delay-ms",
+        type=float,
+        help="the drive's shortest reply delay T0 at 38400 baud (default: the profile's 2.5)",
+    )
     parser.add_argument("--profile", type=Path, help="drive profile TOML (default: built-in Fuji)")
     parser.add_argument(
         "--commissioning", type=Path, help="commissioning TOML (default: the emulator's)"
@@ -104,6 +125,9 @@ def _build(args: argparse.Namespace) -> Emulator:
     _check_range("fault-after", args.fault_after, 0, 10**9)
     _check_range("fault-alarm-after-s", args.fault_alarm_after_s, 0.0, 1e6)
     _check_range("fault-disconnect-after", args.fault_disconnect_after, 0, 10**9)
+    _check_range("reply-delay-ms", args.reply_delay_ms, 0.0, 1000.0)
+    if not args.serial:
+        _check_host(args.host, args.allow_remote)
     try:
         binding = load_binding(args.profile, args.commissioning or emulator_commissioning_path())
     except ConfigurationError as exc:
@@ -129,7 +153,27 @@ def _build(args: argparse.Namespace) -> Emulator:
         fault_station=args.fault_station,
         disconnect_after=args.fault_disconnect_after,
     )
-    return Emulator(binding, faults, watchdog_s=args.watchdog_s, initial_units=initial_units)
+    t0_min_s = None if args.reply_delay_ms is None else args.reply_delay_ms / 1000.0
+    return Emulator(
+        binding,
+        faults,
+        watchdog_s=args.watchdog_s,
+        initial_units=initial_units,
+        t0_min_s=t0_min_s,
+    )
+
+
+def _check_host(host: str, allow_remote: bool) -> None:
+    """Refuse an address that is not loopback unless ``--allow-remote`` says so."""
+    try:
+        loopback = host == "localhost" or ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        raise InputError(f"--host {host!r}: not an IP address (or localhost)") from None
+    if not loopback and not allow_remote:
+        raise InputError(
+            f"--host {host}: not a loopback address; anyone who reaches it could move the "
+            "emulated drives: add --allow-remote to mean it"
+        )
 
 
 def _initial_units(text: str, binding: Binding) -> dict[int, int]:
@@ -158,12 +202,20 @@ def run(args: argparse.Namespace) -> int:
     from drivers.emulator import RtuServer, TcpServer
 
     emulator = _build(args)
+    stop = threading.Event()
     try:
         if args.serial:
             server: TcpServer | RtuServer = RtuServer(
-                emulator, args.serial, args.baud, args.parity, args.stopbits
+                emulator,
+                args.serial,
+                args.baud,
+                args.parity,
+                args.stopbits,
+                pace=args.pace,
+                on_failure=lambda _: stop.set(),
             )
-            where = f"rtu {args.serial} {args.baud} baud {args.parity}/{args.stopbits}"
+            paced = "paced" if args.pace else "not paced"
+            where = f"rtu {args.serial} {args.baud} baud {args.parity}/{args.stopbits} ({paced})"
         else:
             server = TcpServer(emulator, args.host, args.port)
             where = f"tcp {server.host}:{server.port}"
@@ -171,9 +223,8 @@ def run(args: argparse.Namespace) -> int:
         target = args.serial or f"{args.host}:{args.port}"
         raise InputError(f"cannot open {target}: {exc.strerror or exc}") from None
     except Exception as exc:  # pyserial's SerialException is not an OSError
-        raise InputError(f"cannot open {args.serial}: {exc}") from None
+        raise InputError(f"cannot open {args.serial}: {_serial_cause(exc)}") from None
 
-    stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     server.start()
@@ -193,4 +244,14 @@ def run(args: argparse.Namespace) -> int:
         if args.status_file:
             _write_status(args.status_file, status)
         print(f"servo-sim: {status['writes']} writes received", file=sys.stderr, flush=True)
+    if server.failure is not None:
+        raise DriverFailure(f"{server.failure}; stopped")
     return 0
+
+
+def _serial_cause(exc: Exception) -> str:
+    """pyserial's message, with the cause a pty gives for a refused setting."""
+    text = str(exc)
+    if "Invalid argument" in text or "22" in text.split(":")[0]:
+        return f"{text} (the device refused the baud rate, parity or stop bits: a pty may)"
+    return text

@@ -1,21 +1,18 @@
-"""A servo-drive emulator: three Fuji ALPHA5 Smart drives behind one Modbus TCP or RTU endpoint.
+"""The drive model: three emulated Fuji ALPHA5 Smart stations answering Modbus PDUs.
 
-It answers from the profile's facts (see the profile's fact sheet §10): item addressing (one
-32-bit item per address, two registers), the drive's function codes and exceptions 01/02/03,
-broadcast to station 0 (carried out, no reply), silence for stations it does not serve, the
-PA2_95 communication watchdog (CONT9-24 forced OFF), and a servo model per axis that advances
-in real time. The Modbus framing (MBAP for TCP, CRC-16 for RTU) is done here rather than with
-pymodbus' server, so that one transaction is handled at a time, as on an RS-485 line, and
-delayed replies can never be relabelled with a later request's ids (pymodbus 3.16.1 defects 1
-and 2 do not arise). Fault injection: reply delay, dropped replies, an exception code, a drive
-alarm, a stalled axis, and a disconnect after N requests.
+It answers from the profile's facts (fact sheet §10): item addressing (one 32-bit item per
+address, two registers), the drive's function codes and exceptions 01/02/03, broadcast to
+station 0 (carried out, no reply), silence for stations it does not serve, the PA2_95
+communication watchdog (CONT9-24 forced OFF), the immediate-value and positioning-data areas
+(split and batch form) and a servo model per axis that runs the latched move's trapezoidal
+profile in real time. ``reply_delay_s`` gives the drive's T1 for a request. Only accepted
+writes count as writes. Fault injection: reply delay, dropped replies, an exception code, a
+drive alarm, a stalled axis, and a disconnect after N requests.
 """
 
 from __future__ import annotations
 
 import math
-import socket
-import socketserver
 import struct
 import threading
 import time
@@ -24,6 +21,18 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from drivers.emulator.areas import (
+    IMMEDIATE_STATUS_DEFAULT,
+    POSITIONING_STATUS_DEFAULT,
+    SET_FIELDS,
+    batch_to_set,
+    immediate_move,
+    positioning_move,
+    set_to_batch,
+    signed32,
+    valid_set_item,
+)
+from drivers.emulator.framing import char_time_s
 from drivers.profile import Binding, DriveProfile
 from drivers.servo_model import ServoAxis
 
@@ -50,34 +59,17 @@ STATUS_COUNTS = (
     "broadcasts",
     "unknown_station",
     "crc_errors",
+    "too_long",
+    "bad_mbap",
+    "coalesced",
     "t2_violations",
     "watchdog_trips",
 )
 PARAMS_PER_GROUP = 99
 PA2_RESPONSE_TIME = 94
 PA2_COMM_TIMEOUT = 95
-IMMEDIATE_STATUS_DEFAULT = 0x01FF0000  # status HH = 01h (INC), M code HL = FFh
-POSITIONING_STATUS_DEFAULT = 0x000001FF  # status LH = 01h (INC), M code LL = FFh
-
-
-def crc16(data: bytes) -> int:
-    """CRC-16/Modbus (polynomial A001h reflected, initial FFFFh); sent low byte first."""
-    crc = 0xFFFF
-    for byte in data:
-        crc ^= byte
-        for _ in range(8):
-            crc = (crc >> 1) ^ 0xA001 if crc & 1 else crc >> 1
-    return crc
-
-
-def rtu_frame(station: int, pdu: bytes) -> bytes:
-    """Station + PDU + CRC (low byte first)."""
-    body = bytes([station]) + pdu
-    return body + struct.pack("<H", crc16(body))
-
-
-def char_time_s(baud: int, bits_per_char: int = 11) -> float:
-    return bits_per_char / baud
+REFERENCE_BAUD = 38400
+REFERENCE_BITS = 11
 
 
 @dataclass(frozen=True)
@@ -110,7 +102,10 @@ class Station:
 
 
 class Emulator:
-    """The protocol core: ``handle(station, pdu)`` returns the reply PDU, or None for silence."""
+    """The protocol core: ``handle(station, pdu)`` returns the reply PDU, or None for silence.
+
+    ``t0_min_s`` is the drive's shortest reply delay at 38400 baud (the profile's 2.5 ms by
+    default); at other rates it is 3 character times plus the same processing time."""
 
     def __init__(
         self,
@@ -119,10 +114,12 @@ class Emulator:
         watchdog_s: float = 0.0,
         clock: Callable[[], float] = time.monotonic,
         initial_units: Mapping[int, int] | None = None,
+        t0_min_s: float | None = None,
     ) -> None:
         self.profile: DriveProfile = binding.profile
         self.binding = binding
         self.faults = faults or Faults()
+        self.t0_min_s = self.profile.t0_min_s_at_38400 if t0_min_s is None else t0_min_s
         self._clock = clock
         self._t0 = clock()
         self._lock = threading.Lock()
@@ -136,11 +133,13 @@ class Emulator:
         self._param_addrs = {
             base + k for base in p.parameter_bases.values() for k in range(PARAMS_PER_GROUP)
         }
-        self._pos_addrs = {
-            p.positioning_base + n * p.positioning_stride + k
-            for n in range(p.positioning_sets)
-            for k in range(6)
-        }
+        self._set_bases = [
+            p.positioning_base + n * p.positioning_stride for n in range(p.positioning_sets)
+        ]
+        self._pos_addrs = {base + k for base in self._set_bases for k in range(SET_FIELDS)}
+        self._batch = range(
+            p.positioning_batch_base, p.positioning_batch_base + len(self._set_bases)
+        )
         self._free_read = set(range(p.free_read_range[0], p.free_read_range[1] + 1))
         self._free_write = set(range(p.free_write_range[0], p.free_write_range[1] + 1))
         self._imm_addrs = set(self._imm.addresses())
@@ -169,10 +168,10 @@ class Emulator:
             station.stored[self._pa2 + PA2_COMM_TIMEOUT - 1] = round(watchdog_s * 100)
 
     def _initial_store(self) -> dict[int, int]:
-        p = self.profile
         stored = {self._imm.status_mcode: IMMEDIATE_STATUS_DEFAULT}
-        for n in range(p.positioning_sets):
-            stored[p.positioning_base + n * p.positioning_stride] = POSITIONING_STATUS_DEFAULT
+        for base in self._set_bases:
+            stored[base] = POSITIONING_STATUS_DEFAULT
+            stored[base + 3] = 1  # speed 0.01 r/min, the manual's default
         return stored
 
     def now_s(self) -> float:
@@ -195,8 +194,6 @@ class Emulator:
                 self.counts["unknown_station"] += 1
                 return None
             fc = pdu[0] if pdu else 0
-            if fc in WRITE_FCS:
-                self.counts["writes"] += 1
             faulty = n > f.after_requests
             now = self.now_s()
             targets = list(self.stations.values()) if station == 0 else [self.stations[station]]
@@ -210,12 +207,15 @@ class Emulator:
             if station == 0:
                 self.counts["broadcasts"] += 1
                 if fc in BROADCAST_FCS:
-                    for s in targets:
-                        self._dispatch(s, pdu)
+                    replies = [self._dispatch(s, pdu) for s in targets]
+                    if not any(r[0] & 0x80 for r in replies):
+                        self._count_write(fc, pdu)
                 return None
             reply = self._dispatch(targets[0], pdu)
             if reply[0] & 0x80:
                 self.counts["exceptions"] += 1
+            elif fc in WRITE_FCS:
+                self._count_write(fc, pdu)
             if faulty and f.drop_every and (n - f.after_requests) % f.drop_every == 0:
                 self.counts["dropped"] += 1
                 return None
@@ -223,6 +223,42 @@ class Emulator:
                 time.sleep(f.delay_s)
             self.counts["replies"] += 1
             return reply
+
+    def _count_write(self, fc: int, pdu: bytes) -> None:
+        self.counts["writes"] += 1
+        address = struct.unpack(">H", pdu[1:3])[0]
+        if fc == FC_READ_WRITE:
+            address = struct.unpack(">H", pdu[5:7])[0]
+        prefix = "coil:" if fc in (FC_WRITE_COIL, FC_WRITE_COILS) else ""
+        self.writes_by_address[f"{prefix}0x{address:04X}"] += 1
+
+    def reply_delay_s(self, station: int, pdu: bytes, baud: int, bits: int = 11) -> float:
+        """T1: max(PA2_94, T0 = 3 characters + processing); for an FC10 write of n parameters
+        or positioning data sets, the manual's worst case (n + 2) × 10 ms."""
+        processing_s = self.t0_min_s - 3 * char_time_s(REFERENCE_BAUD, REFERENCE_BITS)
+        t0_s = 3 * char_time_s(baud, bits) + max(processing_s, 0.0)
+        s = self.stations.get(station)
+        pa2_94_s = 0.0 if s is None else s.stored.get(self._pa2 + PA2_RESPONSE_TIME - 1, 0) / 100
+        slow = self.slow_write_count(pdu)
+        p = self.profile
+        slow_s = (slow + p.slow_write_t1_base_sets) * p.slow_write_t1_s_per_set if slow else 0.0
+        return max(pa2_94_s, t0_s, slow_s)
+
+    def slow_write_count(self, pdu: bytes) -> int:
+        """n of an FC10 write to parameters or positioning data (0 for anything else)."""
+        if len(pdu) < 6 or pdu[0] != FC_WRITE:
+            return 0
+        address, count = struct.unpack(">HH", pdu[1:5])
+        if address in self._batch:
+            return count // self.profile.positioning_batch_registers
+        addresses = [address + k for k in range(count // 2)]
+        params = sum(a in self._param_addrs for a in addresses)
+        sets = {
+            (a - self.profile.positioning_base) // self.profile.positioning_stride
+            for a in addresses
+            if a in self._pos_addrs
+        }
+        return params + len(sets)
 
     def _dispatch(self, s: Station, pdu: bytes) -> bytes:
         fc = pdu[0] if pdu else 0
@@ -244,9 +280,27 @@ class Emulator:
         except struct.error:
             return _exception(fc, ILLEGAL_VALUE)
 
+    def _batch_sets(self, address: int, count: int) -> range:
+        """The set indices (0-based) of a batch request; checks count and range."""
+        per_set = self.profile.positioning_batch_registers
+        sets = count // per_set
+        _check(count > 0 and count % per_set == 0, ILLEGAL_VALUE)
+        _check(sets <= self.profile.max_sets_positioning, ILLEGAL_VALUE)
+        first = address - self._batch.start
+        _check(first + sets <= len(self._set_bases), ILLEGAL_ADDRESS)
+        return range(first, first + sets)
+
     def _fc03(self, s: Station, pdu: bytes) -> bytes:
         address, count = struct.unpack(">HH", pdu[1:5])
-        _check(len(pdu) == 5 and count > 0 and count % 2 == 0, ILLEGAL_VALUE)
+        _check(len(pdu) == 5, ILLEGAL_VALUE)
+        if address in self._batch:
+            records = [
+                set_to_batch([s.stored.get(self._set_bases[n] + k, 0) for k in range(SET_FIELDS)])
+                for n in self._batch_sets(address, count)
+            ]
+            data = b"".join(records)
+            return bytes([FC_READ, len(data)]) + data
+        _check(count > 0 and count % 2 == 0, ILLEGAL_VALUE)
         _check(count <= 2 * self.profile.max_items_read, ILLEGAL_VALUE)
         _check(address in self._readable, ILLEGAL_ADDRESS)
         data = b"".join(self._encode(self._read_item(s, address + k)) for k in range(count // 2))
@@ -254,8 +308,20 @@ class Emulator:
 
     def _fc10(self, s: Station, pdu: bytes) -> bytes:
         address, count, nbytes = struct.unpack(">HHB", pdu[1:6])
-        _check(count > 0 and count % 2 == 0 and nbytes == 2 * count, ILLEGAL_VALUE)
-        _check(len(pdu) == 6 + nbytes, ILLEGAL_VALUE)
+        _check(nbytes == 2 * count and len(pdu) == 6 + nbytes, ILLEGAL_VALUE)
+        if address in self._batch:
+            sets = self._batch_sets(address, count)
+            size = 2 * self.profile.positioning_batch_registers
+            records = [pdu[6 + k * size : 6 + (k + 1) * size] for k in range(len(sets))]
+            items = [batch_to_set(r) for r in records]
+            for values in items:
+                for k, raw in enumerate(values):
+                    _check(valid_set_item(k, raw), ILLEGAL_VALUE)
+            for n, values in zip(sets, items, strict=True):
+                for k, raw in enumerate(values):
+                    s.stored[self._set_bases[n] + k] = raw
+            return pdu[:5]
+        _check(count > 0 and count % 2 == 0, ILLEGAL_VALUE)
         addresses = [address + k for k in range(count // 2)]
         slow = any(a in self._param_addrs or a in self._pos_addrs for a in addresses)
         limit = self.profile.max_items_write_params if slow else self.profile.max_items_write
@@ -267,7 +333,6 @@ class Emulator:
             self._validate(a, v)
         for a, v in zip(addresses, values, strict=True):
             self._write_item(s, a, v)
-        self.writes_by_address[f"0x{address:04X}"] += 1
         return pdu[:5]
 
     def _coil_range(self, writable: bool) -> set[int]:
@@ -305,7 +370,6 @@ class Emulator:
         _check(len(pdu) == 5 and value in (0x0000, 0xFF00), ILLEGAL_VALUE)
         bit = 1 << (address - self.profile.cont_coil_base - 8)
         self._set_cont(s, (s.cont | bit) if value else (s.cont & ~bit))
-        self.writes_by_address[f"coil:0x{address:04X}"] += 1
         return pdu[:5]
 
     def _fc0f(self, s: Station, pdu: bytes) -> bytes:
@@ -320,7 +384,6 @@ class Emulator:
             mask = 1 << (address + k - self.profile.cont_coil_base - 8)
             cont = (cont | mask) if bits >> k & 1 else (cont & ~mask)
         self._set_cont(s, cont)
-        self.writes_by_address[f"coil:0x{address:04X}"] += 1
         return pdu[:5]
 
     def _fc08(self, s: Station, pdu: bytes) -> bytes:
@@ -340,8 +403,6 @@ class Emulator:
         regs = struct.unpack(f">{w_count}H", pdu[10 : 10 + nbytes])
         for a, v in zip(writes, self.profile.decode_items(list(regs), False), strict=True):
             s.stored[a] = v
-        if writes:
-            self.writes_by_address[f"0x{w_addr:04X}"] += 1
         data = b"".join(self._encode(s.stored.get(a, 0)) for a in reads)
         return bytes([FC_READ_WRITE, len(data)]) + data
 
@@ -355,27 +416,30 @@ class Emulator:
         if item is None:
             return s.stored.get(address, 0)
         axis = s.axis
+        speed_rpm = round(axis.velocity_units_s * 60 / axis.units_per_motor_rev)
         monitors = {
             "comm_cont": s.cont,
             "comm_out": self._out_word(s),
             "feedback_position": axis.feedback_units,
             "command_position": axis.command_position_units,
             "position_deviation": axis.deviation_units,
-            "feedback_speed": round(axis.velocity_units_s * 60 / axis.units_per_motor_rev),
-            "command_speed": round(axis.velocity_units_s * 60 / axis.units_per_motor_rev),
+            "feedback_speed": speed_rpm,
+            "command_speed": speed_rpm,
             "dc_link_voltage_max": 300,
             "dc_link_voltage_min": 300,
         }
         return monitors.get(item.name, 0)
 
     def _validate(self, address: int, raw: int) -> None:
-        signed = raw - 2**32 if raw & 0x80000000 else raw
         if address == self.profile.item("comm_cont").address:
             _check(raw <= 0xFFFF, ILLEGAL_VALUE)
         elif address == self._imm.position:
-            _check(abs(signed) <= 2_000_000_000, ILLEGAL_VALUE)
+            _check(abs(signed32(raw)) <= 2_000_000_000, ILLEGAL_VALUE)
         elif address in (self._imm.accel_time, self._imm.decel_time):
             _check(raw <= 999_999, ILLEGAL_VALUE)
+        elif address in self._pos_addrs:
+            offset = (address - self.profile.positioning_base) % self.profile.positioning_stride
+            _check(valid_set_item(offset, raw), ILLEGAL_VALUE)
         elif address == self._pa2 + PA2_COMM_TIMEOUT - 1:
             _check(raw <= 999, ILLEGAL_VALUE)
         elif address == self._pa2 + PA2_RESPONSE_TIME - 1:
@@ -416,15 +480,22 @@ class Emulator:
         if rising & sig["start"].mask and s.axis.servo_on:
             self._start(s)
 
+    def selected_set(self, cont: int) -> int:
+        """The positioning data set the AD0.. bits select (0 = immediate value)."""
+        return sum(1 << k for k, n in enumerate(self.binding.data_select) if cont >> (n - 9) & 1)
+
     def _start(self, s: Station) -> None:
-        imm = self._imm
-        status = s.stored.get(imm.status_mcode, IMMEDIATE_STATUS_DEFAULT) >> 24 & 0xFF
-        raw = s.stored.get(imm.position, 0)
-        position = raw - 2**32 if raw & 0x80000000 else raw
-        speed_rpm = s.stored.get(imm.speed, 0) / 100.0
-        s.axis.set_profile(speed_rpm, s.stored.get(imm.accel_time, 0) / 10_000.0)
-        target = s.axis.target_units + position if status & 1 else position
-        s.axis.start(target)
+        """A START edge: latch the selected move (immediate value or set n) and run it."""
+        n = self.selected_set(s.cont)
+        if n == 0:
+            move = immediate_move(s.stored, self._imm)
+        elif n <= len(self._set_bases):
+            move = positioning_move(s.stored, self._set_bases[n - 1])
+        else:
+            return
+        s.axis.set_profile(move.speed_rpm, move.accel_time_s, move.decel_time_s)
+        base = s.axis.target_units if move.incremental else 0.0
+        s.axis.start(base + move.position_units)
 
     def _catch_up(self, s: Station, now: float) -> None:
         """Advance a station to ``now``, firing the watchdog and the injected alarm on time."""
@@ -482,11 +553,6 @@ class Emulator:
         with self._lock:
             self.counts[key] += n
 
-    def response_delay_s(self, station: int) -> float:
-        """PA2_94 (0.01 s units) of the station: the drive's configured reply delay."""
-        s = self.stations.get(station)
-        return 0.0 if s is None else s.stored.get(self._pa2 + PA2_RESPONSE_TIME - 1, 0) / 100.0
-
 
 class _ModbusException(Exception):
     def __init__(self, code: int) -> None:
@@ -501,160 +567,3 @@ def _check(ok: bool, code: int) -> None:
 
 def _exception(fc: int, code: int) -> bytes:
     return bytes([(fc | 0x80) & 0xFF, code])
-
-
-# ---------------------------------------------------------------------- transports
-
-
-class TcpServer:
-    """Modbus TCP (MBAP framing) on a loopback port, one thread per connection."""
-
-    def __init__(self, emulator: Emulator, host: str = "127.0.0.1", port: int = 5020) -> None:
-        self.emulator = emulator
-        outer = self
-
-        class Handler(socketserver.BaseRequestHandler):
-            def handle(self) -> None:
-                outer._serve(self.request)
-
-        class Server(socketserver.ThreadingTCPServer):
-            allow_reuse_address = True
-            daemon_threads = True
-
-        self._server = Server((host, port), Handler)
-        self.host, self.port = self._server.server_address[:2]
-        self._thread = threading.Thread(target=self._server.serve_forever, daemon=True)
-
-    def _serve(self, sock: socket.socket) -> None:
-        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        with sock:
-            while not self.emulator.disconnected:
-                header = _recv_exact(sock, 7)
-                if header is None:
-                    return
-                tid, pid, length, unit = struct.unpack(">HHHB", header)
-                pdu = _recv_exact(sock, length - 1) if length > 1 else b""
-                if pdu is None:
-                    return
-                reply = self.emulator.handle(unit, pdu)
-                if reply is None:
-                    continue
-                try:
-                    sock.sendall(struct.pack(">HHHB", tid, pid, len(reply) + 1, unit) + reply)
-                except OSError:  # the client gave up waiting (a delayed reply) and left
-                    return
-
-    def start(self) -> TcpServer:
-        self._thread.start()
-        return self
-
-    def stop(self) -> None:
-        self._server.shutdown()
-        self._server.server_close()
-
-
-def _recv_exact(sock: socket.socket, n: int) -> bytes | None:
-    data = b""
-    while len(data) < n:
-        try:
-            chunk = sock.recv(n - len(data))
-        except OSError:
-            return None
-        if not chunk:
-            return None
-        data += chunk
-    return data
-
-
-def request_length(buf: bytes) -> int | None:
-    """Length of the RTU request frame at the start of ``buf``, or None if not yet known."""
-    if len(buf) < 2:
-        return None
-    fc = buf[1]
-    if fc in (0x01, 0x02, 0x03, 0x04, 0x05, 0x06, 0x08):
-        return 8
-    if fc in (0x0F, 0x10):
-        return 9 + buf[6] if len(buf) >= 7 else None
-    if fc == 0x17:
-        return 13 + buf[10] if len(buf) >= 11 else None
-    return None
-
-
-class RtuServer:
-    """Modbus RTU on a serial device (a real port or one end of a socat pty pair).
-
-    Frames are delimited by length (known function codes) or by silence; a bad CRC is dropped
-    without a reply. The reply waits max(PA2_94, T0 = 3.5 character times). A query that comes
-    sooner than T2 after the previous reply is counted in ``t2_violations`` (a pty delivers
-    bytes at once, so the reply's end is taken as the moment it was handed to the port).
-    """
-
-    def __init__(
-        self,
-        emulator: Emulator,
-        device: str,
-        baud: int = 38400,
-        parity: str = "N",
-        stopbits: int = 1,
-    ) -> None:
-        import serial
-
-        self.emulator = emulator
-        self.baud = baud
-        self._t2_s = emulator.profile.t2_s(baud)
-        self._gap_s = max(3.5 * char_time_s(baud), 0.002)
-        self._port = serial.Serial(
-            device, baudrate=baud, parity=parity, stopbits=stopbits, timeout=self._gap_s
-        )
-        self._running = True
-        self._thread = threading.Thread(target=self._loop, daemon=True)
-
-    def start(self) -> RtuServer:
-        self._thread.start()
-        return self
-
-    def stop(self) -> None:
-        self._running = False
-        self._thread.join(timeout=2.0)
-        self._port.close()
-
-    def _loop(self) -> None:
-        buf = b""
-        first_byte_s = last_byte_s = reply_end_s = 0.0
-        while self._running:
-            try:
-                chunk = self._port.read(max(1, self._port.in_waiting))
-            except Exception:
-                return
-            now = time.monotonic()
-            if chunk:
-                if not buf:
-                    first_byte_s = now
-                buf += chunk
-                last_byte_s = now
-            while buf:
-                need = request_length(buf)
-                if need is not None and len(buf) >= need:
-                    frame, buf = buf[:need], buf[need:]
-                elif not chunk and now - last_byte_s >= self._gap_s:
-                    frame, buf = buf, b""
-                else:
-                    break
-                if first_byte_s - reply_end_s < self._t2_s:
-                    self.emulator.count("t2_violations")
-                reply_end_s = self._answer(frame) or reply_end_s
-                first_byte_s = now
-
-    def _answer(self, frame: bytes) -> float | None:
-        if len(frame) < 4 or crc16(frame[:-2]) != struct.unpack("<H", frame[-2:])[0]:
-            self.emulator.count("crc_errors")
-            return None
-        station = frame[0]
-        reply = self.emulator.handle(station, frame[1:-2])
-        if reply is None:
-            return None
-        time.sleep(max(self.emulator.response_delay_s(station), 3.5 * char_time_s(self.baud)))
-        sent_s = time.monotonic()  # before writing: a descheduled thread must not look late
-        self._port.write(rtu_frame(station, reply))
-        self._port.flush()
-        return sent_s
