@@ -57,10 +57,12 @@ class JointState:
 
 @dataclass(frozen=True)
 class JointCommand:
-    """A position target for every joint."""
+    """A position target for every joint; ``trajectory_time_s`` is the trajectory time the
+    target is for (a driver that runs whole moves schedules them by it)."""
 
     position_rad: np.ndarray
     velocity_rad_s: np.ndarray | None = None
+    trajectory_time_s: float | None = None
 
 
 class DriverError(RuntimeError):
@@ -158,6 +160,20 @@ class Driver(ABC):
                 self._on_cleanup()
             finally:
                 self.state = Lifecycle.UNCONFIGURED
+
+    def plan_motion(self, trajectory: Any) -> None:
+        """Called once after ``activate``, before the first write, with the trajectory to run
+        (a ``planner.trajectory.Trajectory``). A driver that executes whole moves (the Modbus
+        driver's segment mode) takes them from it; by default nothing happens."""
+        return None
+
+    def preferred_rate_hz(self) -> float | None:
+        """The loop rate this driver's link holds, if it knows one (an RTU bus does)."""
+        return None
+
+    def link_note(self) -> str | None:
+        """One line on the link's timing and mode, to say at start (None: nothing to say)."""
+        return None
 
     def check_command(self, command: JointCommand) -> None:
         """Refuse a command outside the joint limits (the last line of defence in the driver)."""

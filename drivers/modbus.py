@@ -14,7 +14,10 @@ Lifecycle on the drives:
   once for all axes: 5 instead of 9 writes per cycle.
 - ``read``: per axis feedback/command position and deviation (1006h..1008h) and the OUT word
   (ready, in-position, alarm), every cycle; alarm, lost ready and a deviation above
-  ``max_following_error_deg`` raise.
+  ``max_following_error_deg`` raise. On RTU the cycle is bus-aware (``drivers.modbus_cycle``):
+  feedback of every axis each cycle, the full reading and OUT word of one axis in turn.
+- ``mode="segment"`` (``drivers.modbus_segments``): each straight segment of the trajectory
+  given to ``plan_motion`` runs as one synchronised move of the drives' own profile.
 - ``deactivate``: servo stop (a moving arm gets its measured position as the target, a
   settled one keeps its own), wait for the motors to catch up, then servo OFF. Any
   ``DriverError`` during a cycle triggers a safe stop at once (hold at the measured
@@ -30,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
+from drivers import modbus_cycle
 from drivers.base import (
     CommandRejected,
     ConfigurationError,
@@ -44,7 +48,9 @@ from drivers.base import (
     LinkLost,
     NotArmed,
 )
+from drivers.bus_timing import CyclePlan, DriveTiming, LineFormat, cycle_s
 from drivers.modbus_link import ModbusLink, SerialEndpoint, TcpEndpoint
+from drivers.modbus_segments import AxisMove, SegmentRunner, make_runner
 from drivers.profile import AxisScale, Binding, load_binding
 
 ECHO_BASE = 0x5A00
@@ -82,7 +88,16 @@ class ModbusDriver(Driver):
     ready_timeout_s: float = 1.0
     hold_time_s: float = 0.2
     start_by_broadcast: bool | None = None  # None: as the commissioning record says
+    mode: str = "stream"  # or "segment": whole moves per trajectory segment
     kind: str = field(default="modbus", init=False)
+    bus_plan: CyclePlan | None = field(default=None, init=False)
+    measured_cycle_s: float | None = field(default=None, init=False)
+    segment_bound_deg: np.ndarray | None = field(default=None, init=False)
+    _reads: modbus_cycle.ReadSchedule | None = field(default=None, init=False)
+    _segments: SegmentRunner | None = field(default=None, init=False)
+    _read_started_s: float = field(default=0.0, init=False)
+    _sample_s: list[float] = field(default_factory=list, init=False)
+    _reply_end_s: float = field(default=0.0, init=False)
     binding: Binding = field(init=False)
     link: ModbusLink | None = field(default=None, init=False)
     stopped_by: DriverError | None = field(default=None, init=False)
@@ -116,6 +131,27 @@ class ModbusDriver(Driver):
                 f"{self.binding.commissioning.path}: axes: {n_axes} axes for "
                 f"{len(self.joint_names)} joints {', '.join(self.joint_names)}"
             )
+        if self.mode not in modbus_cycle.MODES:
+            raise ConfigurationError(f"modbus driver: mode {self.mode!r} (stream, segment)")
+        if self.serial is not None:
+            self.bus_plan = modbus_cycle.plan(
+                self.mode, n_axes, self._line, self._drive_timing, self._broadcast_start
+            )
+
+    @property
+    def _line(self) -> LineFormat:
+        assert self.parity is not None and self.stopbits is not None
+        return LineFormat(self.baud, self.parity, self.stopbits)
+
+    @property
+    def _drive_timing(self) -> DriveTiming:
+        p = self.binding.profile
+        return DriveTiming(
+            p.t0_min_s_at_38400,
+            p.t2_s(self.baud),
+            slow_write_s_per_set=p.slow_write_t1_s_per_set,
+            slow_write_base_sets=p.slow_write_t1_base_sets,
+        )
 
     @property
     def axes(self) -> tuple[AxisScale, ...]:
@@ -147,7 +183,10 @@ class ModbusDriver(Driver):
                     raise LinkLost(
                         f"{axis.name} (station {axis.station}): echo {got:04X}h != {sent:04X}h"
                     )
+            t0 = time.perf_counter()
             self._read_all()
+            per_read_s = (time.perf_counter() - t0) / (2 * len(self.axes))
+            self.measured_cycle_s = per_read_s * self._stream_transactions
         except DriverError:
             self.link.close()
             raise
@@ -161,6 +200,8 @@ class ModbusDriver(Driver):
         self.binding.require_motion_ready()
         self.stopped_by = None
         self._last_command_rad = None
+        self._segments = None
+        self._reads = modbus_cycle.ReadSchedule(len(self.axes)) if self.serial else None
         try:
             readings = self._read_all()
             speeds_deg_s = np.degrees(self.limits.max_velocity_rad_s)
@@ -172,9 +213,11 @@ class ModbusDriver(Driver):
             raise
 
     def _on_read(self, time_s: float, period_s: float) -> JointState:
+        self._read_started_s = time.monotonic()
         try:
-            readings = self._read_all()
-            if self.state is Lifecycle.ACTIVE:
+            active = self.state is Lifecycle.ACTIVE
+            readings = self._read_cycle() if active and self._reads else self._read_all()
+            if active:
                 self._supervise(readings)
         except DriverError as exc:
             if self.state is Lifecycle.ACTIVE:
@@ -183,8 +226,14 @@ class ModbusDriver(Driver):
         deg = [a.to_deg(r.feedback_units) for a, r in zip(self.axes, readings, strict=True)]
         dev = [a.span_to_deg(r.deviation_units) for a, r in zip(self.axes, readings, strict=True)]
         in_pos = self.binding.signals["in_position"]
+        position_rad = np.radians(deg)
+        if self._segments is not None and self._sample_s:
+            command_rad = np.radians(
+                [a.to_deg(r.command_units) for a, r in zip(self.axes, readings, strict=True)]
+            )
+            position_rad = self._segments.align_rad(position_rad, command_rad, self._sample_s)
         return JointState(
-            position_rad=np.radians(deg),
+            position_rad=position_rad,
             stamp_s=time_s,
             following_error_rad=np.radians(dev),
             in_position=all(in_pos.is_on(r.out_word) for r in readings),
@@ -199,7 +248,13 @@ class ModbusDriver(Driver):
         imm = self.binding.immediate.position
         targets = [axis.to_units(math.degrees(a)) for axis, a in zip(self.axes, q, strict=True)]
         try:
-            if self._broadcast_start:
+            if self._segments is not None:
+                if command.trajectory_time_s is None:
+                    raise CommandRejected("segment mode: a command without its trajectory time")
+                elapsed_s = time.monotonic() - self._read_started_s  # since this cycle's read
+                now_tau_s = command.trajectory_time_s - period_s + elapsed_s
+                self._segments.on_write(now_tau_s, period_s)
+            elif self._broadcast_start:
                 self._broadcast_cont(on)
                 for axis, units in zip(self.axes, targets, strict=True):
                     self._write_item(axis.station, imm, units, signed=True)
@@ -214,6 +269,140 @@ class ModbusDriver(Driver):
             raise
         self._last_command_rad = q
         self._last_command_s = time_s
+
+    def plan_motion(self, trajectory: object) -> None:
+        """Segment mode: cut the trajectory into moves and upload the first (stream: nothing)."""
+        if self.mode != "segment":
+            return
+        self._check_not_stopped()
+        skew_s = 0.0
+        if not self._broadcast_start and self.serial is not None:
+            start = modbus_cycle.start_transactions(len(self.axes), broadcast=False)
+            skew_s = cycle_s(start[: len(self.axes) - 1], self._line, self._drive_timing)
+        runner, self.segment_bound_deg = make_runner(
+            trajectory,  # type: ignore[arg-type]
+            self.binding,
+            self._write_move,
+            self._start_all,
+            skew_s,
+        )
+        try:
+            runner.preload()
+        except DriverError as exc:
+            self._safe_stop(exc)
+            raise
+        self._segments = runner
+
+    def preferred_rate_hz(self) -> float | None:
+        return None if self.bus_plan is None else self.bus_plan.rate_hz
+
+    def suggested_mode(self) -> str:
+        """Segment on a link slower than ``STREAM_MAX_CYCLE_S`` per streamed cycle (an RTU
+        bus by its computed time, TCP by the time measured at ``configure``), else stream."""
+        if self.serial is not None:
+            line, drive = self._line, self._drive_timing
+            writes = modbus_cycle.write_transactions(
+                "stream", len(self.axes), self._broadcast_start, line, drive
+            )
+            reads = modbus_cycle.read_transactions(len(self.axes))
+            cycle = cycle_s(reads + writes, line, drive)
+        else:
+            cycle = self.measured_cycle_s or 0.0
+        return "segment" if cycle > modbus_cycle.STREAM_MAX_CYCLE_S else "stream"
+
+    def link_note(self) -> str | None:
+        parts = []
+        if self.bus_plan is not None:
+            parts.append(self.bus_plan.describe())
+        elif self.measured_cycle_s is not None:
+            parts.append(
+                f"tcp {self.host}:{self.port}: {len(self.axes)} axes, "
+                f"{self.measured_cycle_s * 1e3:.1f} ms per streamed cycle (measured)"
+            )
+        parts.append(f"mode {self.mode}")
+        return "; ".join(parts)
+
+    @property
+    def _stream_transactions(self) -> int:
+        n = len(self.axes)
+        return 2 * n + (n + 2 if self._broadcast_start else 3 * n)
+
+    def _write_move(self, move: AxisMove) -> None:
+        """One axis's next move into its immediate-value data (one FC10 if contiguous)."""
+        imm = self.binding.immediate
+        p = self.binding.profile
+        addresses = (imm.position, imm.speed, imm.accel_time, imm.decel_time)
+        values = (
+            (move.target_units, True),
+            (move.speed_raw, False),
+            (move.ramp_raw, False),
+            (move.ramp_raw, False),
+        )
+        if addresses == tuple(range(addresses[0], addresses[0] + len(addresses))):
+            regs = [r for value, signed in values for r in p.encode_item(value, signed)]
+            self._link().write_registers(move.station, addresses[0], regs)
+            return
+        for address, (value, signed) in zip(addresses, values, strict=True):
+            self._write_item(move.station, address, value, signed)
+
+    def _start_all(self) -> float:
+        """A START edge on every axis (broadcast, or station by station); START ends OFF.
+        Returns the estimated instant the drives took it (the edge's frame on the line)."""
+        sig = self.binding.signals
+        on, start = sig["servo_on"].mask, sig["start"].mask
+        frame_s = 0.0
+        if self.serial is not None:
+            frame_s = modbus_cycle.start_transactions(1, True)[0].query_bytes * self._line.char_s
+        if self._broadcast_start:
+            self._broadcast_cont(on | start)
+            started_s = time.monotonic() + frame_s
+            self._broadcast_cont(on)
+            return started_s
+        for axis in self.axes:
+            self._write_item(axis.station, self._cont, on | start, signed=False)
+        started_s = time.monotonic()
+        for axis in self.axes:
+            self._write_item(axis.station, self._cont, on, signed=False)
+        return started_s
+
+    def _read_cycle(self) -> list[AxisReading]:
+        """Bus-aware read: every axis's feedback; one axis's full reading and OUT word. Keeps
+        the estimated instant each axis was sampled in ``_sample_s``."""
+        assert self._reads is not None
+        k = self._reads.next_status_axis()
+        p = self.binding.profile
+        first = p.item("feedback_position").address
+        readings = []
+        self._sample_s = []
+        for i, axis in enumerate(self.axes):
+            full = i == k or not self._last_readings
+            regs, sampled_s = self._sampled_read(axis.station, first, 6 if full else 4)
+            self._sample_s.append(sampled_s)
+            if full:
+                fb, cmd, dev = p.decode_items(regs, signed=True)
+                out_regs = self._link().read_registers(axis.station, p.item("comm_out").address, 2)
+                self._reply_end_s = time.monotonic()
+                (out,) = p.decode_items(out_regs, False)
+                readings.append(AxisReading(fb, cmd, dev, out))
+            else:
+                fb, cmd = p.decode_items(regs, True)
+                last = self._last_readings[i]
+                readings.append(AxisReading(fb, cmd, last.deviation_units, last.out_word))
+        self._last_readings = readings
+        return readings
+
+    def _sampled_read(self, station: int, address: int, count: int) -> tuple[list[int], float]:
+        """FC03, and the instant the drive most likely sampled the data: the middle of what
+        the bus allows, between the query's end (it leaves after the link's T2 gap) and the
+        reply's start (T1 and the reply's bytes before it came back)."""
+        link = self._link()
+        line, drive = self._line, self._drive_timing
+        sent_s = max(time.monotonic(), self._reply_end_s + link.t2_s)
+        regs = link.read_registers(station, address, count)
+        self._reply_end_s = got_s = time.monotonic()
+        earliest = sent_s + 8 * line.char_s + line.gap_s
+        latest = got_s - drive.t1_s(line) - (5 + 2 * count) * line.char_s
+        return regs, 0.5 * (earliest + latest) if latest > earliest else latest
 
     def _on_deactivate(self) -> None:
         """Servo stop, then OFF: a settled arm keeps its target, a moving one holds where it

@@ -188,7 +188,7 @@ class AxisScale:
             raise ValueError(f"{self.name}: {angle_deg:.3f}° is {units} units, beyond ±2e9")
         return units
 
-    def to_deg(self, units: int) -> float:
+    def to_deg(self, units: float) -> float:
         return self.sign * (units - self.zero_units) / self.units_per_deg
 
     def span_to_deg(self, units: int) -> float:

@@ -100,7 +100,9 @@ class ServoAxis:
         if abs(error) <= 0.5 * d * dt * dt and abs(self.velocity_units_s) <= d * dt:
             self.command_units, self.velocity_units_s = self.target_units, 0.0
         else:
-            braking = math.sqrt(2.0 * d * abs(error))
+            # the fastest speed from which steps of d·dt still stop on the target (the
+            # discrete braking curve: no overshoot, and linear in the move's scale)
+            braking = d * dt * (math.sqrt(0.25 + 2.0 * abs(error) / (d * dt * dt)) - 0.5)
             wanted = math.copysign(min(self.speed_units_s, braking), error)
             v = self.velocity_units_s
             speeding_up = abs(wanted) > abs(v) and wanted * v >= 0.0

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
@@ -80,7 +82,7 @@ def test_faster_lines_give_shorter_cycles_and_faster_loops(
         plans.append(plan_cycle(txs, line, drive(baud), n_axes, status_every))
     cycles = [p.bus_s for p in plans]
     assert cycles == sorted(cycles, reverse=True)
-    assert all(a.rate_hz <= b.rate_hz for a, b in zip(plans, plans[1:], strict=False))
+    assert all(a.rate_hz <= b.rate_hz for a, b in itertools.pairwise(plans))
     for p in plans:
         assert p.rate_hz * p.bus_s <= 1.0
         assert p.status_delay_s == pytest.approx(status_every / p.rate_hz)

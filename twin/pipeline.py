@@ -29,6 +29,7 @@ if TYPE_CHECKING:
     from twin.model.world import CollisionModel, World
 
 PLANNERS = ("hmdp", "mdp", "astar", "rrtconnect")
+MODES = ("auto", "segment", "stream")
 SHORTCUT_BUFFER_MM = 10.0
 START_TOL_DEG = 0.01
 # A joint standing on its limit may read this far past it (encoder noise, quantisation); the
@@ -49,29 +50,37 @@ class RunOptions:
     serial: str | None = None
     baud: int = 38400
     parity: str | None = None
+    stopbits: int | None = None
     profile: Path | None = None
     commissioning: Path | None = None
     arm: bool = False
     gui: bool = False
     seed: int = 0
-    rate_hz: float = 60.0
+    rate_hz: float = 60.0  # at most: an RTU bus may hold less (the driver says)
+    mode: str = "auto"  # segment (whole moves per segment) or stream; auto: by the link
     servo_noise_deg: float = 0.0
     servo_lag_ms: float = 0.0
 
 
 def run_scenario(
-    scenario: Scenario, options: RunOptions, sink: RunSink | None = None
+    scenario: Scenario,
+    options: RunOptions,
+    sink: RunSink | None = None,
+    on_note: Callable[[str], None] | None = None,
 ) -> dict[str, object]:
-    """Plan and execute one scenario; returns the ``--json`` report (raises a TwinError)."""
+    """Plan and execute one scenario; returns the ``--json`` report (raises a TwinError).
+    ``on_note`` hears one line on the link (bus time, loop rate, mode) before the motion."""
     from drivers.base import DriverError
     from twin.errors import DriverFailure, InputError
     from twin.execution.loop import SimClock, WallClock, execute
     from twin.execution.safety import ClearanceCheck, CommandGuard
+    from twin.execution.segment_mode import segment_trajectory
     from twin.model.world import World
 
     robot = scenario.robot
     try:
         measured_rad = read_only_check(options, scenario)
+        mode = execution_mode(options, scenario)
     except DriverError as exc:
         raise DriverFailure(f"{options.driver} driver: {exc}") from None
     if options.driver == "modbus" and not options.arm:
@@ -101,10 +110,24 @@ def run_scenario(
             ClearanceCheck(checker, "body").violation,
             armed=options.driver == "sim" or options.arm,
         )
-        period = 1.0 / options.rate_hz
+        driver = make_driver(options, scenario, mode)
+        rate_hz = min(options.rate_hz, driver.preferred_rate_hz() or options.rate_hz)
+        period = 1.0 / rate_hz
+        if mode == "segment":
+            trajectory = segment_trajectory(
+                trajectory,
+                np.radians(robot.max_velocity_deg_s),
+                np.radians(robot.max_acceleration_deg_s2),
+                period,
+            )
+        note = driver.link_note()
+        if note is not None:
+            if on_note is not None:
+                on_note(note)
+            if sink is not None:
+                sink.event(0.0, "link", message=note, mode=mode, rate_hz=rate_hz)
         realtime = options.driver != "sim" or options.gui
         clock = WallClock(period) if realtime else SimClock(period)
-        driver = make_driver(options, scenario)
         result = execute(driver, trajectory, mirror, guard, clock, scenario.goal_mm, sink=sink)
     report = result.summary()
     report.update(
@@ -115,10 +138,30 @@ def run_scenario(
         path_cost_mm=plan.path_cost_mm,
         trajectory_duration_s=trajectory.duration_s,
         waypoints_deg=np.degrees(trajectory.waypoints_rad),
-        rate_hz=options.rate_hz,
+        rate_hz=rate_hz,
+        mode=mode,
+        link=note,
         log=None,
     )
     return report
+
+
+def execution_mode(options: RunOptions, scenario: Scenario) -> str:
+    """``options.mode``, or for ``auto``: segment where the link is slow per cycle (an RTU
+    bus, or a TCP link measured slow at connect), stream otherwise (and on the sim)."""
+    if options.mode != "auto":
+        return options.mode
+    if options.driver != "modbus":
+        return "stream"
+    from drivers.modbus import ModbusDriver
+
+    driver = make_driver(options, scenario)
+    assert isinstance(driver, ModbusDriver)
+    try:
+        driver.configure()
+        return driver.suggested_mode()
+    finally:
+        driver.cleanup()
 
 
 def build_trajectory(
@@ -194,7 +237,7 @@ def joint_limits(robot: Palletizer) -> JointLimits:
     )
 
 
-def make_driver(options: RunOptions, scenario: Scenario) -> Driver:
+def make_driver(options: RunOptions, scenario: Scenario, mode: str = "stream") -> Driver:
     """The chosen driver, its limits from the robot description the URDF is generated from.
 
     The sim driver's physics step divides the control period evenly (240 Hz or finer)."""
@@ -225,7 +268,9 @@ def make_driver(options: RunOptions, scenario: Scenario) -> Driver:
         serial=options.serial,
         baud=options.baud,
         parity=options.parity,
+        stopbits=options.stopbits,
         armed=options.arm,
+        mode=mode,
     )
 
 

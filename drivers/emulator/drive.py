@@ -115,6 +115,7 @@ class Emulator:
         clock: Callable[[], float] = time.monotonic,
         initial_units: Mapping[int, int] | None = None,
         t0_min_s: float | None = None,
+        trace: bool = False,
     ) -> None:
         self.profile: DriveProfile = binding.profile
         self.binding = binding
@@ -126,6 +127,9 @@ class Emulator:
         self.counts: Counter[str] = Counter()
         self.writes_by_address: Counter[str] = Counter()
         self.disconnected = False
+        # with ``trace``: (time, every axis's motor position in units) at each request, all
+        # axes at one instant: the emulated arm's true path, for tests and benchmarks
+        self.trace: list[tuple[float, tuple[float, ...]]] | None = [] if trace else None
         p = self.profile
         self._pa2 = p.parameter_bases["PA2"]
         self._imm = binding.immediate
@@ -201,6 +205,8 @@ class Emulator:
                 self._catch_up(s, now)
                 s.last_query_s = now
                 s.timed_out = False
+            if self.trace is not None:
+                self._record(now)
             if faulty and f.exception_code is not None and station != 0:
                 self.counts["exceptions"] += 1
                 return bytes([(fc | 0x80) & 0xFF, f.exception_code])
@@ -548,6 +554,12 @@ class Emulator:
                 "time_s": now,
                 "stations": stations,
             }
+
+    def _record(self, now: float) -> None:
+        for s in self.stations.values():
+            s.axis.advance(now)
+        assert self.trace is not None
+        self.trace.append((now, tuple(s.axis.motor_units for s in self.stations.values())))
 
     def count(self, key: str, n: int = 1) -> None:
         with self._lock:

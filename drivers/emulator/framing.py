@@ -87,10 +87,12 @@ def _valid(frame: bytes) -> bool:
     return len(frame) >= 4 and crc16(frame[:-2]) == struct.unpack("<H", frame[-2:])[0]
 
 
-def split_after_broadcast(buf: bytes) -> list[bytes]:
-    """``[buf]``, unless ``buf`` fails its CRC and is a valid broadcast frame followed by
-    valid frames (a pty's coalescing of a broadcast and the next query): then those frames."""
-    if _valid(buf) or not buf or buf[0] != 0:
+def split_coalesced(buf: bytes, unseen: bool = False) -> list[bytes]:
+    """``[buf]`` (one frame, good or bad), unless ``buf`` fails its CRC and is an exact run of
+    valid frames that a pty may have joined: after a broadcast (the master waits only T3
+    before its next frame), or, with ``unseen``, bytes that queued while the emulator could
+    not watch the line (it was busy with a slow reply). Then those frames."""
+    if _valid(buf) or not buf or not (unseen or buf[0] == 0):
         return [buf]
     frames, rest = [], buf
     while rest:

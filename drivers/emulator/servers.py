@@ -12,11 +12,13 @@ read (or after the previous one ended), and a reply of n bytes is handed to the 
 last byte would have left, so 38400 and 115200 baud differ over a pty as on a wire. When the
 port dies (the other end of a pty pair closed) the server stops and ``failure`` says why.
 
-One leniency, for pty pairs: socat forwards whatever has accumulated, so a broadcast (no
-reply; the master waits only T3 before its next frame) and the frame after it may reach the
-emulator as one chunk. A chunk that is a valid broadcast frame followed by valid frames is
-taken frame by frame and counted in ``coalesced``; any other run of frames without the gap
-stays one bad frame.
+Two leniencies, for pty pairs, which keep neither write boundaries nor gaps: socat forwards
+whatever has accumulated, so a broadcast (no reply; the master waits only T3 before its next
+frame) and the frame after it may arrive as one chunk; and frames that queued while the
+emulator was busy with a slow reply (the master gave up waiting and went on) arrive together.
+Such a chunk, if it is an exact run of valid frames, is taken frame by frame and counted in
+``coalesced``, and frames that queued before a reply are not judged by T2. Any other run of
+frames without the gap stays one bad frame.
 
 TCP (MBAP) is a convenience of the emulator: a header with a protocol id other than 0 or a
 length over 260 is refused by closing the connection.
@@ -44,7 +46,7 @@ from drivers.emulator.framing import (
     parse_mbap,
     parse_rtu,
     rtu_frame,
-    split_after_broadcast,
+    split_coalesced,
 )
 
 IDLE_POLL_S = 0.2
@@ -172,20 +174,25 @@ class RtuServer:
         Bytes read in one chunk, or in chunks read before the silence deadline, are one frame.
         A chunk found only after the deadline (this thread was late) starts a new frame: the
         pty cannot say when its bytes arrived, and a master leaves at least T2 between frames.
+        A query already waiting before a reply went out (the master gave up on a slow reply
+        and went on) is answered, and such queued frames are split where they are an exact
+        run of valid frames: only a query seen to start within T2 after a reply is ignored.
         """
         buf = bytearray()
         start_s = end_s = 0.0  # the frame's first byte and its last byte's end (line time)
         reply_end_s = -math.inf
+        queued = False  # bytes were waiting before the last reply went out: sent before it
+        timed = True  # the frame's start was seen as it came
         while self._running:
             deadline_s = end_s + self.gap_s
             wait = deadline_s - time.monotonic() if buf else IDLE_POLL_S
             readable, _, _ = select.select([self._fd], [], [], max(wait, 0.0))
             now = time.monotonic()
             if buf and now >= deadline_s:
-                frames, buf = split_after_broadcast(bytes(buf)), bytearray()
+                frames, buf = split_coalesced(bytes(buf), unseen=not timed), bytearray()
                 if len(frames) > 1:
                     self.emulator.count("coalesced", len(frames) - 1)
-                if start_s - reply_end_s < self.t2_s:
+                if timed and start_s - reply_end_s < self.t2_s:
                     self.emulator.count("t2_violations")
                     continue
                 for frame in frames:
@@ -193,7 +200,9 @@ class RtuServer:
                     if isinstance(request, str):
                         self.emulator.count(request)
                         continue
-                    reply_end_s = self._answer(request, end_s) or reply_end_s
+                    answered = self._answer(request, end_s)
+                    if answered is not None:
+                        reply_end_s, queued = answered
                 continue
             if not readable:
                 continue
@@ -203,13 +212,13 @@ class RtuServer:
                 return
             begin = max(now, end_s) if self.pace else now
             if not buf:
-                start_s = begin
+                start_s, timed, queued = begin, not queued, False
             buf += chunk
             end_s = begin + len(chunk) * self.char_s if self.pace else now
 
-    def _answer(self, request: RtuRequest, query_end_s: float) -> float | None:
-        """Reply T1 after the query's end; returns when the reply's last byte left (paced) or
-        when it was handed to the port."""
+    def _answer(self, request: RtuRequest, query_end_s: float) -> tuple[float, bool] | None:
+        """Reply T1 after the query's end. Returns when the reply's last byte left (paced) or
+        when it was handed to the port, and whether bytes were already waiting by then."""
         reply = self.emulator.handle(request.station, request.pdu)
         if reply is None:
             return None
@@ -219,6 +228,7 @@ class RtuServer:
         delay = leave_s - time.monotonic()
         if delay > 0:
             time.sleep(delay)
+        queued = bool(select.select([self._fd], [], [], 0.0)[0])
         sent_s = time.monotonic()  # before writing: a descheduled thread must not look late
         os.write(self._fd, data)
-        return sent_s
+        return sent_s, queued

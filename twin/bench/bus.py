@@ -1,13 +1,18 @@
-"""``twin bench bus``: control-cycle rate of the Modbus driver with three axes, TCP and RTU.
+"""``twin bench bus``: the Modbus driver's measured cycle against the computed bus limit.
 
-The driver streams a slow motion to ``twin servo-sim`` running as a separate process, over TCP
-on loopback and over RTU on a socat pty pair, and the benchmark times whole cycles (read +
-write of all three axes) and, with the bare link, a minimal cycle (one 3-item read and one
-1-item write per axis). Beside them it prints the bus-time limit of a real RS-485 line at 38400
-and 115200 baud computed from the frame sizes: 11-bit characters, the drive's reply delay T0
-(3 characters + processing; 2.5 ms at 38400 per the manual) and the gap T2 the master leaves
-after each reply. A pty ignores the baud rate, so the RTU figures show the protocol's gaps and
-the software's cost, not a bus's byte times.
+Two kinds of figure, side by side in one run, and never confused:
+
+- **computed** (``drivers.bus_timing``, profile §6): the bus time of the driver's own cycle on
+  a real RS-485 line, from the frame sizes, 11-bit characters (8E1, or 8N2 where a pty refuses
+  parity), the drive's reply delay T1 and the gap T2; the loop rate that bus holds.
+- **measured**: the driver's read + write cycle, as fast as it goes, against ``twin servo-sim``
+  in its own process: over TCP on loopback, and over RTU on a socat pty pair *paced* at the
+  baud rate (the emulator takes and gives bytes at 11 bits a byte, answers after T1 and
+  ignores a query inside T2), at 38400 and 115200 baud. ``fraction_of_limit`` = computed /
+  measured cycle time: 1.0 means the loop runs as fast as the bus allows.
+
+Cycles measured: streaming (bus-aware reads, then the immediate position and START by
+broadcast or per station), and the monitoring cycle of segment mode (the reads alone).
 """
 
 from __future__ import annotations
@@ -30,21 +35,17 @@ from typing import Any
 
 import numpy as np
 
+from drivers import modbus_cycle
+from drivers.bus_timing import DriveTiming, LineFormat, Transaction, cycle_s
 from drivers.profile import DriveProfile, load_profile
 
-HELP = "Modbus control-cycle rate (3 axes) over TCP and RTU, beside the RS-485 bus-time limit"
+HELP = "Modbus cycle (3 axes) over TCP and paced RTU, measured against the computed bus limit"
 
-BITS_PER_CHAR = 11
+BAUDS = (38400, 115200)
+PTY_FORMAT = ("N", 2)  # 11 bits a character like 8E1; a pty refuses parity (EINVAL)
+AXES = 3
 MANUAL_EXAMPLE_MS_AT_38400 = 32.0
-# (query bytes, reply bytes) of each transaction per axis and cycle
-READ_MONITORS = (8, 17)  # FC03 1006h, 3 items
-READ_OUT_WORD = (8, 9)  # FC03 0100h, 1 item
-WRITE_ONE_ITEM = (13, 8)  # FC10, 1 item
-DRIVER_CYCLE = (READ_MONITORS, READ_OUT_WORD, WRITE_ONE_ITEM, WRITE_ONE_ITEM, WRITE_ONE_ITEM)
-BROADCAST_CYCLE = (READ_MONITORS, READ_OUT_WORD, WRITE_ONE_ITEM)  # + 2 broadcasts per cycle
-BROADCAST_QUERY_BYTES = 13
-MINIMAL_CYCLE = (READ_MONITORS, WRITE_ONE_ITEM)
-MANUAL_EXAMPLE = (WRITE_ONE_ITEM, (8, 13))  # CONT write + 2-item read (fact sheet §6)
+PACED_WATCHDOG_S = 1.5
 SINE_AMPLITUDE_DEG = 10.0
 SINE_HZ = 0.5
 
@@ -121,32 +122,43 @@ def socat_pair(directory: Path) -> Iterator[tuple[str, str]]:
         proc.wait(timeout=5)
 
 
+def drive_timing(profile: DriveProfile, baud: int) -> DriveTiming:
+    return DriveTiming(
+        profile.t0_min_s_at_38400,
+        profile.t2_s(baud),
+        slow_write_s_per_set=profile.slow_write_t1_s_per_set,
+        slow_write_base_sets=profile.slow_write_t1_base_sets,
+    )
+
+
 def transaction_s(profile: DriveProfile, query_bytes: int, reply_bytes: int, baud: int) -> float:
-    """Bus time of one transaction: both frames, the drive's reply delay T0, the gap T2.
+    """Bus time of one transaction at 11-bit characters: both frames, T1, then T2."""
+    from drivers.bus_timing import transaction_s as bus_transaction_s
 
-    T0 is 3 characters plus processing; the processing time is what remains of the manual's
-    shortest T0 at 38400 baud once its 3 characters are taken away."""
-    char_s = BITS_PER_CHAR / baud
-    processing_s = profile.t0_min_s_at_38400 - 3 * BITS_PER_CHAR / 38400
-    t0_s = 3 * char_s + processing_s
-    return (query_bytes + reply_bytes) * char_s + t0_s + profile.t2_s(baud)
+    tx = Transaction("", query_bytes, reply_bytes)
+    return bus_transaction_s(tx, LineFormat(baud, "E", 1), drive_timing(profile, baud))
 
 
-def bus_limit(profile: DriveProfile, baud: int, axes: int = 3) -> dict[str, float]:
-    """Cycle times of a real line: per-station START, broadcast START, and the minimal cycle."""
-
-    def cycle_s(frames: tuple[tuple[int, int], ...]) -> float:
-        return axes * sum(transaction_s(profile, q, r, baud) for q, r in frames)
-
-    t2_s = profile.t2_s(baud)
-    broadcast_s = BROADCAST_QUERY_BYTES * BITS_PER_CHAR / baud + t2_s  # no reply; T3 ~ T2
+def bus_limit(profile: DriveProfile, baud: int, axes: int = AXES) -> dict[str, float]:
+    """Computed cycle times on a real 8E1 line: the driver's streaming cycles (per-station
+    START, broadcast START), segment mode's worst cycle and its reads alone, and the
+    minimal cycle (one feedback read and one CONT write per axis)."""
+    line, drive = LineFormat(baud, "E", 1), drive_timing(profile, baud)
+    reads = modbus_cycle.read_transactions(axes)
     cycles = {
-        "driver_cycle": cycle_s(DRIVER_CYCLE),
-        "broadcast_start_cycle": cycle_s(BROADCAST_CYCLE) + 2 * broadcast_s,
-        "minimal_cycle": cycle_s(MINIMAL_CYCLE),
+        "driver_cycle": reads + modbus_cycle.write_transactions("stream", axes, False, line, drive),
+        "broadcast_start_cycle": reads
+        + modbus_cycle.write_transactions("stream", axes, True, line, drive),
+        "segment_cycle": reads
+        + modbus_cycle.write_transactions("segment", axes, True, line, drive),
+        "segment_reads_cycle": reads,
+        "minimal_cycle": [
+            tx for _ in range(axes) for tx in (reads[0], modbus_cycle.write_items_cont())
+        ],
     }
-    figures = {"t2_ms": t2_s * 1e3}
-    for name, seconds in cycles.items():
+    figures = {"t2_ms": drive.t2_s * 1e3}
+    for name, txs in cycles.items():
+        seconds = cycle_s(txs, line, drive)
         figures[f"{name}_ms"] = seconds * 1e3
         figures[f"{name}_hz"] = 1.0 / seconds
     return figures
@@ -157,6 +169,21 @@ def _percentiles(samples_s: list[float]) -> dict[str, float]:
     p95 = ordered[min(len(ordered) - 1, math.ceil(0.95 * len(ordered)) - 1)]
     median = statistics.median(ordered)
     return {"median_ms": median * 1e3, "p95_ms": p95 * 1e3, "rate_hz": 1.0 / median}
+
+
+def paced_commissioning(folder: Path, watchdog_s: float = PACED_WATCHDOG_S) -> Path:
+    """The emulator's commissioning record with a longer PA2_95 time-over: on a paced 38400
+    bus activation sets up one axis after the other (~0.15 s each, the PA2_95 write alone
+    takes T1 = 30 ms), and 0.5 s can expire on the first while the others are set up."""
+    from drivers.profile import emulator_commissioning_path
+
+    lines = emulator_commissioning_path().read_text().splitlines()
+    text = "\n".join(
+        f"timeout_s = {watchdog_s}" if line.startswith("timeout_s") else line for line in lines
+    )
+    path = folder / "commissioning-paced.toml"
+    path.write_text(text + "\n")
+    return path
 
 
 def _driver(driver_args: dict[str, Any]) -> Any:
@@ -173,14 +200,16 @@ def _driver(driver_args: dict[str, Any]) -> Any:
         "modbus",
         joint_names=("joint1", "joint2", "joint3"),
         limits=limits,
-        commissioning="emulator",
         armed=True,
-        **driver_args,
+        **{"commissioning": "emulator", **driver_args},
     )
 
 
-def measure(driver_args: dict[str, Any], cycles: int, broadcast: bool) -> dict[str, Any]:
-    """Stream a sine on all three axes as fast as the bus allows; time cycles and tracking.
+def measure(
+    driver_args: dict[str, Any], cycles: int, broadcast: bool, write: bool = True
+) -> dict[str, Any]:
+    """Stream a sine on all three axes as fast as the bus allows (or, without ``write``, only
+    read, as segment mode does between its uploads); time cycles and tracking.
 
     The tracking error is the measured angle against the sine at the moment of the read, so
     it includes the cycle's latency as well as the drive's lag.
@@ -189,7 +218,7 @@ def measure(driver_args: dict[str, Any], cycles: int, broadcast: bool) -> dict[s
     from drivers.base import JointCommand
 
     driver = _driver({**driver_args, "start_by_broadcast": broadcast})
-    cycle_s: list[float] = []
+    cycle_times_s: list[float] = []
     error_deg: list[float] = []
 
     with drivers.session(driver):
@@ -205,23 +234,26 @@ def measure(driver_args: dict[str, Any], cycles: int, broadcast: bool) -> dict[s
             state = driver.read(start - t0, 0.01)
             error = np.degrees(state.position_rad) - desired_deg(start - t0)
             error_deg.append(float(np.max(np.abs(error))))
-            command = np.radians(desired_deg(time.perf_counter() - t0))
-            driver.write(JointCommand(command), time.perf_counter() - t0, 0.01)
-            cycle_s.append(time.perf_counter() - start)
+            if write:
+                command = np.radians(desired_deg(time.perf_counter() - t0))
+                driver.write(JointCommand(command), time.perf_counter() - t0, 0.01)
+            cycle_times_s.append(time.perf_counter() - start)
         requests = driver.link.stats["requests"] - requests0
-    return {
+    figures: dict[str, Any] = {
         "cycles": cycles,
         "requests_per_cycle": requests / cycles,
-        "cycle": _percentiles(cycle_s),
-        "tracking_error_deg": {
+        "cycle": _percentiles(cycle_times_s),
+    }
+    if write:
+        figures["tracking_error_deg"] = {
             "max": max(error_deg),
             "rms": math.sqrt(statistics.fmean(x * x for x in error_deg)),
-        },
-    }
+        }
+    return figures
 
 
 def measure_minimal(driver_args: dict[str, Any], cycles: int) -> dict[str, float]:
-    """The bare link: one 3-item read and one 1-item write per axis, nothing else."""
+    """The bare link: one feedback read and one 1-item CONT write per axis, nothing else."""
     import drivers
 
     driver = _driver(driver_args)
@@ -231,52 +263,81 @@ def measure_minimal(driver_args: dict[str, Any], cycles: int) -> dict[str, float
         for _ in range(cycles):
             start = time.perf_counter()
             for station in (1, 2, 3):
-                link.read_registers(station, 0x1006, 6)
+                link.read_registers(station, 0x1006, 4)
                 link.write_registers(station, 0x0000, [0, 0])
             samples_s.append(time.perf_counter() - start)
     return _percentiles(samples_s)
 
 
+CYCLES = {  # name: (broadcast START, writes)
+    "per_station_start": (False, True),
+    "broadcast_start": (True, True),
+    "segment_reads": (True, False),
+}
+LIMIT_OF = {
+    "per_station_start": "driver_cycle_ms",
+    "broadcast_start": "broadcast_start_cycle_ms",
+    "segment_reads": "segment_reads_cycle_ms",
+    "minimal_cycle": "minimal_cycle_ms",
+}
+
+
 def measure_transport(
-    sim: ServoSimProcess, driver_args: dict[str, Any], cycles: int
+    sim: ServoSimProcess,
+    driver_args: dict[str, Any],
+    cycles: int,
+    limit: dict[str, float] | None = None,
 ) -> dict[str, Any]:
     figures: dict[str, Any] = {
-        mode: measure(driver_args, cycles, broadcast)
-        for mode, broadcast in (("per_station_start", False), ("broadcast_start", True))
+        name: measure(driver_args, cycles, broadcast, write)
+        for name, (broadcast, write) in CYCLES.items()
     }
     figures["minimal_cycle"] = measure_minimal(driver_args, max(10, cycles // 2))
+    if limit is not None:
+        for name, key in LIMIT_OF.items():
+            cycle = figures[name] if name == "minimal_cycle" else figures[name]["cycle"]
+            cycle["computed_ms"] = limit[key]
+            cycle["fraction_of_limit"] = limit[key] / cycle["median_ms"]
     status = sim.stop()
     figures["emulator_writes"] = status["writes"]
     figures["t2_violations"] = status["t2_violations"]
+    figures["coalesced"] = status["coalesced"]
     return figures
 
 
 def run(args: argparse.Namespace) -> int:
     profile = load_profile()
+    limits = {baud: bus_limit(profile, baud) for baud in BAUDS}
     figures: dict[str, Any] = {
         "bench": "bus",
-        "axes": 3,
-        "driver_cycle": (
-            "per axis: FC03 1006h (3 items), FC03 0100h, FC10 CONT (START off), "
-            "FC10 immediate position, FC10 CONT (START on)"
+        "axes": AXES,
+        "which_is_which": (
+            "bus_limit and computed_ms: computed bus time of a real RS-485 line (frames at "
+            "11 bits a byte, T1, T2); median_ms: measured cycle of the driver against the "
+            "emulator; fraction_of_limit = computed / measured"
         ),
-        "broadcast_start_cycle": (
-            "per axis: FC03 1006h (3 items), FC03 0100h, FC10 immediate position; "
-            "plus FC10 CONT to station 0 (START off, then on) once per cycle"
-        ),
-        "minimal_cycle": "per axis: FC03 1006h (3 items), FC10 CONT (1 item)",
+        "cycles": {
+            "per_station_start": "bus-aware reads; per axis CONT, immediate position, CONT",
+            "broadcast_start": "bus-aware reads; per axis immediate position; 2 CONT broadcasts",
+            "segment_reads": "bus-aware reads only (segment mode between uploads)",
+            "minimal_cycle": "per axis FC03 1006h (2 items), FC10 CONT (1 item)",
+            "bus_aware_reads": (
+                "per axis FC03 1006h..1007h (feedback, command position); one axis in turn "
+                "1006h..1008h and its OUT word 0100h"
+            ),
+        },
         "tracking": f"a {SINE_AMPLITUDE_DEG} deg, {SINE_HZ} Hz sine on every joint",
         "measured": {},
-        "bus_limit": {str(b): bus_limit(profile, b) for b in (38400, 115200)},
+        "bus_limit": {str(b): limit for b, limit in limits.items()},
         "manual_example_38400": {
-            "formula_ms": 1e3 * sum(transaction_s(profile, q, r, 38400) for q, r in MANUAL_EXAMPLE),
+            "formula_ms": 1e3
+            * (transaction_s(profile, 13, 8, 38400) + transaction_s(profile, 8, 13, 38400)),
             "manual_ms": MANUAL_EXAMPLE_MS_AT_38400,
         },
         "notes": [
-            "a pty ignores baud rate and parity: RTU figures include T0 and T2 gaps and the "
-            "software, but no byte times; a real RS-485 line is bounded by bus_limit",
+            "RTU over a socat pty pair paced by twin servo-sim at 8N2 (11 bits a byte, as 8E1: "
+            "the pty refuses parity); TCP has no computed limit",
             "servo-sim runs as a separate process; shared machines give outliers, judge medians",
-            "streaming only (chained positioning data is not implemented): two variants compared",
         ],
     }
     with tempfile.TemporaryDirectory() as tmp:
@@ -287,14 +348,21 @@ def run(args: argparse.Namespace) -> int:
         if shutil.which("socat") is None:
             figures["measured"]["rtu_pty"] = "socat not installed"
         else:
-            for baud in (38400, 115200):
-                with (
-                    socat_pair(directory) as (server_end, client_end),
-                    servo_sim(directory, "--serial", server_end, "--baud", str(baud)) as sim,
-                ):
-                    rtu_args = {"serial": client_end, "baud": baud, "parity": "N"}
-                    result = measure_transport(sim, rtu_args, args.rtu_cycles)
-                    figures["measured"][f"rtu_pty_{baud}"] = result
+            parity, stopbits = PTY_FORMAT
+            for baud in BAUDS:
+                line = ["--serial", "", "--baud", str(baud), "--parity", parity]
+                with socat_pair(directory) as (server_end, client_end):
+                    line[1] = server_end
+                    with servo_sim(directory, *line, "--stopbits", str(stopbits)) as sim:
+                        rtu_args = {
+                            "serial": client_end,
+                            "baud": baud,
+                            "parity": parity,
+                            "stopbits": stopbits,
+                            "commissioning": paced_commissioning(directory),
+                        }
+                        result = measure_transport(sim, rtu_args, args.rtu_cycles, limits[baud])
+                figures["measured"][f"rtu_pty_{baud}"] = result
     text = json.dumps(figures, indent=2)
     print(text)
     if args.json:

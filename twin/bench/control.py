@@ -9,10 +9,10 @@ Three measurements, each of the real thing:
   ``twin servo-sim``
   started as a separate process on loopback, paced as fast as it goes; cycles per second,
   cycle-time percentiles, and the emulator's request and write counts per cycle.
-- **modbus over RTU**: the same through a ``socat`` pty pair at 38400 and 115200 baud. A pty
-  ignores the baud rate, so beside each figure stands the bus-time limit of a real RS-485
-  line for the driver's frames (``twin.bench.bus.bus_limit``: 11-bit characters, the drive's
-  reply delay T0, the gap T2). The raw bus itself is ``twin bench bus``.
+- **modbus over RTU**: the same through a ``socat`` pty pair at 38400 and 115200 baud, paced by
+  ``twin servo-sim`` at 8N2 (11 bits a byte, as 8E1), beside the computed bus time of the
+  driver's frames (``twin.bench.bus.bus_limit``: 11-bit characters, the drive's reply delay
+  T1, the gap T2). The raw bus itself is ``twin bench bus``.
 """
 
 from __future__ import annotations
@@ -187,9 +187,14 @@ def measure_modbus(move_deg: float, rtu: bool) -> dict[str, Any]:
         for baud in BAUDS:
             with socat_pair(folder) as (server_dev, client_dev):
                 args = ["--serial", server_dev, "--baud", str(baud), "--parity", "N"]
-                with servo_sim(folder, *args, "--start-deg", start) as sim:
+                with servo_sim(folder, *args, "--stopbits", "2", "--start-deg", start) as sim:
                     figures = loop_rate(
-                        commissioning, move_deg, serial=client_dev, baud=baud, parity="N"
+                        commissioning,
+                        move_deg,
+                        serial=client_dev,
+                        baud=baud,
+                        parity="N",
+                        stopbits=2,
                     )
                     with_counts(figures, sim.stop())
             figures["bus_limit"] = bus_limit(binding.profile, baud, axes)

@@ -186,6 +186,7 @@ def execute(
     try:
         driver.configure()
         driver.activate()
+        driver.plan_motion(trajectory)
         t = t0 = clock.now_s()
         start_state = driver.read(t, period)
         guard.start_from(start_state.position_rad, t)
@@ -206,7 +207,7 @@ def execute(
                 if tau - trajectory.duration_s > settings.settle_timeout_s:
                     break
             nxt = tau + period  # the set-point is for the next read, one period on
-            command = JointCommand(trajectory.sample(nxt), trajectory.velocity(nxt))
+            command = JointCommand(trajectory.sample(nxt), trajectory.velocity(nxt), nxt)
             guard.send(driver, command, t, period)
             last_sent = command.position_rad
             clock.wait_next()

@@ -11,7 +11,7 @@ import os
 import sys
 from pathlib import Path
 
-from twin.pipeline import PLANNERS, RunOptions
+from twin.pipeline import MODES, PLANNERS, RunOptions
 
 HELP = "plan a scenario and execute it on the simulated arm or on the servo drives"
 
@@ -28,12 +28,29 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--serial", metavar="DEV", help="Modbus RTU serial device")
     parser.add_argument("--baud", type=int, default=38400, help="RTU baud rate (default 38400)")
     parser.add_argument("--parity", choices=("N", "E", "O"), help="RTU parity (profile default)")
+    parser.add_argument(
+        "--stopbits", type=int, choices=(1, 2), help="RTU stop bits (profile default)"
+    )
     parser.add_argument("--profile", type=Path, help="drive profile TOML (default: built-in)")
     parser.add_argument("--commissioning", type=Path, help="commissioning TOML for the drives")
     parser.add_argument("--arm", action="store_true", help="allow writing to the drives")
     parser.add_argument("--gui", action="store_true", help="show the twin in a PyBullet window")
     parser.add_argument("--seed", type=int, default=0, help="seed for planner and servo noise")
-    parser.add_argument("--rate", type=float, default=60.0, help="control rate in Hz (default 60)")
+    parser.add_argument(
+        "--rate",
+        type=float,
+        default=60.0,
+        help="control rate in Hz, at most (default 60; an RTU bus may hold less: the driver "
+        "picks the rate its bus holds and says it)",
+    )
+    parser.add_argument(
+        "--mode",
+        choices=MODES,
+        default="auto",
+        help="modbus: segment (each straight segment as one synchronised move of the drives) "
+        "or stream (set-points every cycle); auto: segment on RTU or a slow link, stream on "
+        "fast TCP",
+    )
     parser.add_argument(
         "--servo-noise-deg",
         type=float,
@@ -82,12 +99,14 @@ def options_from_args(args: argparse.Namespace) -> RunOptions:
         serial=args.serial,
         baud=args.baud,
         parity=args.parity,
+        stopbits=args.stopbits,
         profile=args.profile,
         commissioning=args.commissioning,
         arm=args.arm,
         gui=args.gui,
         seed=args.seed,
         rate_hz=args.rate,
+        mode=args.mode,
         servo_noise_deg=args.servo_noise_deg,
         servo_lag_ms=args.servo_lag_ms,
     )
@@ -103,7 +122,9 @@ def run(args: argparse.Namespace) -> int:
     options = options_from_args(args)
     scenario = load_scenario(args.scenario)
     with start_run_recording(args.log, scenario, options) as recorder:
-        report = run_scenario(scenario, options, sink=recorder)
+        report = run_scenario(
+            scenario, options, sink=recorder, on_note=lambda line: print(line, file=sys.stderr)
+        )
         report["log"] = str(recorder.path)
         recorder.set_result(report)
     if args.json:

@@ -68,6 +68,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="joint angles in degrees (commissioning scale) to start at; default 0 units",
     )
     parser.add_argument("--status-file", type=Path, help="keep a JSON status file here")
+    parser.add_argument(
+        "--trace",
+        type=Path,
+        metavar="CSV",
+        help="at exit, write the emulated arm's true joint angles (all axes at one instant, "
+        "at every request) to this CSV: t_s,J1_deg,...",
+    )
     parser.add_argument("--duration-s", type=float, help="stop by itself after this long")
     faults = parser.add_argument_group("fault injection")
     faults.add_argument("--fault-delay-ms", type=float, default=0.0, help="delay every reply")
@@ -160,6 +167,7 @@ def _build(args: argparse.Namespace) -> Emulator:
         watchdog_s=args.watchdog_s,
         initial_units=initial_units,
         t0_min_s=t0_min_s,
+        trace=args.trace is not None,
     )
 
 
@@ -243,10 +251,21 @@ def run(args: argparse.Namespace) -> int:
         status = emulator.status()
         if args.status_file:
             _write_status(args.status_file, status)
+        if args.trace:
+            _write_trace(args.trace, emulator)
         print(f"servo-sim: {status['writes']} writes received", file=sys.stderr, flush=True)
     if server.failure is not None:
         raise DriverFailure(f"{server.failure}; stopped")
     return 0
+
+
+def _write_trace(path: Path, emulator: Emulator) -> None:
+    axes = emulator.binding.commissioning.axes
+    lines = ["t_s," + ",".join(f"{a.name}_deg" for a in axes)]
+    for t, units in emulator.trace or []:
+        angles = (a.to_deg(u) for a, u in zip(axes, units, strict=True))
+        lines.append(f"{t:.6f}," + ",".join(f"{q:.6f}" for q in angles))
+    path.write_text("\n".join(lines) + "\n")
 
 
 def _serial_cause(exc: Exception) -> str:

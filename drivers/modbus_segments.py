@@ -1,0 +1,303 @@
+"""Segment mode of the Modbus driver: each straight joint-space segment as one synchronised move.
+
+The trajectory the loop runs in segment mode stops at every waypoint (a chain of
+rest-to-rest synchronised trapezoids, ``planner.trajectory.build`` with every waypoint a stop)
+with a short dwell at each corner. Each segment goes to the drives as one move through the
+immediate-value data (addresses: the commissioning's, guessed by the profile): per axis the
+target, a speed proportional to that axis's displacement (the segment's peak speed) and the
+same acceleration and deceleration time (the segment's ramp). Read as the time from
+standstill to each axis's own speed (the profile's ``accel_time_reference``, a guess), equal
+times give accelerations proportional to the displacements too, so every axis runs the same
+normalised trapezoid: all start together, arrive together, and the joint-space path is the
+straight segment. The START edge goes to all drives in one broadcast where the commissioning
+allows it (else station by station, one transaction apart). The next segment is uploaded, one
+axis per cycle, while the current one moves; it starts when the trajectory says it starts and
+never before the current move has ended.
+
+Path bound (joint j, per segment, in degrees), what the drives' rounding leaves:
+
+    |q_j(t) - line_j(t)| <= |D_j| * |v_j,sent - v_j| / v_j + u_j + v_j * skew_s
+
+with D_j the segment's displacement, v_j the exact speed and v_j,sent the speed rounded to the
+drive's 0.01 r/min, u_j one drive unit (position rounding), and ``skew_s`` the time between the
+first and the last axis's START (0 with a broadcast). A speed off by a relative ε scales that
+axis's whole trapezoid (speed and acceleration, same time) by 1 + ε, so its progress leads or
+trails the others by at most ε of the displacement. The common ramp time is rounded to 0.1 ms
+for all axes alike and changes the timing, not the path; the same motor lag on every axis
+delays the motion along the line. ``Segment.path_bound_deg`` gives the figure; the twin maps it
+to millimetres at the end effector.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from drivers.base import ConfigurationError
+from drivers.profile import AxisScale, Binding
+
+REST_RAD_S = 1e-9
+END_SLACK_S = 0.002  # a move counts as ended this long after its nominal duration
+SPEED_RAW_PER_RPM = 100  # immediate-value speed in 0.01 r/min
+TIME_RAW_PER_S = 10_000  # accel/decel time in 0.1 ms
+MIN_DATING_SPAN_RAD = math.radians(1.0)
+DATING_EDGE = 0.002  # progress this close to 0 or 1: the profile is too flat to date a sample
+MIN_DATING_SPEED_RAD_S = math.radians(1.0)
+MAX_MOTOR_DELAY_S = 0.1
+
+
+class TrajectoryLike(Protocol):
+    """What segment mode reads from a ``planner.trajectory.Trajectory``."""
+
+    knots_s: np.ndarray
+    q0_rad: np.ndarray
+    v0_rad_s: np.ndarray
+    a_rad_s2: np.ndarray
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One rest-to-rest straight move: when it starts, how long it takes, its common ramp
+    time, where it ends, and each joint's peak speed (absolute)."""
+
+    start_s: float
+    duration_s: float
+    ramp_s: float
+    start_rad: np.ndarray
+    target_rad: np.ndarray
+    peak_velocity_rad_s: np.ndarray
+
+    def progress(self, t_s: float) -> float:
+        """Fraction of the segment covered ``t_s`` after its START (the common trapezoid)."""
+        ramp, total = self.ramp_s, self.duration_s
+        if t_s <= 0.0 or total <= 0.0:
+            return 0.0
+        if t_s >= total:
+            return 1.0
+        speed = 1.0 / (total - ramp)  # cruise speed of the normalised move
+        accel = speed / ramp if ramp > 0 else math.inf
+        if t_s < ramp:
+            return 0.5 * accel * t_s * t_s
+        if t_s <= total - ramp:
+            return 0.5 * speed * ramp + speed * (t_s - ramp)
+        left = total - t_s
+        return 1.0 - 0.5 * accel * left * left
+
+    def position_rad(self, t_s: float) -> np.ndarray:
+        return self.start_rad + (self.target_rad - self.start_rad) * self.progress(t_s)
+
+    def velocity_rad_s(self, t_s: float) -> np.ndarray:
+        ramp, total = self.ramp_s, self.duration_s
+        if not 0.0 < t_s < total:
+            return np.zeros_like(self.start_rad)
+        speed = 1.0 / (total - ramp)
+        rate = speed * min(1.0, t_s / ramp, (total - t_s) / ramp) if ramp > 0 else speed
+        return (self.target_rad - self.start_rad) * rate
+
+    def time_at(self, joint: int, command_rad: float) -> float | None:
+        """When (after START) joint ``joint``'s profile passes ``command_rad``; None where
+        that is ill-defined (a joint that barely moves, or the profile's flat ends)."""
+        span = float(self.target_rad[joint] - self.start_rad[joint])
+        if abs(span) < MIN_DATING_SPAN_RAD:
+            return None
+        s = (command_rad - float(self.start_rad[joint])) / span
+        if not DATING_EDGE < s < 1.0 - DATING_EDGE:
+            return None
+        ramp, total = self.ramp_s, self.duration_s
+        speed = 1.0 / (total - ramp)
+        accel = speed / ramp if ramp > 0 else math.inf
+        if s < 0.5 * speed * ramp:
+            return math.sqrt(2.0 * s / accel)
+        if s <= 1.0 - 0.5 * speed * ramp:
+            return ramp + (s - 0.5 * speed * ramp) / speed
+        return total - math.sqrt(2.0 * (1.0 - s) / accel)
+
+
+def segments_of(trajectory: TrajectoryLike) -> list[Segment]:
+    """The rest-to-rest moves of a stop-and-go trajectory (dwells are skipped)."""
+    knots, q0, v0, a = (
+        trajectory.knots_s,
+        trajectory.q0_rad,
+        trajectory.v0_rad_s,
+        trajectory.a_rad_s2,
+    )
+    n = len(q0)
+
+    def at_rest(k: int) -> bool:
+        return bool(np.all(np.abs(v0[k]) <= REST_RAD_S))
+
+    def position_at(k: int) -> np.ndarray:
+        if k < n:
+            return q0[k]
+        dt = knots[-1] - knots[-2]
+        return q0[-1] + v0[-1] * dt + 0.5 * a[-1] * dt * dt
+
+    segments = []
+    k = 0
+    while k < n:
+        if not (at_rest(k) and np.any(a[k] != 0.0)):
+            k += 1
+            continue
+        ramp = float(knots[k + 1] - knots[k])
+        peak = np.abs(v0[k] + a[k] * ramp)
+        j = k + 1
+        while j < n and not at_rest(j):
+            j += 1
+        start = float(knots[k])
+        segments.append(Segment(start, float(knots[j] - start), ramp, q0[k], position_at(j), peak))
+        k = j
+    return segments
+
+
+@dataclass(frozen=True)
+class AxisMove:
+    """One axis's share of a segment, in the drive's units."""
+
+    station: int
+    target_units: int
+    speed_raw: int  # 0.01 r/min
+    ramp_raw: int  # 0.1 ms, acceleration and deceleration alike
+    speed_rpm: float  # exact, before rounding
+
+
+def axis_moves(segment: Segment, axes: tuple[AxisScale, ...], max_rpm: float) -> list[AxisMove]:
+    """Per axis: the target, the speed (proportional to the displacement), the common ramp."""
+    moves = []
+    ramp_raw = round(segment.ramp_s * TIME_RAW_PER_S)
+    for axis, target, peak in zip(
+        axes, segment.target_rad, segment.peak_velocity_rad_s, strict=True
+    ):
+        rpm = axis.rpm_for(math.degrees(float(peak)))
+        if rpm > max_rpm:
+            raise ConfigurationError(
+                f"{axis.name}: segment speed {rpm:.1f} r/min over the commissioned "
+                f"{max_rpm:.1f} r/min"
+            )
+        raw = max(1, round(rpm * SPEED_RAW_PER_RPM))
+        moves.append(
+            AxisMove(axis.station, axis.to_units(math.degrees(target)), raw, ramp_raw, rpm)
+        )
+    return moves
+
+
+def path_bound_deg(
+    segment: Segment, axes: tuple[AxisScale, ...], moves: list[AxisMove], skew_s: float
+) -> np.ndarray:
+    """Per joint, the bound of the module docstring for this segment."""
+    bound = []
+    for axis, move, a, b, peak in zip(
+        axes,
+        moves,
+        segment.start_rad,
+        segment.target_rad,
+        segment.peak_velocity_rad_s,
+        strict=True,
+    ):
+        displacement_deg = abs(math.degrees(float(b - a)))
+        sent_rpm = move.speed_raw / SPEED_RAW_PER_RPM
+        relative = abs(sent_rpm - move.speed_rpm) / move.speed_rpm if move.speed_rpm > 0 else 0.0
+        unit_deg = 1.0 / axis.units_per_deg
+        bound.append(displacement_deg * relative + unit_deg + math.degrees(float(peak)) * skew_s)
+    return np.asarray(bound)
+
+
+@dataclass
+class SegmentRunner:
+    """Uploads and starts the segments on the drives as the loop's trajectory time advances.
+
+    ``write_move`` writes one axis's immediate-value move; ``start`` gives every axis its
+    START edge (broadcast or station by station) and returns when (on ``clock``) the drives
+    took it. ``on_write`` is called once a cycle with the
+    trajectory time the cycle's command is for; it does at most one bus action."""
+
+    segments: list[Segment]
+    moves: list[list[AxisMove]]
+    write_move: Callable[[AxisMove], None]
+    start: Callable[[], float]
+    clock: Callable[[], float] = time.monotonic
+    started: int = field(default=-1, init=False)
+    started_at_s: float = field(default=-math.inf, init=False)
+    _pending: list[AxisMove] = field(default_factory=list, init=False)
+    _uploaded: int = field(default=-1, init=False)
+
+    def preload(self) -> None:
+        """Upload the first segment before the loop begins."""
+        if self.moves:
+            for move in self.moves[0]:
+                self.write_move(move)
+            self._uploaded = 0
+
+    @property
+    def done(self) -> bool:
+        return self.started == len(self.segments) - 1
+
+    def on_write(self, now_tau_s: float, period_s: float) -> None:
+        """START the next segment when it is due (half a period early at most, and never
+        before the current move has ended); otherwise upload one axis of the one after.
+        ``now_tau_s`` is the trajectory time now, at this write."""
+        nxt = self.started + 1
+        ready = nxt < len(self.segments) and self._uploaded == nxt and not self._pending
+        if ready and now_tau_s >= self.segments[nxt].start_s - 0.5 * period_s:
+            now = self.clock()
+            if self.started < 0 or now >= self.started_at_s + self._duration_s() + END_SLACK_S:
+                self.started, self.started_at_s = nxt, self.start()
+                if nxt + 1 < len(self.segments):
+                    self._pending = list(self.moves[nxt + 1])
+                    self._uploaded = nxt + 1
+                return
+        if self._pending:
+            self.write_move(self._pending.pop(0))
+
+    def _duration_s(self) -> float:
+        return self.segments[self.started].duration_s
+
+    def align_rad(
+        self, q_rad: np.ndarray, command_rad: np.ndarray, sample_s: list[float]
+    ) -> np.ndarray:
+        """Readings taken one axis after the other, moved to one instant along the running
+        move's own profile: the pose of the arm at one time, not three axes at three times.
+
+        Each axis's sample is dated by its command position, a point on the drive's profile
+        (``Segment.time_at``), where that is well defined (the axis moves, off the profile's
+        flat ends); else by ``sample_s``, the bus's estimate on ``clock``. The motor trails
+        the command by its deviation, read as a delay (deviation / profile speed), so each
+        reading is moved along the profile delayed by that much. The instant is the last
+        axis's sample."""
+        if self.started < 0:
+            return q_rad
+        segment = self.segments[self.started]
+        q = np.asarray(q_rad, dtype=float)
+        command = np.asarray(command_rad, dtype=float)
+        dated = [segment.time_at(j, float(c)) for j, c in enumerate(command)]
+        starts = [t - self.started_at_s for t in sample_s]
+        times = [s if d is None else d for s, d in zip(starts, dated, strict=True)]
+        out = q.copy()
+        for j, t in enumerate(times):
+            speed = float(segment.velocity_rad_s(t)[j])
+            delay = (command[j] - q[j]) / speed if abs(speed) > MIN_DATING_SPEED_RAD_S else 0.0
+            delay = min(max(delay, 0.0), MAX_MOTOR_DELAY_S)
+            shift = segment.position_rad(times[-1] - delay) - segment.position_rad(t - delay)
+            out[j] += shift[j]
+        return out
+
+
+def make_runner(
+    trajectory: TrajectoryLike,
+    binding: Binding,
+    write_move: Callable[[AxisMove], None],
+    start: Callable[[], float],
+    skew_s: float,
+) -> tuple[SegmentRunner, np.ndarray]:
+    """The runner for a trajectory and the worst per-joint path bound (degrees) over it;
+    ``skew_s`` is the time between the first and the last axis's START."""
+    axes = binding.commissioning.axes
+    segments = segments_of(trajectory)
+    moves = [axis_moves(s, axes, binding.commissioning.max_motor_speed_rpm) for s in segments]
+    bounds = [path_bound_deg(s, axes, m, skew_s) for s, m in zip(segments, moves, strict=True)]
+    worst = np.max(bounds, axis=0) if bounds else np.zeros(len(axes))
+    return SegmentRunner(segments, moves, write_move, start), worst

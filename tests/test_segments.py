@@ -1,0 +1,201 @@
+"""Segment mode: segments cut from a stop-and-go trajectory, synchronised axis moves, the
+drives' profile keeping the straight line, the runner's schedule, the alignment of readings,
+and one end-to-end run over a paced pty pair."""
+
+from __future__ import annotations
+
+import itertools
+import math
+import shutil
+import struct
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest_modbus import emulator_binding, servo_sim, socat_pair
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from drivers.emulator import Emulator
+from drivers.modbus_segments import (
+    DATING_EDGE,
+    SegmentRunner,
+    axis_moves,
+    make_runner,
+    path_bound_deg,
+    segments_of,
+)
+from planner.trajectory import build
+from twin.execution.segment_mode import segment_trajectory, with_dwells
+
+V_MAX = np.radians([60.0, 60.0, 60.0])
+A_MAX = np.radians([120.0, 120.0, 120.0])
+WAYPOINTS_DEG = np.array([[0.0, 150.0, 210.0], [71.0, 150.0, 211.0], [120.0, 101.0, 260.0]])
+BINDING = emulator_binding()
+AXES = BINDING.commissioning.axes
+
+
+def stop_and_go(waypoints_deg: np.ndarray, dwell_s: float = 0.1):
+    stops = np.ones(len(waypoints_deg), dtype=bool)
+    return with_dwells(build(np.radians(waypoints_deg), stops, V_MAX, A_MAX), dwell_s)
+
+
+def test_segments_are_the_straight_moves_between_waypoints_with_dwells_between() -> None:
+    traj = stop_and_go(WAYPOINTS_DEG, dwell_s=0.1)
+    segments = segments_of(traj)
+    assert len(segments) == 2
+    first, second = segments
+    assert first.start_s == 0.0
+    assert second.start_s == pytest.approx(first.duration_s + 0.1)
+    assert traj.duration_s == pytest.approx(second.start_s + second.duration_s)
+    for segment, (a, b) in zip(segments, itertools.pairwise(WAYPOINTS_DEG), strict=True):
+        assert np.allclose(np.degrees(segment.start_rad), a)
+        assert np.allclose(np.degrees(segment.target_rad), b)
+        for t in np.linspace(0.0, segment.duration_s, 9):
+            assert np.allclose(segment.position_rad(t), traj.sample(segment.start_s + t))
+    # segment mode's trajectory keeps the waypoints of the blended one
+    blended = build(np.radians(WAYPOINTS_DEG), np.array([True, False, True]), V_MAX, A_MAX)
+    assert np.allclose(
+        segment_trajectory(blended, V_MAX, A_MAX, 0.1).waypoints_rad, blended.waypoints_rad
+    )
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    delta=st.lists(
+        st.floats(-120.0, 120.0).map(lambda x: round(x, 3)), min_size=3, max_size=3
+    ).filter(lambda d: max(abs(x) for x in d) > 2.0),
+    fraction=st.floats(0.01, 0.99),
+)
+def test_time_at_inverts_the_profile(delta: list[float], fraction: float) -> None:
+    (segment,) = segments_of(stop_and_go(np.array([[0.0, 0.0, 0.0], delta])))
+    j = int(np.argmax(np.abs(delta)))
+    t = fraction * segment.duration_s
+    dated = segment.time_at(j, float(segment.position_rad(t)[j]))
+    if not DATING_EDGE < segment.progress(t) < 1 - DATING_EDGE:
+        assert dated is None  # the profile's flat ends date nothing
+    else:
+        assert dated is not None and dated == pytest.approx(t, abs=1e-6)
+
+
+def test_axis_moves_share_the_ramp_and_scale_speed_by_displacement() -> None:
+    (_, segment) = segments_of(stop_and_go(WAYPOINTS_DEG))
+    moves = axis_moves(segment, AXES, 3000.0)
+    displacement = np.abs(np.degrees(segment.target_rad - segment.start_rad))
+    speeds = np.array([m.speed_raw for m in moves], dtype=float)
+    assert len({m.ramp_raw for m in moves}) == 1
+    assert np.allclose(speeds / speeds.max(), displacement / displacement.max(), atol=1e-4)
+    bound = path_bound_deg(segment, AXES, moves, skew_s=0.0)
+    assert np.all(bound < 0.002)  # rounding only: 0.01 r/min of speed and one unit
+    assert np.all(path_bound_deg(segment, AXES, moves, skew_s=0.02) > 1.0)  # 20 ms apart: >1°
+
+
+def test_the_drives_profile_keeps_the_straight_line_within_the_bound() -> None:
+    """Three emulated axes get one segment's moves and one broadcast START: at every
+    millisecond their command positions lie on the straight joint-space segment."""
+
+    class Clock:
+        t = 0.0
+
+        def __call__(self) -> float:
+            return self.t
+
+    (_, segment) = segments_of(stop_and_go(WAYPOINTS_DEG))
+    moves = axis_moves(segment, AXES, 3000.0)
+    start_units = {
+        a.station: a.to_units(math.degrees(q)) for a, q in zip(AXES, segment.start_rad, strict=True)
+    }
+    clock = Clock()
+    emulator = Emulator(BINDING, clock=clock, initial_units=start_units)
+    profile = BINDING.profile
+    for move in moves:
+        values = ((move.target_units, True), (move.speed_raw, False))
+        values += ((move.ramp_raw, False), (move.ramp_raw, False))
+        regs = [r for v, signed in values for r in profile.encode_item(v, signed)]
+        pdu = bytes([0x10]) + struct.pack(">HHB", 0x5101, 8, 16) + struct.pack(">8H", *regs)
+        assert emulator.handle(move.station, pdu) == pdu[:5]
+        assert emulator.handle(move.station, bytes.fromhex("10 5100 0002 04 0000 0000"))  # ABS
+        assert emulator.handle(move.station, bytes.fromhex("10 0000 0002 04 0000 0001"))
+    assert emulator.handle(0, bytes.fromhex("10 0000 0002 04 0000 0003")) is None  # START
+    a_deg, b_deg = np.degrees(segment.start_rad), np.degrees(segment.target_rad)
+    worst = np.zeros(3)
+    steps = round((segment.duration_s + 0.05) * 1000)
+    for k in range(1, steps):
+        clock.t = k / 1000
+        emulator.status()
+        q = np.array(
+            [emulator.stations[a.station].axis.command_units / a.units_per_deg for a in AXES]
+        )
+        s = np.dot(q - a_deg, b_deg - a_deg) / np.dot(b_deg - a_deg, b_deg - a_deg)
+        worst = np.maximum(worst, np.abs(q - (a_deg + s * (b_deg - a_deg))))
+    assert np.all(worst <= path_bound_deg(segment, AXES, moves, 0.0))
+    assert np.allclose(q, b_deg)
+
+
+def test_runner_uploads_ahead_and_starts_on_time_but_never_early() -> None:
+    clock = [0.0]
+    calls: list[str] = []
+
+    def start() -> float:
+        calls.append("START")
+        return clock[0]
+
+    traj = stop_and_go(WAYPOINTS_DEG, dwell_s=0.1)
+    runner, bound = make_runner(traj, BINDING, lambda m: calls.append(f"up{m.station}"), start, 0.0)
+    runner.clock = lambda: clock[0]
+    assert np.all(bound < 0.002)
+    runner.preload()
+    assert calls == ["up1", "up2", "up3"]
+    period = 0.05
+    first, second = runner.segments
+    for tau in np.arange(0.0, traj.duration_s + 0.2, period):
+        clock[0] = tau
+        runner.on_write(tau, period)
+    assert calls[3] == "START" and calls[4:7] == ["up1", "up2", "up3"] and calls[7] == "START"
+    assert calls.count("START") == 2 and runner.done
+    assert runner.started_at_s >= first.duration_s  # the second only after the first ended
+    assert runner.started_at_s >= second.start_s - period / 2
+
+
+def test_align_moves_readings_taken_at_different_times_to_one_instant() -> None:
+    (_, segment) = segments_of(stop_and_go(WAYPOINTS_DEG))
+    runner = SegmentRunner([segment], [[]], lambda m: None, lambda: 0.0)
+    runner.started, runner.started_at_s = 0, 10.0
+    delay = 0.01  # the motor trails its command by 10 ms
+    times = [0.40, 0.43, 0.46]  # three axes read 30 ms apart
+    command = np.array([segment.position_rad(t)[j] for j, t in enumerate(times)])
+    measured = np.array([segment.position_rad(t - delay)[j] for j, t in enumerate(times)])
+    samples = [10.0 + t + 0.005 for t in times]  # the bus's estimate, 5 ms off: not used
+    aligned = runner.align_rad(measured, command, samples)
+    # exact in the cruise, within a²-terms of the delay estimate in the ramps (here 0.001°)
+    assert np.allclose(aligned, segment.position_rad(times[-1] - delay), atol=math.radians(0.002))
+    assert not np.allclose(measured, segment.position_rad(times[-1] - delay), atol=0.01)
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(shutil.which("socat") is None, reason="socat not installed")
+def test_segment_mode_over_a_paced_38400_pty_keeps_the_path(tmp_path: Path, twin_cli) -> None:
+    from twin.bench.bus import paced_commissioning
+    from twin.bench.segments import figures_of
+
+    trace, log = tmp_path / "trace.csv", tmp_path / "run.mcap"
+    with socat_pair(tmp_path) as (server_end, client_end):
+        args = ["--serial", server_end, "--baud", "38400", "--parity", "N", "--stopbits", "2"]
+        with servo_sim(tmp_path, *args, "--start-deg", "0,150,210", "--trace", str(trace)) as sim:
+            run = twin_cli(
+                "run", "paper-free", "--driver", "modbus", "--serial", client_end,
+                "--baud", "38400", "--parity", "N", "--stopbits", "2",
+                "--commissioning", str(paced_commissioning(tmp_path)),
+                "--arm", "--log", str(log), "--json",
+            )  # fmt: skip
+            status = sim.stop()
+    assert run.returncode == 0, run.stderr
+    assert "rtu 38400 8N2: 3 axes" in run.stderr and "mode segment" in run.stderr
+    import json
+
+    figures = figures_of(json.loads(run.stdout), trace)
+    assert figures["mode"] == "segment" and figures["stopped"] is None
+    assert figures["true_path_deviation_mm"] <= 2.0
+    assert figures["path_deviation_mm"] <= 10.0  # the twin's samples, dated on a loaded machine
+    assert figures["final_error_mm"] <= 1.0
+    assert status["t2_violations"] == 0 and status["crc_errors"] == 0
