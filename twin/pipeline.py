@@ -50,6 +50,7 @@ if TYPE_CHECKING:
 PLANNERS = ("hmdp", "mdp", "astar", "rrtconnect")
 DRIVERS = tuple(DRIVER_KINDS)
 SIMULATED_DRIVERS = ("sim", "mock")  # run on simulated time, need no --arm
+MODES = ("auto", "segment", "stream")
 SHORTCUT_BUFFER_MM = 10.0
 START_TOL_DEG = 0.01
 # A joint standing on its limit may read this far past it (encoder noise, quantisation); the
@@ -113,18 +114,21 @@ class RunOptions:
     serial: str | None = None
     baud: int = 38400
     parity: str | None = None
+    stopbits: int | None = None
     profile: Path | None = None
     commissioning: Path | str | None = None  # "emulator": the one for twin servo-sim
     arm: bool = False
     gui: bool = False
     seed: int = 0
-    rate_hz: float = 60.0
+    rate_hz: float = 60.0  # at most: an RTU bus may hold less (the driver says)
+    mode: str = "auto"  # segment (whole moves per segment) or stream; auto: by the link
     servo_noise_deg: float = 0.0
     servo_lag_ms: float = 0.0
 
     def __post_init__(self) -> None:
         _choice(self.planner, PLANNERS, "planner", "RunOptions.planner")
         _choice(self.driver, DRIVERS, "driver", "RunOptions.driver")
+        _choice(self.mode, MODES, "mode", "RunOptions.mode")
         if self.collision is not None:
             _choice(self.collision, ("body", "ee"), "collision", "RunOptions.collision")
         for name, (lo, hi, flag, unit) in RUN_RANGES.items():
@@ -184,6 +188,8 @@ class RunReport:
     duration_s: float
     wall_time_s: float
     rate_hz: float
+    mode: str
+    link: str | None
     stopped: str | None
     stop_kind: str | None
     servo_off: str | None
@@ -331,6 +337,7 @@ def run(
     log: Path | str | bool = False,
     force: bool = False,
     handle_signals: bool = False,
+    on_note: Callable[[str], None] | None = None,
     **overrides: Any,
 ) -> RunReport:
     """Plan the scenario and execute it on a driver (default: the PyBullet sim); a RunReport.
@@ -340,10 +347,11 @@ def run(
     path records there (an existing file is refused unless ``force``); ``sink`` is your own
     ``RunSink`` instead. ``handle_signals``: SIGINT/SIGTERM while recording are logged and stop
     the run safely (the command line opts in; a library call leaves the process's handlers
-    alone). Raises NoPathError, DriverFailure, InputError; a safety stop is reported in
+    alone). ``on_note`` hears one line on the link (bus time, loop rate, execution mode)
+    before the motion. Raises NoPathError, DriverFailure, InputError; a safety stop is reported in
     ``stopped`` (the arm was halted)."""
     opts = _options(RunOptions, options, overrides)
-    return _run(_scenario(scenario), None, opts, sink, log, force, handle_signals)
+    return _run(_scenario(scenario), None, opts, sink, log, force, handle_signals, on_note)
 
 
 def run_plan(
@@ -355,6 +363,7 @@ def run_plan(
     log: Path | str | bool = False,
     force: bool = False,
     handle_signals: bool = False,
+    on_note: Callable[[str], None] | None = None,
     **overrides: Any,
 ) -> RunReport:
     """Execute a plan made earlier (``plan(...)``) on a driver: the same path on the sim and
@@ -364,7 +373,7 @@ def run_plan(
     if not result.feasible:
         raise NoPathError(f"no path ({result.planner}): {result.reason}")
     opts = _options(RunOptions, options, {"planner": result.planner, **overrides})
-    return _run(_scenario(scenario), result, opts, sink, log, force, handle_signals)
+    return _run(_scenario(scenario), result, opts, sink, log, force, handle_signals, on_note)
 
 
 def _run(
@@ -375,16 +384,17 @@ def _run(
     log: Path | str | bool,
     force: bool = False,
     handle_signals: bool = False,
+    on_note: Callable[[str], None] | None = None,
 ) -> RunReport:
     if log is False or log is None:
-        return _execute(scenario, result, options, sink)
+        return _execute(scenario, result, options, sink, on_note)
     if sink is not None:
         raise InputError("give either sink or log, not both")
     from twin.recording.signals import stop_on_signals
 
     recording = record_run(scenario, options, None if log is True else log, force=force)
     with stop_on_signals(recording) if handle_signals else recording as recorder:
-        report = _execute(scenario, result, options, recorder)
+        report = _execute(scenario, result, options, recorder, on_note)
         recorder.set_result(dataclasses.replace(report, log=str(recorder.path)).to_dict())
     # a default-named file is renamed at close when the run failed (…_STOPPED.mcap)
     return dataclasses.replace(report, log=str(recorder.path))
@@ -402,18 +412,24 @@ def record_run(
 
 
 def _execute(
-    scenario: Scenario, result: PlanResult | None, options: RunOptions, sink: RunSink | None
+    scenario: Scenario,
+    result: PlanResult | None,
+    options: RunOptions,
+    sink: RunSink | None,
+    on_note: Callable[[str], None] | None = None,
 ) -> RunReport:
     from drivers.base import DriverError
     from twin.analysis.replay import requirement_mm
     from twin.errors import DriverFailure, NoPathError
     from twin.execution.loop import SimClock, WallClock, execute
     from twin.execution.safety import ClearanceCheck, CommandGuard
+    from twin.execution.segment_mode import segment_trajectory
     from twin.model.world import World
 
     robot = scenario.robot
     try:
         measured_rad = read_only_check(options, scenario)
+        mode = execution_mode(options, scenario)
     except DriverError as exc:
         raise DriverFailure(f"{options.driver} driver: {exc}") from None
     if options.driver not in SIMULATED_DRIVERS and not options.arm:
@@ -446,10 +462,24 @@ def _execute(
             ClearanceCheck(checker, "body").violation,
             armed=options.driver in SIMULATED_DRIVERS or options.arm,
         )
-        period = 1.0 / options.rate_hz
+        driver = make_driver(options, scenario, mode)
+        rate_hz = min(options.rate_hz, driver.preferred_rate_hz() or options.rate_hz)
+        period = 1.0 / rate_hz
+        if mode == "segment":
+            trajectory = segment_trajectory(
+                trajectory,
+                np.radians(robot.max_velocity_deg_s),
+                np.radians(robot.max_acceleration_deg_s2),
+                period,
+            )
+        note = driver.link_note()
+        if note is not None:
+            if on_note is not None:
+                on_note(note)
+            if sink is not None:
+                sink.event(0.0, "link", message=note, mode=mode, rate_hz=rate_hz)
         realtime = options.driver not in SIMULATED_DRIVERS or options.gui
         clock = WallClock(period) if realtime else SimClock(period)
-        driver = make_driver(options, scenario)
         outcome = execute(driver, trajectory, mirror, guard, clock, scenario.goal_mm, sink=sink)
     required_mm = requirement_mm(scenario.has_obstacles)
     return RunReport(
@@ -463,7 +493,9 @@ def _execute(
         path_cost_mm=result.path_cost_mm,
         trajectory_duration_s=trajectory.duration_s,
         waypoints_deg=np.degrees(trajectory.waypoints_rad),
-        rate_hz=options.rate_hz,
+        rate_hz=rate_hz,
+        mode=mode,
+        link=note,
     )
 
 
@@ -493,6 +525,24 @@ def plot(recordings: Sequence[Path | str], out: Path | str) -> list[Path]:
     if out.exists() and not out.is_dir():
         raise InputError(f"--out {out}: exists and is not a folder")
     return plot_all([load(p) for p in recordings], out)
+
+
+def execution_mode(options: RunOptions, scenario: Scenario) -> str:
+    """``options.mode``, or for ``auto``: segment where the link is slow per cycle (an RTU
+    bus, or a TCP link measured slow at connect), stream otherwise (and on the sim)."""
+    if options.mode != "auto":
+        return options.mode
+    if options.driver != "modbus":
+        return "stream"
+    from drivers.modbus import ModbusDriver
+
+    driver = make_driver(options, scenario)
+    assert isinstance(driver, ModbusDriver)
+    try:
+        driver.configure()
+        return driver.suggested_mode()
+    finally:
+        driver.cleanup()
 
 
 def build_trajectory(
@@ -586,7 +636,7 @@ def joint_limits(robot: Palletizer) -> JointLimits:
     )
 
 
-def make_driver(options: RunOptions, scenario: Scenario) -> Driver:
+def make_driver(options: RunOptions, scenario: Scenario, mode: str = "stream") -> Driver:
     """The chosen driver, its limits from the robot description the URDF is generated from.
 
     The sim driver's physics step divides the control period evenly (240 Hz or finer); the
@@ -623,7 +673,9 @@ def make_driver(options: RunOptions, scenario: Scenario) -> Driver:
         serial=options.serial,
         baud=options.baud,
         parity=options.parity,
+        stopbits=options.stopbits,
         armed=options.arm,
+        mode=mode,
     )
 
 

@@ -229,6 +229,7 @@ def execute(
     try:
         driver.configure()
         driver.activate()
+        driver.plan_motion(trajectory)
         t = clock.now_s()
         if sink is not None:
             send_plan(sink, robot, trajectory, t)
@@ -250,7 +251,7 @@ def execute(
                 if tau - trajectory.duration_s > settings.settle_timeout_s:
                     break
             nxt = tau + period  # the set-point is for the next read, one period on
-            command = JointCommand(trajectory.sample(nxt), trajectory.velocity(nxt))
+            command = JointCommand(trajectory.sample(nxt), trajectory.velocity(nxt), nxt)
             guard.send(driver, command, t, period)
             clock.wait_next()
         if sink is not None:
