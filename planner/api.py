@@ -7,8 +7,10 @@ joint. The returned path is verified by ``planner.verify`` before it is returned
 fails verification is never returned (the result is infeasible with the failed rules as reason).
 ``planning_time_s`` covers everything but that verification (reported in ``stats``).
 
-When there is no path, the reason names the (link, obstacle) pair that blocks it: the pair most
-often closest at the colliding states bordering the region the start can reach.
+When there is no path, the reason names the (link, obstacle) pair that blocks it (the pair
+colliding at the most states bordering the region the start can reach) and says what was
+proven: ``PlanResult.proven`` is False when the planner only found none (RRTConnect's time
+limit; a grid path that only the dense move check admits).
 """
 
 from __future__ import annotations
@@ -20,22 +22,23 @@ from dataclasses import replace
 import numpy as np
 from scipy import ndimage
 
+from planner.cmap import collision_map
 from planner.collision import CollisionChecker
-from planner.grid import GridFields, JointGrid, path_cost_mm
+from planner.grid import JointGrid, path_cost_mm
 from planner.hmdp import solve_hmdp
 from planner.mdp import DenseGridMDP
 from planner.problem import PlanningProblem, PlanResult
 from planner.sampling import densify, rrtconnect
-from planner.search import reachable, shortest_path
+from planner.search import SearchResult, exact_search
 from planner.verify import verify_path
 
 METHODS = ("hmdp", "mdp", "astar", "rrtconnect")
 
 
 class _NoPath(Exception):
-    def __init__(self, reason: str, blocking: tuple[str, str] | None) -> None:
+    def __init__(self, reason: str, blocking: tuple[str, str] | None, proven: bool = True) -> None:
         super().__init__(reason)
-        self.reason, self.blocking = reason, blocking
+        self.reason, self.blocking, self.proven = reason, blocking, proven
 
 
 def plan(problem: PlanningProblem, method: str = "hmdp") -> PlanResult:
@@ -69,7 +72,7 @@ def plan(problem: PlanningProblem, method: str = "hmdp") -> PlanResult:
             inner = grid.to_deg(nodes)
     except _NoPath as no:
         elapsed = time.perf_counter() - t0
-        return _infeasible(method, no.reason, no.blocking, info, elapsed, stats)
+        return _infeasible(method, no.reason, no.blocking, info, elapsed, stats, no.proven)
     path = np.vstack([start_deg, inner, goal_deg])
     keep = np.ones(len(path), dtype=bool)
     keep[1:] = np.any(np.abs(np.diff(path, axis=0)) > 1e-9, axis=1)
@@ -80,7 +83,7 @@ def plan(problem: PlanningProblem, method: str = "hmdp") -> PlanResult:
     stats["verify_s"] = time.perf_counter() - t_verify
     if not verdict.ok:
         reason = "the path failed verification: " + "; ".join(verdict.failures)
-        return _infeasible(method, reason, None, info, elapsed, stats)
+        return _infeasible(method, reason, None, info, elapsed, stats, False)
     return PlanResult(
         planner=method,
         feasible=True,
@@ -112,31 +115,25 @@ def _run(
         result = solve_hmdp(problem, grid, checker, start, goal)
         info.update(states=result.states, clusters=result.top_clusters)
         info["sequence"] = result.cluster_sequence
+        stats.update(result.stats)
         stats["levels"] = result.levels
         stats["sweeps"] = float(sum(result.sweeps))
         stats["widened"] = result.widened
         if result.path is not None:
             return result.path
         stats["fallback"] = 1.0
-        fields = GridFields(grid, problem.robot, checker)
-        labels = _label(fields.clearance >= 0)
-        if result.top_failed or labels[tuple(start)] != labels[tuple(goal)]:
-            _explain(problem, grid, checker, start, fields)
-        nodes, _ = shortest_path(problem, fields, start, goal)
-        if nodes is None:
-            _explain(problem, grid, checker, start, fields)
-        return nodes
-    fields = GridFields(grid, problem.robot, checker)
     if method == "mdp":
         mdp = DenseGridMDP(problem, grid, checker)
         v, sweeps = mdp.solve(tuple(goal), problem.epsilon)
         stats["sweeps"] = float(sweeps)
         nodes = mdp.greedy_path(v, tuple(start), tuple(goal))
-    else:
-        nodes, _ = shortest_path(problem, fields, start, goal)
-    if nodes is None:
-        _explain(problem, grid, checker, start, fields)
-    return nodes
+        if nodes is not None:
+            return nodes
+    found = exact_search(problem, start, goal, checker, problem.move_check)
+    stats.update({f"exact_{k}": v for k, v in found.stats.items()})
+    if found.path is None:
+        _explain(problem, grid, checker, start, goal, found)
+    return found.path
 
 
 def _rrtconnect(
@@ -153,8 +150,12 @@ def _rrtconnect(
     stats.update(rrt_solve_s=sampled.solve_s, rrt_simplify_s=sampled.simplify_s)
     info.update(states=0, clusters=0)
     if sampled.waypoints_deg is None:
-        reason = f"RRTConnect found no path in {problem.rrt_time_limit_s:g} s"
-        _explain(problem, grid, checker, grid.nearest(start_deg), None, fallback_reason=reason)
+        raise _NoPath(
+            f"no path found in {problem.rrt_time_limit_s:g} s (RRTConnect's time limit; this"
+            " does not prove that there is none)",
+            None,
+            proven=False,
+        )
     return densify(grid, sampled.waypoints_deg)
 
 
@@ -174,7 +175,9 @@ def _join(grid: JointGrid, checker: CollisionChecker, q_deg: np.ndarray, label: 
     clear = checker.move_is_clear(np.repeat(q_deg[None], len(ends), axis=0), ends)
     if not clear.any():
         pair = checker.closest_pair(q_deg)
-        raise _NoPath(f"the {label} cannot be joined to the grid without a collision", pair)
+        raise _NoPath(
+            f"the {label} cannot be joined to the grid without a collision", pair, proven=False
+        )
     return corners[int(np.argmax(clear))]
 
 
@@ -183,57 +186,55 @@ def _explain(
     grid: JointGrid,
     checker: CollisionChecker,
     start: np.ndarray,
-    fields: GridFields | None,
-    fallback_reason: str | None = None,
+    goal: np.ndarray,
+    found: SearchResult,
 ) -> None:
-    """Raise _NoPath naming the (link, obstacle) pair that closes every path.
+    """Raise _NoPath for a failed exact search: what blocks, and what was proven.
 
-    With state connectivity (26-neighbour, clearance ≥ 0; optimistic, so a split proves there
-    is no path): first a *wall* (``_explain_wall``); else the pair whose removal alone
-    reconnects start and goal, the one colliding at the most states if several do; failing
-    that, ``CollisionChecker.blocker`` over the colliding border of the start's region. If the
-    states connect but the certified moves do not, the border of the exactly reachable region
-    is used.
+    A states proof (start and goal in different free components) names a *wall* if there is
+    one (``_explain_wall``), else the pair colliding at the most states on the border of the
+    start's region (``CollisionChecker.blocker``). A moves proof under the conservative check
+    first tries the dense move check: if that finds a path, the answer says only that the
+    conservative check found none. Only the border states' pairs are evaluated.
     """
-    fields = fields or GridFields(grid, problem.robot, checker)
-    goal = grid.nearest(problem.goal_deg)
-    pairs = checker.pair_clearances(fields.q_deg)
-    free = fields.clearance >= 0
-    labels = _label(free)
-    if labels[tuple(start)] == labels[tuple(goal)]:
-        if fallback_reason is not None:
-            raise _NoPath(fallback_reason, None)
-        region = reachable(problem, fields, start)
-    else:
-        _explain_wall(problem, grid, checker, fields, free, start, goal)
-        region = labels == labels[tuple(start)]
-        reconnecting = []
-        for p in range(pairs.shape[-1]):
-            others = np.delete(pairs, p, axis=-1)
-            without = others.min(axis=-1) >= 0 if others.shape[-1] else np.ones_like(free)
-            lab = _label(without)
-            if lab[tuple(start)] == lab[tuple(goal)]:
-                reconnecting.append((int(np.sum(pairs[..., p] < 0)), p))
-        if reconnecting:
-            _no_path(problem, checker.pairs[max(reconnecting)[1]])
+    free = collision_map(problem, checker, kind="states").free
+    res = f"{grid.resolution_deg:g}°"
+    if found.proof == "states":
+        _explain_wall(problem, grid, checker, free, start, goal)
+    elif problem.move_check == "conservative":
+        dense = exact_search(problem, start, goal, checker, "dense")
+        if dense.path is not None:
+            raise _NoPath(
+                f"no path on the {res} grid under the conservative move check; checking its"
+                " rejected moves densely finds one (use --move-check dense)",
+                None,
+                proven=False,
+            )
+    region = found.region if found.region is not None else np.zeros(grid.shape, dtype=bool)
     border = ndimage.binary_dilation(region, structure=np.ones((3, 3, 3))) & ~region
     blocked = border & ~free
-    pair = checker.blocker(fields.q_deg[blocked if blocked.any() else border])
+    cells = np.argwhere(blocked if blocked.any() else border)
+    pair = checker.blocker(grid.to_deg(cells))
+    check = "" if found.proof == "states" else f", {problem.move_check} move check"
     if pair is None:
-        raise _NoPath("no path: the start cannot reach the goal with these moves", None)
-    _no_path(problem, pair)
+        raise _NoPath(f"no path on the {res} grid: the start cannot reach the goal{check}", None)
+    raise _NoPath(
+        f"no collision-free path on the {res} grid: every route from start to goal is blocked"
+        f" by the {pair[0]} hitting {pair[1]} ({problem.collision} model, margin"
+        f" {problem.margin_mm:g} mm{check})",
+        pair,
+    )
 
 
 def _explain_wall(
     problem: PlanningProblem,
     grid: JointGrid,
     checker: CollisionChecker,
-    fields: GridFields,
     free: np.ndarray,
     start: np.ndarray,
     goal: np.ndarray,
 ) -> None:
-    """Raise _NoPath if a joint must pass a value where every configuration collides.
+    """Raise _NoPath if a joint must pass a value where every grid configuration collides.
 
     Of all such walls, the one where a single pair collides everywhere with the link nearest
     the base is named (ties: the wall nearest the start).
@@ -244,8 +245,11 @@ def _explain_wall(
         walls = np.flatnonzero(~np.any(free, axis=others))
         lo, hi = sorted((int(start[joint]), int(goal[joint])))
         for k in walls[(walls > lo) & (walls < hi)]:
-            slab = np.take(fields.q_deg, int(k), axis=joint).reshape(-1, 3)
-            everywhere = np.flatnonzero(np.all(checker.pair_clearances(slab) < 0, axis=0))
+            axes = [np.arange(n) for n in grid.shape]
+            axes[joint] = np.array([k])
+            slab = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+            pairs = checker.pair_clearances(grid.to_deg(slab))
+            everywhere = np.flatnonzero(np.all(pairs < 0, axis=0))
             if len(everywhere):
                 key = (int(everywhere[0]), abs(int(k) - int(start[joint])), joint, int(k))
                 best = key if best is None or key < best else best
@@ -254,22 +258,9 @@ def _explain_wall(
     pair = checker.pairs[best[0]]
     angle = grid.axis_deg(best[2])[best[3]]
     raise _NoPath(
-        f"no collision-free path: joint{best[2] + 1} must pass {angle:g}° and there the"
-        f" {pair[0]} hits {pair[1]} whatever the other joints do"
+        f"no collision-free path on the {grid.resolution_deg:g}° grid: joint{best[2] + 1} must"
+        f" pass {angle:g}° and there the {pair[0]} hits {pair[1]} whatever the other joints do"
         f" ({problem.collision} model, margin {problem.margin_mm:g} mm)",
-        pair,
-    )
-
-
-def _label(free: np.ndarray) -> np.ndarray:
-    """Connected components of free states under the 26-neighbourhood (0 = not free)."""
-    return ndimage.label(free, structure=np.ones((3, 3, 3)))[0]
-
-
-def _no_path(problem: PlanningProblem, pair: tuple[str, str]) -> None:
-    raise _NoPath(
-        f"no collision-free path: every route from start to goal is blocked by the {pair[0]}"
-        f" hitting {pair[1]} ({problem.collision} model, margin {problem.margin_mm:g} mm)",
         pair,
     )
 
@@ -281,6 +272,7 @@ def _infeasible(
     info: dict[str, object],
     elapsed: float,
     stats: dict[str, float],
+    proven: bool,
 ) -> PlanResult:
     return PlanResult(
         planner=method,
@@ -294,6 +286,7 @@ def _infeasible(
         planning_time_s=elapsed,
         path_cost_mm=None,
         stats=stats,
+        proven=proven,
     )
 
 

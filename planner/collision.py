@@ -128,43 +128,81 @@ class CollisionChecker:
         reach = self.robot.l2_mm + self.robot.l3_mm
         return np.array([reach, reach, self.robot.l3_mm])
 
+    @property
+    def pair_lipschitz_mm_per_rad(self) -> np.ndarray:
+        """Per pair (P, 3): the bound of ``lipschitz_mm_per_rad`` for that pair's link alone.
+
+        A frame-2 link (the upper arm) does not move with joint 3 and lies within l2 of the
+        shoulder; links on frame 3 get the whole arm's bound.
+        """
+        whole = self.lipschitz_mm_per_rad
+        if self.model == "ee":
+            per_link = [whole]
+        else:
+            l2 = self.robot.l2_mm
+            per_link = [
+                np.array([l2, l2, 0.0]) if s.frame == 2 else whole for s in self.robot.link_shapes()
+            ]
+        return np.repeat(np.array(per_link), len(self.obstacles), axis=0)
+
     def displacement_bound_mm(self, dq_deg: np.ndarray) -> np.ndarray:
         """Upper bound on any arm point's travel for joint changes dq (degrees), shape (...,)."""
         return np.abs(np.radians(np.asarray(dq_deg, dtype=float))) @ self.lipschitz_mm_per_rad
 
-    def pair_clearances(self, q_deg: np.ndarray) -> np.ndarray:
-        """Clearance (mm) per (link, obstacle) pair, shape (..., len(pairs)); margin included."""
+    def pair_clearances(self, q_deg: np.ndarray, pairs: np.ndarray | None = None) -> np.ndarray:
+        """Clearance (mm) per (link, obstacle) pair, shape (..., len(pairs)); margin included.
+
+        ``pairs`` selects pair indices (into ``self.pairs``) to evaluate; default all of them.
+        """
         q = np.asarray(q_deg, dtype=float)
         lead = q.shape[:-1]
         flat = q.reshape(-1, 3)
-        out = np.empty((len(flat), len(self.pairs)))
+        chosen = np.arange(len(self.pairs)) if pairs is None else np.asarray(pairs, dtype=int)
+        out = np.empty((len(flat), len(chosen)))
         for start in range(0, len(flat), CHUNK):
-            out[start : start + CHUNK] = self._pairs_chunk(flat[start : start + CHUNK])
-        return out.reshape(*lead, len(self.pairs))
+            out[start : start + CHUNK] = self._pairs_chunk(flat[start : start + CHUNK], chosen)
+        return out.reshape(*lead, len(chosen))
 
-    def _pairs_chunk(self, q_deg: np.ndarray) -> np.ndarray:
+    def cores(self, q_deg: np.ndarray) -> list[tuple[np.ndarray, np.ndarray | None, float]]:
+        """Per link: the core segment (p0, p1) or point (p0, None) in mm, and its radius.
+
+        Generic over ``robot.link_shapes()``: a capsule of length L on D-H frame f runs along
+        that frame's x axis back from its origin (frames 2 and 3: the upper arm and forearm).
+        """
         pts = self.robot.link_points(np.radians(q_deg))
-        shoulder, elbow, tip = pts[:, 0], pts[:, 1], pts[:, 2]
         if self.model == "ee":
-            cores = [(tip, tip, 0.0)]
-        else:
-            shapes = self.robot.link_shapes()
-            cores = [
-                (shoulder, elbow, shapes[0].radius_mm),
-                (elbow, tip, shapes[1].radius_mm),
-                (tip, tip, shapes[2].radius_mm),
-            ]
-        cols = []
-        for p0, p1, radius in cores:
-            for obs in self.obstacles:
-                if p0 is p1:
-                    d = point_signed_distance(obs, p0)
-                else:
-                    d = segment_signed_distance(obs, p0, p1)
-                cols.append(d - radius - self.margin_mm)
-        if not cols:
+            return [(pts[:, 2], None, 0.0)]
+        lengths = {2: self.robot.l2_mm, 3: self.robot.l3_mm}
+        out: list[tuple[np.ndarray, np.ndarray | None, float]] = []
+        for shape in self.robot.link_shapes():
+            end = pts[:, shape.frame - 1]
+            if shape.length_mm == 0.0:
+                out.append((end, None, shape.radius_mm))
+                continue
+            back = (end - pts[:, shape.frame - 2]) * (shape.length_mm / lengths[shape.frame])
+            out.append((end - back, end, shape.radius_mm))
+        return out
+
+    def _pairs_chunk(self, q_deg: np.ndarray, chosen: np.ndarray) -> np.ndarray:
+        if len(chosen) == 0:
             return np.full((len(q_deg), 0), np.inf)
-        return np.stack(cols, axis=-1)
+        cores = self.cores(q_deg)
+        return np.stack([self.core_clearance(cores, int(k)) for k in chosen], axis=-1)
+
+    def core_clearance(
+        self,
+        cores: list[tuple[np.ndarray, np.ndarray | None, float]],
+        pair: int,
+        rows: np.ndarray | slice = slice(None),
+    ) -> np.ndarray:
+        """One pair's clearance (mm) from precomputed ``cores`` (optionally some rows only)."""
+        n_obs = len(self.obstacles)
+        (p0, p1, radius), obs = cores[pair // n_obs], self.obstacles[pair % n_obs]
+        if p1 is None:
+            d = point_signed_distance(obs, p0[rows])
+        else:
+            d = segment_signed_distance(obs, p0[rows], p1[rows])
+        return d - radius - self.margin_mm
 
     def clearance(self, q_deg: np.ndarray) -> np.ndarray:
         """The smallest pair clearance (mm), shape (...,); +inf without obstacles."""

@@ -76,6 +76,7 @@ class HierarchyResult:
     sweeps: list[int] = field(default_factory=list)
     widened: int = 0
     top_failed: bool = False
+    stats: dict[str, float] = field(default_factory=dict)
 
 
 class Hierarchy:

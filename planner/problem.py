@@ -14,6 +14,7 @@ CollisionModel = Literal["body", "ee"]
 ActionSet = Literal["combined26", "table2"]
 Joint2Sense = Literal["mirrored", "direct"]
 TransitionModel = Literal["deterministic", "stochastic"]
+MoveCheck = Literal["conservative", "dense"]
 
 
 @dataclass(frozen=True)
@@ -24,6 +25,8 @@ class PlanningProblem:
     end-effector point model ("ee"). ``resolution_deg`` is the grid step; the defaults give the
     paper's 121³ grid. ``actions``/``joint2_sense`` choose the 26 combined moves or the paper's
     Table 2 set; ``transitions``/``p_execute`` choose the transition model (see planner.mdp).
+    ``move_check`` decides grid moves by the conservative certificate (``edge_ok``) or, with
+    "dense", also by bisecting the moves it rejects (``CollisionChecker.move_is_clear``).
     """
 
     robot: Palletizer
@@ -40,6 +43,7 @@ class PlanningProblem:
     epsilon: float = 1e-3
     seed: int = 0
     rrt_time_limit_s: float = 2.0
+    move_check: MoveCheck = "conservative"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "start_deg", tuple(float(v) for v in self.start_deg))
@@ -49,6 +53,8 @@ class PlanningProblem:
             raise ValueError(f"collision must be 'body' or 'ee', got {self.collision!r}")
         if not 0.0 < self.resolution_deg <= 60.0:
             raise ValueError(f"resolution_deg must be in (0, 60], got {self.resolution_deg}")
+        if self.move_check not in ("conservative", "dense"):
+            raise ValueError(f"move_check must be conservative or dense, not {self.move_check!r}")
         if not 0.0 < self.p_execute <= 1.0:
             raise ValueError(f"p_execute must be in (0, 1], got {self.p_execute}")
 
@@ -63,6 +69,9 @@ class PlanResult:
     ``clusters`` the top-level states and ``cluster_sequence`` the top-level clusters on the
     path as joint ranges in degrees (the paper's "combination states").
     ``blocking`` names the (link, obstacle) that closes every path when there is none.
+    ``proven`` (infeasible results only) says whether "no path" was proven on the grid under
+    the move check (True) or the planner only found none (False: a sampling planner's time
+    limit, or a grid path that only the dense move check admits); None for a path.
     """
 
     planner: str
@@ -78,6 +87,7 @@ class PlanResult:
     optimum_cost_mm: float | None = None
     steps: int = 0
     stats: dict[str, float] = field(default_factory=dict)
+    proven: bool | None = None
 
     def summary(self) -> dict[str, object]:
         """The JSON object of ``twin plan --json`` (without the path itself)."""
@@ -88,6 +98,7 @@ class PlanResult:
             "planner": self.planner,
             "feasible": self.feasible,
             "reason": self.reason,
+            "proven": self.proven,
             "blocking": list(self.blocking) if self.blocking else None,
             "states": self.states,
             "clusters": self.clusters,

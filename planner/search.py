@@ -1,20 +1,235 @@
-"""The exact baseline: Dijkstra's algorithm on the grid graph, the grid optimum of path cost.
+"""Exact search on the grid graph: the grid optimum of path cost, and proofs of "no path".
 
 Nodes are the grid states, edges the action set's moves that ``planner.collision.edge_ok``
-certifies, weights the end effector's chord (mm). The result is the least end-effector path
+certifies, weights the end effector's chord (mm). The optimum is the least end-effector path
 length any grid planner with the same moves and collision model can reach: the reference every
-path cost is divided by. Runs in C (``scipy.sparse.csgraph.dijkstra``); the graph for the full
-1° grid has ~23 M undirected edges.
+path cost is divided by.
+
+``exact_search`` (the "astar" planner and every planner's fallback) works on the scene's cached
+collision maps (planner.cmap), in this order:
+1. *States proof*: on the free-state map, start and goal in different 26-connected components
+   of free states means no path (every certified move joins two 26-neighbours that are free).
+2. *Ellipse-bounded Dijkstra* (A* with the end effector's straight-line distance as heuristic,
+   in C): a path of cost ≤ C only visits states s with |A(s) − A(start)| + |A(s) − A(goal)| ≤ C,
+   so the certified-move graph is built on those states of the start's component only, and
+   scipy's Dijkstra runs with ``limit=C``. A goal reached within C is the grid optimum; else C
+   grows ×1.2 until the ellipsoid holds the whole component: then the search was exhaustive and
+   "no path" is proven under the move check.
+``move_check="dense"`` adds the moves the certificate rejects between free states when
+``CollisionChecker.move_is_clear`` (bisection of the move until every piece is certified, the
+collision model's own resolution) passes them.
+
+``shortest_path``/``reachable`` are the plain reference: the full-grid state-checked map
+(``GridFields``) and one Dijkstra over the whole graph (``twin bench plan`` times both).
 """
 
 from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
+from planner.cmap import CollisionMap, collision_map
+from planner.collision import CollisionChecker, edge_ok
 from planner.grid import GridFields, JointGrid, action_moves
+from planner.kinematics import Palletizer
 from planner.problem import PlanningProblem
+
+FIRST_BUDGET = 1.2  # first cost bound C as a multiple of the straight-line distance
+BUDGET_GROWTH = 1.2
+MOVE_CHECKS = ("conservative", "dense")
+
+
+@dataclass
+class SearchResult:
+    """A path (grid indices, start to goal) and its cost, or None with what proved it.
+
+    ``proof`` is "states" (start and goal in different free components), "moves" (exhaustive
+    search under the move check) or None when a path was found. ``region`` holds the states
+    reached from the start when the proof is "moves" (the start's side of the cut).
+    """
+
+    path: np.ndarray | None
+    cost_mm: float
+    proof: str | None
+    region: np.ndarray | None = None
+    stats: dict[str, float] = field(default_factory=dict)
+
+
+def exact_search(
+    problem: PlanningProblem,
+    start: np.ndarray,
+    goal: np.ndarray,
+    checker: CollisionChecker | None = None,
+    move_check: str = "conservative",
+) -> SearchResult:
+    """The grid optimum from node start to node goal, or a proof that there is none."""
+    if move_check not in MOVE_CHECKS:
+        raise ValueError(f"move_check must be one of {MOVE_CHECKS}, got {move_check!r}")
+    t0 = time.perf_counter()
+    states = collision_map(problem, checker, kind="states")
+    stats = {"states_map_s": states.build_s}
+    labels = states.labels()
+    s_t, g_t = tuple(int(v) for v in start), tuple(int(v) for v in goal)
+    stats["components_s"] = time.perf_counter() - t0
+    if labels[s_t] == 0 or labels[s_t] != labels[g_t]:
+        return SearchResult(None, float("inf"), "states", labels == labels[s_t], stats)
+    component = labels == labels[s_t]
+    cmap = collision_map(problem, checker, kind="moves")
+    stats["moves_map_s"] = cmap.build_s
+    grid = cmap.grid
+    ee = grid_ee_mm(problem.robot, grid)
+    d_start = _distance_to(ee, ee[s_t])
+    through = d_start + _distance_to(ee, ee[g_t])
+    widest = float(through[component].max())
+    budget = max(FIRST_BUDGET * float(d_start[g_t]), 1.0)
+    moves = action_moves(problem.actions, problem.joint2_sense)
+    rounds = 0
+    while True:
+        rounds += 1
+        exhaustive = budget >= widest
+        region = component if exhaustive else component & (through <= budget)
+        graph, ids, symmetric = move_graph(cmap, region, moves, ee, move_check)
+        s, g = int(ids[s_t]), int(ids[g_t])
+        dist, pred = dijkstra(
+            graph,
+            directed=not symmetric,
+            indices=s,
+            return_predecessors=True,
+            limit=np.inf if exhaustive else budget,
+        )
+        stats.update(rounds=rounds, graph_states=float(region.sum()), search_s=0.0)
+        if np.isfinite(dist[g]):
+            order = [g]
+            while order[-1] != s:
+                order.append(int(pred[order[-1]]))
+            nodes = np.flatnonzero(region.ravel())[np.array(order[::-1])]
+            stats["search_s"] = time.perf_counter() - t0
+            return SearchResult(grid.unravel(nodes), float(dist[g]), None, None, stats)
+        if exhaustive:
+            reached = np.zeros(grid.shape, dtype=bool)
+            reached.ravel()[np.flatnonzero(region.ravel())[np.isfinite(dist)]] = True
+            stats["search_s"] = time.perf_counter() - t0
+            return SearchResult(None, float("inf"), "moves", reached, stats)
+        budget *= BUDGET_GROWTH
+
+
+def move_graph(
+    cmap: CollisionMap,
+    region: np.ndarray,
+    moves: np.ndarray,
+    ee_mm: np.ndarray,
+    move_check: str = "conservative",
+) -> tuple[csr_matrix, np.ndarray, bool]:
+    """The move graph on the states of ``region`` (bool grid), CSR over their region ids.
+
+    Returns (graph, ids, symmetric): ``ids`` maps grid states to graph nodes (−1 outside the
+    region); a symmetric move set gives an undirected graph (each edge stored once). The work
+    is per region state and move, not per grid state.
+    """
+    grid = cmap.grid
+    shape = np.array(grid.shape)
+    move_set = {tuple(int(v) for v in m) for m in moves}
+    symmetric = all(tuple(-v for v in m) in move_set for m in move_set)
+    kept = sorted(m for m in move_set if not symmetric or m > (0, 0, 0))
+    flat = np.flatnonzero(region.ravel())
+    coords = grid.unravel(flat)
+    room = {
+        (j, o): (coords[:, j] < shape[j] - 1) if o > 0 else (coords[:, j] > 0)
+        for j in range(3)
+        for o in (-1, 1)
+    }
+    plane = flat % (shape[1] * shape[2])  # (θ2, θ3) index: a move's chord depends on it alone
+    ids = np.full(grid.size, -1, dtype=np.int64)
+    ids[flat] = np.arange(len(flat))
+    v = cmap.v.ravel()
+    v_here = v[flat]
+    ee = ee_mm.reshape(-1, 3)
+    strides = np.array([shape[1] * shape[2], shape[2], 1])
+    n = len(flat)
+    cols = np.full((n, len(kept)), -1, dtype=np.int64)
+    data = np.zeros((n, len(kept)))
+    for k, off in enumerate(kept):
+        o = np.asarray(off)
+        inside = np.ones(n, dtype=bool)
+        for j in np.flatnonzero(o):
+            inside &= room[(int(j), int(o[j]))]
+        src = np.flatnonzero(inside)
+        nb = flat[src] + int(o @ strides)
+        dst = ids[nb]
+        src, nb, dst = src[dst >= 0], nb[dst >= 0], dst[dst >= 0]
+        bound = cmap.checker.displacement_bound_mm(o * grid.step_deg)
+        ok = edge_ok(v_here[src], v[nb], bound)
+        if move_check == "dense":
+            maybe = ~ok & (v_here[src] >= 0) & (v[nb] >= 0)
+            ok[maybe] = _dense_pass(cmap, coords[src[maybe]], o)
+        src, dst = src[ok], dst[ok]
+        cols[src, k] = dst
+        data[src, k] = _chord_table(ee, shape, o)[plane[src]]
+    valid = cols >= 0
+    indptr = np.concatenate([[0], np.cumsum(valid.sum(axis=1))])
+    graph = csr_matrix((data[valid], cols[valid], indptr), shape=(n, n))
+    return graph, ids.reshape(grid.shape), symmetric
+
+
+def _chord_table(ee: np.ndarray, shape: np.ndarray, off: np.ndarray) -> np.ndarray:
+    """Per (θ2, θ3) plane index: A's chord (mm) for the move ``off``, whatever θ1 is.
+
+    θ1 turns the whole arm about the base axis, so the chord of s → s + off depends on θ1 only
+    through the step: it is measured between θ1 nodes 0 and 1. Moves leaving the grid get 0.
+    """
+    n2, n3 = int(shape[1]), int(shape[2])
+    if off[0] != 0 and shape[0] < 2:
+        return np.zeros(n2 * n3)
+    here = ee[: n2 * n3].reshape(n2, n3, 3)
+    there = here if off[0] == 0 else ee[n2 * n3 : 2 * n2 * n3].reshape(n2, n3, 3)
+    if off[0] < 0:  # (−1, d2, d3) from θ1 node 1 is the chord from node 1 to node 0
+        here, there = there, here
+    moved = np.pad(there, [(1, 1), (1, 1), (0, 0)], mode="edge")
+    moved = moved[1 + off[1] : 1 + off[1] + n2, 1 + off[2] : 1 + off[2] + n3]
+    return np.linalg.norm(moved - here, axis=-1).ravel()
+
+
+def _dense_pass(cmap: CollisionMap, a: np.ndarray, off: np.ndarray) -> np.ndarray:
+    """Whether the moves a → a + off (grid indices) pass ``move_is_clear``."""
+    if len(a) == 0:
+        return np.zeros(0, dtype=bool)
+    grid = cmap.grid
+    return cmap.checker.move_is_clear(grid.to_deg(a), grid.to_deg(a + off))
+
+
+_EE_CACHE: dict[tuple[object, ...], np.ndarray] = {}
+
+
+def grid_ee_mm(robot: Palletizer, grid: JointGrid) -> np.ndarray:
+    """Point A's position (mm) at every grid state, shape grid.shape + (3,), cached per grid.
+
+    Computed on the θ1 = 0 plane and turned about the base axis (joint 1) for each θ1 node.
+    """
+    key = (robot, grid)
+    if key not in _EE_CACHE:
+        n1, n2, n3 = grid.shape
+        plane = np.stack(np.meshgrid(np.arange(n2), np.arange(n3), indexing="ij"), -1)
+        q = np.concatenate([np.zeros((n2, n3, 1)), plane], axis=-1)
+        q_deg = grid.to_deg(q)
+        q_deg[..., 0] = 0.0
+        ee0 = robot.forward_deg(q_deg)  # (n2, n3, 3), in the x-z plane
+        t1 = np.radians(grid.axis_deg(0))[:, None, None]
+        ee = np.empty((n1, n2, n3, 3))
+        ee[..., 0] = np.cos(t1) * ee0[..., 0] - np.sin(t1) * ee0[..., 1]
+        ee[..., 1] = np.sin(t1) * ee0[..., 0] + np.cos(t1) * ee0[..., 1]
+        ee[..., 2] = ee0[..., 2]
+        _EE_CACHE.clear()
+        _EE_CACHE[key] = ee
+    return _EE_CACHE[key]
+
+
+def _distance_to(points: np.ndarray, p: np.ndarray) -> np.ndarray:
+    d = points - p
+    return np.sqrt(np.einsum("...i,...i->...", d, d))
 
 
 def grid_graph(fields: GridFields, moves: np.ndarray) -> tuple[csr_matrix, bool]:

@@ -51,7 +51,9 @@ def test_hmdp_agrees_with_dijkstra_on_feasibility_and_stays_near_the_optimum(
         assert hier.path_cost_mm <= COARSE_BOUND * exact.path_cost_mm
         assert hier.path_cost_mm >= exact.path_cost_mm - 1e-6  # nothing beats the optimum
     else:
-        assert hier.blocking is not None or "joined" in hier.reason or "collision" in hier.reason
+        assert hier.proven == exact.proven
+        named_cause = hier.blocking is not None or "joined" in hier.reason
+        assert named_cause or "collision" in hier.reason or "conservative" in hier.reason
 
 
 def test_hmdp_touches_a_small_fraction_of_the_full_grid() -> None:

@@ -1,0 +1,183 @@
+"""The collision map of a scene: a clearance per grid state, built once, by octree refinement.
+
+The map holds, per state, a value ``v`` that decides every grid move exactly as the state's
+clearance would under the move certificate (``planner.collision.edge_ok``): v < 0 where the
+state collides, v = its clearance where that is below the largest grid-move bound ``mb``, and
+some v ≥ mb elsewhere (every move between such a state and a clear one is certified either way).
+
+Built top-down over aligned blocks of 2^ℓ states per joint, per (link, obstacle) pair. At a
+block's centre the pair's clearance c and the Lipschitz bound r over the block's half-extent
+(planner.collision) decide it for the whole block:
+- *blocked*: c + r < −TOL, every member collides (v gets a negative value, the block is done);
+- *far*: c − r ≥ mb + TOL, the pair cannot matter inside the block (v gets at most c − r);
+- otherwise the pair stays *near* and is decided again on the block's eight children.
+At ℓ = 0 the near pairs are evaluated exactly. The work follows the obstacles' surfaces in
+configuration space, not the grid. TOL (0.1 mm) exceeds the clearance functions' own error
+bound, so "blocked" and "far" hold for the values the plain per-state check computes too.
+
+``collision_map(problem)`` caches maps in memory per robot, obstacle set, margin, model and
+resolution (``clear_cache()`` empties it, e.g. for cold benchmarks).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import ndimage
+
+from planner.collision import CollisionChecker
+from planner.grid import JointGrid, action_moves
+from planner.problem import PlanningProblem
+
+TOL_MM = 0.1
+TOP_LEVEL = 5  # blocks of 32 states per joint: 4³ blocks on the 1° grid
+CACHE_SIZE = 8
+
+_CACHE: dict[tuple[object, ...], CollisionMap] = {}
+
+
+@dataclass
+class CollisionMap:
+    """Per-state clearance values ``v`` (see the module docstring) and how they were built."""
+
+    grid: JointGrid
+    checker: CollisionChecker
+    v: np.ndarray  # grid.shape, float64
+    move_bound_mm: float
+    build_s: float
+    exact_states: int  # states where at least one pair was evaluated exactly
+    pair_evaluations: int  # (block or state, pair) clearance evaluations in all
+    _labels: np.ndarray | None = field(default=None, repr=False)
+
+    @property
+    def free(self) -> np.ndarray:
+        return self.v >= 0
+
+    def labels(self) -> np.ndarray:
+        """Connected components of the free states, 26-neighbourhood (0 = not free), cached."""
+        if self._labels is None:
+            self._labels = ndimage.label(self.free, structure=np.ones((3, 3, 3)))[0]
+        return self._labels
+
+
+def cache_key(problem: PlanningProblem, kind: str) -> tuple[object, ...]:
+    """What a map depends on: robot (its link shapes), obstacles, margin, model, resolution."""
+    return (
+        kind,
+        problem.robot,
+        problem.robot.link_shapes(),
+        problem.obstacles,
+        problem.margin_mm,
+        problem.collision,
+        problem.resolution_deg,
+        problem.actions,
+        problem.joint2_sense,
+    )
+
+
+def collision_map(
+    problem: PlanningProblem, checker: CollisionChecker | None = None, kind: str = "moves"
+) -> CollisionMap:
+    """The scene's collision map, from the in-memory cache or built now.
+
+    ``kind="moves"`` is exact for every move certificate; ``kind="states"`` only for which
+    states are free (pairs are dropped once they are certainly clear, threshold 0 instead of the
+    largest move bound): cheaper, enough for the connectivity proofs of "no path".
+    """
+    key = cache_key(problem, kind)
+    if key in _CACHE:
+        return _CACHE[key]
+    grid = JointGrid.for_robot(problem.robot, problem.resolution_deg)
+    checker = checker or CollisionChecker(
+        problem.robot, problem.obstacles, problem.margin_mm, problem.collision
+    )
+    moves = action_moves(problem.actions, problem.joint2_sense)
+    bound = float(checker.displacement_bound_mm(moves * grid.step_deg).max())
+    cmap = build_map(grid, checker, bound, bound if kind == "moves" else 0.0)
+    if len(_CACHE) >= CACHE_SIZE:
+        _CACHE.pop(next(iter(_CACHE)))
+    _CACHE[key] = cmap
+    return cmap
+
+
+def clear_cache() -> None:
+    """Forget every cached map (benchmarks measure cold planning with it)."""
+    _CACHE.clear()
+
+
+def build_map(
+    grid: JointGrid, checker: CollisionChecker, move_bound_mm: float, far_mm: float
+) -> CollisionMap:
+    """Build the map by octree refinement per pair, dropping pairs ≥ far_mm (module docstring)."""
+    t0 = time.perf_counter()
+    shape = np.array(grid.shape)
+    n_pairs = len(checker.pairs)
+    v = np.full(grid.shape, np.inf)
+    if n_pairs == 0:
+        return CollisionMap(grid, checker, v, move_bound_mm, time.perf_counter() - t0, 0, 0)
+    top = min(TOP_LEVEL, max(0, math.ceil(math.log2(max(grid.shape)))))
+    ext = -(-shape // (1 << top))
+    blocks = np.stack(np.meshgrid(*(np.arange(n) for n in ext), indexing="ij"), -1).reshape(-1, 3)
+    near = np.ones((len(blocks), n_pairs), dtype=bool)
+    evaluations = 0
+    exact_states = 0
+    for level in range(top, -1, -1):
+        size = 1 << level
+        lo = blocks * size
+        hi = np.minimum(lo + size, shape) - 1
+        centre = grid.to_deg((lo + hi) / 2.0)
+        half_rad = np.radians((hi - lo) / 2.0 * grid.step_deg)
+        reach = half_rad @ checker.pair_lipschitz_mm_per_rad.T  # (blocks, pairs)
+        value = np.full(len(blocks), np.inf)  # what v gets on the whole block at this level
+        blocked = np.zeros(len(blocks), dtype=bool)
+        cores = checker.cores(centre)
+        for p in range(n_pairs):
+            rows = np.flatnonzero(near[:, p])
+            if len(rows) == 0:
+                continue
+            evaluations += len(rows)
+            c = checker.core_clearance(cores, p, rows)
+            if level == 0:
+                value[rows] = np.minimum(value[rows], c)
+                continue
+            r = reach[rows, p]
+            hit = c + r < -TOL_MM
+            far = c - r >= far_mm + TOL_MM
+            blocked[rows[hit]] = True
+            value[rows[hit]] = np.minimum(value[rows[hit]], c[hit] + r[hit])
+            value[rows[far]] = np.minimum(value[rows[far]], c[far] - r[far])
+            near[rows[far | hit], p] = False
+        if level == 0:
+            exact_states = len(blocks)
+        _write_blocks(v, blocks, size, value)
+        if level == 0:
+            break
+        go_on = ~blocked & near.any(axis=1)
+        kids = np.array(list(np.ndindex(2, 2, 2)))
+        child = (blocks[go_on][:, None, :] * 2 + kids).reshape(-1, 3)
+        child_near = np.repeat(near[go_on], 8, axis=0)
+        inside = np.all(child * (size // 2) < shape, axis=1)
+        blocks, near = child[inside], child_near[inside]
+    return CollisionMap(
+        grid, checker, v, move_bound_mm, time.perf_counter() - t0, exact_states, evaluations
+    )
+
+
+def _write_blocks(v: np.ndarray, blocks: np.ndarray, size: int, value: np.ndarray) -> None:
+    """v ← min(v, value) over every state of each block (blocks of ``size`` states per joint)."""
+    finite = np.isfinite(value)
+    if not finite.any():
+        return
+    if size == 1:
+        idx = tuple(blocks[finite].T)
+        v[idx] = np.minimum(v[idx], value[finite])
+        return
+    ext = -(-np.array(v.shape) // size)
+    coarse = np.full(tuple(ext), np.inf)
+    coarse[tuple(blocks[finite].T)] = value[finite]
+    fine = coarse.repeat(size, 0).repeat(size, 1).repeat(size, 2)
+    fine = fine[: v.shape[0], : v.shape[1], : v.shape[2]]
+    np.minimum(v, fine, out=v)
