@@ -118,7 +118,7 @@ def _run(
         stats.update(result.stats)
         stats["levels"] = result.levels
         stats["sweeps"] = float(sum(result.sweeps))
-        stats["widened"] = result.widened
+        stats["refined"] = result.refined
         if result.path is not None:
             return result.path
         stats["fallback"] = 1.0

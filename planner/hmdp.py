@@ -34,9 +34,12 @@ towards the goal's child, which is solving the sub-MDPs from the last to the fir
 successor's values as their terminal values (``planner.mdp.solve_sparse``: label-setting order
 for the deterministic model, Jacobi sweeps for the stochastic one). At level 0 the states are grid
 nodes with exact clearances and certified moves. Only those corridor states are ever
-collision-checked. If a corridor has no path (an optimistic coarse level was wrong) it is
-widened around the whole sequence once; if that fails too the planner falls back to the exact
-full-grid search, so the HMDP never misses a path that exists (``stats["fallback"]`` reports it).
+collision-checked. If a corridor has no path (an optimistic coarse level was wrong), it is
+refined where it failed (``refine_at_cut``): at level 0, the blocks where the start's and the
+goal's sides of the corridor touch obstacle states join it, dilated further each round, so the
+work follows the narrow passage instead of the grid. If that stays without a path past a budget,
+the planner falls back to the exact search (planner.search), so the HMDP never misses a path
+that exists (``stats["fallback"]`` reports it).
 """
 
 from __future__ import annotations
@@ -46,11 +49,16 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy import ndimage
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
 
 from planner.collision import CollisionChecker
-from planner.grid import JointGrid, action_moves
+from planner.grid import JointGrid, action_moves, path_cost_mm
 from planner.mdp import (
+    REACHED_ABOVE,
     Shaping,
+    SparseMDP,
     TransitionModel,
     build_sparse,
     greedy_sparse,
@@ -61,6 +69,9 @@ from planner.problem import PlanningProblem
 TOP_BLOCKS = 8
 MIXED_ENTRY_FACTOR = 2.0  # chord multiplier for entering a mixed cluster on a coarse level
 CORRIDOR_BUDGET = 2500  # states: a corridor is widened by one cluster while it stays below this
+CUT_LEVEL = 2  # blocks of 4 states per joint: the unit a failed corridor grows by
+REFINE_ROUNDS = 6  # cut dilations of 1, 2, 4, … 32 blocks
+REFINE_BUDGET = 0.25  # of the grid's states: beyond this the exact search is cheaper
 NEIGHBOURS = np.array([m for m in itertools.product((-1, 0, 1), repeat=3) if any(m)])
 
 
@@ -74,7 +85,7 @@ class HierarchyResult:
     states: int
     levels: int
     sweeps: list[int] = field(default_factory=list)
-    widened: int = 0
+    refined: int = 0
     top_failed: bool = False
     stats: dict[str, float] = field(default_factory=dict)
 
@@ -152,8 +163,8 @@ def solve_hmdp(
 ) -> HierarchyResult:
     """Plan from grid node start to grid node goal through the hierarchy (module docstring).
 
-    ``result.path`` is None when some level has no path even in its widened corridor; the
-    caller then runs the exact search (a top-level failure already proves there is none).
+    ``result.path`` is None when the top level or the refinement at the cut finds no path; the
+    caller then runs the exact search.
     """
     h = Hierarchy(problem, grid, checker)
     level = h.top
@@ -180,15 +191,86 @@ def solve_hmdp(
             corridor = h.neighbours(level, path)
         sub, sub_mixed = _solve_level(h, below, kids, start, goal, result)
         if sub is None:
-            result.widened += 1
-            wide = h.children(level, h.neighbours(level, corridor))
-            sub, sub_mixed = _solve_level(h, below, wide, start, goal, result)
-        if sub is None:
+            result.path = refine_at_cut(h, _states_of(h, below, kids), start, goal, result)
             return result
         path, mixed = sub, sub_mixed
         level = below
     result.path = path
     return result
+
+
+def refine_at_cut(
+    h: Hierarchy, corridor: np.ndarray, start: np.ndarray, goal: np.ndarray, result: HierarchyResult
+) -> np.ndarray | None:
+    """Grow a failed level-0 corridor (bool grid) where it failed, until it holds a path.
+
+    The cut is where the start's and the goal's sides of the corridor meet obstacle states
+    (the faces of the wall that closed the corridor): the CUT_LEVEL blocks holding states of
+    either side next to a colliding corridor state, dilated by 1, 2, 4, … blocks, join the
+    corridor (if no side touches an obstacle, the blocks of side states on the corridor's edge
+    do). The work follows the passage. Gives up (None: the caller runs the exact search) past
+    REFINE_BUDGET of the grid or REFINE_ROUNDS rounds; a found path is straightened once in a
+    corridor one block around it.
+    """
+    grid_size = h.grid.size
+    for rho in (1 << k for k in range(REFINE_ROUNDS)):
+        states = np.argwhere(corridor)
+        if len(states) > REFINE_BUDGET * grid_size:
+            return None
+        result.refined += 1
+        sides: dict[str, np.ndarray] = {}
+        path, _ = _solve_level(h, 0, states, start, goal, result, sides)
+        if path is not None:
+            return _straighten(h, path, start, goal, result)
+        if "free" not in sides:
+            return None
+        reached = sides["from_start"] | sides["to_goal"]
+        blocked = np.zeros(h.grid.shape, dtype=bool)
+        blocked[tuple(states[~sides["free"]].T)] = True
+        touching = _next_to(blocked)[tuple(states.T)] & reached
+        if not touching.any():
+            touching = _next_to(~corridor)[tuple(states.T)] & reached
+        cut = np.zeros(tuple(h.extent(CUT_LEVEL)), dtype=bool)
+        cut[tuple((states[touching] >> CUT_LEVEL).T)] = True
+        cut = ndimage.binary_dilation(cut, structure=np.ones((3, 3, 3)), iterations=rho)
+        grown = corridor | _upsample(cut, CUT_LEVEL, h.grid.shape)
+        if grown.sum() == corridor.sum():
+            return None
+        corridor = grown
+    return None
+
+
+def _straighten(
+    h: Hierarchy, path: np.ndarray, start: np.ndarray, goal: np.ndarray, result: HierarchyResult
+) -> np.ndarray:
+    """The better of a path and the best path in a corridor one CUT_LEVEL block around it."""
+    tube = np.zeros(tuple(h.extent(CUT_LEVEL)), dtype=bool)
+    tube[tuple((path >> CUT_LEVEL).T)] = True
+    tube = ndimage.binary_dilation(tube, structure=np.ones((3, 3, 3)))
+    states = np.argwhere(_upsample(tube, CUT_LEVEL, h.grid.shape))
+    better, _ = _solve_level(h, 0, states, start, goal, result)
+    if better is None:
+        return path
+    cost = path_cost_mm(h.problem.robot, h.grid.to_deg(better))
+    return better if cost < path_cost_mm(h.problem.robot, h.grid.to_deg(path)) else path
+
+
+def _states_of(h: Hierarchy, level: int, blocks: np.ndarray) -> np.ndarray:
+    """The grid states (bool grid) inside blocks (B, 3) of a level."""
+    mask = np.zeros(tuple(h.extent(level)), dtype=bool)
+    mask[tuple(blocks.T)] = True
+    return _upsample(mask, level, h.grid.shape)
+
+
+def _upsample(mask: np.ndarray, level: int, shape: tuple[int, ...]) -> np.ndarray:
+    size = 1 << level
+    fine = mask.repeat(size, 0).repeat(size, 1).repeat(size, 2)
+    return fine[: shape[0], : shape[1], : shape[2]]
+
+
+def _next_to(mask: np.ndarray) -> np.ndarray:
+    """States with a 26-neighbour in mask."""
+    return ndimage.binary_dilation(mask, structure=np.ones((3, 3, 3)))
 
 
 def _solve_level(
@@ -198,11 +280,13 @@ def _solve_level(
     start: np.ndarray,
     goal: np.ndarray,
     result: HierarchyResult,
+    sides: dict[str, np.ndarray] | None = None,
 ) -> tuple[np.ndarray | None, np.ndarray]:
     """Value iteration over the given blocks of one level (blocked ones dropped).
 
     Returns the greedy block path from the start's block to the goal's (or None) and, per
-    path block, whether it is mixed.
+    path block, whether it is mixed. At level 0 ``sides`` (if given) receives, per state,
+    ``free``, ``to_goal`` (can reach the goal) and ``from_start`` (reachable from the start).
     """
     lo, hi = h.block_range(level, blocks)
     centre = h.grid.to_deg((lo + hi) / 2.0)
@@ -229,13 +313,23 @@ def _solve_level(
         mdp = build_sparse(
             blocks, centre, free, g, model, h.problem, h.shaping, entry_factor=factor
         )
-    _, sweeps, q = solve_sparse(mdp, h.problem.epsilon, order="label")
+    v, sweeps, q = solve_sparse(mdp, h.problem.epsilon, order="label")
     result.sweeps.append(sweeps)
+    if sides is not None and level == 0:
+        sides.update(free=free, to_goal=v > REACHED_ABOVE, from_start=_reached_from(mdp, s))
     order = greedy_sparse(mdp, q, s, max_steps=len(blocks))
     if order is None:
         return None, mixed[:0]
     order_arr = np.array(order)
     return blocks[order_arr], mixed[order_arr]
+
+
+def _reached_from(mdp: SparseMDP, s: int) -> np.ndarray:
+    """States reachable from state s by the MDP's available moves."""
+    n = len(mdp.const)
+    src, act = np.nonzero(mdp.const > REACHED_ABOVE)
+    graph = csr_matrix((np.ones(len(src)), (src, mdp.dst[src, act, 0])), shape=(n, n))
+    return np.isfinite(dijkstra(graph, indices=s, unweighted=True))
 
 
 def _unique_rows(rows: np.ndarray) -> np.ndarray:
