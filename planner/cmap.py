@@ -13,7 +13,9 @@ block's centre the pair's clearance c and the Lipschitz bound r over the block's
 - otherwise the pair stays *near* and is decided again on the block's eight children.
 At ℓ = 0 the near pairs are evaluated exactly. The work follows the obstacles' surfaces in
 configuration space, not the grid. TOL (0.1 mm) exceeds the clearance functions' own error
-bound, so "blocked" and "far" hold for the values the plain per-state check computes too.
+bound, so "blocked" and "far" hold for the values the plain per-state check computes too: the
+map decides every move as the plain check does while ``mb`` < ``REFINE_BELOW_MM`` (grids finer
+than ~3.3°); on coarser grids it can be the less conservative of two sound lower bounds.
 
 ``collision_map(problem)`` caches maps in memory per robot, obstacle set, margin, model and
 resolution (``clear_cache()`` empties it, e.g. for cold benchmarks).

@@ -1,16 +1,20 @@
-"""Dijkstra, the grid optimum every path cost is divided by."""
+"""The exact search (the grid optimum every path cost is divided by) against plain Dijkstra."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from planner.collision import CollisionChecker
+from planner.cmap import collision_map
+from planner.collision import CollisionChecker, edge_ok
 from planner.grid import GridFields, JointGrid, action_moves, path_cost_mm
 from planner.kinematics import Palletizer
-from planner.obstacles import Sphere
+from planner.obstacles import Box, Cylinder, Sphere
 from planner.problem import PlanningProblem
-from planner.search import reachable, shortest_path
+from planner.scenes import random_cell, wall_scene
+from planner.search import exact_search, reachable, shortest_path
 
 ROBOT = Palletizer()
 DETOUR = (Sphere("sphere", (901.0, 631.0, 750.0), 200.0),)
@@ -58,3 +62,56 @@ def test_full_grid_free_optimum_is_5080_mm_in_191_moves() -> None:
     *_, path, cost = solve((), 1.0)
     assert len(path) - 1 == 191
     assert abs(cost - 5080) < 1.0
+
+
+CLUTTER = (
+    Sphere("s", (901.0, 631.0, 750.0), 200.0),
+    Box("b", (500.0, 2000.0, 0.0), (400.0, 400.0, 800.0)),
+    Cylinder("c", (-1000.0, 2500.0, 500.0), 300.0, 1000.0),
+)
+
+
+@pytest.mark.parametrize("obstacles", [PAPER_SPHERE, CLUTTER, wall_scene(3).obstacles])
+def test_octree_map_decides_every_move_as_the_state_checked_map(obstacles) -> None:
+    """Exact while the largest move bound is below REFINE_BELOW_MM (grids finer than ~3.3°)."""
+    pb = PlanningProblem(ROBOT, obstacles, 50.0, (0, 150, 210), (120, 30, 330), resolution_deg=3)
+    grid = JointGrid.for_robot(ROBOT, 3.0)
+    checker = CollisionChecker(ROBOT, obstacles, 50.0)
+    plain = GridFields(grid, ROBOT, checker)
+    cmap = collision_map(pb, checker)
+    assert cmap.pair_evaluations < grid.size * len(checker.pairs)
+    assert np.array_equal(cmap.free, plain.clearance >= 0)
+    assert np.array_equal(collision_map(pb, checker, kind="states").free, cmap.free)
+    for off in action_moves():
+        src = tuple(slice(max(0, -o), n - max(0, o)) for o, n in zip(off, grid.shape, strict=True))
+        dst = tuple(slice(max(0, o), n - max(0, -o)) for o, n in zip(off, grid.shape, strict=True))
+        bound = checker.displacement_bound_mm(off * grid.step_deg)
+        exact = edge_ok(plain.clearance[src], plain.clearance[dst], bound)
+        assert np.array_equal(edge_ok(cmap.v[src], cmap.v[dst], bound), exact)
+
+
+@pytest.mark.slow
+@settings(max_examples=8, deadline=None, derandomize=True)
+@given(st.integers(0, 10_000), st.just(3.0))
+def test_exact_search_finds_the_plain_dijkstra_optimum(seed, res) -> None:
+    pb = random_cell(seed).problem(res)
+    grid = JointGrid.for_robot(ROBOT, res)
+    checker = CollisionChecker(ROBOT, pb.obstacles, pb.margin_mm)
+    start, goal = grid.nearest(pb.start_deg), grid.nearest(pb.goal_deg)
+    _, plain_cost = shortest_path(pb, GridFields(grid, ROBOT, checker), start, goal)
+    found = exact_search(pb, start, goal, checker)
+    if np.isfinite(plain_cost):
+        assert found.proof is None and found.cost_mm == pytest.approx(plain_cost, rel=1e-9)
+        assert np.all(np.abs(np.diff(found.path, axis=0)) <= 1)
+    else:
+        assert found.path is None and found.proof in ("states", "moves")
+
+
+def test_paper_sphere_is_proven_by_free_components_without_a_search() -> None:
+    pb = PlanningProblem(
+        ROBOT, PAPER_SPHERE, 50.0, (0, 150, 210), (120, 30, 330), resolution_deg=3.0
+    )
+    grid = JointGrid.for_robot(ROBOT, 3.0)
+    found = exact_search(pb, grid.nearest(pb.start_deg), grid.nearest(pb.goal_deg))
+    assert found.path is None and found.proof == "states"
+    assert "moves_map_s" not in found.stats

@@ -27,6 +27,10 @@ class NoPathError(TwinError):
     """No collision-free path (proven, or not found within a budget: the message says which)."""
 
 
+class PathNotFoundError(NoPathError):
+    """No path found, but none was proven impossible (a time limit, a conservative check)."""
+
+
 class DriverFailure(TwinError):
     """The driver could not connect, configure or read the arm (nothing was moved)."""
 
@@ -41,9 +45,11 @@ EXIT_USAGE = 2
 EXIT_NO_PATH = 3
 EXIT_SAFETY_STOP = 4
 EXIT_DRIVER = 5
+EXIT_NOT_FOUND = 6
 EXIT_CODES: dict[type[TwinError], int] = {
     InputError: EXIT_USAGE,
     NoPathError: EXIT_NO_PATH,
+    PathNotFoundError: EXIT_NOT_FOUND,
     SafetyStopError: EXIT_SAFETY_STOP,
     DriverFailure: EXIT_DRIVER,
 }

@@ -173,13 +173,14 @@ def ee_path_length(robot: Palletizer) -> Callable[[np.ndarray], float]:
 def plan_path(scenario: Scenario, options: RunOptions) -> PlanResult:
     """Run the chosen planner on the scenario; no path raises NoPathError."""
     import planner
-    from twin.errors import NoPathError
+    from twin.errors import NoPathError, PathNotFoundError
     from twin.model.planning import problem_from_scenario
 
     problem = problem_from_scenario(scenario, collision=options.collision, seed=options.seed)
     result = planner.plan(problem, options.planner)
     if not result.feasible or len(result.path_deg) == 0:
-        raise NoPathError(f"no path ({result.planner}): {result.reason}")
+        error = NoPathError if result.proven else PathNotFoundError
+        raise error(f"no path ({result.planner}): {result.reason}")
     return result
 
 

@@ -9,10 +9,11 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 from twin.cli.output import add_json_flag, print_json
-from twin.errors import EXIT_NO_PATH, InputError
+from twin.errors import EXIT_NO_PATH, EXIT_NOT_FOUND, InputError
 
 HELP = "plan a joint path for a scenario (hmdp, mdp, astar or rrtconnect) and print its figures"
 PLANNERS = ("hmdp", "mdp", "astar", "rrtconnect")
@@ -36,6 +37,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--seed", type=int, default=0, help="random seed (rrtconnect)")
     parser.add_argument(
+        "--move-check",
+        choices=("conservative", "dense"),
+        default="conservative",
+        help="grid moves: the conservative certificate, or also bisect the moves it rejects",
+    )
+    parser.add_argument(
+        "--time-limit", type=float, default=2.0, metavar="S", help="rrtconnect's time limit"
+    )
+    parser.add_argument(
         "--no-optimum", action="store_true", help="skip the Dijkstra run for the optimum ratio"
     )
     parser.add_argument("--out", metavar="PATH.json", help="write the path: [[θ1, θ2, θ3], ...] °")
@@ -56,6 +66,8 @@ def run(args: argparse.Namespace) -> int:
     from twin.model.scenario import check_start_goal_clear, load_scenario
     from twin.recording.recorder import record_planned_path
 
+    if args.time_limit <= 0:
+        raise InputError(f"--time-limit: {args.time_limit:g} s must be > 0")
     scenario = load_scenario(args.scenario, check_collisions=False)
     problem = problem_from_scenario(
         scenario,
@@ -66,6 +78,7 @@ def run(args: argparse.Namespace) -> int:
         p_execute=args.p_execute,
         seed=args.seed,
     )
+    problem = replace(problem, move_check=args.move_check, rrt_time_limit_s=args.time_limit)
     check_start_goal_clear(scenario, problem.collision)
     result = plan(problem, args.planner)
     if result.feasible and not args.no_optimum:
@@ -94,7 +107,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"log {summary['log']}")
     if not result.feasible:
         print(f"twin plan: {result.reason}", file=sys.stderr)
-        return EXIT_NO_PATH
+        return EXIT_NO_PATH if result.proven else EXIT_NOT_FOUND
     return 0
 
 
