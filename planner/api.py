@@ -24,15 +24,15 @@ from scipy import ndimage
 
 from planner.cmap import collision_map
 from planner.collision import CollisionChecker
-from planner.grid import JointGrid, path_cost_mm
+from planner.grid import GridFields, JointGrid, path_cost_mm
 from planner.hmdp import solve_hmdp
 from planner.mdp import DenseGridMDP
 from planner.problem import PlanningProblem, PlanResult
 from planner.sampling import densify, rrtconnect
-from planner.search import SearchResult, exact_search
+from planner.search import SearchResult, dense_cut_moves, exact_search, shortest_path
 from planner.verify import verify_path
 
-METHODS = ("hmdp", "mdp", "astar", "rrtconnect")
+METHODS = ("hmdp", "mdp", "mdp-label", "astar", "rrtconnect")
 
 
 class _NoPath(Exception):
@@ -42,9 +42,16 @@ class _NoPath(Exception):
 
 
 def plan(problem: PlanningProblem, method: str = "hmdp") -> PlanResult:
-    """Plan with one method ("hmdp", "mdp", "astar" = Dijkstra, "rrtconnect")."""
+    """Plan with one method (``METHODS``).
+
+    "mdp" is the flat MDP solved by value-iteration sweeps (the paper's way), "mdp-label" the
+    same flat model on its own full-grid map solved by label-setting (Dijkstra in C, as the
+    HMDP solves its levels; deterministic transitions only), "astar" the exact search.
+    """
     if method not in METHODS:
         raise ValueError(f"unknown planner {method!r} (allowed: {', '.join(METHODS)})")
+    if method == "mdp-label" and problem.transitions != "deterministic":
+        raise ValueError("mdp-label solves the deterministic transition model only")
     t0 = time.perf_counter()
     grid = JointGrid.for_robot(problem.robot, problem.resolution_deg)
     checker = CollisionChecker(
@@ -122,6 +129,10 @@ def _run(
         if result.path is not None:
             return result.path
         stats["fallback"] = 1.0
+    if method == "mdp-label":
+        nodes, _ = shortest_path(problem, GridFields(grid, problem.robot, checker), start, goal)
+        if nodes is not None:
+            return nodes
     if method == "mdp":
         mdp = DenseGridMDP(problem, grid, checker)
         v, sweeps = mdp.solve(tuple(goal), problem.epsilon)
@@ -201,12 +212,13 @@ def _explain(
     res = f"{grid.resolution_deg:g}°"
     if found.proof == "states":
         _explain_wall(problem, grid, checker, free, start, goal)
-    elif problem.move_check == "conservative":
-        dense = exact_search(problem, start, goal, checker, "dense")
-        if dense.path is not None:
+    elif problem.move_check == "conservative" and found.region is not None:
+        passed = dense_cut_moves(problem, found.region)
+        if passed:
             raise _NoPath(
-                f"no path on the {res} grid under the conservative move check; checking its"
-                " rejected moves densely finds one (use --move-check dense)",
+                f"no path on the {res} grid under the conservative move check; a dense check"
+                f" passes {passed} of the moves it rejected out of the start's region (try"
+                " --move-check dense)",
                 None,
                 proven=False,
             )

@@ -19,6 +19,9 @@ collision maps (planner.cmap), in this order:
 ``CollisionChecker.move_is_clear`` (bisection of the move until every piece is certified, the
 collision model's own resolution) passes them.
 
+``dense_cut_moves`` tells a conservative "no path" from a proven one: it checks densely only the
+moves out of the region the start reaches.
+
 ``shortest_path``/``reachable`` are the plain reference: the full-grid state-checked map
 (``GridFields``) and one Dijkstra over the whole graph (``twin bench plan`` times both).
 """
@@ -191,6 +194,26 @@ def _chord_table(ee: np.ndarray, shape: np.ndarray, off: np.ndarray) -> np.ndarr
     moved = np.pad(there, [(1, 1), (1, 1), (0, 0)], mode="edge")
     moved = moved[1 + off[1] : 1 + off[1] + n2, 1 + off[2] : 1 + off[2] + n3]
     return np.linalg.norm(moved - here, axis=-1).ravel()
+
+
+def dense_cut_moves(problem: PlanningProblem, region: np.ndarray) -> int:
+    """How many moves out of ``region`` (bool grid, closed under the certified moves) into a
+    free state ``CollisionChecker.move_is_clear`` passes: 0 means the region is closed under
+    the dense move check too (every path out must take one of these moves).
+    """
+    cmap = collision_map(problem, kind="moves")
+    grid = cmap.grid
+    shape = np.array(grid.shape)
+    inside = np.argwhere(region)
+    free = cmap.free
+    passed = 0
+    for off in action_moves(problem.actions, problem.joint2_sense):
+        to = inside + off
+        ok = np.all((to >= 0) & (to < shape), axis=1)
+        a, b = inside[ok], to[ok]
+        out = free[tuple(b.T)] & ~region[tuple(b.T)]
+        passed += int(np.sum(_dense_pass(cmap, a[out], np.asarray(off))))
+    return passed
 
 
 def _dense_pass(cmap: CollisionMap, a: np.ndarray, off: np.ndarray) -> np.ndarray:

@@ -1,5 +1,16 @@
 """``twin bench plan``: every planner on every built-in scenario, Table 3 style, with the paper's.
 
+The flat model is solved both ways: "mdp" by value-iteration sweeps (the paper's way) and
+"mdp-label" by label-setting (Dijkstra in C, as the HMDP solves its levels), so the HMDP's
+speed-up over each separates the hierarchy's effect from the solver's.
+
+``--random N --walls M`` benchmarks generated scenes instead (planner.scenes: seeded cluttered
+cells and walls with a door), every planner once per scene, cold (the collision-map cache is
+emptied before every plan), and prints per scene class the median and worst planning time of
+each planner, its cost ratio to the exact search's optimum and whether its feasibility agrees
+with the exact search's (``--plain`` adds the plain state-checked full-grid Dijkstra, "mdp-label",
+the reference the exact search's speed is measured against).
+
 Planning times are medians over ``--repeat`` runs in this process (the flat MDP and Dijkstra,
 which take seconds, run ``--repeat-slow`` times); the planners run round robin, so load from
 elsewhere on the machine hits them alike. "cpu ms" is the median process CPU time of a whole
@@ -21,8 +32,9 @@ from pathlib import Path
 
 HELP = "benchmark hmdp, mdp, astar and rrtconnect on the built-in scenarios (Table 3 style)"
 SCENARIOS = ("paper-free", "paper-sphere", "detour-sphere", "pallet")
-PLANNERS = ("hmdp", "rrtconnect", "mdp", "astar")
-SLOW = {"mdp", "astar"}
+PLANNERS = ("hmdp", "rrtconnect", "mdp", "mdp-label", "astar")
+SLOW = {"mdp", "mdp-label", "astar"}
+SCENE_PLANNERS = ("hmdp", "astar", "rrtconnect")
 # Table 3 of the paper: combination states, planning time (ms), path cost.
 PAPER = {
     ("paper-free", "mdp"): (3, 64, 7500),
@@ -41,6 +53,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scenario", action="append", choices=SCENARIOS, help="only these")
     parser.add_argument("--planner", action="append", choices=PLANNERS, help="only these")
     parser.add_argument("--resolution", type=float, default=1.0, metavar="DEG")
+    parser.add_argument("--random", type=int, default=0, metavar="N", help="N random cells")
+    parser.add_argument("--walls", type=int, default=0, metavar="M", help="M wall scenes")
+    parser.add_argument(
+        "--plain", action="store_true", help="scenes: also the plain state-checked Dijkstra"
+    )
+    parser.add_argument(
+        "--time-limit", type=float, default=2.0, metavar="S", help="rrtconnect's time limit"
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -53,6 +73,10 @@ def run(args: argparse.Namespace) -> int:
 
     if args.repeat < 1 or args.repeat_slow < 1:
         raise InputError("--repeat and --repeat-slow must be at least 1")
+    if args.random < 0 or args.walls < 0 or args.time_limit <= 0:
+        raise InputError("--random and --walls must be ≥ 0 and --time-limit > 0")
+    if args.random or args.walls:
+        return _run_scenes(args)
     scenarios = args.scenario or list(SCENARIOS)
     planners = args.planner or list(PLANNERS)
     if "astar" not in planners:
@@ -176,3 +200,102 @@ def _print_table(rows: list[dict[str, object]], goals: dict[str, object]) -> Non
             print(f"{r['scenario']}: {r['reason']}")
     for goal, met in goals.items():
         print(f"goal {'met' if met else 'MISSED'}: {goal}")
+
+
+def _run_scenes(args: argparse.Namespace) -> int:
+    """``--random N --walls M``: every planner once per generated scene (module docstring)."""
+    from dataclasses import replace
+
+    from tqdm import tqdm
+
+    from planner.api import plan
+    from planner.cmap import clear_cache
+    from planner.scenes import random_cell, wall_scene
+
+    planners = list(args.planner or SCENE_PLANNERS)
+    if "astar" not in planners:
+        planners.append("astar")
+    if args.plain and "mdp-label" not in planners:
+        planners.append("mdp-label")
+    scenes = [random_cell(k) for k in range(args.random)] + [
+        wall_scene(k) for k in range(args.walls)
+    ]
+    rows = []
+    with tqdm(total=len(scenes) * len(planners), file=sys.stderr, desc="bench scenes") as bar:
+        for scene in scenes:
+            problem = replace(scene.problem(args.resolution), rrt_time_limit_s=args.time_limit)
+            results = {}
+            for planner in planners:
+                bar.set_postfix_str(f"{scene.name} {planner}")
+                clear_cache()
+                results[planner] = plan(problem, planner)
+                bar.update()
+            exact = results["astar"]
+            for planner, r in results.items():
+                ratio = None
+                if r.feasible and exact.feasible and exact.path_cost_mm:
+                    ratio = r.path_cost_mm / exact.path_cost_mm  # type: ignore[operator]
+                rows.append(
+                    {
+                        "scene": scene.name,
+                        "class": scene.kind,
+                        "obstacles": len(scene.obstacles),
+                        "planner": planner,
+                        "feasible": r.feasible,
+                        "proven": r.proven,
+                        "agrees": r.feasible == exact.feasible,
+                        "time_s": r.planning_time_s,
+                        "path_cost_mm": r.path_cost_mm,
+                        "ratio": ratio,
+                        "fallback": bool(r.stats.get("fallback")),
+                        "reason": r.reason,
+                    }
+                )
+    summary = _scene_summary(rows)
+    _print_scenes(summary)
+    if args.json:
+        report = {"resolution_deg": args.resolution, "rows": rows, "summary": summary}
+        Path(args.json).write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
+    return 0
+
+
+def _scene_summary(rows: list[dict[str, object]]) -> list[dict[str, object]]:
+    """Per (scene class, planner): scenes, feasible, agreement, median/worst time and ratio."""
+    out = []
+    keys = sorted({(r["class"], r["planner"]) for r in rows}, key=str)
+    for kind, planner in keys:
+        mine = [r for r in rows if r["class"] == kind and r["planner"] == planner]
+        times = [float(r["time_s"]) for r in mine]  # type: ignore[arg-type]
+        ratios = [float(r["ratio"]) for r in mine if r["ratio"] is not None]  # type: ignore[arg-type]
+        out.append(
+            {
+                "class": kind,
+                "planner": planner,
+                "scenes": len(mine),
+                "feasible": sum(bool(r["feasible"]) for r in mine),
+                "not_found": sum(r["proven"] is False for r in mine),
+                "agree": sum(bool(r["agrees"]) for r in mine),
+                "fallbacks": sum(bool(r["fallback"]) for r in mine),
+                "median_s": statistics.median(times),
+                "worst_s": max(times),
+                "median_ratio": statistics.median(ratios) if ratios else None,
+                "worst_ratio": max(ratios) if ratios else None,
+            }
+        )
+    return out
+
+
+def _print_scenes(summary: list[dict[str, object]]) -> None:
+    head = (
+        f"{'class':<8}{'planner':<12}{'scenes':>7}{'feasible':>9}{'not found':>10}{'agree':>7}"
+        f"{'fallback':>9}{'median s':>10}{'worst s':>9}{'ratio med':>10}{'ratio max':>10}"
+    )
+    print(head)
+    print("-" * len(head))
+    for r in summary:
+        print(
+            f"{r['class']:<8}{r['planner']:<12}{r['scenes']:>7}{r['feasible']:>9}"
+            f"{r['not_found']:>10}{r['agree']:>7}{r['fallbacks']:>9}{r['median_s']:>10.3f}"
+            f"{r['worst_s']:>9.3f}{_fmt(r['median_ratio'], '.3f'):>10}"
+            f"{_fmt(r['worst_ratio'], '.3f'):>10}"
+        )

@@ -16,7 +16,7 @@ from twin.cli.output import add_json_flag, print_json
 from twin.errors import EXIT_NO_PATH, EXIT_NOT_FOUND, InputError
 
 HELP = "plan a joint path for a scenario (hmdp, mdp, astar or rrtconnect) and print its figures"
-PLANNERS = ("hmdp", "mdp", "astar", "rrtconnect")
+PLANNERS = ("hmdp", "mdp", "mdp-label", "astar", "rrtconnect")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
