@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import ndimage
 
-from planner.collision import CollisionChecker
+from planner.collision import GOLDEN_ITERATIONS, CollisionChecker, golden_slack
 from planner.grid import JointGrid, action_moves
 from planner.problem import PlanningProblem
 
@@ -121,6 +121,7 @@ def build_map(
     if n_pairs == 0:
         return CollisionMap(grid, checker, v, move_bound_mm, time.perf_counter() - t0, 0, 0)
     top = min(TOP_LEVEL, max(0, math.ceil(math.log2(max(grid.shape)))))
+    max_core_mm = checker.robot.l2_mm + checker.robot.l3_mm
     ext = -(-shape // (1 << top))
     blocks = np.stack(np.meshgrid(*(np.arange(n) for n in ext), indexing="ij"), -1).reshape(-1, 3)
     near = np.ones((len(blocks), n_pairs), dtype=bool)
@@ -141,12 +142,17 @@ def build_map(
             if len(rows) == 0:
                 continue
             evaluations += len(rows)
-            c = checker.core_clearance(cores, p, rows)
             if level == 0:
+                c = checker.core_clearance(cores, p, rows)
                 value[rows] = np.minimum(value[rows], c)
                 continue
             r = reach[rows, p]
-            hit = c + r < -TOL_MM
+            # Coarse blocks need bounds, not exact values: a shorter golden-section search,
+            # whose lower bound c is within `slack` of the true clearance.
+            iterations = _iterations_for(float(np.min(r)), max_core_mm)
+            c = checker.core_clearance(cores, p, rows, iterations)
+            slack = max_core_mm * golden_slack(iterations)
+            hit = c + slack + r < -TOL_MM
             far = c - r >= far_mm + TOL_MM
             blocked[rows[hit]] = True
             value[rows[hit]] = np.minimum(value[rows[hit]], c[hit] + r[hit])
@@ -166,6 +172,14 @@ def build_map(
     return CollisionMap(
         grid, checker, v, move_bound_mm, time.perf_counter() - t0, exact_states, evaluations
     )
+
+
+def _iterations_for(reach_mm: float, length_mm: float) -> int:
+    """Golden-section iterations that leave at most a tenth of a block's reach as slack."""
+    for iterations in range(6, GOLDEN_ITERATIONS):
+        if length_mm * golden_slack(iterations) <= 0.1 * reach_mm:
+            return iterations
+    return GOLDEN_ITERATIONS
 
 
 def _write_blocks(v: np.ndarray, blocks: np.ndarray, size: int, value: np.ndarray) -> None:

@@ -53,11 +53,14 @@ def point_signed_distance(obstacle: Obstacle, p_mm: np.ndarray) -> np.ndarray:
     raise TypeError(f"unknown obstacle type {type(obstacle).__name__}")
 
 
-def segment_signed_distance(obstacle: Obstacle, p0: np.ndarray, p1: np.ndarray) -> np.ndarray:
+def segment_signed_distance(
+    obstacle: Obstacle, p0: np.ndarray, p1: np.ndarray, iterations: int = GOLDEN_ITERATIONS
+) -> np.ndarray:
     """Signed distance (mm) from segments p0→p1 (..., 3) to an obstacle; never over-estimated.
 
     Far from the obstacle (lower bound ≥ REFINE_BELOW_MM) the cheap midpoint bound is returned:
-    clearances that large never decide a collision or a move certificate.
+    clearances that large never decide a collision or a move certificate. Fewer ``iterations``
+    give a looser lower bound, by at most the segment's length × ``golden_slack(iterations)``.
     """
     p0 = np.asarray(p0, dtype=float)
     p1 = np.asarray(p1, dtype=float)
@@ -75,12 +78,22 @@ def segment_signed_distance(obstacle: Obstacle, p0: np.ndarray, p1: np.ndarray) 
     out = point_signed_distance(obstacle, p0 + 0.5 * seg) - 0.5 * length
     near = out < REFINE_BELOW_MM
     if near.any():
-        out[near] = _golden_min(obstacle, p0[near], seg[near], length[near])
+        out[near] = _golden_min(obstacle, p0[near], seg[near], length[near], iterations)
     return out.reshape(lead)
 
 
+def golden_slack(iterations: int) -> float:
+    """The bracket left by golden-section search after ``iterations``, as a fraction of the
+    segment: a computed segment clearance lies within length × this of the true one."""
+    return float(GOLDEN**iterations)
+
+
 def _golden_min(
-    obstacle: Obstacle, p0: np.ndarray, seg: np.ndarray, length: np.ndarray
+    obstacle: Obstacle,
+    p0: np.ndarray,
+    seg: np.ndarray,
+    length: np.ndarray,
+    iterations: int = GOLDEN_ITERATIONS,
 ) -> np.ndarray:
     """Minimum of the convex signed distance along p0 + t·seg, t in [0, 1], less its error."""
 
@@ -91,7 +104,7 @@ def _golden_min(
     b = np.ones(length.shape)
     x1, x2 = b - GOLDEN * (b - a), a + GOLDEN * (b - a)
     f1, f2 = f(x1), f(x2)
-    for _ in range(GOLDEN_ITERATIONS):
+    for _ in range(iterations):
         left = f1 < f2
         a = np.where(left, a, x1)
         b = np.where(left, x2, b)
@@ -194,14 +207,16 @@ class CollisionChecker:
         cores: list[tuple[np.ndarray, np.ndarray | None, float]],
         pair: int,
         rows: np.ndarray | slice = slice(None),
+        iterations: int = GOLDEN_ITERATIONS,
     ) -> np.ndarray:
-        """One pair's clearance (mm) from precomputed ``cores`` (optionally some rows only)."""
+        """One pair's clearance (mm) from precomputed ``cores`` (optionally some rows only);
+        with fewer golden-section ``iterations`` a looser lower bound (``golden_slack``)."""
         n_obs = len(self.obstacles)
         (p0, p1, radius), obs = cores[pair // n_obs], self.obstacles[pair % n_obs]
         if p1 is None:
             d = point_signed_distance(obs, p0[rows])
         else:
-            d = segment_signed_distance(obs, p0[rows], p1[rows])
+            d = segment_signed_distance(obs, p0[rows], p1[rows], iterations)
         return d - radius - self.margin_mm
 
     def clearance(self, q_deg: np.ndarray) -> np.ndarray:

@@ -70,8 +70,8 @@ TOP_BLOCKS = 8
 MIXED_ENTRY_FACTOR = 2.0  # chord multiplier for entering a mixed cluster on a coarse level
 CORRIDOR_BUDGET = 2500  # states: a corridor is widened by one cluster while it stays below this
 CUT_LEVEL = 2  # blocks of 4 states per joint: the unit a failed corridor grows by
-REFINE_ROUNDS = 6  # cut dilations of 1, 2, 4, … 32 blocks
-REFINE_BUDGET = 0.25  # of the grid's states: beyond this the exact search is cheaper
+REFINE_ROUNDS = 5  # cut dilations of 1, 2, 4, 8, 16 blocks
+REFINE_BUDGET = 0.1  # of the grid's states: beyond this the exact search is cheaper
 NEIGHBOURS = np.array([m for m in itertools.product((-1, 0, 1), repeat=3) if any(m)])
 
 
@@ -103,6 +103,20 @@ class Hierarchy:
         self.move_bound_mm = float(checker.displacement_bound_mm(moves * grid.step_deg).max())
         self.level_models = {0: TransitionModel.for_problem(problem)}
         self.shaping = Shaping.for_problem(problem)
+        self._clearance: np.ndarray | None = None
+
+    def state_clearance(self, states: np.ndarray) -> np.ndarray:
+        """Clearance (mm) of grid states (S, 3), each computed once per problem (refinement
+        rounds and the straightening solve revisit the same states)."""
+        if self._clearance is None:
+            self._clearance = np.full(self.grid.shape, np.nan)
+        idx = tuple(states.T)
+        known = self._clearance[idx]
+        todo = np.isnan(known)
+        if todo.any():
+            known[todo] = self.checker.clearance(self.grid.to_deg(states[todo]))
+            self._clearance[tuple(states[todo].T)] = known[todo]
+        return known
 
     def extent(self, level: int) -> np.ndarray:
         """Number of blocks per joint at a level."""
@@ -292,7 +306,7 @@ def _solve_level(
     centre = h.grid.to_deg((lo + hi) / 2.0)
     model = h.model(level)
     if level == 0:
-        clearance = h.checker.clearance(centre)
+        clearance = h.state_clearance(blocks)
         free, mixed = clearance >= 0, np.zeros(len(blocks), dtype=bool)
     else:
         _, blocked, mixed = h.classify(level, blocks)
