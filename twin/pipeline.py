@@ -34,7 +34,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from drivers.base import DRIVER_KINDS
-from twin.errors import InputError, check_range
+from twin.errors import InputError, NoPathError, check_range
 
 if TYPE_CHECKING:
     from drivers.base import Driver, JointLimits
@@ -47,7 +47,8 @@ if TYPE_CHECKING:
     from twin.model.world import CollisionModel, World
     from twin.recording.recorder import RunRecorder
 
-PLANNERS = ("hmdp", "mdp", "astar", "rrtconnect")
+PLANNERS = ("hmdp", "mdp", "mdp-label", "astar", "rrtconnect")
+MOVE_CHECKS = ("conservative", "dense")
 DRIVERS = tuple(DRIVER_KINDS)
 SIMULATED_DRIVERS = ("sim", "mock")  # run on simulated time, need no --arm
 MODES = ("auto", "segment", "stream")
@@ -88,11 +89,19 @@ class PlanOptions:
     p_execute: float = 0.9
     seed: int = 0
     optimum: bool = False
+    move_check: str = "conservative"  # or "dense": also bisect the moves the certificate rejects
+    rrt_time_limit_s: float = 2.0
 
     def __post_init__(self) -> None:
         from twin.model.planning import check_plan_settings
 
         _choice(self.planner, PLANNERS, "planner", "PlanOptions.planner")
+        _choice(self.move_check, MOVE_CHECKS, "move-check", "PlanOptions.move_check")
+        if not self.rrt_time_limit_s > 0:
+            raise InputError(
+                f"--time-limit {self.rrt_time_limit_s:g} s must be > 0 "
+                "(PlanOptions.rrt_time_limit_s)"
+            )
         check_plan_settings(
             collision=self.collision,
             resolution_deg=self.resolution_deg,
@@ -275,6 +284,9 @@ def plan(
         p_execute=opts.p_execute,
         seed=opts.seed,
     )
+    problem = dataclasses.replace(
+        problem, move_check=opts.move_check, rrt_time_limit_s=opts.rrt_time_limit_s
+    )
     check_start_goal_clear(scenario, problem.collision)
     if progress is not None:
         progress(f"planning {scenario.name} with {opts.planner} ({problem.collision} model)")
@@ -368,10 +380,8 @@ def run_plan(
 ) -> RunReport:
     """Execute a plan made earlier (``plan(...)``) on a driver: the same path on the sim and
     on the drives. Arguments as ``run``; ``options.planner`` is ignored for the plan's own."""
-    from twin.errors import NoPathError
-
     if not result.feasible:
-        raise NoPathError(f"no path ({result.planner}): {result.reason}")
+        raise no_path_error(result)
     opts = _options(RunOptions, options, {"planner": result.planner, **overrides})
     return _run(_scenario(scenario), result, opts, sink, log, force, handle_signals, on_note)
 
@@ -420,7 +430,7 @@ def _execute(
 ) -> RunReport:
     from drivers.base import DriverError
     from twin.analysis.replay import requirement_mm
-    from twin.errors import DriverFailure, NoPathError
+    from twin.errors import DriverFailure
     from twin.execution.loop import SimClock, WallClock, execute
     from twin.execution.safety import ClearanceCheck, CommandGuard
     from twin.execution.segment_mode import segment_trajectory
@@ -441,7 +451,7 @@ def _execute(
     if result is None:
         result = plan(scenario, options.plan_options())
         if not result.feasible:
-            raise NoPathError(f"no path ({result.planner}): {result.reason}")
+            raise no_path_error(result)
     if sink is not None:  # logged (and flushed) now, so a crashed run still has them
         sink.event(
             0.0,
@@ -592,6 +602,15 @@ def ee_path_length(robot: Palletizer) -> Callable[[np.ndarray], float]:
         return float(np.sum(np.linalg.norm(np.diff(points, axis=0), axis=1)))
 
     return length
+
+
+def no_path_error(result: PlanResult) -> NoPathError:
+    """The error for an infeasible plan: ``NoPathError`` when the planner proved there is none
+    on its grid, ``PathNotFoundError`` when it only gave up (a sampling planner's time limit)."""
+    from twin.errors import PathNotFoundError
+
+    error = NoPathError if result.proven else PathNotFoundError
+    return error(f"no path ({result.planner}): {result.reason}")
 
 
 def require_planner(method: str) -> None:

@@ -13,9 +13,9 @@ import sys
 from pathlib import Path
 
 from twin.cli.output import add_json_flag, print_json
-from twin.errors import EXIT_NO_PATH, InputError
+from twin.errors import EXIT_NO_PATH, EXIT_NOT_FOUND, InputError
 from twin.model.planning import ACTION_SETS, TRANSITION_MODELS
-from twin.pipeline import PLANNERS
+from twin.pipeline import MOVE_CHECKS, PLANNERS
 
 HELP = "plan a joint path for a scenario (hmdp, mdp, astar or rrtconnect) and print its figures"
 
@@ -38,6 +38,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action=argparse.BooleanOptionalAction,
         default=False,
         help="also run Dijkstra for the ratio to the grid optimum (default: no; seconds)",
+    )
+    parser.add_argument(
+        "--move-check",
+        choices=MOVE_CHECKS,
+        default="conservative",
+        help="grid moves: the conservative certificate, or also bisect the moves it rejects",
+    )
+    parser.add_argument(
+        "--time-limit", type=float, default=2.0, metavar="S", help="rrtconnect's time limit"
     )
     parser.add_argument("--out", metavar="PATH.json", help="write the path: [[θ1, θ2, θ3], ...] °")
     parser.add_argument(
@@ -64,6 +73,8 @@ def run(args: argparse.Namespace) -> int:
         p_execute=args.p_execute,
         seed=args.seed,
         optimum=args.optimum,
+        move_check=args.move_check,
+        rrt_time_limit_s=args.time_limit,
     )
     scenario = load_scenario(args.scenario, check_collisions=False)  # plan checks, per model
     progress = Progress("plan")
@@ -81,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
         _print_text(summary)
     if not result.feasible:
         print(f"twin plan: {result.reason}", file=sys.stderr)
-        return EXIT_NO_PATH
+        return EXIT_NO_PATH if result.proven else EXIT_NOT_FOUND
     return 0
 
 
