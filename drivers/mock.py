@@ -22,7 +22,6 @@ class MockDriver(Driver):
     initial_position_rad: np.ndarray | None = None
 
     kind: str = field(default="mock", init=False)
-    writes: int = field(default=0, init=False)
 
     def __post_init__(self) -> None:
         self._position_rad = np.zeros(len(self.joint_names))
@@ -35,7 +34,6 @@ class MockDriver(Driver):
         if q.shape != lo.shape or np.any(q < lo - 1e-9) or np.any(q > hi + 1e-9):
             raise ConfigurationError(f"mock driver: initial position {q} outside the joint limits")
         self._position_rad, self._velocity_rad_s = np.clip(q, lo, hi), None
-        self.writes = 0
 
     def _on_activate(self) -> None:
         self._velocity_rad_s = np.zeros_like(self._position_rad)
@@ -58,7 +56,6 @@ class MockDriver(Driver):
             if velocity is None
             else np.asarray(velocity, dtype=float).copy()
         )
-        self.writes += 1
 
     def _on_deactivate(self) -> None:
         self._velocity_rad_s = None

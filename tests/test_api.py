@@ -133,3 +133,20 @@ def test_the_code_blocks_of_api_md_run_in_order(
         exec(compile(block, "docs/API.md", "exec"), namespace)
     assert (tmp_path / "figures" / "trajectory_3d.png").is_file()
     assert "--rate 0 Hz outside [1, 1000] (RunOptions.rate_hz)" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_the_readme_typical_use_from_python_runs(tmp_path: Path, monkeypatch) -> None:
+    """The README's Python block, against a real ``twin servo-sim`` on a free port."""
+    from twin.bench.bus import servo_sim
+
+    (block,) = re.findall(r"```python\n(.*?)```", (REPO / "README.md").read_text(), re.S)
+    monkeypatch.chdir(tmp_path)
+    with servo_sim(tmp_path) as sim:
+        code = block.replace("port=5020", f"port={sim.port}")
+        assert code != block
+        namespace: dict[str, object] = {}
+        exec(compile(code, "README.md", "exec"), namespace)
+        sim.stop()
+    assert namespace["report"].met and namespace["comparison"].differences  # type: ignore[attr-defined]
+    assert (tmp_path / "figures" / "trajectory_3d.png").is_file()

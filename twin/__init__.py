@@ -17,6 +17,10 @@ _EXPORTS: dict[str, str] = {
     **dict.fromkeys(
         (
             "PlanOptions",
+            "PoseCheck",
+            "ScenarioCheck",
+            "check",
+            "compare",
             "RunOptions",
             "RunReport",
             "build_trajectory",
@@ -51,6 +55,7 @@ _EXPORTS: dict[str, str] = {
     "Scenario": "twin.model.scenario",
     "builtin_scenarios": "twin.model.scenario",
     "Figures": "twin.analysis.replay",
+    "Comparison": "twin.analysis.compare",
     "Recording": "twin.recording.reader",
     "PlanResult": "planner.problem",
     "logs_dir": "twin.paths",

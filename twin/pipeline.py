@@ -42,6 +42,7 @@ if TYPE_CHECKING:
     from planner.kinematics import Palletizer
     from planner.problem import PlanResult
     from planner.trajectory import Trajectory
+    from twin.analysis.compare import Comparison
     from twin.analysis.replay import Figures
     from twin.execution.loop import RunSink
     from twin.model.scenario import Scenario
@@ -212,6 +213,63 @@ def make_scenario(**tables: Any) -> Scenario:
     scenario = from_dict(dict(tables))
     check_start_goal_clear(scenario)
     return scenario
+
+
+@dataclass(frozen=True)
+class PoseCheck:
+    """One pose of a scenario: joints (deg), point A (mm), and per link the nearest obstacle
+    with its clearance in mm (margin included; negative = in collision)."""
+
+    joints_deg: np.ndarray
+    position_mm: np.ndarray
+    in_collision: bool
+    clearance_mm: dict[str, tuple[str, float]]
+
+
+@dataclass(frozen=True)
+class ScenarioCheck:
+    """``twin check``'s findings: the start and goal poses under one collision model."""
+
+    scenario: Scenario
+    collision: str
+    start: PoseCheck
+    goal: PoseCheck
+
+    @property
+    def ok(self) -> bool:
+        return not (self.start.in_collision or self.goal.in_collision)
+
+
+def check(scenario: Scenario | str | Path, collision: str | None = None) -> ScenarioCheck:
+    """Start and goal of a scenario with the clearance of every link (``twin check``); unlike
+    ``load_scenario``, a scenario whose start or goal collides is reported, not refused."""
+    from twin.model.scenario import load_scenario as load
+    from twin.model.world import World
+
+    if isinstance(scenario, str | Path):
+        scenario = load(str(scenario), check_collisions=False)
+    if collision is not None:
+        _choice(collision, ("body", "ee"), "collision", "check(collision)")
+    model = collision or scenario.collision
+    with World(scenario.robot, scenario.obstacles, scenario.margin_mm) as world:
+        start, goal = (
+            _pose_check(world, q, model) for q in (scenario.start_deg, scenario.goal_deg)
+        )
+    return ScenarioCheck(scenario, model, start, goal)
+
+
+def _pose_check(world: World, q_deg: np.ndarray, model: str) -> PoseCheck:
+    world.set_joint_positions_deg(q_deg)
+    per_link: dict[str, tuple[str, float]] = {}
+    for c in world.clearances(model):  # type: ignore[arg-type]
+        if c.link not in per_link or c.clearance_mm < per_link[c.link][1]:
+            per_link[c.link] = (c.obstacle, float(c.clearance_mm))
+    return PoseCheck(
+        joints_deg=np.asarray(q_deg, dtype=float),
+        position_mm=world.robot.forward_deg(q_deg),
+        in_collision=any(v < 0 for _, v in per_link.values()),
+        clearance_mm=per_link,
+    )
 
 
 def _scenario(scenario: Scenario | str | Path) -> Scenario:
@@ -447,6 +505,17 @@ def replay(path: Path | str, tolerance_mm: float | None = None) -> Figures:
     from twin.recording.reader import load
 
     return figures(load(path), tolerance_mm)
+
+
+def compare(recordings: Sequence[Path | str], tolerance_mm: float | None = None) -> Comparison:
+    """``twin compare``: the recordings' Table 4 figures side by side and each one's joint
+    differences against the first (``twin.analysis.compare.Comparison``)."""
+    from twin.analysis.compare import compare as compare_recordings
+    from twin.recording.reader import load
+
+    if len(recordings) < 2:
+        raise InputError("compare needs at least two recordings")
+    return compare_recordings([load(p) for p in recordings], tolerance_mm)
 
 
 def load_recording(path: Path | str) -> Any:

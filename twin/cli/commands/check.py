@@ -1,11 +1,17 @@
-"""``twin check SCENARIO``: the robot, the start and goal, collisions and clearances."""
+"""``twin check SCENARIO``: the robot, the start and goal, collisions and clearances.
+
+The work is ``twin.pipeline.check``; this module parses, calls it and prints."""
 
 from __future__ import annotations
 
 import argparse
 import sys
+from typing import TYPE_CHECKING
 
 from twin.cli.output import add_json_flag, print_json
+
+if TYPE_CHECKING:
+    from twin.pipeline import PoseCheck
 
 HELP = "check a scenario: robot, start and goal (deg and mm), collisions, clearance per link"
 
@@ -22,37 +28,29 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_json_flag(parser)
 
 
-def _pose_report(world, scenario, q_deg, model: str) -> dict:
-    world.set_joint_positions_deg(q_deg)
-    clearances = world.clearances(model)
-    per_link: dict[str, dict] = {}
-    for c in clearances:
-        best = per_link.get(c.link)
-        if best is None or c.clearance_mm < best["clearance_mm"]:
-            per_link[c.link] = {"obstacle": c.obstacle, "clearance_mm": round(c.clearance_mm, 3)}
+def _pose(pose: PoseCheck) -> dict[str, object]:
     return {
-        "deg": [round(float(v), 6) for v in q_deg],
-        "mm": [round(float(v), 3) for v in scenario.robot.forward_deg(q_deg)],
-        "in_collision": any(c.clearance_mm < 0 for c in clearances),
-        "min_clearance_per_link_mm": per_link,
+        "deg": [round(float(v), 6) for v in pose.joints_deg],
+        "mm": [round(float(v), 3) for v in pose.position_mm],
+        "in_collision": pose.in_collision,
+        "clearance": {
+            link: {"obstacle": obstacle, "clearance_mm": round(mm, 3)}
+            for link, (obstacle, mm) in pose.clearance_mm.items()
+        },
     }
 
 
 def run(args: argparse.Namespace) -> int:
-    from twin.model.scenario import load_scenario
-    from twin.model.world import World
+    from twin.pipeline import check
 
-    scenario = load_scenario(args.scenario, check_collisions=False)
-    model = args.collision or scenario.collision
-    robot = scenario.robot
-    with World(robot, scenario.obstacles, scenario.margin_mm) as world:
-        start = _pose_report(world, scenario, scenario.start_deg, model)
-        goal = _pose_report(world, scenario, scenario.goal_deg, model)
+    found = check(args.scenario, args.collision)
+    scenario, robot = found.scenario, found.scenario.robot
+    start, goal = _pose(found.start), _pose(found.goal)
     report = {
         "scenario": scenario.name,
         "file": str(scenario.path),
         "description": scenario.description,
-        "collision_model": model,
+        "collision_model": found.collision,
         "margin_mm": scenario.margin_mm,
         "robot": {
             "l1_mm": robot.l1_mm,
@@ -68,20 +66,16 @@ def run(args: argparse.Namespace) -> int:
         "goal_mm": goal["mm"],
         "ik_notes": list(scenario.ik_notes),
         "collision": {"start": start["in_collision"], "goal": goal["in_collision"]},
-        "clearance": {
-            "start": start["min_clearance_per_link_mm"],
-            "goal": goal["min_clearance_per_link_mm"],
-        },
+        "clearance": {"start": start["clearance"], "goal": goal["clearance"]},
     }
-    broken = start["in_collision"] or goal["in_collision"]
     if args.json:
         print_json(report)
     else:
         _print_text(report)
-    if broken:
+    if not found.ok:
         which = [k for k in ("start", "goal") if report["collision"][k]]
         print(
-            f"twin check: {' and '.join(which)} in collision under the {model} model",
+            f"twin check: {' and '.join(which)} in collision under the {found.collision} model",
             file=sys.stderr,
         )
         return 1
