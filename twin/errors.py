@@ -66,3 +66,9 @@ def check_range(
     if not number or not lo <= value <= hi:
         shown = f"{value}{' ' + unit if unit else ''}"
         raise InputError(f"--{flag} {shown} outside [{lo:g}, {hi:g}] ({field})")
+
+
+def check_choice(value: object, allowed: tuple[str, ...], *, flag: str, field: str) -> None:
+    """InputError unless ``value`` is one of ``allowed``, naming the flag and the API field."""
+    if value not in allowed:
+        raise InputError(f"--{flag} {value!r}: choose one of {', '.join(allowed)} ({field})")

@@ -35,7 +35,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from drivers.base import DRIVER_KINDS
-from twin.errors import InputError, check_range
+from twin.errors import InputError, check_choice, check_range
 
 if TYPE_CHECKING:
     from drivers.base import Driver, JointLimits
@@ -68,11 +68,6 @@ RUN_RANGES: dict[str, tuple[float, float, str, str]] = {
 Progress = Callable[[str], None]
 
 
-def _choice(value: object, allowed: tuple[str, ...], flag: str, field_name: str) -> None:
-    if value not in allowed:
-        raise InputError(f"--{flag} {value!r}: choose one of {', '.join(allowed)} ({field_name})")
-
-
 @dataclass(frozen=True)
 class PlanOptions:
     """How to plan (``twin plan``'s flags); checked when built, InputError naming the field.
@@ -92,7 +87,7 @@ class PlanOptions:
     def __post_init__(self) -> None:
         from twin.model.planning import check_plan_settings
 
-        _choice(self.planner, PLANNERS, "planner", "PlanOptions.planner")
+        check_choice(self.planner, PLANNERS, flag="planner", field="PlanOptions.planner")
         check_plan_settings(
             collision=self.collision,
             resolution_deg=self.resolution_deg,
@@ -124,16 +119,20 @@ class RunOptions:
     servo_lag_ms: float = 0.0
 
     def __post_init__(self) -> None:
-        _choice(self.planner, PLANNERS, "planner", "RunOptions.planner")
-        _choice(self.driver, DRIVERS, "driver", "RunOptions.driver")
+        check_choice(self.planner, PLANNERS, flag="planner", field="RunOptions.planner")
+        check_choice(self.driver, DRIVERS, flag="driver", field="RunOptions.driver")
         if self.collision is not None:
-            _choice(self.collision, ("body", "ee"), "collision", "RunOptions.collision")
+            from twin.model.scenario import COLLISION_MODELS
+
+            check_choice(
+                self.collision, COLLISION_MODELS, flag="collision", field="RunOptions.collision"
+            )
         for name, (lo, hi, flag, unit) in RUN_RANGES.items():
             check_range(
                 getattr(self, name), lo, hi, flag=flag, field=f"RunOptions.{name}", unit=unit
             )
         if self.parity is not None:
-            _choice(self.parity, ("N", "E", "O"), "parity", "RunOptions.parity")
+            check_choice(self.parity, ("N", "E", "O"), flag="parity", field="RunOptions.parity")
         if self.gui and sys.platform.startswith("linux") and not os.environ.get("DISPLAY"):
             raise InputError("--gui needs a display, and DISPLAY is not set (RunOptions.gui)")
         if self.driver == "modbus" and (self.host is None) == (self.serial is None):
@@ -243,13 +242,14 @@ class ScenarioCheck:
 def check(scenario: Scenario | str | Path, collision: str | None = None) -> ScenarioCheck:
     """Start and goal of a scenario with the clearance of every link (``twin check``); unlike
     ``load_scenario``, a scenario whose start or goal collides is reported, not refused."""
+    from twin.model.scenario import COLLISION_MODELS
     from twin.model.scenario import load_scenario as load
     from twin.model.world import World
 
     if isinstance(scenario, str | Path):
         scenario = load(str(scenario), check_collisions=False)
     if collision is not None:
-        _choice(collision, ("body", "ee"), "collision", "check(collision)")
+        check_choice(collision, COLLISION_MODELS, flag="collision", field="check(collision)")
     model = collision or scenario.collision
     with World(scenario.robot, scenario.obstacles, scenario.margin_mm) as world:
         start, goal = (

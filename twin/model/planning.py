@@ -7,18 +7,13 @@
 from __future__ import annotations
 
 from planner.problem import PlanningProblem
-from twin.errors import InputError, check_range
+from twin.errors import check_choice, check_range
 from twin.model.scenario import COLLISION_MODELS, Scenario
 
 RESOLUTION_RANGE_DEG = (0.5, 30.0)
 P_EXECUTE_RANGE = (0.5, 1.0)
 ACTION_SETS = ("combined26", "table2")
 TRANSITION_MODELS = ("deterministic", "stochastic")
-
-
-def _choice(value: object, allowed: tuple[str, ...], flag: str, field: str) -> None:
-    if value not in allowed:
-        raise InputError(f"--{flag} {value!r}: choose one of {', '.join(allowed)} ({field})")
 
 
 def check_plan_settings(
@@ -32,7 +27,7 @@ def check_plan_settings(
 ) -> None:
     """InputError naming the flag and the field of the first setting out of its range."""
     if collision is not None:
-        _choice(collision, COLLISION_MODELS, "collision", f"{owner}.collision")
+        check_choice(collision, COLLISION_MODELS, flag="collision", field=f"{owner}.collision")
     check_range(
         resolution_deg,
         *RESOLUTION_RANGE_DEG,
@@ -40,8 +35,8 @@ def check_plan_settings(
         field=f"{owner}.resolution_deg",
         unit="deg",
     )
-    _choice(actions, ACTION_SETS, "actions", f"{owner}.actions")
-    _choice(transitions, TRANSITION_MODELS, "transitions", f"{owner}.transitions")
+    check_choice(actions, ACTION_SETS, flag="actions", field=f"{owner}.actions")
+    check_choice(transitions, TRANSITION_MODELS, flag="transitions", field=f"{owner}.transitions")
     check_range(p_execute, *P_EXECUTE_RANGE, flag="p-execute", field=f"{owner}.p_execute")
 
 
