@@ -397,7 +397,7 @@ def run_plan(
 
     if not result.feasible:
         raise NoPathError(f"no path ({result.planner}): {result.reason}")
-    opts = _options(RunOptions, options, {"planner": result.planner, **overrides})
+    opts = _options(RunOptions, options, {**overrides, "planner": result.planner})
     return _run(_scenario(scenario), result, opts, sink, log)
 
 
