@@ -34,13 +34,14 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from drivers.base import DRIVER_KINDS
-from twin.errors import InputError, NoPathError, check_range
+from twin.errors import InputError, NoPathError, check_choice, check_range
 
 if TYPE_CHECKING:
     from drivers.base import Driver, JointLimits
     from planner.kinematics import Palletizer
     from planner.problem import PlanResult
     from planner.trajectory import Trajectory
+    from twin.analysis.compare import Comparison
     from twin.analysis.replay import Figures
     from twin.execution.loop import RunSink
     from twin.model.scenario import Scenario
@@ -69,11 +70,6 @@ RUN_RANGES: dict[str, tuple[float, float, str, str]] = {
 Progress = Callable[[str], None]
 
 
-def _choice(value: object, allowed: tuple[str, ...], flag: str, field_name: str) -> None:
-    if value not in allowed:
-        raise InputError(f"--{flag} {value!r}: choose one of {', '.join(allowed)} ({field_name})")
-
-
 @dataclass(frozen=True)
 class PlanOptions:
     """How to plan (``twin plan``'s flags); checked when built, InputError naming the field.
@@ -95,8 +91,10 @@ class PlanOptions:
     def __post_init__(self) -> None:
         from twin.model.planning import check_plan_settings
 
-        _choice(self.planner, PLANNERS, "planner", "PlanOptions.planner")
-        _choice(self.move_check, MOVE_CHECKS, "move-check", "PlanOptions.move_check")
+        check_choice(self.planner, PLANNERS, flag="planner", field="PlanOptions.planner")
+        check_choice(
+            self.move_check, MOVE_CHECKS, flag="move-check", field="PlanOptions.move_check"
+        )
         if not self.rrt_time_limit_s > 0:
             raise InputError(
                 f"--time-limit {self.rrt_time_limit_s:g} s must be > 0 "
@@ -135,17 +133,21 @@ class RunOptions:
     servo_lag_ms: float = 0.0
 
     def __post_init__(self) -> None:
-        _choice(self.planner, PLANNERS, "planner", "RunOptions.planner")
-        _choice(self.driver, DRIVERS, "driver", "RunOptions.driver")
-        _choice(self.mode, MODES, "mode", "RunOptions.mode")
+        check_choice(self.planner, PLANNERS, flag="planner", field="RunOptions.planner")
+        check_choice(self.driver, DRIVERS, flag="driver", field="RunOptions.driver")
+        check_choice(self.mode, MODES, flag="mode", field="RunOptions.mode")
         if self.collision is not None:
-            _choice(self.collision, ("body", "ee"), "collision", "RunOptions.collision")
+            from twin.model.scenario import COLLISION_MODELS
+
+            check_choice(
+                self.collision, COLLISION_MODELS, flag="collision", field="RunOptions.collision"
+            )
         for name, (lo, hi, flag, unit) in RUN_RANGES.items():
             check_range(
                 getattr(self, name), lo, hi, flag=flag, field=f"RunOptions.{name}", unit=unit
             )
         if self.parity is not None:
-            _choice(self.parity, ("N", "E", "O"), "parity", "RunOptions.parity")
+            check_choice(self.parity, ("N", "E", "O"), flag="parity", field="RunOptions.parity")
         if self.gui and sys.platform.startswith("linux") and not os.environ.get("DISPLAY"):
             raise InputError("--gui needs a display, and DISPLAY is not set (RunOptions.gui)")
         if self.driver == "modbus" and (self.host is None) == (self.serial is None):
@@ -235,6 +237,64 @@ def make_scenario(**tables: Any) -> Scenario:
     scenario = from_dict(dict(tables))
     check_start_goal_clear(scenario)
     return scenario
+
+
+@dataclass(frozen=True)
+class PoseCheck:
+    """One pose of a scenario: joints (deg), point A (mm), and per link the nearest obstacle
+    with its clearance in mm (margin included; negative = in collision)."""
+
+    joints_deg: np.ndarray
+    position_mm: np.ndarray
+    in_collision: bool
+    clearance_mm: dict[str, tuple[str, float]]
+
+
+@dataclass(frozen=True)
+class ScenarioCheck:
+    """``twin check``'s findings: the start and goal poses under one collision model."""
+
+    scenario: Scenario
+    collision: str
+    start: PoseCheck
+    goal: PoseCheck
+
+    @property
+    def ok(self) -> bool:
+        return not (self.start.in_collision or self.goal.in_collision)
+
+
+def check(scenario: Scenario | str | Path, collision: str | None = None) -> ScenarioCheck:
+    """Start and goal of a scenario with the clearance of every link (``twin check``); unlike
+    ``load_scenario``, a scenario whose start or goal collides is reported, not refused."""
+    from twin.model.scenario import COLLISION_MODELS
+    from twin.model.scenario import load_scenario as load
+    from twin.model.world import World
+
+    if isinstance(scenario, str | Path):
+        scenario = load(str(scenario), check_collisions=False)
+    if collision is not None:
+        check_choice(collision, COLLISION_MODELS, flag="collision", field="check(collision)")
+    model = collision or scenario.collision
+    with World(scenario.robot, scenario.obstacles, scenario.margin_mm) as world:
+        start, goal = (
+            _pose_check(world, q, model) for q in (scenario.start_deg, scenario.goal_deg)
+        )
+    return ScenarioCheck(scenario, model, start, goal)
+
+
+def _pose_check(world: World, q_deg: np.ndarray, model: str) -> PoseCheck:
+    world.set_joint_positions_deg(q_deg)
+    per_link: dict[str, tuple[str, float]] = {}
+    for c in world.clearances(model):  # type: ignore[arg-type]
+        if c.link not in per_link or c.clearance_mm < per_link[c.link][1]:
+            per_link[c.link] = (c.obstacle, float(c.clearance_mm))
+    return PoseCheck(
+        joints_deg=np.asarray(q_deg, dtype=float),
+        position_mm=world.robot.forward_deg(q_deg),
+        in_collision=any(v < 0 for _, v in per_link.values()),
+        clearance_mm=per_link,
+    )
 
 
 def _scenario(scenario: Scenario | str | Path) -> Scenario:
@@ -382,7 +442,7 @@ def run_plan(
     on the drives. Arguments as ``run``; ``options.planner`` is ignored for the plan's own."""
     if not result.feasible:
         raise no_path_error(result)
-    opts = _options(RunOptions, options, {"planner": result.planner, **overrides})
+    opts = _options(RunOptions, options, {**overrides, "planner": result.planner})
     return _run(_scenario(scenario), result, opts, sink, log, force, handle_signals, on_note)
 
 
@@ -516,6 +576,17 @@ def replay(path: Path | str, tolerance_mm: float | None = None) -> Figures:
     from twin.recording.reader import load
 
     return figures(load(path), tolerance_mm)
+
+
+def compare(recordings: Sequence[Path | str], tolerance_mm: float | None = None) -> Comparison:
+    """``twin compare``: the recordings' Table 4 figures side by side and each one's joint
+    differences against the first (``twin.analysis.compare.Comparison``)."""
+    from twin.analysis.compare import compare as compare_recordings
+    from twin.recording.reader import load
+
+    if len(recordings) < 2:
+        raise InputError("compare needs at least two recordings")
+    return compare_recordings([load(p) for p in recordings], tolerance_mm)
 
 
 def load_recording(path: Path | str) -> Any:
