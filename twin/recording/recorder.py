@@ -200,7 +200,8 @@ class RunRecorder:
         tracking_error_mm: float,
         clearance_mm: float,
     ) -> None:
-        with self._critical():
+        self._busy += 1  # as _critical(), inline: this runs every cycle
+        try:
             q = np.asarray(measured_rad, dtype=float).tolist()
             self._pending.append(
                 (
@@ -225,6 +226,10 @@ class RunRecorder:
                 or time.monotonic() - self._last_flush_wall >= self.flush_period_s
             ):
                 self._flush(t_s)
+        finally:
+            self._busy -= 1
+        if not self._busy and self._when_idle:
+            self._run_when_idle()
 
     def event(self, t_s: float, kind: str, level: str = "info", **fields: object) -> None:
         """One /events Log message with a JSON text {"kind", "t_s", ...}; flushed at once."""
@@ -338,8 +343,12 @@ class RunRecorder:
             yield
         finally:
             self._busy -= 1
-            while not self._busy and self._when_idle:
-                self._when_idle.pop(0)()
+            if not self._busy and self._when_idle:
+                self._run_when_idle()
+
+    def _run_when_idle(self) -> None:
+        while not self._busy and self._when_idle:
+            self._when_idle.pop(0)()
 
     def _outcome(self) -> str:
         if self._failure is not None:

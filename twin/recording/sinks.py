@@ -23,7 +23,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 ROS2_MESSAGE_ENCODING = "cdr"
 ROS2_SCHEMA_ENCODING = "ros2msg"
@@ -73,6 +73,8 @@ class FanOut:
         self._ids: list[list[int]] = []  # per sink: our channel id -> its channel id
         self._channels: list[ChannelSpec] = []
         self._latched: dict[int, tuple[int, bytes]] = {}  # our id -> (log time, last message)
+        self._latched_ids: set[int] = set()
+        self._routes: list[tuple[Any, list[int]]] = []  # (sink.write, its ids): the hot path
         self.closed = False
         for sink in sinks:
             self.attach(sink)
@@ -91,6 +93,7 @@ class FanOut:
             sink.write(ids[cid], log_time_ns, data)
         self._sinks.append(sink)
         self._ids.append(ids)
+        self._routes.append((sink.write, ids))
 
     def add_channel(
         self,
@@ -105,15 +108,17 @@ class FanOut:
         for sink, ids in zip(self._sinks, self._ids, strict=True):
             ids.append(sink.add_channel(topic, schema_name, schema_text, encoding, latched=latched))
         self._channels.append(spec)
+        if latched:
+            self._latched_ids.add(len(self._channels) - 1)
         return len(self._channels) - 1
 
     def write(self, channel_id: int, log_time_ns: int, data: bytes) -> None:
         if self.closed:
             return
-        if self._channels[channel_id].latched:
+        if channel_id in self._latched_ids:
             self._latched[channel_id] = (log_time_ns, bytes(data))
-        for sink, ids in zip(self._sinks, self._ids, strict=True):
-            sink.write(ids[channel_id], log_time_ns, data)
+        for write, ids in self._routes:
+            write(ids[channel_id], log_time_ns, data)
 
     def flush(self) -> None:
         if not self.closed:

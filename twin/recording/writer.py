@@ -93,12 +93,14 @@ class McapWriter:
         return cid
 
     def write(self, channel_id: int, log_time_ns: int, data: bytes) -> None:
-        if self.dead:
+        if self.closed or self.failure is not None:
             return
-        with self._failing():
-            seq = self._sequence[channel_id]
-            self._sequence[channel_id] = seq + 1
+        seq = self._sequence[channel_id]
+        self._sequence[channel_id] = seq + 1
+        try:  # inline rather than _failing(): this runs for every message
             self._writer.add_message(channel_id, log_time_ns, data, log_time_ns, seq)
+        except OSError as exc:
+            self._fail(exc)
 
     def flush(self) -> None:
         if self.dead:
@@ -146,9 +148,12 @@ class McapWriter:
         try:
             yield
         except OSError as exc:
-            self.failure = self._why(exc)
-            self._release()
-            raise RecordingError(self.failure) from None
+            self._fail(exc)
+
+    def _fail(self, exc: OSError) -> None:
+        self.failure = self._why(exc)
+        self._release()
+        raise RecordingError(self.failure) from None
 
     def _release(self) -> None:
         """Close the file whatever state its buffer is in (a full disk fails the flush too)."""
