@@ -395,13 +395,14 @@ def test_no_request_of_the_stop_waits_in_a_dead_link(tmp_path: Path) -> None:
         )
         driver.configure()
         driver.activate()
-        q = driver.read(0.0, PERIOD_S).position_rad
-        time.sleep(1.2)  # the status file catches up (the watchdog drops the idle drives)
+        for k in range(25):  # reads only (the watchdog is fed) until the status file is current
+            driver.read(k * 0.05, 0.05)
+            time.sleep(0.05)
         baseline = json.loads(sim.status_file.read_text())["writes"]
         os.kill(sim.proc.pid, signal.SIGSTOP)
         try:
             with pytest.raises(LinkLost):
-                driver.write(JointCommand(q), 1.0, PERIOD_S)
+                driver.read(2.0, 0.05)
             with pytest.raises(ServoOffFailed, match="no answer, nothing sent") as info:
                 driver.deactivate()
             driver.cleanup()
@@ -410,9 +411,7 @@ def test_no_request_of_the_stop_waits_in_a_dead_link(tmp_path: Path) -> None:
         time.sleep(1.2)
         status = sim.stop()
     assert "J1 (station 1) no answer, nothing sent, J2" in str(info.value)
-    # what reaches the resumed drives is the interrupted command (broadcast CONT, position of
-    # station 1), not the stop sequence's writes
-    assert status["writes"] - baseline <= 2
+    assert status["writes"] == baseline  # nothing of the stop sequence waited in the line
 
 
 # ---------------------------------------------------------------- item 7: JSON
