@@ -218,7 +218,8 @@ class MotionMonitor:
       most v_j · (dt + r) since it was last seen (60°/s at 60 Hz, r = 0: 6.0°);
     - path deviation: the distance of q from the checked path (the trajectory sampled at
       ``resolution_deg``, as a joint-space polyline): the offset from the nearest point, less
-      v_j · r per joint (the skew of a sequential read), mapped to the end effector, ≤
+      v_j · r per joint (the skew of a sequential read), mapped to the end effector (and never
+      more than the time lag: the planned pose is on the path too), ≤
       ``path_deviation_limit_mm``. The time lag (end effector from q_plan(tau)) is reported.
 
     Any breach raises ``SafetyStop`` with one line naming the joint, the value and the bound;
@@ -277,14 +278,16 @@ class MotionMonitor:
         nearest, deviation_rad = self._path_deviation(q, skew_rad)
         nearest_ee = self.robot.forward(nearest)
         ee = self.robot.forward(q)
+        time_lag_mm = float(np.linalg.norm(ee - self.robot.forward(plan)))
+        off_path_mm = float(
+            np.linalg.norm(self.robot.forward(nearest + deviation_rad) - nearest_ee)
+        )
         figures = CycleFigures(
             clearance_mm=clearance,
             following_deg=np.degrees(following),
             path_deviation_deg=math.degrees(float(np.linalg.norm(deviation_rad))),
-            path_deviation_mm=float(
-                np.linalg.norm(self.robot.forward(nearest + deviation_rad) - nearest_ee)
-            ),
-            time_lag_mm=float(np.linalg.norm(ee - self.robot.forward(plan))),
+            path_deviation_mm=min(off_path_mm, time_lag_mm),  # the planned pose is on the path
+            time_lag_mm=time_lag_mm,
             ee_position_mm=ee,
         )
         self._previous = _Sample(q.copy(), float(t_s))
