@@ -61,7 +61,9 @@ PLAN_CASES: tuple[PlanCase, ...] = (
     PlanCase("detour", "detour-sphere", "body", "detour sphere, whole-arm model", None),
     PlanCase("pallet", "pallet", "body", "pallet cell, whole-arm model", None),
 )
-PLANNERS: tuple[str, ...] = ("mdp", "hmdp", "astar")
+# The flat model solved both ways (value-iteration sweeps as the paper; label-setting as the
+# HMDP's levels), the HMDP, and the exact search for the grid optimum.
+PLANNERS: tuple[str, ...] = ("mdp", "mdp-label", "hmdp", "astar")
 RUN_SCENARIOS: tuple[tuple[str, str, str, str, bool], ...] = (
     ("free", "paper-free", "body", "no obstacle", False),
     ("sphere-ee", "paper-sphere", "ee", "paper's sphere planned with its end-effector model", True),

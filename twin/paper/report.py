@@ -117,6 +117,16 @@ def _reduction(base: float | None, new: float | None) -> str:
     return f"{100.0 * (base - new) / base:.1f}%"
 
 
+PLANNER_NAMES = {"mdp": "MDP, sweeps", "mdp-label": "MDP, label-setting", "hmdp": "HMDP"}
+TABLE3_NOTE = (
+    "MDP, sweeps: the flat model solved by value-iteration sweeps over the whole grid (the"
+    " paper's way). MDP, label-setting: the same flat model on the same full-grid map solved by"
+    " label-setting (Dijkstra's order, in C), the solver the HMDP uses on its levels. The HMDP's"
+    " gain over the first mixes the hierarchy's effect with the solver's; over the second it is"
+    " the hierarchy's alone."
+)
+
+
 def table3(plans: dict[tuple[str, str], PlanRow]) -> list[str]:
     lines = [
         "| experiment | planner | combination states | reduction | planning time (ms) | "
@@ -125,16 +135,17 @@ def table3(plans: dict[tuple[str, str], PlanRow]) -> list[str]:
         "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for case in PLAN_CASES:
-        mdp, hmdp, optimum = (plans.get((case.key, p)) for p in PLANNERS)
+        mdp, label, hmdp, optimum = (plans.get((case.key, p)) for p in PLANNERS)
         if mdp is None or hmdp is None:
             continue
         best = optimum.figures.path_cost_mm if optimum and optimum.feasible else None
-        for row in (mdp, hmdp):
+        for row in (r for r in (mdp, label, hmdp) if r is not None):
+            name = PLANNER_NAMES[row.planner]
             paper = PAPER_TABLE3.get((case.paper_row, row.planner)) if case.paper_row else None
             paper_cell = "—" if paper is None else f"{paper[0]} / {paper[1]} / {paper[2]:,}"
             if not row.feasible:
                 lines.append(
-                    f"| {case.label} | {row.planner.upper()} | no path | | "
+                    f"| {case.label} | {name} | no path | | "
                     f"{_ms(row.figures.planning_time_s)} | | — ({row.reason}) | | | "
                     f"{_count(row.summary.get('states'))} | | {paper_cell} |"
                 )
@@ -148,7 +159,7 @@ def table3(plans: dict[tuple[str, str], PlanRow]) -> list[str]:
                 cost_cut = _reduction(mdp.figures.path_cost_mm, cost)
             ratio = "—" if best is None or cost is None else f"{cost / best:.3f}"
             lines.append(
-                f"| {case.label} | {row.planner.upper()} | {row.combination_states} | "
+                f"| {case.label} | {name} | {row.combination_states} | "
                 f"{states_cut} | {_ms(row.figures.planning_time_s)} | {time_cut} | "
                 f"{_mm(cost)} | {cost_cut} | {ratio} | {_count(row.summary.get('states'))} | "
                 f"{_count(row.route_clusters)} | {paper_cell} |"
@@ -296,6 +307,8 @@ def build(out: Path) -> Path:
         "## Table 3: MDP against HMDP",
         "",
         *table3(plans),
+        "",
+        TABLE3_NOTE,
         "",
         "## Table 4: target against actual position",
         "",
