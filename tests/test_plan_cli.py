@@ -127,3 +127,18 @@ def test_bench_plan_writes_a_table_and_json(twin_cli, tmp_path) -> None:
     assert not rows[("paper-sphere", "hmdp")]["feasible"]
     assert rows[("paper-free", "hmdp")]["paper"]["cost"] == 7500
     assert "paper-free" in res.stdout and "hmdp" in res.stdout
+
+
+def test_bench_plan_on_generated_scenes_reports_per_class(twin_cli, tmp_path) -> None:
+    out = tmp_path / "scenes.json"
+    res = twin_cli(
+        "bench", "plan", "--random", "1", "--walls", "1", "--resolution", "10",
+        "--planner", "hmdp", "--json", str(out),
+    )  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    report = json.loads(out.read_text())
+    summary = {(r["class"], r["planner"]): r for r in report["summary"]}
+    assert set(summary) == {(k, p) for k in ("random", "wall") for p in ("hmdp", "astar")}
+    for row in summary.values():
+        assert row["scenes"] == 1 and row["agree"] == 1 and row["worst_s"] >= row["median_s"]
+    assert "random" in res.stdout and "wall" in res.stdout

@@ -231,6 +231,12 @@ def _run_scenes(args: argparse.Namespace) -> int:
                 results[planner] = plan(problem, planner)
                 bar.update()
             exact = results["astar"]
+            bar.write(
+                f"{scene.name} ({len(scene.obstacles)} obstacles): "
+                + "  ".join(
+                    f"{p} {_answer(r)} {r.planning_time_s:.2f} s" for p, r in results.items()
+                )
+            )
             for planner, r in results.items():
                 ratio = None
                 if r.feasible and exact.feasible and exact.path_cost_mm:
@@ -257,6 +263,13 @@ def _run_scenes(args: argparse.Namespace) -> int:
         report = {"resolution_deg": args.resolution, "rows": rows, "summary": summary}
         Path(args.json).write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
     return 0
+
+
+def _answer(result: object) -> str:
+    """path / no path (proven) / not found, for one result."""
+    if result.feasible:  # type: ignore[attr-defined]
+        return "path"
+    return "no path" if result.proven else "not found"  # type: ignore[attr-defined]
 
 
 def _scene_summary(rows: list[dict[str, object]]) -> list[dict[str, object]]:
