@@ -169,3 +169,8 @@ def test_figures_from_the_readme_are_git_ignored() -> None:
         ["git", "check-ignore", "-q", "figures/trajectory_3d.png"], cwd=REPO, check=False
     )
     assert check.returncode == 0
+
+
+def test_twin_logs_dir_chooses_the_folder(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("TWIN_LOGS_DIR", str(tmp_path / "mine"))
+    assert paths.logs_dir() == tmp_path / "mine"

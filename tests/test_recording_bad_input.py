@@ -124,7 +124,7 @@ def test_rrtconnect_without_ompl_says_how_to_install_it(tmp_path: Path) -> None:
 def test_a_failed_run_is_marked_in_its_name_and_metadata(
     tmp_path: Path, args: tuple[str, ...], code: int, mark: str, outcome: str
 ) -> None:
-    done = twin("run", *args, cwd=tmp_path)
+    done = twin("run", *args, env={"TWIN_LOGS_DIR": str(tmp_path / "logs")})
     assert done.returncode == code, done.stderr
     (path,) = (tmp_path / "logs").iterdir()
     assert path.stem.endswith(mark), path

@@ -1,8 +1,9 @@
 """Where the twin keeps files: the checkout it runs from, and the default folder for recordings.
 
-In a source checkout (``pyproject.toml`` beside the ``twin`` package) recordings go to the
-project's ``logs/``, wherever the command runs; an installed package has no project folder and
-uses the user's data folder, ``$XDG_DATA_HOME/palletizer-twin/logs`` (``~/.local/share/...``).
+``$TWIN_LOGS_DIR`` when set; else, in a source checkout (``pyproject.toml`` beside the
+``twin`` package), the project's ``logs/``, wherever the command runs; an installed package has
+no project folder and uses the user's data folder, ``$XDG_DATA_HOME/palletizer-twin/logs``
+(``~/.local/share/...``).
 """
 
 from __future__ import annotations
@@ -21,6 +22,9 @@ def checkout_root() -> Path | None:
 
 def logs_dir() -> Path:
     """The default folder for recordings (see the module docstring); not created here."""
+    chosen = os.environ.get("TWIN_LOGS_DIR")
+    if chosen:
+        return Path(chosen)
     root = checkout_root()
     if root is not None:
         return root / "logs"
