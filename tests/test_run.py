@@ -185,13 +185,13 @@ def test_guard_refuses_the_command_before_the_arm_gets_there(blocked_world: Worl
 
 
 def test_following_error_over_the_bound_stops(free_world: World) -> None:
-    """A drive that trails its set-points by 150 ms stays on the path but not on time: the
-    loop's own following error (against the profile) trips the stop at v·(dt + T + 50 ms) + 1°
-    = 6.00° at 60 Hz, whatever the drive reports about itself."""
+    """A drive that trails its set-points by 200 ms stays on the path but not on time: the
+    loop's own following error (against the profile) trips the stop at v·(dt + T + 100 ms) + 1°
+    = 9.00° at 60 Hz, whatever the drive reports about itself."""
     sink = CollectingSink()
-    result, _ = run_sim(free_world, straight(), sink=sink, lag_s=0.15)
+    result, _ = run_sim(free_world, straight(), sink=sink, lag_s=0.2)
     assert result.stop_kind == "following_error"
-    assert result.stopped.startswith("joint") and "over the bound 6.00°" in result.stopped
+    assert result.stopped.startswith("joint") and "over the bound 9.00°" in result.stopped
     assert result.max_path_deviation_mm < 5.0 < 200.0 < result.max_time_lag_mm
     assert sink.kinds()[-2:] == ["safety_stop", "servo_off"]
 

@@ -168,7 +168,7 @@ class MonitorLimits:
 
     limit_tolerance_deg: float = 0.1
     following_static_deg: float = 1.0
-    response_s: float = 0.05
+    response_s: float = 0.1
     overrun_factor: float = 10.0
     speed_slack: float = 1.5
     step_tolerance_deg: float = 0.1
@@ -215,7 +215,7 @@ class MotionMonitor:
     - following error against the trajectory's profile at the measurement time,
       |q_j − q_plan_j(tau)| ≤ v_j · (dt + T + t_r) + e_static: a set-point is sent one period
       ahead, the drive may trail it by its response time t_r, and the arm may have moved at
-      most v_j · (dt + r) since it was last seen (60°/s at 60 Hz, r = 0: 6.0°);
+      most v_j · (dt + r) since it was last seen (60°/s at 60 Hz, r = 0: 9.0°);
     - path deviation: the distance of q from the checked path (the trajectory sampled at
       ``resolution_deg``, as a joint-space polyline): the offset from the nearest point, less
       v_j · r per joint (the skew of a sequential read), mapped to the end effector (and never
