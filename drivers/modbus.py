@@ -5,20 +5,27 @@ Lifecycle on the drives:
 - ``configure``: connect, FC08 echo check per station, read feedback (no writes).
 - ``activate``: only with ``armed=True`` (otherwise ``NotArmed`` and nothing is sent; an
   unarmed driver is a read-only monitor: ``configure`` + ``read``). Refuses with
-  ``ConfigurationError`` while a signal or address is only the profile's guess. Writes the
-  watchdog time (PA2_95, if commissioned) and the immediate-value data (ABS, speed, accel),
-  pulses alarm reset, sets servo ON and waits for ready.
+  ``ConfigurationError`` while a signal or address is only the profile's guess. In phases
+  across the stations, so that every watchdog is fed: the watchdog time (PA2_95, if
+  commissioned) and the immediate-value data (ABS, speed, accel) of all axes with CONT = 0,
+  alarm reset of each, servo ON of each, then it waits for ready; a timeout names the first
+  station that went longer than its watchdog without a query.
 - ``write``: streams the targets: per axis START OFF, immediate-value position, START ON
   (the rising edge makes the drive take the new target). With ``start_by_broadcast`` (only
   for a line that carries nothing but these drives) the two START writes go to station 0
-  once for all axes: 5 instead of 9 writes per cycle.
+  once for all axes: 5 instead of 9 writes per cycle. A CONT word (it carries servo ON) is
+  only written on a reading younger than half the watchdog (``ReadingsStale`` otherwise), so
+  that a drive dropped meanwhile is not switched back on.
 - ``read``: per axis feedback/command position and deviation (1006h..1008h) and the OUT word
   (ready, in-position, alarm), every cycle; alarm, lost ready and a deviation above
   ``max_following_error_deg`` raise.
-- ``deactivate``: servo stop (a moving arm gets its measured position as the target, a
-  settled one keeps its own), wait for the motors to catch up, then servo OFF. Any
-  ``DriverError`` during a cycle triggers a safe stop at once (hold at the measured
-  position, servo OFF); after it the driver sends nothing more.
+- ``deactivate``: servo stop (a moving arm gets its measured position as an absolute target,
+  a settled one keeps its own), wait for the motors to catch up (polling every ``POLL_S``),
+  then servo OFF. The hold goes only to drives that answer with servo ON, ready and no
+  alarm: a stop never turns a drive on or starts a dropped one. Servo OFF is retried, sent
+  only while the link answers (a dead link gets read probes, never queued writes), and
+  ``ServoOffFailed`` says which drive did not confirm it. Any ``DriverError`` during a cycle
+  triggers the same safe stop at once; after it the driver sends nothing more.
 """
 
 from __future__ import annotations
@@ -501,7 +508,9 @@ class ModbusDriver(Driver):
         if unconfirmed:
             watchdog = self.binding.commissioning.watchdog_timeout_s
             backstop = (
-                "" if watchdog is None else f"; the drives' watchdog ({watchdog:.2f} s) is left"
+                ""
+                if watchdog is None
+                else f"; only the drives' watchdog ({watchdog:.2f} s) stops those"
             )
             self.servo_off_failure = (
                 "servo OFF not confirmed: "

@@ -1,10 +1,15 @@
-"""The pre-send check on the command path: nothing leaves for a drive unchecked or unarmed.
+"""Both sides of the run's safety: what is sent (``CommandGuard``) and what the arm does
+(``MotionMonitor``).
 
 Every position command goes through ``CommandGuard.send``: it refuses to write at all unless
 the run was armed, then checks the command against the joint limits, the speed limits (the
 step from the previous command over the time between them) and the collision model, and only
-then hands it to the driver. A refusal raises ``SafetyStop``, which the run loop turns into a
-servo stop. ``SafetyStop.reason`` is a short tag for events; its message is one line.
+then hands it to the driver. Every measurement goes through ``MotionMonitor.observe``: the
+measured joints against the limits, the speed and the cycle time, a swept collision check of
+the motion since the previous sample, the following error against the trajectory's profile and
+the distance from the checked path, whatever the drive reports about itself. A refusal or a
+breach raises ``SafetyStop``, which the run loop turns into a servo stop. ``SafetyStop.reason``
+is a short tag for events; its message is one line.
 """
 
 from __future__ import annotations
