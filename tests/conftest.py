@@ -14,6 +14,15 @@ import pytest
 REPO = Path(__file__).resolve().parent.parent
 
 
+def strict_json(text: str) -> object:
+    """json.loads refusing NaN and infinity (not JSON, though Python's json reads them)."""
+
+    def refuse(name: str) -> None:
+        raise ValueError(f"non-JSON constant {name} in the output")
+
+    return json.loads(text, parse_constant=refuse)
+
+
 @dataclass(frozen=True)
 class CliResult:
     returncode: int
@@ -21,7 +30,7 @@ class CliResult:
     stderr: str
 
     def json(self) -> object:
-        return json.loads(self.stdout)
+        return strict_json(self.stdout)
 
 
 @pytest.fixture

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import CliResult
+from conftest import CliResult, strict_json
 from conftest_modbus import mbpoll_read, mbpoll_value, servo_sim, socat_pair
 
 import drivers
@@ -252,9 +252,10 @@ def wait_for_servo_off(status_file: Path, timeout_s: float) -> None:
         # the stalled joint leaves the path long before its drive reports 5° of deviation
         (["--fault-following-error", "2"], {"path_deviation"}),
         (["--fault-disconnect-after", "250"], {"link_lost"}),
-        # a late reply either times out, or comes in time for a cycle far over its period
+        # a late or lost reply times out, or the retried read makes a cycle far over its period
+        # or lets the arm fall behind its profile
         (["--fault-delay-ms", "400", "--fault-after", "250"], {"link_lost", "cycle_overrun"}),
-        (["--fault-drop-every", "200"], {"link_lost", "cycle_overrun"}),
+        (["--fault-drop-every", "200"], {"link_lost", "cycle_overrun", "following_error"}),
         (["--fault-exception", "4", "--fault-after", "250"], {"modbus_exception"}),
     ],
 )
@@ -282,6 +283,8 @@ JSON_KEYS = {
     "final_position_mm",
     "target_mm",
     "max_tracking_error_mm",
+    "max_path_deviation_mm",
+    "max_time_lag_mm",
     "min_clearance_mm",
     "duration_s",
     "wall_time_s",
@@ -295,8 +298,10 @@ IN_POSITION_UNITS = 20  # the emulator's in-position width
 
 def check_report(out: CliResult, scenario: str, driver: str) -> dict[str, object]:
     assert out.returncode == 0, out.stderr
-    report = out.json()
+    report = strict_json(out.stdout)
     assert set(report) >= JSON_KEYS
+    assert report["max_path_deviation_mm"] <= report["max_time_lag_mm"]
+    assert report["servo_off"] is None and report["final_error_reason"] is None
     assert report["scenario"] == scenario and report["driver"] == driver
     assert report["stopped"] is None
     assert report["final_error_mm"] <= BOUNDS_MM[scenario]
@@ -404,7 +409,7 @@ def test_a_path_the_whole_arm_cannot_take_ends_in_a_safety_stop(
         "run", "paper-sphere", "--collision", "ee", "--json", "--log", str(tmp_path / "r.mcap")
     )
     assert out.returncode == 4
-    report = out.json()
+    report = strict_json(out.stdout)
     assert report["stop_kind"] == "command_collision"
     assert "mm from the margin of sphere" in report["stopped"]
     assert report["min_clearance_mm"] >= 0.0  # stopped before the arm entered the margin

@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from conftest import REPO
+from conftest import REPO, strict_json
 from conftest_modbus import driver_kwargs, servo_sim, socat_pair, tcp_emulator
 
 import drivers
@@ -56,15 +56,6 @@ PERIOD_S = 1.0 / 60.0
 LIMITS = MonitorLimits()
 # how far a joint may get past a limit before the next cycle sees it: one bounded step
 ONE_CYCLE_DEG = LIMITS.speed_slack * 60.0 * LIMITS.overrun_factor * PERIOD_S
-
-
-def strict_json(text: str) -> dict[str, Any]:
-    """json.loads that refuses NaN and infinity."""
-
-    def refuse(name: str) -> None:
-        raise AssertionError(f"non-JSON constant {name} in the output")
-
-    return json.loads(text, parse_constant=refuse)
 
 
 @dataclass
@@ -98,7 +89,9 @@ def twin_run(port: int, log: Path, scenario: str = "paper-free") -> Iterator[sub
 
 def finish(proc: subprocess.Popen, log: Path, timeout_s: float = 60.0) -> Run:
     out, err = proc.communicate(timeout=timeout_s)
-    return Run(proc.returncode, strict_json(out.decode()), err.decode(), log)
+    report = strict_json(out.decode())
+    assert isinstance(report, dict)
+    return Run(proc.returncode, report, err.decode(), log)
 
 
 def run_to_end(port: int, log: Path, scenario: str = "paper-free") -> Run:

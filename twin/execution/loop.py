@@ -132,7 +132,9 @@ class RunResult:
     target_mm: np.ndarray
     max_tracking_error_mm: float
     max_path_deviation_mm: float
+    max_path_deviation_deg: float
     max_time_lag_mm: float
+    max_following_error_deg: np.ndarray | None
     min_clearance_mm: float | None
     duration_s: float
     wall_time_s: float
@@ -155,7 +157,9 @@ class RunResult:
             "target_mm": self.target_mm,
             "max_tracking_error_mm": self.max_tracking_error_mm,
             "max_path_deviation_mm": self.max_path_deviation_mm,
+            "max_path_deviation_deg": self.max_path_deviation_deg,
             "max_time_lag_mm": self.max_time_lag_mm,
+            "max_following_error_deg": self.max_following_error_deg,
             "min_clearance_mm": self.min_clearance_mm,
             "duration_s": self.duration_s,
             "wall_time_s": self.wall_time_s,
@@ -175,6 +179,8 @@ class RunResult:
 class _Tally:
     max_tracking_mm: float = 0.0
     max_path_deviation_mm: float = 0.0
+    max_path_deviation_deg: float = 0.0
+    max_following_deg: np.ndarray | None = None
     min_clearance_mm: float = math.inf
     cycles: int = 0
     last: JointState | None = None
@@ -187,6 +193,11 @@ class _Tally:
         self.cycles += 1
         self.max_tracking_mm = max(self.max_tracking_mm, figures.time_lag_mm)
         self.max_path_deviation_mm = max(self.max_path_deviation_mm, figures.path_deviation_mm)
+        self.max_path_deviation_deg = max(self.max_path_deviation_deg, figures.path_deviation_deg)
+        following = figures.following_deg
+        if self.max_following_deg is not None:
+            following = np.maximum(self.max_following_deg, following)
+        self.max_following_deg = following
         if figures.clearance_mm is not None:
             self.min_clearance_mm = min(self.min_clearance_mm, figures.clearance_mm)
         self.low_rad = q if self.low_rad is None else np.minimum(self.low_rad, q)
@@ -359,7 +370,9 @@ def _result(
         target_mm=target,
         max_tracking_error_mm=tally.max_tracking_mm,
         max_path_deviation_mm=tally.max_path_deviation_mm,
+        max_path_deviation_deg=tally.max_path_deviation_deg,
         max_time_lag_mm=tally.max_tracking_mm,
+        max_following_error_deg=tally.max_following_deg,
         min_clearance_mm=None if math.isinf(tally.min_clearance_mm) else tally.min_clearance_mm,
         duration_s=duration_s,
         wall_time_s=wall_s,

@@ -184,8 +184,8 @@ class MonitorLimits:
 @dataclass(frozen=True)
 class CycleFigures:
     """One cycle's figures for the measured arm: the swept clearance (None without obstacles),
-    the following error per joint (deg), the path deviation (deg in joint space, mm at the end
-    effector) and the time lag (mm at the end effector)."""
+    the following error per joint (deg), the path deviation (deg: the joint-space offset beyond
+    the read's skew; mm at the end effector) and the time lag (mm at the end effector)."""
 
     clearance_mm: float | None
     following_deg: np.ndarray
