@@ -164,6 +164,8 @@ class MonitorLimits:
     """What the run loop allows the *measured* arm, every cycle (formulas in ``MotionMonitor``).
 
     ``response_s`` is the drive's allowed response time (the time it may trail a set-point);
+    ``catch_up`` the drive's speed margin over the joint's limit (1.2 × on the Fuji driver):
+    how fast a lag left by a late cycle is made up;
     ``path_deviation_limit_mm`` bounds the end effector's distance from the checked path (the
     built-in scenarios' obstacle margin: an arm that stays within it of a path checked with
     that margin does not reach the obstacles; the swept check measures the real clearance);
@@ -174,6 +176,7 @@ class MonitorLimits:
     limit_tolerance_deg: float = 0.1
     following_static_deg: float = 1.0
     response_s: float = 0.1
+    catch_up: float = 0.2
     overrun_factor: float = 10.0
     speed_slack: float = 1.5
     step_tolerance_deg: float = 0.1
@@ -218,9 +221,10 @@ class MotionMonitor:
     - swept collision: poses interpolated from q_prev to q at ``resolution_deg`` (whole-arm
       model, the world's margin); the cycle's clearance is the minimum over them;
     - following error against the trajectory's profile at the measurement time,
-      |q_j − q_plan_j(tau)| ≤ v_j · (dt + T + t_r) + e_static: a set-point is sent one period
-      ahead, the drive may trail it by its response time t_r, and the arm may have moved at
-      most v_j · (dt + r) since it was last seen (60°/s at 60 Hz, r = 0: 9.0°);
+      |q_j − q_plan_j(tau)| ≤ v_j · (D + T + t_r) + e_static: a set-point is sent one period
+      ahead, the drive may trail it by its response time t_r, and the plan moved on for
+      D = max(dt + r, D_prev − c · dt) since the arm was last commanded in time (a late
+      cycle's lag is made up at the drive's margin c only; 60°/s at 60 Hz, r = 0: 9.0°);
     - path deviation: the distance of q from the checked path (the trajectory sampled at
       ``resolution_deg``, as a joint-space polyline): the offset from the nearest point, less
       v_j · r per joint (the skew of a sequential read), mapped to the end effector (and never
@@ -248,6 +252,7 @@ class MotionMonitor:
         self._path_rad = checked_path(trajectory, self.limits.resolution_deg, self.v_max_rad_s)
         self._path_ee_mm = self.robot.forward(self._path_rad)
         self._previous: _Sample | None = None
+        self._debt_s = 0.0
 
     @property
     def joint_names(self) -> tuple[str, ...]:
@@ -307,14 +312,15 @@ class MotionMonitor:
                 f"twin sees {closest.link} {-closest.clearance_mm:.1f} mm inside the margin of "
                 f"{closest.obstacle} (swept from the previous sample)",
             )
-        self._check_following(following, dt + read_s)
+        self._debt_s = max(dt + read_s, self._debt_s - self.limits.catch_up * dt)
+        self._check_following(following, self._debt_s)
         self._check_path(figures, deviation_rad)
         return figures
 
-    def following_bound_rad(self, dt_s: float) -> np.ndarray:
-        """v_j · (dt + T + t_r) + e_static, per joint."""
+    def following_bound_rad(self, debt_s: float) -> np.ndarray:
+        """v_j · (D + T + t_r) + e_static, per joint."""
         static = math.radians(self.limits.following_static_deg)
-        window_s = dt_s + self.period_s + self.limits.response_s
+        window_s = debt_s + self.period_s + self.limits.response_s
         return self.v_max_rad_s * window_s + static
 
     def _step_limit_rad(self, dt_s: float) -> np.ndarray:
@@ -385,8 +391,8 @@ class MotionMonitor:
                 f"({self.limits.overrun_factor:g} × the period {self.period_s * 1000:.1f} ms)",
             )
 
-    def _check_following(self, error: np.ndarray, dt_s: float) -> None:
-        bound = self.following_bound_rad(dt_s)
+    def _check_following(self, error: np.ndarray, debt_s: float) -> None:
+        bound = self.following_bound_rad(debt_s)
         if np.any(error > bound):
             j = int(np.argmax(error - bound))
             raise SafetyStop(
