@@ -335,6 +335,7 @@ def test_activation_on_a_slow_link_keeps_every_watchdog(tmp_path: Path) -> None:
     assert "activated" in [e.kind for e in load(run.log).events]
 
 
+@pytest.mark.slow
 def test_a_watchdog_trip_during_activation_names_the_silent_station() -> None:
     with tcp_emulator(Faults(delay_s=0.2)) as server:
         driver = drivers.make(
