@@ -170,7 +170,8 @@ class MonitorLimits:
     built-in scenarios' obstacle margin: an arm that stays within it of a path checked with
     that margin does not reach the obstacles; the swept check measures the real clearance);
     ``resolution_deg`` is the collision model's resolution (the trajectory is checked at the
-    same step), the step of the swept check between two measurements.
+    same step), the step of the swept check between two measurements; a step over
+    ``sweep_cap_deg`` (a runaway, stopped anyway) is checked at the measured pose only.
     """
 
     limit_tolerance_deg: float = 0.1
@@ -182,6 +183,7 @@ class MonitorLimits:
     step_tolerance_deg: float = 0.1
     path_deviation_limit_mm: float = 50.0
     resolution_deg: float = 0.25
+    sweep_cap_deg: float = 30.0
 
 
 @dataclass(frozen=True)
@@ -280,7 +282,7 @@ class MotionMonitor:
         read_s = max(read_s, 0.0)
         step_limit = self._step_limit_rad(dt + read_s)
         step = np.abs(q - previous.q_rad)
-        swept = previous.q_rad if np.all(step <= step_limit) else q
+        swept = previous.q_rad if np.max(step) <= math.radians(self.limits.sweep_cap_deg) else q
         clearance, closest = self._swept_clearance(swept, q)
         plan = self.trajectory.sample(tau_s)
         following = np.abs(q - plan)
