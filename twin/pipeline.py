@@ -190,7 +190,9 @@ class RunReport:
     met: bool | None
     max_tracking_error_mm: float
     max_path_deviation_mm: float
+    max_path_deviation_deg: float
     max_time_lag_mm: float
+    max_following_error_deg: np.ndarray
     min_clearance_mm: float | None
     planning_time_s: float
     path_cost_mm: float | None

@@ -1,10 +1,15 @@
-"""The pre-send check on the command path: nothing leaves for a drive unchecked or unarmed.
+"""Both sides of the run's safety: what is sent (``CommandGuard``) and what the arm does
+(``MotionMonitor``).
 
 Every position command goes through ``CommandGuard.send``: it refuses to write at all unless
 the run was armed, then checks the command against the joint limits, the speed limits (the
 step from the previous command over the time between them) and the collision model, and only
-then hands it to the driver. A refusal raises ``SafetyStop``, which the run loop turns into a
-servo stop. ``SafetyStop.reason`` is a short tag for events; its message is one line.
+then hands it to the driver. Every measurement goes through ``MotionMonitor.observe``: the
+measured joints against the limits, the speed and the cycle time, a swept collision check of
+the motion since the previous sample, the following error against the trajectory's profile and
+the distance from the checked path, whatever the drive reports about itself. A refusal or a
+breach raises ``SafetyStop``, which the run loop turns into a servo stop. ``SafetyStop.reason``
+is a short tag for events; its message is one line.
 """
 
 from __future__ import annotations
@@ -159,28 +164,33 @@ class MonitorLimits:
     """What the run loop allows the *measured* arm, every cycle (formulas in ``MotionMonitor``).
 
     ``response_s`` is the drive's allowed response time (the time it may trail a set-point);
+    ``catch_up`` the drive's speed margin over the joint's limit (1.2 × on the Fuji driver):
+    how fast a lag left by a late cycle is made up;
     ``path_deviation_limit_mm`` bounds the end effector's distance from the checked path (the
     built-in scenarios' obstacle margin: an arm that stays within it of a path checked with
     that margin does not reach the obstacles; the swept check measures the real clearance);
     ``resolution_deg`` is the collision model's resolution (the trajectory is checked at the
-    same step), the step of the swept check between two measurements.
+    same step), the step of the swept check between two measurements; a step over
+    ``sweep_cap_deg`` (a runaway, stopped anyway) is checked at the measured pose only.
     """
 
     limit_tolerance_deg: float = 0.1
     following_static_deg: float = 1.0
-    response_s: float = 0.05
+    response_s: float = 0.1
+    catch_up: float = 0.2
     overrun_factor: float = 10.0
     speed_slack: float = 1.5
     step_tolerance_deg: float = 0.1
     path_deviation_limit_mm: float = 50.0
     resolution_deg: float = 0.25
+    sweep_cap_deg: float = 30.0
 
 
 @dataclass(frozen=True)
 class CycleFigures:
     """One cycle's figures for the measured arm: the swept clearance (None without obstacles),
-    the following error per joint (deg), the path deviation (deg in joint space, mm at the end
-    effector) and the time lag (mm at the end effector)."""
+    the following error per joint (deg), the path deviation (deg: the joint-space offset beyond
+    the read's skew; mm at the end effector) and the time lag (mm at the end effector)."""
 
     clearance_mm: float | None
     following_deg: np.ndarray
@@ -213,9 +223,10 @@ class MotionMonitor:
     - swept collision: poses interpolated from q_prev to q at ``resolution_deg`` (whole-arm
       model, the world's margin); the cycle's clearance is the minimum over them;
     - following error against the trajectory's profile at the measurement time,
-      |q_j − q_plan_j(tau)| ≤ v_j · (dt + T + t_r) + e_static: a set-point is sent one period
-      ahead, the drive may trail it by its response time t_r, and the arm may have moved at
-      most v_j · (dt + r) since it was last seen (60°/s at 60 Hz, r = 0: 6.0°);
+      |q_j − q_plan_j(tau)| ≤ v_j · (D + T + t_r) + e_static: a set-point is sent one period
+      ahead, the drive may trail it by its response time t_r, and the plan moved on for
+      D = max(dt + r, D_prev − c · dt) since the arm was last commanded in time (a late
+      cycle's lag is made up at the drive's margin c only; 60°/s at 60 Hz, r = 0: 9.0°);
     - path deviation: the distance of q from the checked path (the trajectory sampled at
       ``resolution_deg``, as a joint-space polyline): the offset from the nearest point, less
       v_j · r per joint (the skew of a sequential read), mapped to the end effector (and never
@@ -243,6 +254,7 @@ class MotionMonitor:
         self._path_rad = checked_path(trajectory, self.limits.resolution_deg, self.v_max_rad_s)
         self._path_ee_mm = self.robot.forward(self._path_rad)
         self._previous: _Sample | None = None
+        self._debt_s = 0.0
 
     @property
     def joint_names(self) -> tuple[str, ...]:
@@ -270,7 +282,7 @@ class MotionMonitor:
         read_s = max(read_s, 0.0)
         step_limit = self._step_limit_rad(dt + read_s)
         step = np.abs(q - previous.q_rad)
-        swept = previous.q_rad if np.all(step <= step_limit) else q
+        swept = previous.q_rad if np.max(step) <= math.radians(self.limits.sweep_cap_deg) else q
         clearance, closest = self._swept_clearance(swept, q)
         plan = self.trajectory.sample(tau_s)
         following = np.abs(q - plan)
@@ -302,14 +314,15 @@ class MotionMonitor:
                 f"twin sees {closest.link} {-closest.clearance_mm:.1f} mm inside the margin of "
                 f"{closest.obstacle} (swept from the previous sample)",
             )
-        self._check_following(following, dt + read_s)
+        self._debt_s = max(dt + read_s, self._debt_s - self.limits.catch_up * dt)
+        self._check_following(following, self._debt_s)
         self._check_path(figures, deviation_rad)
         return figures
 
-    def following_bound_rad(self, dt_s: float) -> np.ndarray:
-        """v_j · (dt + T + t_r) + e_static, per joint."""
+    def following_bound_rad(self, debt_s: float) -> np.ndarray:
+        """v_j · (D + T + t_r) + e_static, per joint."""
         static = math.radians(self.limits.following_static_deg)
-        window_s = dt_s + self.period_s + self.limits.response_s
+        window_s = debt_s + self.period_s + self.limits.response_s
         return self.v_max_rad_s * window_s + static
 
     def _step_limit_rad(self, dt_s: float) -> np.ndarray:
@@ -380,8 +393,8 @@ class MotionMonitor:
                 f"({self.limits.overrun_factor:g} × the period {self.period_s * 1000:.1f} ms)",
             )
 
-    def _check_following(self, error: np.ndarray, dt_s: float) -> None:
-        bound = self.following_bound_rad(dt_s)
+    def _check_following(self, error: np.ndarray, debt_s: float) -> None:
+        bound = self.following_bound_rad(debt_s)
         if np.any(error > bound):
             j = int(np.argmax(error - bound))
             raise SafetyStop(
