@@ -53,6 +53,9 @@ class JointState:
     effort_nm: np.ndarray | None = None
     following_error_rad: np.ndarray | None = None
     in_position: bool | None = None
+    # where on the trajectory the drives' own motion is at ``stamp_s`` (a driver that runs
+    # whole moves knows when it started them); None: the loop's clock is the reference
+    trajectory_time_s: float | None = None
 
 
 @dataclass(frozen=True)

@@ -110,11 +110,12 @@ def cycle_s(transactions: Sequence[Transaction], line: LineFormat, drive: DriveT
 
 def loop_rate_hz(bus_s: float, margin: float = 1.1, step_hz: float = 5.0) -> float:
     """The loop rate the bus holds with ``margin``: 1 / (bus time × margin), rounded down to
-    a multiple of ``step_hz``, or to a whole Hz below one step (the limit itself below 1 Hz)."""
+    a multiple of ``step_hz`` from 4 steps up, to a whole Hz below (the limit itself below
+    1 Hz)."""
     if not bus_s > 0 or not margin >= 1.0:
         raise ValueError(f"bus time {bus_s} s must be > 0 and margin {margin} >= 1")
     limit = 1.0 / (bus_s * margin)
-    if limit >= step_hz:
+    if limit >= 4 * step_hz:
         return math.floor(limit / step_hz) * step_hz
     return float(math.floor(limit)) if limit >= 1.0 else limit
 

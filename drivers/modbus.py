@@ -201,7 +201,8 @@ class ModbusDriver(Driver):
         self.stopped_by = None
         self._last_command_rad = None
         self._segments = None
-        self._reads = modbus_cycle.ReadSchedule(len(self.axes)) if self.serial else None
+        bus_aware = self.serial is not None or self.mode == "segment"  # segment: dated reads
+        self._reads = modbus_cycle.ReadSchedule(len(self.axes)) if bus_aware else None
         try:
             readings = self._read_all()
             speeds_deg_s = np.degrees(self.limits.max_velocity_rad_s)
@@ -231,8 +232,14 @@ class ModbusDriver(Driver):
             command_rad = np.radians(
                 [a.to_deg(r.command_units) for a, r in zip(self.axes, readings, strict=True)]
             )
-            position_rad = self._segments.align_rad(position_rad, command_rad, self._sample_s)
+            position_rad = self._segments.align_rad(
+                position_rad, command_rad, self._sample_s, self._read_started_s
+            )
+        on_profile_s = None
+        if self._segments is not None:
+            on_profile_s = self._segments.trajectory_time_s(self._read_started_s)
         return JointState(
+            trajectory_time_s=on_profile_s,
             position_rad=position_rad,
             stamp_s=time_s,
             following_error_rad=np.radians(dev),
@@ -366,16 +373,19 @@ class ModbusDriver(Driver):
         return started_s
 
     def _read_cycle(self) -> list[AxisReading]:
-        """Bus-aware read: every axis's feedback; one axis's full reading and OUT word. Keeps
-        the estimated instant each axis was sampled in ``_sample_s``."""
+        """Bus-aware read: every axis's feedback; one axis's full reading and OUT word (all of
+        them once segment mode's last move has ended). Keeps the estimated instant each axis
+        was sampled in ``_sample_s``."""
         assert self._reads is not None
         k = self._reads.next_status_axis()
         p = self.binding.profile
         first = p.item("feedback_position").address
         readings = []
         self._sample_s = []
+        # once the last move has ended, every axis's status each cycle: arrival is seen at once
+        settling = self._segments is not None and self._segments.finished(time.monotonic())
         for i, axis in enumerate(self.axes):
-            full = i == k or not self._last_readings
+            full = i == k or not self._last_readings or settling
             regs, sampled_s = self._sampled_read(axis.station, first, 6 if full else 4)
             self._sample_s.append(sampled_s)
             if full:
@@ -396,10 +406,12 @@ class ModbusDriver(Driver):
         the bus allows, between the query's end (it leaves after the link's T2 gap) and the
         reply's start (T1 and the reply's bytes before it came back)."""
         link = self._link()
-        line, drive = self._line, self._drive_timing
         sent_s = max(time.monotonic(), self._reply_end_s + link.t2_s)
         regs = link.read_registers(station, address, count)
         self._reply_end_s = got_s = time.monotonic()
+        if self.serial is None:  # TCP: no line times, the middle of the transaction
+            return regs, 0.5 * (sent_s + got_s)
+        line, drive = self._line, self._drive_timing
         earliest = sent_s + 8 * line.char_s + line.gap_s
         latest = got_s - drive.t1_s(line) - (5 + 2 * count) * line.char_s
         return regs, 0.5 * (earliest + latest) if latest > earliest else latest

@@ -118,6 +118,12 @@ class ModbusLink:
             return
         if isinstance(self.endpoint, SerialEndpoint):
             transport.reset_input_buffer()
+            # pymodbus 3.16.1 polls a serial reply every max(4 characters, 1 ms) and needs one
+            # unchanged poll to end it: up to 2 ms late at 115200. Poll every 1.5 characters.
+            char_s = (1 + 8 + (self.endpoint.parity != "N") + self.endpoint.stopbits) / (
+                self.endpoint.baud
+            )
+            self._client._recv_interval = max(1.5 * char_s, 1e-4)
         else:
             transport.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
 

@@ -256,8 +256,21 @@ class SegmentRunner:
     def _duration_s(self) -> float:
         return self.segments[self.started].duration_s
 
+    def trajectory_time_s(self, now_s: float) -> float | None:
+        """The trajectory time the drives' motion is at ``now_s``: the running segment's
+        start plus the time since its START, held at its end until the next one starts."""
+        if self.started < 0:
+            return None
+        segment = self.segments[self.started]
+        into = min(max(now_s - self.started_at_s, 0.0), segment.duration_s)
+        return segment.start_s + into
+
+    def finished(self, now_s: float) -> bool:
+        """The last move was started and has ended by ``now_s`` (on ``clock``)."""
+        return self.done and now_s >= self.started_at_s + self._duration_s()
+
     def align_rad(
-        self, q_rad: np.ndarray, command_rad: np.ndarray, sample_s: list[float]
+        self, q_rad: np.ndarray, command_rad: np.ndarray, sample_s: list[float], at_s: float
     ) -> np.ndarray:
         """Readings taken one axis after the other, moved to one instant along the running
         move's own profile: the pose of the arm at one time, not three axes at three times.
@@ -266,8 +279,8 @@ class SegmentRunner:
         (``Segment.time_at``), where that is well defined (the axis moves, off the profile's
         flat ends); else by ``sample_s``, the bus's estimate on ``clock``. The motor trails
         the command by its deviation, read as a delay (deviation / profile speed), so each
-        reading is moved along the profile delayed by that much. The instant is the last
-        axis's sample."""
+        reading is moved along the profile delayed by that much, to the instant ``at_s`` (on
+        ``clock``: the cycle's start, the time the loop stamps the reading with)."""
         if self.started < 0:
             return q_rad
         segment = self.segments[self.started]
@@ -281,7 +294,8 @@ class SegmentRunner:
             speed = float(segment.velocity_rad_s(t)[j])
             delay = (command[j] - q[j]) / speed if abs(speed) > MIN_DATING_SPEED_RAD_S else 0.0
             delay = min(max(delay, 0.0), MAX_MOTOR_DELAY_S)
-            shift = segment.position_rad(times[-1] - delay) - segment.position_rad(t - delay)
+            at = at_s - self.started_at_s - delay
+            shift = segment.position_rad(at) - segment.position_rad(t - delay)
             out[j] += shift[j]
         return out
 

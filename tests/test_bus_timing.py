@@ -95,8 +95,10 @@ def test_loop_rate_holds_the_bus_with_its_margin(bus_s: float, margin: float) ->
     limit = 1.0 / (bus_s * margin)
     assert 0.0 < rate <= limit + 1e-9
     assert rate >= min(limit, 1.0) - 1e-9
-    if limit >= 5.0:
+    if limit >= 20.0:
         assert rate % 5.0 == 0.0 and rate > limit - 5.0
+    elif limit >= 1.0:
+        assert rate == float(int(limit))
 
 
 def test_loop_rate_refuses_nonsense() -> None:

@@ -166,7 +166,7 @@ def test_align_moves_readings_taken_at_different_times_to_one_instant() -> None:
     command = np.array([segment.position_rad(t)[j] for j, t in enumerate(times)])
     measured = np.array([segment.position_rad(t - delay)[j] for j, t in enumerate(times)])
     samples = [10.0 + t + 0.005 for t in times]  # the bus's estimate, 5 ms off: not used
-    aligned = runner.align_rad(measured, command, samples)
+    aligned = runner.align_rad(measured, command, samples, 10.0 + times[-1])
     # exact in the cruise, within a²-terms of the delay estimate in the ramps (here 0.001°)
     assert np.allclose(aligned, segment.position_rad(times[-1] - delay), atol=math.radians(0.002))
     assert not np.allclose(measured, segment.position_rad(times[-1] - delay), atol=0.01)
@@ -199,3 +199,12 @@ def test_segment_mode_over_a_paced_38400_pty_keeps_the_path(tmp_path: Path, twin
     assert figures["path_deviation_mm"] <= 10.0  # the twin's samples, dated on a loaded machine
     assert figures["final_error_mm"] <= 1.0
     assert status["t2_violations"] == 0 and status["crc_errors"] == 0
+
+
+def test_the_runner_says_where_on_the_trajectory_the_drives_are() -> None:
+    (first, second) = segments_of(stop_and_go(WAYPOINTS_DEG))
+    runner = SegmentRunner([first, second], [[], []], lambda m: None, lambda: 0.0)
+    assert runner.trajectory_time_s(5.0) is None  # nothing started yet
+    runner.started, runner.started_at_s = 1, 7.0  # the second segment, started late
+    assert runner.trajectory_time_s(7.5) == pytest.approx(second.start_s + 0.5)
+    assert runner.trajectory_time_s(99.0) == pytest.approx(second.start_s + second.duration_s)

@@ -218,7 +218,8 @@ class RtuServer:
 
     def _answer(self, request: RtuRequest, query_end_s: float) -> tuple[float, bool] | None:
         """Reply T1 after the query's end. Returns when the reply's last byte left (paced) or
-        when it was handed to the port, and whether bytes were already waiting by then."""
+        when it was handed to the port, and whether the next query is exempt from T2 (bytes
+        were already waiting by then, or the reply came after the master's timeout)."""
         reply = self.emulator.handle(request.station, request.pdu)
         if reply is None:
             return None
@@ -231,4 +232,7 @@ class RtuServer:
         queued = bool(select.select([self._fd], [], [], 0.0)[0])
         sent_s = time.monotonic()  # before writing: a descheduled thread must not look late
         os.write(self._fd, data)
-        return sent_s, queued
+        # a reply later than the master's timeout was not waited for: its next query is not
+        # judged by T2 either (the master counts its gap from its timeout, not this reply)
+        late = sent_s - query_end_s > self.emulator.profile.timeout_s
+        return sent_s, queued or late
