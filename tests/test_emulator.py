@@ -10,6 +10,7 @@ import shutil
 import socket
 import struct
 import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -521,3 +522,43 @@ def test_positioning_data_written_in_batch_runs_the_drives_profile() -> None:
         worst = max(worst, abs(axis.command_units - expected))
     assert worst < speed * 0.002  # within two 1 ms steps of the profile
     assert axis.command_position_units == target
+
+
+def test_servo_sim_refuses_a_non_loopback_host_unless_allowed(twin_cli) -> None:
+    refused = twin_cli("servo-sim", "--host", "0.0.0.0", "--port", "0", "--duration-s", "0.5")
+    assert refused.returncode == 2
+    assert "not a loopback address" in refused.stderr and "--allow-remote" in refused.stderr
+    assert "Traceback" not in refused.stderr
+    bad = twin_cli("servo-sim", "--host", "not-an-address", "--duration-s", "0.5")
+    assert bad.returncode == 2 and "not an IP address" in bad.stderr
+    ok = twin_cli("servo-sim", "--host", "127.0.0.2", "--port", "0", "--duration-s", "0.5")
+    assert ok.returncode == 0 and "servo-sim: ready tcp 127.0.0.2:" in ok.stdout
+
+
+@pytest.mark.skipif(shutil.which("socat") is None, reason="socat not installed")
+def test_servo_sim_exits_non_zero_when_its_serial_port_dies(tmp_path: Path) -> None:
+    a, b = tmp_path / "ttyA", tmp_path / "ttyB"
+    socat = subprocess.Popen(
+        ["socat", f"pty,raw,echo=0,link={a}", f"pty,raw,echo=0,link={b}"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        deadline = time.monotonic() + 5.0
+        while not (a.exists() and b.exists()) and time.monotonic() < deadline:
+            time.sleep(0.02)
+        sim = subprocess.Popen(
+            [sys.executable, "-m", "twin", "servo-sim", "--serial", str(a)],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        assert sim.stdout is not None
+        ready = sim.stdout.readline()
+        assert "ready rtu" in ready and "(paced)" in ready
+    finally:
+        socat.terminate()
+        socat.wait(timeout=5)
+    _, err = sim.communicate(timeout=10)
+    assert sim.returncode == 5, err
+    assert f"serial port {a}" in err and "Traceback" not in err
