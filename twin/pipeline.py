@@ -141,9 +141,21 @@ def run_scenario(
         rate_hz=rate_hz,
         mode=mode,
         link=note,
+        segment_path_bound_deg=segment_path_bound_deg(driver),
         log=None,
     )
     return report
+
+
+def segment_path_bound_deg(driver: Driver) -> np.ndarray | None:
+    """Segment mode: per joint, how far the drives' rounding may take the arm off each
+    straight segment (``drivers.modbus_segments``); None in stream mode or on the sim."""
+    if driver.kind != "modbus":
+        return None
+    from drivers.modbus import ModbusDriver
+
+    assert isinstance(driver, ModbusDriver)
+    return driver.segment_bound_deg
 
 
 def execution_mode(options: RunOptions, scenario: Scenario) -> str:

@@ -3,7 +3,8 @@
 Prints ``servo-sim: ready ...`` (where it listens) on stdout once listening; on SIGINT/SIGTERM
 it stops and prints ``servo-sim: N writes received`` on stderr. ``--status-file`` keeps a JSON
 file with the counts and each axis's position in drive units (rewritten twice a second and at
-exit). TCP binds loopback only unless ``--allow-remote``. RTU is paced by the baud rate and the
+exit); ``--trace`` writes the emulated arm's true joint angles at every request at exit. TCP
+binds loopback only unless ``--allow-remote``. RTU is paced by the baud rate and the
 character format unless ``--no-pace``; if its serial port dies (socat killed) it says so and
 exits 5.
 """
