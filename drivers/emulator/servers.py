@@ -50,6 +50,7 @@ from drivers.emulator.framing import (
 )
 
 IDLE_POLL_S = 0.2
+DRAIN_S = 1.0
 
 
 class TcpServer:
@@ -144,17 +145,28 @@ class RtuServer:
         self._port = serial.Serial(device, baudrate=baud, parity=parity, stopbits=stopbits)
         self._fd = self._port.fileno()
         self._running = True
+        self._drain_until_s: float | None = None
         self._thread = threading.Thread(target=self._loop, daemon=True)
 
     def start(self) -> RtuServer:
         self._thread.start()
         return self
 
-    def stop(self) -> None:
-        self._running = False
+    def stop(self, drain_s: float = DRAIN_S) -> None:
+        """Stop after answering what has already arrived (within ``drain_s``): the drives
+        would go on working through queries a master sent before the emulator was stopped."""
+        self._drain_until_s = time.monotonic() + drain_s
         if threading.current_thread() is not self._thread:
-            self._thread.join(timeout=2.0)
+            self._thread.join(timeout=drain_s + 2.0)
+        self._running = False
         self._port.close()
+
+    def _idle_and_stopping(self, buf: bytearray) -> bool:
+        if self._drain_until_s is None:
+            return False
+        if time.monotonic() > self._drain_until_s:
+            return True
+        return not buf and not select.select([self._fd], [], [], 0.0)[0]
 
     def _loop(self) -> None:
         try:
@@ -183,7 +195,7 @@ class RtuServer:
         reply_end_s = -math.inf
         queued = False  # bytes were waiting before the last reply went out: sent before it
         timed = True  # the frame's start was seen as it came
-        while self._running:
+        while self._running and not self._idle_and_stopping(buf):
             deadline_s = end_s + self.gap_s
             wait = deadline_s - time.monotonic() if buf else IDLE_POLL_S
             readable, _, _ = select.select([self._fd], [], [], max(wait, 0.0))
