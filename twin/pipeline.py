@@ -203,6 +203,7 @@ class RunReport:
     rate_hz: float
     mode: str
     link: str | None
+    segment_path_bound_deg: np.ndarray | None
     stopped: str | None
     stop_kind: str | None
     servo_off: str | None
@@ -568,6 +569,7 @@ def _execute(
         rate_hz=rate_hz,
         mode=mode,
         link=note,
+        segment_path_bound_deg=segment_path_bound_deg(driver),
     )
 
 
@@ -608,6 +610,17 @@ def plot(recordings: Sequence[Path | str], out: Path | str) -> list[Path]:
     if out.exists() and not out.is_dir():
         raise InputError(f"--out {out}: exists and is not a folder")
     return plot_all([load(p) for p in recordings], out)
+
+
+def segment_path_bound_deg(driver: Driver) -> np.ndarray | None:
+    """Segment mode: per joint, how far the drives' rounding may take the arm off each
+    straight segment (``drivers.modbus_segments``); None in stream mode or on the sim."""
+    if driver.kind != "modbus":
+        return None
+    from drivers.modbus import ModbusDriver
+
+    assert isinstance(driver, ModbusDriver)
+    return driver.segment_bound_deg
 
 
 def execution_mode(options: RunOptions, scenario: Scenario) -> str:
