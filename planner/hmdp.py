@@ -53,6 +53,7 @@ from scipy import ndimage
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
+from planner.cmap import collision_map
 from planner.collision import CollisionChecker
 from planner.grid import JointGrid, action_moves, path_cost_mm
 from planner.mdp import (
@@ -71,7 +72,8 @@ MIXED_ENTRY_FACTOR = 2.0  # chord multiplier for entering a mixed cluster on a c
 CORRIDOR_BUDGET = 2500  # states: a corridor is widened by one cluster while it stays below this
 CUT_LEVEL = 2  # blocks of 4 states per joint: the unit a failed corridor grows by
 REFINE_ROUNDS = 5  # cut dilations of 1, 2, 4, 8, 16 blocks
-REFINE_BUDGET = 0.1  # of the grid's states: beyond this the exact search is cheaper
+REFINE_BUDGET = 0.04  # of the grid's states: beyond this the exact search is cheaper
+MAP_ABOVE = 0.01  # of the grid's states: larger corridors read the scene's collision map
 NEIGHBOURS = np.array([m for m in itertools.product((-1, 0, 1), repeat=3) if any(m)])
 
 
@@ -104,6 +106,21 @@ class Hierarchy:
         self.level_models = {0: TransitionModel.for_problem(problem)}
         self.shaping = Shaping.for_problem(problem)
         self._clearance: np.ndarray | None = None
+        self._from_map = False
+
+    def uses_map(self) -> bool:
+        return self._clearance is not None and self._from_map
+
+    def use_map(self, start: np.ndarray, goal: np.ndarray) -> bool:
+        """Switch level 0 to the scene's cached collision maps (planner.cmap), which the exact
+        search reuses; False (and no switch) if the free-state map already proves no path."""
+        labels = collision_map(self.problem, self.checker, kind="states").labels()
+        s, g = labels[tuple(start)], labels[tuple(goal)]
+        if s == 0 or s != g:
+            return False
+        self._clearance = collision_map(self.problem, self.checker, kind="moves").v
+        self._from_map = True
+        return True
 
     def state_clearance(self, states: np.ndarray) -> np.ndarray:
         """Clearance (mm) of grid states (S, 3), each computed once per problem (refinement
@@ -113,7 +130,7 @@ class Hierarchy:
         idx = tuple(states.T)
         known = self._clearance[idx]
         todo = np.isnan(known)
-        if todo.any():
+        if todo.any() and not self._from_map:
             known[todo] = self.checker.clearance(self.grid.to_deg(states[todo]))
             self._clearance[tuple(states[todo].T)] = known[todo]
         return known
@@ -224,13 +241,17 @@ def refine_at_cut(
     corridor (if no side touches an obstacle, the blocks of side states on the corridor's edge
     do). The work follows the passage. Gives up (None: the caller runs the exact search) past
     REFINE_BUDGET of the grid or REFINE_ROUNDS rounds; a found path is straightened once in a
-    corridor one block around it.
+    corridor one block around it. Past MAP_ABOVE of the grid the corridor's clearances come from
+    the scene's collision maps (built once, reused by the exact search), after their free-state
+    components are checked: start and goal apart end the refinement at once.
     """
     grid_size = h.grid.size
     for rho in (1 << k for k in range(REFINE_ROUNDS)):
         states = np.argwhere(corridor)
         if len(states) > REFINE_BUDGET * grid_size:
             return None
+        if len(states) > MAP_ABOVE * grid_size and not h.uses_map() and not h.use_map(start, goal):
+            return None  # start and goal lie in different free components: no path at all
         result.refined += 1
         sides: dict[str, np.ndarray] = {}
         path, _ = _solve_level(h, 0, states, start, goal, result, sides)
