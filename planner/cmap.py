@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy import ndimage
@@ -66,18 +66,20 @@ class CollisionMap:
 
 
 def cache_key(problem: PlanningProblem, kind: str) -> tuple[object, ...]:
-    """What a map depends on: robot (its link shapes), obstacles, margin, model, resolution."""
-    return (
-        kind,
-        problem.robot,
-        problem.robot.link_shapes(),
-        problem.obstacles,
-        problem.margin_mm,
-        problem.collision,
-        problem.resolution_deg,
-        problem.actions,
-        problem.joint2_sense,
+    """What a map depends on: the problem without its ends and solver settings (so a field
+    added later, e.g. a carried payload, keys the cache by itself), and the robot's shapes."""
+    scene = replace(
+        problem,
+        start_deg=(0.0, 0.0, 0.0),
+        goal_deg=(0.0, 0.0, 0.0),
+        transitions="deterministic",
+        p_execute=1.0,
+        epsilon=0.0,
+        seed=0,
+        rrt_time_limit_s=0.0,
+        move_check="conservative",
     )
+    return (kind, scene, problem.robot.link_shapes())
 
 
 def collision_map(
