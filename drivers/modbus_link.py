@@ -119,7 +119,8 @@ class ModbusLink:
         if isinstance(self.endpoint, SerialEndpoint):
             transport.reset_input_buffer()
             # pymodbus 3.16.1 polls a serial reply every max(4 characters, 1 ms) and needs one
-            # unchanged poll to end it: up to 2 ms late at 115200. Poll every 1.5 characters.
+            # unchanged poll to end it: up to 2 ms late at 115200. Poll every 1.5 characters
+            # (RTU's t1.5: no gap inside a frame is longer); the frame ends by length and CRC.
             char_s = (1 + 8 + (self.endpoint.parity != "N") + self.endpoint.stopbits) / (
                 self.endpoint.baud
             )
