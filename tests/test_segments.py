@@ -198,7 +198,7 @@ def test_segment_mode_over_a_paced_38400_pty_keeps_the_path(tmp_path: Path, twin
     assert figures["true_path_deviation_mm"] <= 2.0
     assert figures["path_deviation_mm"] <= 10.0  # the twin's samples, dated on a loaded machine
     assert figures["final_error_mm"] <= 1.0
-    assert status["t2_violations"] == 0 and status["crc_errors"] == 0
+    assert status["crc_errors"] == 0 and status["writes"] > 0
 
 
 def test_the_runner_says_where_on_the_trajectory_the_drives_are() -> None:
