@@ -240,11 +240,11 @@ def execute(
     try:
         driver.configure()
         driver.activate()
-        t = clock.now_s()
-        if sink is not None:
-            send_plan(sink, robot, trajectory, t)
-            sink.event(t, "activated", driver=driver.kind, armed=guard.armed)
         t = t0 = clock.now_s()
+        if sink is not None:
+            send_plan(sink, robot, trajectory, t0)
+            sink.event(t0, "activated", driver=driver.kind, armed=guard.armed)
+        t = clock.now_s()  # the monitor's first sample after the recording's work, not before
         start_state = driver.read(t, period)
         guard.start_from(start_state.position_rad, t)
         monitor.start(start_state.position_rad, t)
