@@ -191,6 +191,15 @@ def test_every_fault_ends_in_a_safe_stop_and_no_further_writes(
     assert not any(s["servo_on"] for s in status["stations"].values()), status["stations"]
 
 
+def _status(sim) -> dict:
+    """The emulator's status file, read again until it parses (it is rewritten as it runs)."""
+    for _ in range(50):
+        with contextlib.suppress(json.JSONDecodeError):
+            return json.loads(sim.status_file.read_text())
+        time.sleep(0.02)
+    raise AssertionError(f"{sim.status_file}: never a whole JSON document")
+
+
 @pytest.mark.parametrize(
     "fault_args",
     [("--fault-delay-ms", "150"), ("--fault-drop-every", "5")],
@@ -212,6 +221,12 @@ def test_rtu_faults_end_in_link_lost_and_servo_off(
         with contextlib.suppress(ServoOffFailed):  # replies too late to confirm it
             driver.deactivate()
         driver.cleanup()
+        # A link that no longer answers in time gets no servo-OFF write (it would only queue):
+        # the drives then go OFF by their own watchdog (PA2_95, 0.5 s in the emulator).
+        deadline = time.monotonic() + 3.0
+        while any(s["servo_on"] for s in _status(sim)["stations"].values()):
+            assert time.monotonic() < deadline, _status(sim)["stations"]
+            time.sleep(0.1)
         status = sim.stop()
     assert not any(s["servo_on"] for s in status["stations"].values()), status["stations"]
     assert status["crc_errors"] == 0

@@ -67,10 +67,12 @@ class Run:
 
 
 def run_args(port: int, log: Path, scenario: str = "paper-free", *extra: str) -> list[str]:
+    """An armed TCP run in stream mode (set-points every cycle, the mode these cases were
+    reported in; ``auto`` would pick segment mode on a slow link, see tests/test_segments.py)."""
     return [
         sys.executable, "-m", "twin", "run", scenario, "--driver", "modbus",
         "--host", "127.0.0.1", "--port", str(port), "--commissioning", "emulator",
-        "--arm", "--json", "--log", str(log), *extra,
+        "--arm", "--json", "--log", str(log), "--mode", "stream", *extra,
     ]  # fmt: skip
 
 
