@@ -57,6 +57,8 @@ class RunOptions:
     rate_hz: float = 60.0
     servo_noise_deg: float = 0.0
     servo_lag_ms: float = 0.0
+    resolution_deg: float = 1.0
+    speed: float | None = None  # a sim run paced at this multiple of real time (live view)
 
 
 def run_scenario(
@@ -103,7 +105,7 @@ def run_scenario(
         )
         period = 1.0 / options.rate_hz
         realtime = options.driver != "sim" or options.gui
-        clock = WallClock(period) if realtime else SimClock(period)
+        clock = WallClock(period) if realtime else SimClock(period, speed=options.speed)
         driver = make_driver(options, scenario)
         result = execute(driver, trajectory, mirror, guard, clock, scenario.goal_mm, sink=sink)
     report = result.summary()
@@ -176,7 +178,12 @@ def plan_path(scenario: Scenario, options: RunOptions) -> PlanResult:
     from twin.errors import NoPathError
     from twin.model.planning import problem_from_scenario
 
-    problem = problem_from_scenario(scenario, collision=options.collision, seed=options.seed)
+    problem = problem_from_scenario(
+        scenario,
+        collision=options.collision,
+        resolution_deg=options.resolution_deg,
+        seed=options.seed,
+    )
     result = planner.plan(problem, options.planner)
     if not result.feasible or len(result.path_deg) == 0:
         raise NoPathError(f"no path ({result.planner}): {result.reason}")

@@ -24,6 +24,7 @@ COMMANDS: dict[str, str] = {
     "plot": "twin.cli.commands.plot",
     "log": "twin.cli.commands.log",
     "paper": "twin.cli.commands.paper",
+    "sweep": "twin.cli.commands.sweep",
     "bench": "twin.cli.commands.bench",
     "urdf": "twin.cli.commands.urdf",
 }

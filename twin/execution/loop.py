@@ -63,16 +63,23 @@ class Clock(Protocol):
 
 @dataclass
 class SimClock:
-    """Simulated time: cycle k is at k·period, and waiting costs nothing."""
+    """Simulated time: cycle k is at k·period, and waiting costs nothing; with ``speed``,
+    cycle k waits until k·period/speed of wall time has passed (a sim run to watch live)."""
 
     period_s: float
     cycle: int = 0
+    speed: float | None = None
+    _wall0: float = field(default_factory=time.monotonic)
 
     def now_s(self) -> float:
         return self.cycle * self.period_s
 
     def wait_next(self) -> None:
         self.cycle += 1
+        if self.speed is not None:
+            delay_s = self._wall0 + self.cycle * self.period_s / self.speed - time.monotonic()
+            if delay_s > 0:
+                time.sleep(delay_s)
 
 
 @dataclass

@@ -1,0 +1,147 @@
+"""Runs a sweep's jobs on Ray (the default) or a local process pool, gathering one table.
+
+Ray: ``ray.init(num_cpus=workers)`` starts a local instance (and stops it after), or
+``ray.init(address=...)`` joins an existing cluster, where each job is a task of one CPU.
+Every worker process runs its jobs one after the other, each with its own PyBullet clients
+and its own MCAP. Rows arrive as runs finish; Ctrl-C cancels what is left and keeps them.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import time
+from collections.abc import Callable, Iterator
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from twin.errors import InputError
+from twin.sweep.spec import RunJob, SweepSpec, expand
+from twin.sweep.table import ResultsTable, columns
+from twin.sweep.worker import RESULT_COLUMNS, run_one
+
+ENGINES = ("ray", "local")
+RAY_HINT = "pip install 'palletizer-twin[sweep]' (or pip install ray), or use --engine local"
+
+
+@dataclass
+class SweepOutcome:
+    """What a sweep did: the table it wrote and its own timing."""
+
+    out_dir: Path
+    csv_path: Path
+    parquet_path: Path | None
+    engine: str
+    workers: int
+    total_runs: int
+    skipped: int  # already in the table (resume)
+    finished: int
+    failures: int
+    interrupted: bool
+    wall_s: float
+    run_wall_s: float  # the sum of the runs' own wall times (this session's runs)
+    rows: list[dict[str, Any]] = field(default_factory=list)
+
+    @property
+    def overhead_ratio(self) -> float | None:
+        """Sweep wall time × workers over the runs' own wall times (1.0 = no overhead)."""
+        if not self.finished or self.run_wall_s <= 0:
+            return None
+        return self.wall_s * min(self.workers, self.finished) / self.run_wall_s
+
+
+def is_failure(row: dict[str, Any]) -> bool:
+    return bool(row.get("error")) or bool(row.get("stopped"))
+
+
+def run_sweep(
+    spec: SweepSpec,
+    out_dir: Path,
+    *,
+    engine: str = "ray",
+    workers: int | None = None,
+    address: str | None = None,
+    resume: bool = False,
+    progress: Callable[[dict[str, Any], int], None] | None = None,
+    on_start: Callable[[int], None] | None = None,
+) -> SweepOutcome:
+    """Run every job of ``spec`` not yet in ``out_dir``'s table; ``progress(row, failures)``
+    after each finished run. KeyboardInterrupt stops the sweep with the rows so far kept."""
+    if engine not in ENGINES:
+        raise InputError(f"--engine {engine!r}: choose one of {list(ENGINES)}")
+    if address is not None and engine != "ray":
+        raise InputError("--address needs --engine ray")
+    workers = workers or os.cpu_count() or 1
+    if not 1 <= workers <= 1024:
+        raise InputError(f"--workers {workers}: outside [1, 1024]")
+    if engine == "ray":
+        _import_ray()
+    out_dir = Path(out_dir)
+    jobs = expand(spec, out_dir.resolve())
+    table = ResultsTable(out_dir, columns(spec.param_keys, RESULT_COLUMNS), resume=resume)
+    todo = [j for j in jobs if j.run_id not in table.done_ids]
+    outcome = SweepOutcome(
+        out_dir, table.path, None, engine, workers, len(jobs), len(jobs) - len(todo), 0, 0,
+        False, 0.0, 0.0,
+    )  # fmt: skip
+    if on_start is not None:
+        on_start(len(todo))
+    wall0 = time.perf_counter()
+    try:
+        runner = _ray_rows if engine == "ray" else _local_rows
+        for row in runner(todo, workers, address):
+            table.append(row)
+            outcome.rows.append(row)
+            outcome.finished += 1
+            outcome.failures += is_failure(row)
+            outcome.run_wall_s += float(row["run_wall_s"])
+            if progress is not None:
+                progress(row, outcome.failures)
+    except KeyboardInterrupt:
+        outcome.interrupted = True
+    finally:
+        outcome.wall_s = time.perf_counter() - wall0
+        outcome.parquet_path = table.close()
+    return outcome
+
+
+def _import_ray() -> Any:
+    try:
+        import ray
+    except ImportError:
+        raise InputError(f"the Ray engine needs Ray, which is not installed: {RAY_HINT}") from None
+    return ray
+
+
+def _ray_rows(jobs: list[RunJob], workers: int, address: str | None) -> Iterator[dict]:
+    ray = _import_ray()
+    started = not ray.is_initialized()
+    if started:
+        kwargs: dict[str, Any] = (
+            {"address": address} if address else {"num_cpus": workers, "include_dashboard": False}
+        )
+        ray.init(**kwargs, log_to_driver=False, configure_logging=False)
+    task = ray.remote(num_cpus=1, max_retries=0)(run_one)
+    pending = [task.remote(job) for job in jobs]
+    try:
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            yield ray.get(done[0])
+    finally:
+        for ref in pending:
+            ray.cancel(ref, force=True)
+        if started:
+            ray.shutdown()
+
+
+def _local_rows(jobs: list[RunJob], workers: int, _address: str | None) -> Iterator[dict]:
+    context = multiprocessing.get_context("spawn")
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=context)
+    futures = [pool.submit(run_one, job) for job in jobs]
+    try:
+        for future in as_completed(futures):
+            yield future.result()
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
