@@ -64,15 +64,19 @@ class ResultsTable:
         self._file.flush()
         self.done_ids.add(str(row["run_id"]))
 
-    def close(self) -> Path:
-        """Close the CSV and write ``results.parquet`` from it; returns the parquet path."""
+    def close(self) -> Path | None:
+        """Close the CSV and write ``results.parquet`` from it (None: pyarrow is missing)."""
         self._file.close()
         return write_parquet(self.path)
 
 
-def write_parquet(csv_path: Path) -> Path:
-    import pyarrow.csv as pacsv
-    import pyarrow.parquet as pq
+def write_parquet(csv_path: Path) -> Path | None:
+    """``results.parquet`` beside the CSV, typed by pyarrow; None if pyarrow is not installed."""
+    try:
+        import pyarrow.csv as pacsv
+        import pyarrow.parquet as pq
+    except ImportError:
+        return None
 
     table = pacsv.read_csv(
         csv_path,

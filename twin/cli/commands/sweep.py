@@ -68,7 +68,7 @@ def run(args: argparse.Namespace) -> int:
         "run_wall_s": outcome.run_wall_s,
         "overhead_ratio": outcome.overhead_ratio,
         "table": str(outcome.csv_path),
-        "parquet": str(outcome.parquet_path),
+        "parquet": None if outcome.parquet_path is None else str(outcome.parquet_path),
         "summary": {k: v for k, v in summary.items() if k != "per_parameter"},
     }
     if args.json:
@@ -82,6 +82,9 @@ def run(args: argparse.Namespace) -> int:
         )
         for failure in summary["failure_list"][:10]:
             print(f"  failed #{failure['index']} {failure['params']}: {failure['why']}")
-        print(f"table   {outcome.csv_path}  {outcome.parquet_path}")
+        parquet = outcome.parquet_path or (
+            "(no results.parquet: pyarrow is not installed; pip install 'palletizer-twin[sweep]')"
+        )
+        print(f"table   {outcome.csv_path}  {parquet}")
         print(f"summary {args.out / 'summary.json'}  " + "  ".join(str(f) for f in figures))
     return 130 if outcome.interrupted else 0
