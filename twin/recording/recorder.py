@@ -37,7 +37,7 @@ import time
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, BinaryIO
+from typing import Any, BinaryIO, Protocol
 
 import numpy as np
 from mcap.writer import CompressionType, Writer
@@ -259,10 +259,30 @@ def run_metadata(info: RunInfo, epoch_ns: int, extra: Mapping[str, Any] = ()) ->
     return _metadata_strings(fields)
 
 
-class McapRecordingWriter:
-    """An ``mcap.writer.Writer`` with our channels, per-channel sequences and signal-safe close."""
+class MessageSink(Protocol):
+    """A second consumer of the recording's encoded messages (the live view: ``twin.live``)."""
 
-    def __init__(self, path: Path | str, *, install_signal_handlers: bool = True) -> None:
+    def add_channel(
+        self, topic: str, schema_name: str, schema_text: bytes, encoding: str
+    ) -> int: ...
+
+    def write(self, channel_id: int, log_time_ns: int, data: bytes) -> None: ...
+
+    def close(self) -> None: ...
+
+
+class McapRecordingWriter:
+    """An ``mcap.writer.Writer`` with our channels, per-channel sequences and signal-safe close.
+
+    ``tees`` get every channel and every message written too (their owner closes them)."""
+
+    def __init__(
+        self,
+        path: Path | str,
+        *,
+        install_signal_handlers: bool = True,
+        tees: Sequence[MessageSink] = (),
+    ) -> None:
         self.path = Path(path)
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -287,6 +307,13 @@ class McapRecordingWriter:
             )
             self._channels[topic] = cid
             self._sequence[cid] = 0
+        self.tees: list[tuple[MessageSink, dict[int, int]]] = []
+        for tee in tees:
+            ids = {}
+            for topic, cid in self._channels.items():
+                msgtype = CHANNELS[topic][0]
+                ids[cid] = tee.add_channel(topic, msgtype, rosmsg.msgdef(msgtype), "cdr")
+            self.tees.append((tee, ids))
         self.closed = False
         self._busy = 0
         self._pending_signal: int | None = None
@@ -310,6 +337,8 @@ class McapRecordingWriter:
                 seq = sequence[cid]
                 sequence[cid] = seq + 1
                 add(cid, stamp_ns, data, stamp_ns, seq)
+                for tee, ids in self.tees:
+                    tee.write(ids[cid], stamp_ns, data)
 
     @contextlib.contextmanager
     def deferring_signals(self) -> Iterator[None]:
@@ -379,6 +408,7 @@ class RunRecorder:
         flush_period_s: float = 1.0,
         flush_every_cycles: int = 1000,
         install_signal_handlers: bool = True,
+        tees: Sequence[MessageSink] = (),
     ) -> None:
         self.info = info
         self.path = Path(path)
@@ -390,7 +420,9 @@ class RunRecorder:
         self._last: tuple[float, list[float]] | None = None
         self._max_tracking_mm = -np.inf
         self._min_clearance_mm = np.inf
-        self._out = McapRecordingWriter(self.path, install_signal_handlers=install_signal_handlers)
+        self._out = McapRecordingWriter(
+            self.path, install_signal_handlers=install_signal_handlers, tees=tees
+        )
         self._out.on_signal(self._note_signal)
         atexit.register(self.close)
         names = info.robot.joint_names
@@ -482,6 +514,8 @@ class RunRecorder:
             or time.monotonic() - self._last_flush_wall >= self.flush_period_s
         ):
             self._flush(t_s)
+        elif self._out.tees:  # a live view gets each cycle as it happens
+            self._drain()
 
     def event(self, t_s: float, kind: str, level: str = "info", **fields: object) -> None:
         """One /events Log message with a JSON text {"kind", "t_s", ...}; flushed at once."""
@@ -680,8 +714,11 @@ def record_plan(
     return Path(path)
 
 
-def start_run_recording(requested: Path | str | None, scenario: Any, options: Any) -> RunRecorder:
-    """The recorder for ``twin run``: ``options`` is its ``RunOptions`` (all kept as metadata)."""
+def start_run_recording(
+    requested: Path | str | None, scenario: Any, options: Any, tees: Sequence[MessageSink] = ()
+) -> RunRecorder:
+    """The recorder for ``twin run``: ``options`` is its ``RunOptions`` (all kept as metadata);
+    ``tees`` (a live view) get the same encoded messages."""
     path = log_path(requested, scenario.name, options.planner, options.driver)
     info = RunInfo.from_scenario(
         scenario,
@@ -693,7 +730,7 @@ def start_run_recording(requested: Path | str | None, scenario: Any, options: An
         rate_hz=options.rate_hz,
         options=dataclasses.asdict(options),
     )
-    return RunRecorder(path, info)
+    return RunRecorder(path, info, tees=tees)
 
 
 def record_planned_path(

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from pathlib import Path
 
+from twin.cli.live_flags import add_live_arguments, open_live_server
 from twin.cli.output import add_json_flag, print_json
 
 HELP = "Table 4 figures (target, actual final position, error) from a recording alone"
@@ -23,6 +25,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="re-drive the PyBullet twin through the measured joints and report collisions",
     )
+    add_live_arguments(parser)
     add_json_flag(parser)
 
 
@@ -33,6 +36,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.tolerance is not None and not 0.0 < args.tolerance <= 10_000.0:
         raise InputError(f"--tolerance {args.tolerance} mm outside (0, 10000]")
+    if args.live is not None:
+        return play_live(args)
     rec = load(args.log)
     fig = figures(rec, args.tolerance)
     report = fig.as_dict()
@@ -55,4 +60,24 @@ def run(args: argparse.Namespace) -> int:
     print(f"{args.log}")
     for name, value in rows:
         print(f"  {name:<{width}}  {value}")
+    return 0
+
+
+def play_live(args: argparse.Namespace) -> int:
+    """``--live``: the recording to a Foxglove WebSocket server in real time (``--speed``)."""
+    from twin.live import play_recording
+
+    live = open_live_server(args, "replay")
+    assert live is not None
+    with live:
+        played = play_recording(args.log, live, args.speed or 1.0)
+        live.linger(args.live_linger)
+    report = {"log": str(args.log), "live": live.url, **dataclasses.asdict(played)}
+    if args.json:
+        print_json(report)
+    else:
+        print(
+            f"{args.log}: {played.messages} messages on {played.channels} channels, "
+            f"{played.duration_s:.2f} s of log time in {played.wall_s:.2f} s, to {live.url}"
+        )
     return 0

@@ -17,6 +17,7 @@ HELP = "plan a scenario and execute it on the simulated arm or on the servo driv
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from twin.cli.live_flags import add_live_arguments
     from twin.cli.output import add_json_flag
 
     parser.add_argument("scenario", help="built-in scenario name or a TOML file")
@@ -52,6 +53,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="PATH",
         help="recording to write (default logs/<UTC time>_<scenario>_<planner>_<driver>.mcap)",
     )
+    add_live_arguments(parser)
     add_json_flag(parser)
 
 
@@ -73,6 +75,9 @@ def options_from_args(args: argparse.Namespace) -> RunOptions:
         raise InputError(f"--servo-noise-deg {args.servo_noise_deg:g} outside [0, 1]°")
     if not 0.0 <= args.servo_lag_ms <= 500.0:
         raise InputError(f"--servo-lag-ms {args.servo_lag_ms:g} outside [0, 500] ms")
+    speed = args.speed if args.speed is not None else (1.0 if args.live else None)
+    if args.speed is not None and (args.driver != "sim" or args.gui):
+        raise InputError("--speed paces the simulated arm; this run is in real time already")
     return RunOptions(
         planner=args.planner,
         collision=args.collision,
@@ -90,10 +95,12 @@ def options_from_args(args: argparse.Namespace) -> RunOptions:
         rate_hz=args.rate,
         servo_noise_deg=args.servo_noise_deg,
         servo_lag_ms=args.servo_lag_ms,
+        speed=speed if args.driver == "sim" and not args.gui else None,
     )
 
 
 def run(args: argparse.Namespace) -> int:
+    from twin.cli.live_flags import open_live_server
     from twin.cli.output import print_json
     from twin.errors import EXIT_SAFETY_STOP
     from twin.model.scenario import load_scenario
@@ -102,10 +109,18 @@ def run(args: argparse.Namespace) -> int:
 
     options = options_from_args(args)
     scenario = load_scenario(args.scenario)
-    with start_run_recording(args.log, scenario, options) as recorder:
-        report = run_scenario(scenario, options, sink=recorder)
-        report["log"] = str(recorder.path)
-        recorder.set_result(report)
+    live = open_live_server(args, "run")
+    try:
+        tees = () if live is None else (live,)
+        with start_run_recording(args.log, scenario, options, tees) as recorder:
+            report = run_scenario(scenario, options, sink=recorder)
+            report["log"] = str(recorder.path)
+            recorder.set_result(report)
+        if live is not None:
+            live.linger(args.live_linger)
+    finally:
+        if live is not None:
+            live.close()
     if args.json:
         print_json(report)
     else:

@@ -1,0 +1,201 @@
+"""The live view, seen by a client the project did not write: ``websockets`` speaking the
+Foxglove WebSocket protocol (serverInfo, advertise, subscribe, binary message data), with
+rosbags' own typestore decoding the CDR payloads, against the run's MCAP recording."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import socket
+import struct
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pytest
+
+websockets = pytest.importorskip("websockets")
+pytest.importorskip("foxglove")
+
+from mcap.reader import make_reader  # noqa: E402
+from rosbags.typesys import Stores, get_typestore  # noqa: E402
+
+from twin.errors import InputError  # noqa: E402
+from twin.live import LiveServer, parse_address  # noqa: E402
+from twin.recording.recorder import CHANNELS  # noqa: E402
+
+TYPESTORE = get_typestore(Stores.ROS2_HUMBLE)  # rosbags' shipped definitions, not the project's
+SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
+MESSAGE_DATA = 0x01
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@dataclass
+class Seen:
+    subprotocol: str | None = None
+    server_info: dict = field(default_factory=dict)
+    channels: dict[str, dict] = field(default_factory=dict)  # topic -> advertised channel
+    messages: dict[str, list[tuple[int, bytes]]] = field(default_factory=dict)
+
+
+async def watch(port: int, connect_timeout_s: float = 60.0) -> Seen:
+    """Connect (retrying until the server is up), subscribe to every channel of the
+    recording's layout once advertised, collect message data until the server goes away."""
+    seen = Seen()
+    deadline = time.monotonic() + connect_timeout_s
+    while True:
+        try:
+            ws = await websockets.connect(
+                f"ws://127.0.0.1:{port}", subprotocols=SUBPROTOCOLS, max_size=None
+            )
+            break
+        except OSError:
+            if time.monotonic() > deadline:
+                raise
+            await asyncio.sleep(0.05)
+    seen.subprotocol = ws.subprotocol
+    topics: dict[int, str] = {}
+    try:
+        async for frame in ws:
+            if isinstance(frame, bytes):
+                assert frame[0] == MESSAGE_DATA
+                sub_id, log_time = struct.unpack_from("<IQ", frame, 1)
+                seen.messages.setdefault(topics[sub_id], []).append((log_time, frame[13:]))
+                continue
+            msg = json.loads(frame)
+            if msg["op"] == "serverInfo":
+                seen.server_info = msg
+            elif msg["op"] == "advertise":
+                new = [c for c in msg["channels"] if c["topic"] not in seen.channels]
+                for c in new:
+                    seen.channels[c["topic"]] = c
+                    topics[c["id"]] = c["topic"]
+                subscriptions = [{"id": c["id"], "channelId": c["id"]} for c in new]
+                await ws.send(json.dumps({"op": "subscribe", "subscriptions": subscriptions}))
+    except websockets.ConnectionClosed:
+        pass
+    return seen
+
+
+def recorded(path: Path, topic: str) -> list[tuple[int, bytes]]:
+    with open(path, "rb") as f:
+        return [
+            (m.log_time, bytes(m.data))
+            for _, _, m in make_reader(f).iter_messages(topics=[topic], log_time_order=True)
+        ]
+
+
+def check_against_recording(seen: Seen, log: Path) -> None:
+    assert seen.subprotocol == "foxglove.sdk.v1"
+    assert seen.server_info["name"] == "palletizer-twin"
+    assert set(seen.channels) == set(CHANNELS)  # every channel, advertised with its schema
+    with open(log, "rb") as f:
+        summary = make_reader(f).get_summary()
+    for ch in summary.channels.values():  # the recording's channels and schemas, as they are
+        schema = summary.schemas[ch.schema_id]
+        channel = seen.channels[ch.topic]
+        assert (channel["encoding"], channel["schemaEncoding"]) == ("cdr", "ros2msg")
+        assert (channel["schemaName"], channel["schema"]) == (schema.name, schema.data.decode())
+
+    urdf = TYPESTORE.deserialize_cdr(seen.messages["/robot_description"][0][1], CHANNELS[
+        "/robot_description"][0]).data  # fmt: skip
+    assert urdf.startswith("<?xml") and "<robot" in urdf
+
+    live = seen.messages["/joint_states"]
+    stored = dict(recorded(log, "/joint_states"))
+    assert len(live) >= 0.5 * len(stored) > 50
+    for log_time, data in live:
+        ours = TYPESTORE.deserialize_cdr(data, "sensor_msgs/msg/JointState")
+        theirs = TYPESTORE.deserialize_cdr(stored[log_time], "sensor_msgs/msg/JointState")
+        assert list(ours.name) == ["joint1", "joint2", "joint3"]
+        assert ours.position.tolist() == theirs.position.tolist()
+        assert ours.velocity.tolist() == theirs.velocity.tolist()
+        assert (ours.header.stamp.sec, ours.header.stamp.nanosec) == divmod(log_time, 10**9)
+    assert [t for t, _ in live] == sorted(t for t, _ in live)
+
+
+def twin(*args: str) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "twin.cli.app", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
+@pytest.mark.slow
+def test_a_client_watching_a_run_sees_the_recordings_channels_and_joint_states(
+    tmp_path: Path,
+) -> None:
+    port, log = free_port(), tmp_path / "run.mcap"
+    run = twin(
+        "run", "detour-sphere", "--log", str(log), "--live", f"127.0.0.1:{port}",
+        "--speed", "2", "--live-linger", "0.5", "--json",
+    )  # fmt: skip
+    seen = asyncio.run(watch(port))
+    out, err = run.communicate(timeout=120)
+    assert run.returncode == 0, err
+    assert f"live view at ws://127.0.0.1:{port}" in err
+    report = json.loads(out)
+    assert report["stopped"] is None and report["settled"]
+    # paced: 3.7 s of motion at 2× takes over 1.5 s of wall time (unpaced it is ~0.1 s)
+    assert report["wall_time_s"] > 0.4 * report["duration_s"] / 2
+    check_against_recording(seen, log)
+
+
+@pytest.mark.slow
+def test_replay_live_plays_a_recording_to_the_same_client(tmp_path: Path) -> None:
+    log = tmp_path / "run.mcap"
+    done = subprocess.run(
+        [sys.executable, "-m", "twin.cli.app", "run", "detour-sphere", "--log", str(log)],
+        capture_output=True,
+        text=True,
+    )
+    assert done.returncode == 0, done.stderr
+    port = free_port()
+    replay = twin("replay", str(log), "--live", str(port), "--speed", "4", "--live-linger", "1")
+    seen = asyncio.run(watch(port))
+    out, err = replay.communicate(timeout=120)
+    assert replay.returncode == 0, err
+    assert "messages on 11 channels" in out
+    check_against_recording(seen, log)
+
+
+def test_addresses() -> None:
+    assert parse_address("127.0.0.1:8765") == parse_address(":8765") == parse_address("8765")
+    assert parse_address("0.0.0.0:9000").loopback is False
+    assert parse_address("localhost:1").loopback and parse_address("[::1]:2").loopback
+    for bad, message in (("host:port", "give HOST:PORT"), ("1.2.3.4:70000", "outside")):
+        with pytest.raises(InputError, match=message):
+            parse_address(bad)
+
+
+def test_a_port_in_use_is_a_one_line_error() -> None:
+    first = LiveServer(parse_address("127.0.0.1:0"))
+    try:
+        with pytest.raises(InputError, match=f"127.0.0.1:{first.address.port}: cannot serve"):
+            LiveServer(parse_address(f"127.0.0.1:{first.address.port}"))
+    finally:
+        first.close()
+
+
+def test_without_the_sdk_live_says_how_to_install_it(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setitem(sys.modules, "foxglove", None)
+    with pytest.raises(InputError, match=r"palletizer-twin\[live\]"):
+        LiveServer(parse_address("127.0.0.1:0"))
+
+
+def test_cli_refuses_speed_on_real_time_runs(tmp_path: Path) -> None:
+    done = subprocess.run(
+        [sys.executable, "-m", "twin.cli.app", "run", "pallet", "--driver", "modbus",
+         "--host", "127.0.0.1", "--commissioning", "emulator", "--speed", "2"],
+        capture_output=True, text=True,
+    )  # fmt: skip
+    assert done.returncode == 2 and "--speed paces the simulated arm" in done.stderr
