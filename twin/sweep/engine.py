@@ -1,13 +1,15 @@
 """Runs a sweep's jobs on Ray (the default) or a local process pool, gathering one table.
 
 Ray: ``ray.init(num_cpus=workers)`` starts a local instance (and stops it after), or
-``ray.init(address=...)`` joins an existing cluster, where each job is a task of one CPU.
+``ray.init(address=...)`` joins an existing cluster (or uses the instance this process has
+already started), where each job is a task of one CPU and at most ``workers`` run at once.
 Every worker process runs its jobs one after the other, each with its own PyBullet clients
 and its own MCAP. Rows arrive as runs finish; Ctrl-C cancels what is left and keeps them.
 """
 
 from __future__ import annotations
 
+import itertools
 import multiprocessing
 import os
 import time
@@ -42,6 +44,7 @@ class SweepOutcome:
     interrupted: bool
     wall_s: float
     run_wall_s: float  # the sum of the runs' own wall times (this session's runs)
+    engine_start_s: float  # of wall_s: starting or joining Ray (0 for the local pool)
     rows: list[dict[str, Any]] = field(default_factory=list)
 
     @property
@@ -68,75 +71,98 @@ def run_sweep(
     on_start: Callable[[int], None] | None = None,
 ) -> SweepOutcome:
     """Run every job of ``spec`` not yet in ``out_dir``'s table; ``progress(row, failures)``
-    after each finished run. KeyboardInterrupt stops the sweep with the rows so far kept."""
+    after each finished run. KeyboardInterrupt stops the sweep with the rows so far kept.
+
+    ``workers``: runs at once (default: this machine's CPUs, or the cluster's with ``address``).
+    """
     if engine not in ENGINES:
         raise InputError(f"--engine {engine!r}: choose one of {list(ENGINES)}")
     if address is not None and engine != "ray":
         raise InputError("--address needs --engine ray")
-    workers = workers or os.cpu_count() or 1
-    if not 1 <= workers <= 1024:
+    if workers is not None and not 1 <= workers <= 1024:
         raise InputError(f"--workers {workers}: outside [1, 1024]")
-    if engine == "ray":
-        _import_ray()
     out_dir = Path(out_dir)
     jobs = expand(spec, out_dir.resolve())
-    table = ResultsTable(out_dir, columns(spec.param_keys, RESULT_COLUMNS), resume=resume)
-    todo = [j for j in jobs if j.run_id not in table.done_ids]
-    outcome = SweepOutcome(
-        out_dir, table.path, None, engine, workers, len(jobs), len(jobs) - len(todo), 0, 0,
-        False, 0.0, 0.0,
-    )  # fmt: skip
-    if on_start is not None:
-        on_start(len(todo))
     wall0 = time.perf_counter()
+    session = RaySession(address, workers) if engine == "ray" else None
+    engine_start_s = time.perf_counter() - wall0
     try:
-        runner = _ray_rows if engine == "ray" else _local_rows
-        for row in runner(todo, workers, address):
-            table.append(row)
-            outcome.rows.append(row)
-            outcome.finished += 1
-            outcome.failures += is_failure(row)
-            outcome.run_wall_s += float(row["run_wall_s"])
-            if progress is not None:
-                progress(row, outcome.failures)
-    except KeyboardInterrupt:
-        outcome.interrupted = True
+        workers = workers or (session.cpus if session else os.cpu_count() or 1)
+        table = ResultsTable(out_dir, columns(spec.param_keys, RESULT_COLUMNS), resume=resume)
+        todo = [j for j in jobs if j.run_id not in table.done_ids]
+        outcome = SweepOutcome(
+            out_dir, table.path, None, engine, workers, len(jobs), len(jobs) - len(todo), 0, 0,
+            False, 0.0, 0.0, engine_start_s,
+        )  # fmt: skip
+        if on_start is not None:
+            on_start(len(todo))
+        try:
+            rows = session.rows(todo, workers) if session else _local_rows(todo, workers)
+            for row in rows:
+                table.append(row)
+                outcome.rows.append(row)
+                outcome.finished += 1
+                outcome.failures += is_failure(row)
+                outcome.run_wall_s += float(row["run_wall_s"])
+                if progress is not None:
+                    progress(row, outcome.failures)
+        except KeyboardInterrupt:
+            outcome.interrupted = True
+        finally:
+            outcome.parquet_path = table.close()
     finally:
-        outcome.wall_s = time.perf_counter() - wall0
-        outcome.parquet_path = table.close()
+        if session is not None:
+            session.close()
+    outcome.wall_s = time.perf_counter() - wall0
     return outcome
 
 
-def _import_ray() -> Any:
-    try:
-        import ray
-    except ImportError:
-        raise InputError(f"the Ray engine needs Ray, which is not installed: {RAY_HINT}") from None
-    return ray
+class RaySession:
+    """Ray for one sweep: joins the running instance or ``address``, else starts a local one
+    with ``workers`` CPUs (and stops only what it started)."""
+
+    def __init__(self, address: str | None, workers: int | None) -> None:
+        try:
+            import ray
+        except ImportError:
+            raise InputError(
+                f"the Ray engine needs Ray, which is not installed: {RAY_HINT}"
+            ) from None
+        self.ray = ray
+        self.started = not ray.is_initialized()
+        if self.started:
+            kwargs: dict[str, Any] = {"address": address} if address else {
+                "num_cpus": workers or os.cpu_count() or 1, "include_dashboard": False
+            }  # fmt: skip
+            try:
+                ray.init(**kwargs, log_to_driver=False, configure_logging=False)
+            except ConnectionError as exc:
+                raise InputError(
+                    f"--address {address}: cannot join the Ray cluster: {exc}"
+                ) from None
+        self.cpus = max(1, int(ray.cluster_resources().get("CPU", 1)))
+
+    def rows(self, jobs: list[RunJob], workers: int) -> Iterator[dict[str, Any]]:
+        """Rows as runs finish, with at most ``workers`` tasks in flight."""
+        ray = self.ray
+        task = ray.remote(num_cpus=1, max_retries=0)(run_one)
+        queue = iter(jobs)
+        pending = [task.remote(job) for job in itertools.islice(queue, workers)]
+        try:
+            while pending:
+                done, pending = ray.wait(pending, num_returns=1)
+                pending += [task.remote(job) for job in itertools.islice(queue, 1)]
+                yield ray.get(done[0])
+        finally:
+            for ref in pending:
+                ray.cancel(ref, force=True)
+
+    def close(self) -> None:
+        if self.started:
+            self.ray.shutdown()
 
 
-def _ray_rows(jobs: list[RunJob], workers: int, address: str | None) -> Iterator[dict]:
-    ray = _import_ray()
-    started = not ray.is_initialized()
-    if started:
-        kwargs: dict[str, Any] = (
-            {"address": address} if address else {"num_cpus": workers, "include_dashboard": False}
-        )
-        ray.init(**kwargs, log_to_driver=False, configure_logging=False)
-    task = ray.remote(num_cpus=1, max_retries=0)(run_one)
-    pending = [task.remote(job) for job in jobs]
-    try:
-        while pending:
-            done, pending = ray.wait(pending, num_returns=1)
-            yield ray.get(done[0])
-    finally:
-        for ref in pending:
-            ray.cancel(ref, force=True)
-        if started:
-            ray.shutdown()
-
-
-def _local_rows(jobs: list[RunJob], workers: int, _address: str | None) -> Iterator[dict]:
+def _local_rows(jobs: list[RunJob], workers: int) -> Iterator[dict[str, Any]]:
     context = multiprocessing.get_context("spawn")
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=context)
     futures = [pool.submit(run_one, job) for job in jobs]

@@ -66,6 +66,7 @@ def run(args: argparse.Namespace) -> int:
         "interrupted": outcome.interrupted,
         "wall_s": outcome.wall_s,
         "run_wall_s": outcome.run_wall_s,
+        "engine_start_s": outcome.engine_start_s,
         "overhead_ratio": outcome.overhead_ratio,
         "table": str(outcome.csv_path),
         "parquet": None if outcome.parquet_path is None else str(outcome.parquet_path),
