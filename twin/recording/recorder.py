@@ -55,6 +55,7 @@ BASE_FRAME = "base_link"  # the D-H base frame (shoulder height) = the URDF's ro
 WORLD_FRAME = "world"
 NODE_NAME = "palletizer"
 CHUNK_SIZE = 1 << 20
+TEE_PERIOD_S = 1 / 30  # tees (a live view) get the buffered cycles at most this often
 
 # rosbag2's offered_qos_profiles: reliable + transient_local (latched) or volatile.
 _QOS = """- history: 3
@@ -442,6 +443,7 @@ class RunRecorder:
         self._last_flush_t_s = 0.0
         self._last_flush_wall = time.monotonic()
         self._cycles_since_flush = 0
+        self._tee_wall = time.monotonic()
         rosmsg.prepare_codecs()
         self._write_start()
 
@@ -514,8 +516,9 @@ class RunRecorder:
             or time.monotonic() - self._last_flush_wall >= self.flush_period_s
         ):
             self._flush(t_s)
-        elif self._out.tees:  # a live view gets each cycle as it happens
-            self._drain()
+        elif self._out.tees and time.monotonic() - self._tee_wall >= TEE_PERIOD_S:
+            self._drain()  # a live view gets the cycles as they happen, in small batches
+            self._tee_wall = time.monotonic()
 
     def event(self, t_s: float, kind: str, level: str = "info", **fields: object) -> None:
         """One /events Log message with a JSON text {"kind", "t_s", ...}; flushed at once."""

@@ -16,6 +16,8 @@ BENCHES: dict[str, str] = {
     "plan": "twin.bench.plan",
     "control": "twin.bench.control",
     "bus": "twin.bench.bus",
+    "live": "twin.bench.live",
+    "sweep": "twin.bench.sweep",
 }
 
 
