@@ -199,3 +199,13 @@ def test_cli_refuses_speed_on_real_time_runs(tmp_path: Path) -> None:
         capture_output=True, text=True,
     )  # fmt: skip
     assert done.returncode == 2 and "--speed paces the simulated arm" in done.stderr
+
+
+def test_a_paced_sim_clock_keeps_to_speed_times_real_time() -> None:
+    from twin.execution.loop import SimClock
+
+    clock, wall0 = SimClock(0.01, speed=2.0), time.monotonic()
+    for _ in range(30):
+        clock.wait_next()
+    assert clock.now_s() == pytest.approx(0.3)
+    assert 0.15 <= time.monotonic() - wall0 < 0.3

@@ -177,3 +177,46 @@ def test_cli_sweep_writes_the_table_summary_and_plots(tmp_path: Path) -> None:
         assert (out / name).read_bytes()[:4] == b"\x89PNG"
     again = subprocess.run([*twin, "--engine", "local"], capture_output=True, text=True)
     assert again.returncode == 2 and "--resume" in again.stderr
+
+
+def test_an_obstacle_switched_off_leaves_the_scenario_without_it(tmp_path: Path) -> None:
+    text = SMALL.replace("seed = [0, 1, 2, 3]", 'seed = [0]\n"obstacles.sphere.enabled" = [false]')
+    spec = load_spec(write_spec(tmp_path, text))
+    row = run_one(expand(spec, tmp_path)[0])
+    assert row["obstacle_count"] == 0 and row["feasible"] is True
+    assert row["min_clearance_mm"] is None  # no obstacle: no clearance to report
+
+
+@pytest.mark.slow
+def test_ctrl_c_on_the_cli_keeps_the_rows_and_resume_finishes(tmp_path: Path) -> None:
+    import os
+    import signal
+    import time
+
+    spec, out = write_spec(tmp_path), tmp_path / "out"
+    twin = [sys.executable, "-m", "twin.cli.app", "sweep", str(spec), "--out", str(out)]
+    proc = subprocess.Popen(
+        [*twin, "--engine", "local", "--workers", "1"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,  # its own process group, as a terminal's Ctrl-C reaches it
+    )
+    deadline = time.monotonic() + 120
+    while not (out / "results.csv").exists() or len(read_rows(out / "results.csv")) < 2:
+        assert proc.poll() is None and time.monotonic() < deadline
+        time.sleep(0.1)
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    kept = read_rows(out / "results.csv")
+    assert 2 <= len(kept) < 8 and (out / "results.parquet").is_file()
+    done = subprocess.run(
+        [*twin, "--engine", "local", "--workers", "2", "--resume", "--json"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert done.returncode == 0, done.stderr
+    assert json.loads(done.stdout)["skipped"] == len(kept)
+    assert len({r["run_id"] for r in read_rows(out / "results.csv")}) == 8

@@ -132,31 +132,32 @@ def plot_summary(rows: list[dict[str, Any]], varied: Sequence[str], out_dir: Pat
 
 
 def _cost_map(plt: Any, rows: list[dict[str, Any]], axes: list[str], out: Path) -> Path:
-    """Mean path cost over the two varied parameters; where no path, a cross."""
+    """Mean path cost over the two varied parameters; a red cross where a run failed."""
     kx, ky = axes
     cells: dict[tuple[float, float], list[dict[str, Any]]] = {}
     for r in rows:
         cells.setdefault((r[kx], r[ky]), []).append(r)
     fig, ax = plt.subplots(figsize=(7, 5))
-    feasible = [(k, g) for k, g in cells.items() if any(r.get("path_cost_mm") for r in g)]
+    costs = {k: [r["path_cost_mm"] for r in g if r.get("path_cost_mm")] for k, g in cells.items()}
+    feasible = [k for k, c in costs.items() if c]
     if feasible:
         points = ax.scatter(
-            [k[0] for k, _ in feasible],
-            [k[1] for k, _ in feasible],
-            c=[
-                np.mean([r["path_cost_mm"] for r in g if r.get("path_cost_mm")])
-                for _, g in feasible
-            ],
-            s=[40 + 200 * np.mean([r.get("final_error_mm") or 0 for r in g]) for _, g in feasible],
+            [k[0] for k in feasible],
+            [k[1] for k in feasible],
+            c=[np.mean(costs[k]) for k in feasible],
+            s=90,
             cmap="viridis",
         )
         fig.colorbar(points, ax=ax, label="path cost (mm), mean over the cell's runs")
     failed = [k for k, g in cells.items() if any(is_failure(r) for r in g)]
     if failed:
-        ax.scatter(*zip(*failed, strict=True), marker="x", c="red", s=60, label="a run failed")
-        ax.legend(loc="best")
+        ax.scatter(*zip(*failed, strict=True), marker="x", c="red", s=60)
     ax.set(xlabel=kx, ylabel=ky)
-    ax.set_title(f"{len(rows)} runs: path cost (colour) and final error (size)")
+    ax.set_title(
+        f"{len(rows)} runs: path cost; red ×: {sum(map(is_failure, rows))} runs failed "
+        "(summary.json says why)",
+        fontsize=10,
+    )
     return _save(fig, out)
 
 

@@ -82,7 +82,10 @@ def run(args: argparse.Namespace) -> int:
             f"{summary['feasible']} feasible, {summary['failures']} failed"
         )
         for failure in summary["failure_list"][:10]:
-            print(f"  failed #{failure['index']} {failure['params']}: {failure['why']}")
+            varied = ", ".join(f"{k}={failure['params'][k]}" for k in spec.varied)
+            print(f"  failed #{failure['index']} ({varied}): {failure['why']}")
+        if summary["failures"] > 10:
+            print(f"  ... {summary['failures'] - 10} more in {args.out / 'summary.json'}")
         parquet = outcome.parquet_path or (
             "(no results.parquet: pyarrow is not installed; pip install 'palletizer-twin[sweep]')"
         )
