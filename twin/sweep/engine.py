@@ -34,17 +34,17 @@ class SweepOutcome:
 
     out_dir: Path
     csv_path: Path
-    parquet_path: Path | None
     engine: str
     workers: int
     total_runs: int
     skipped: int  # already in the table (resume)
-    finished: int
-    failures: int
-    interrupted: bool
-    wall_s: float
-    run_wall_s: float  # the sum of the runs' own wall times (this session's runs)
     engine_start_s: float  # of wall_s: starting or joining Ray (0 for the local pool)
+    parquet_path: Path | None = None  # None: pyarrow is not installed
+    finished: int = 0
+    failures: int = 0
+    interrupted: bool = False
+    wall_s: float = 0.0
+    run_wall_s: float = 0.0  # the sum of the runs' own wall times (this session's runs)
     rows: list[dict[str, Any]] = field(default_factory=list)
 
     @property
@@ -83,6 +83,7 @@ def run_sweep(
         raise InputError(f"--workers {workers}: outside [1, 1024]")
     out_dir = Path(out_dir)
     jobs = expand(spec, out_dir.resolve())
+    ResultsTable.check_free(out_dir, resume=resume)  # before Ray takes seconds to start
     wall0 = time.perf_counter()
     session = RaySession(address, workers) if engine == "ray" else None
     engine_start_s = time.perf_counter() - wall0
@@ -91,9 +92,14 @@ def run_sweep(
         table = ResultsTable(out_dir, columns(spec.param_keys, RESULT_COLUMNS), resume=resume)
         todo = [j for j in jobs if j.run_id not in table.done_ids]
         outcome = SweepOutcome(
-            out_dir, table.path, None, engine, workers, len(jobs), len(jobs) - len(todo), 0, 0,
-            False, 0.0, 0.0, engine_start_s,
-        )  # fmt: skip
+            out_dir=out_dir,
+            csv_path=table.path,
+            engine=engine,
+            workers=workers,
+            total_runs=len(jobs),
+            skipped=len(jobs) - len(todo),
+            engine_start_s=engine_start_s,
+        )
         if on_start is not None:
             on_start(len(todo))
         try:

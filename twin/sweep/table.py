@@ -38,12 +38,8 @@ class ResultsTable:
         self.path = out_dir / CSV_NAME
         self.header = header
         self.done_ids: set[str] = set()
+        self.check_free(out_dir, resume=resume)
         out_dir.mkdir(parents=True, exist_ok=True)
-        if self.path.exists() and not resume:
-            raise InputError(
-                f"{self.path}: a sweep table is already there; pass --resume to continue it, "
-                "or choose another --out"
-            )
         if resume and self.path.exists():
             with open(self.path, newline="") as f:
                 reader = csv.DictReader(f)
@@ -58,6 +54,16 @@ class ResultsTable:
             self._file = open(self.path, "w", newline="")  # noqa: SIM115
             csv.writer(self._file).writerow(header)
         self._writer = csv.writer(self._file)
+
+    @staticmethod
+    def check_free(out_dir: Path, *, resume: bool) -> None:
+        """A table already in ``out_dir`` is only continued with ``resume``."""
+        path = out_dir / CSV_NAME
+        if path.exists() and not resume:
+            raise InputError(
+                f"{path}: a sweep table is already there; pass --resume to continue it, "
+                "or choose another --out"
+            )
 
     def append(self, row: dict[str, Any]) -> None:
         self._writer.writerow([_cell(row.get(c)) for c in self.header])
