@@ -220,3 +220,20 @@ def test_ctrl_c_on_the_cli_keeps_the_rows_and_resume_finishes(tmp_path: Path) ->
     assert done.returncode == 0, done.stderr
     assert json.loads(done.stdout)["skipped"] == len(kept)
     assert len({r["run_id"] for r in read_rows(out / "results.csv")}) == 8
+
+
+@pytest.mark.slow
+def test_a_modbus_run_drives_its_own_servo_emulator(tmp_path: Path) -> None:
+    text = SMALL.replace("seed = [0, 1, 2, 3]", 'driver = ["modbus"]').replace(
+        ", steps = 2", ", steps = 1"
+    )
+    spec = load_spec(write_spec(tmp_path, text))
+    (job,) = expand(spec, tmp_path)
+    row = run_one(job)
+    assert row["error"] is None and row["stopped"] is None and row["feasible"] is True
+    assert row["final_error_mm"] < 6.0 and Path(row["log"]).is_file()
+    with open(row["log"], "rb") as f:
+        from mcap.reader import make_reader
+
+        meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
+    assert json.loads(meta["palletizer.run"]["options"])["driver"] == "modbus"

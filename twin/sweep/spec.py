@@ -15,7 +15,7 @@ seed = [0, 1, 2, 3]             #   or {min, max} (random: uniform)
 "obstacles.sphere.center_x_mm" = { min = 700, max = 1100, steps = 5 }
 ```
 
-Run options: ``planner``, ``collision``, ``driver`` (sim only, for now), ``seed``,
+Run options: ``planner``, ``collision``, ``driver`` (sim, or modbus on an emulator), ``seed``,
 ``rate_hz``, ``servo_noise_deg``, ``servo_lag_ms``, ``resolution_deg``. Scenario fields:
 ``margin_mm`` and ``obstacles.<name>.<field>`` with field ``center_x_mm``/``center_y_mm``/
 ``center_z_mm``, ``radius_mm``, ``size_x_mm``/``size_y_mm``/``size_z_mm``, ``height_mm`` or
@@ -59,6 +59,7 @@ OBSTACLE_FIELDS = {
     "height_mm": ("height_mm", None),
     "enabled": ("enabled", None),
 }
+DRIVERS = ("sim", "modbus")  # modbus: the servo emulator, one per run (twin.sweep.worker)
 SPEC_KEYS = {"name", "scenario", "sample", "samples", "sample_seed", "optimum", "base", "vary"}
 MAX_RUNS = 100_000
 
@@ -177,7 +178,7 @@ def _check_key(path: Path, where: str, key: str) -> None:
 def _check_choice(path: Path, where: str, key: str, values: list[Any]) -> None:
     from twin.pipeline import PLANNERS
 
-    allowed = {"planner": PLANNERS, "collision": ("body", "ee"), "driver": ("sim",)}.get(key)
+    allowed = {"planner": PLANNERS, "collision": ("body", "ee"), "driver": DRIVERS}.get(key)
     for value in values:
         if allowed is not None and value not in allowed:
             raise InputError(f"{path}: {where}: {value!r} is not one of {list(allowed)}")

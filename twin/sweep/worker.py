@@ -1,13 +1,18 @@
 """One run of a sweep, as ``twin run`` does it: the pipeline with its own recorder and MCAP.
 
+A ``modbus`` run drives the project's servo emulator, started for that run on a free
+loopback port at the scenario's start pose (in real time: such runs take seconds).
+
 ``run_one`` is what an engine ships to a worker process; it never raises for a run that
 fails (no path, a safety stop, a bad parameter): the row says what happened.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import time
+from collections.abc import Iterator, Sequence
 from typing import Any
 
 from twin.sweep.spec import RunJob, apply_scenario_params, run_options
@@ -44,9 +49,13 @@ def run_one(job: RunJob) -> dict[str, Any]:
     row.update(dict.fromkeys(RESULT_COLUMNS))
     try:
         scenario = apply_scenario_params(load_scenario(job.scenario), job.params)
-        options = run_options(job.params)
         row["obstacle_count"] = len(scenario.obstacles)
-        with start_run_recording(job.log_path, scenario, options) as recorder:
+        options = run_options(job.params)
+        with contextlib.ExitStack() as stack:
+            if options.driver == "modbus":
+                drives = stack.enter_context(emulated_drives(scenario.start_deg))
+                options = dataclasses.replace(options, **drives)
+            recorder = stack.enter_context(start_run_recording(job.log_path, scenario, options))
             report = run_scenario(scenario, options, sink=recorder)
             report["log"] = str(recorder.path)
             recorder.set_result(report)
@@ -67,6 +76,29 @@ def run_one(job: RunJob) -> dict[str, Any]:
         row["error"] = f"{type(exc).__name__}: {exc}"
     row["run_wall_s"] = time.perf_counter() - wall0
     return row
+
+
+@contextlib.contextmanager
+def emulated_drives(start_deg: Sequence[float]) -> Iterator[dict[str, Any]]:
+    """The project's servo emulator on a free loopback port, its axes at ``start_deg``, for
+    one modbus run; yields the ``RunOptions`` fields that reach it (armed)."""
+    from drivers.emulator import Emulator, TcpServer
+    from drivers.profile import emulator_commissioning_path, load_binding
+
+    commissioning = emulator_commissioning_path()
+    binding = load_binding(None, commissioning)
+    axes = binding.commissioning.axes
+    units = {a.station: a.to_units(float(d)) for a, d in zip(axes, start_deg, strict=True)}
+    server = TcpServer(Emulator(binding, initial_units=units), "127.0.0.1", 0).start()
+    try:
+        yield {
+            "host": server.host,
+            "port": server.port,
+            "commissioning": commissioning,
+            "arm": True,
+        }
+    finally:
+        server.stop()
 
 
 def _optimum_mm(scenario: Any, options: Any) -> float | None:
