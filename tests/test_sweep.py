@@ -181,10 +181,12 @@ def test_cli_sweep_writes_the_table_summary_and_plots(tmp_path: Path) -> None:
 
 def test_an_obstacle_switched_off_leaves_the_scenario_without_it(tmp_path: Path) -> None:
     text = SMALL.replace("seed = [0, 1, 2, 3]", 'seed = [0]\n"obstacles.sphere.enabled" = [false]')
-    spec = load_spec(write_spec(tmp_path, text))
+    spec = load_spec(write_spec(tmp_path, "optimum = true\n" + text))
     row = run_one(expand(spec, tmp_path)[0])
     assert row["obstacle_count"] == 0 and row["feasible"] is True
     assert row["min_clearance_mm"] is None  # no obstacle: no clearance to report
+    assert row["optimum_cost_mm"] <= row["path_cost_mm"]  # Dijkstra on the same 5° grid
+    assert row["cost_ratio"] == pytest.approx(row["path_cost_mm"] / row["optimum_cost_mm"])
 
 
 @pytest.mark.slow
