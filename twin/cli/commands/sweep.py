@@ -18,8 +18,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
     parser.add_argument("spec", type=Path, help="sweep spec (TOML; see examples/sweeps/)")
     parser.add_argument("--out", type=Path, required=True, help="folder for the table and MCAPs")
-    parser.add_argument("--workers", type=int, help="worker processes (default: CPU count)")
-    parser.add_argument("--address", help="an existing Ray cluster (e.g. ray://head:10001)")
+    parser.add_argument(
+        "--workers", type=int, help="runs at once (default: the CPUs here, or the cluster's)"
+    )
+    parser.add_argument(
+        "--address",
+        help="an existing Ray cluster (auto, HEAD:6379 or ray://HEAD:10001); its nodes need "
+        "this package installed, and --out on a path they share",
+    )
     parser.add_argument("--engine", choices=ENGINES, default="ray", help="default ray")
     parser.add_argument("--resume", action="store_true", help="skip runs already in the table")
     add_json_flag(parser)
