@@ -239,3 +239,20 @@ def test_a_modbus_run_drives_its_own_servo_emulator(tmp_path: Path) -> None:
 
         meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
     assert json.loads(meta["palletizer.run"]["options"])["driver"] == "modbus"
+
+
+@pytest.mark.slow
+def test_address_sends_the_sweep_to_a_running_ray_cluster(tmp_path: Path, local_ray) -> None:
+    address = local_ray.get_runtime_context().gcs_address  # the instance this test started
+    spec = write_spec(tmp_path, SMALL.replace("seed = [0, 1, 2, 3]", "seed = [0]"))
+    out = tmp_path / "out"
+    done = subprocess.run(
+        [sys.executable, "-m", "twin.cli.app", "sweep", str(spec), "--out", str(out),
+         "--address", address, "--json"],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    report = json.loads(done.stdout)
+    assert (report["engine"], report["workers"], report["finished_now"]) == ("ray", 2, 2)
+    assert local_ray.is_initialized()  # the sweep left the cluster it joined running
+    assert [r["feasible"] for r in read_rows(out / "results.csv")] == [True, True]
