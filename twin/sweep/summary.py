@@ -116,6 +116,10 @@ def plot_summary(rows: list[dict[str, Any]], varied: Sequence[str], out_dir: Pat
         [r["obstacle_count"] for r in planned], [1000 * r["planning_time_s"] for r in planned]
     )
     ax.set(xlabel="obstacles in the scenario", ylabel="planning time (ms)")
+    counts = sorted({r["obstacle_count"] for r in planned})
+    if counts:
+        ax.set_xticks(counts)
+        ax.set_xlim(counts[0] - 0.5, counts[-1] + 0.5)
     ax.set_title(f"planning time against obstacle count ({len(planned)} runs)")
     figures.append(_save(fig, out_dir / "planning_time_vs_obstacles.png"))
 
