@@ -256,3 +256,23 @@ def test_address_sends_the_sweep_to_a_running_ray_cluster(tmp_path: Path, local_
     assert (report["engine"], report["workers"], report["finished_now"]) == ("ray", 2, 2)
     assert local_ray.is_initialized()  # the sweep left the cluster it joined running
     assert [r["feasible"] for r in read_rows(out / "results.csv")] == [True, True]
+
+
+def test_scenarios_vary_like_any_parameter(tmp_path: Path) -> None:
+    (tmp_path / "mine.toml").write_text(load_scenario_text("pallet"))
+    text = SMALL.replace(
+        '"obstacles.sphere.center_x_mm" = { min = 700, max = 1100, steps = 2 }', ""
+    )
+    text = text.replace("[vary]", '[vary]\nscenario = ["paper-free", "mine.toml"]')
+    spec = load_spec(write_spec(tmp_path, text))
+    jobs = expand(spec, tmp_path)
+    assert len(jobs) == 8 and len({j.run_id for j in jobs}) == 8
+    assert {j.scenario for j in jobs} == {"paper-free", str((tmp_path / "mine.toml").resolve())}
+    assert all(j.params["scenario"] == j.scenario for j in jobs)
+    assert spec.param_keys[-2:] == ["scenario", "seed"]
+
+
+def load_scenario_text(name: str) -> str:
+    from twin.model.scenario import load_scenario
+
+    return load_scenario(name).text

@@ -12,6 +12,7 @@ servo_noise_deg = 0.01
 
 [vary]                          # a list of values, or a range {min, max, steps} (grid)
 seed = [0, 1, 2, 3]             #   or {min, max} (random: uniform)
+# scenario = ["detour-sphere", "pallet"]   # cells: a list of scenarios
 "obstacles.sphere.center_x_mm" = { min = 700, max = 1100, steps = 5 }
 ```
 
@@ -113,9 +114,7 @@ def load_spec(path: Path | str) -> SweepSpec:
     scenario = data.get("scenario")
     if not isinstance(scenario, str):
         raise InputError(f"{path}: scenario: give a built-in scenario name or a TOML file")
-    local = path.parent / scenario
-    if local.suffix == ".toml" and local.is_file():
-        scenario = str(local.resolve())
+    scenario = _scenario_source(path, scenario)
     sample = data.get("sample", "grid")
     if sample not in ("grid", "random"):
         raise InputError(f"{path}: sample: {sample!r} is neither 'grid' nor 'random'")
@@ -130,6 +129,11 @@ def load_spec(path: Path | str) -> SweepSpec:
             raise InputError(f"{path}: base.{key}: one value (put variations under [vary])")
         _check_choice(path, f"base.{key}", key, [value])
     for key, value in vary.items():
+        if key == "scenario":
+            if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+                raise InputError(f"{path}: vary.scenario: give a list of scenario names or files")
+            vary[key] = [_scenario_source(path, v) for v in value]
+            continue
         _check_key(path, f"vary.{key}", key)
         _check_variation(path, key, value, sample)
         if isinstance(value, list):
@@ -149,6 +153,12 @@ def load_spec(path: Path | str) -> SweepSpec:
     if count > MAX_RUNS:
         raise InputError(f"{path}: {count} runs; at most {MAX_RUNS} per sweep")
     return spec
+
+
+def _scenario_source(spec_path: Path, name: str) -> str:
+    """A built-in name as it is; a TOML file relative to the spec made absolute."""
+    local = spec_path.parent / name
+    return str(local.resolve()) if local.suffix == ".toml" and local.is_file() else name
 
 
 def _flatten(table: dict[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -233,9 +243,12 @@ def expand(spec: SweepSpec, out_dir: Path) -> list[RunJob]:
     jobs = []
     for index, combo in enumerate(combos):
         params = {**spec.base, **dict(zip(keys, combo, strict=True))}
-        run_id = run_key(spec.scenario, params, spec.optimum)
+        scenario = str(params.pop("scenario", spec.scenario))
+        run_id = run_key(scenario, params, spec.optimum)
+        if "scenario" in spec.vary:
+            params = {"scenario": scenario, **params}
         log = out_dir / "runs" / f"{index:05d}_{run_id}.mcap"
-        jobs.append(RunJob(index, run_id, spec.scenario, params, log, spec.optimum))
+        jobs.append(RunJob(index, run_id, scenario, params, log, spec.optimum))
     return jobs
 
 
