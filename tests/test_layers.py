@@ -74,9 +74,12 @@ def imported_modules(path: Path) -> set[str]:
     return names
 
 
-# Inside twin, data flows model → execution → recording → analysis → paper/bench → cli; a
-# package may import those before it and the top-level library modules, never those after.
-TWIN_LAYERS = ("model", "execution", "recording", "analysis", "paper", "bench", "cli")
+# Inside twin, data flows model → execution → recording → live → analysis → paper → sweep →
+# bench → cli; a package may import those before it and the top-level library modules, never
+# those after.
+TWIN_LAYERS = (
+    "model", "execution", "recording", "live", "analysis", "paper", "sweep", "bench", "cli"
+)  # fmt: skip
 
 
 def twin_package_of(module: str) -> str | None:
@@ -131,7 +134,7 @@ def test_the_leaf_modules_import_nothing_of_twin(leaf: str) -> None:
     assert not {m for m in imported_modules(path) if m.split(".")[0] == "twin"}, path
 
 
-@pytest.mark.parametrize("package", ("model", "execution", "recording", "analysis"))
+@pytest.mark.parametrize("package", ("model", "execution", "recording", "live", "analysis"))
 def test_the_layers_the_pipeline_composes_do_not_import_it(package: str) -> None:
     offenders = [
         str(p.relative_to(REPO))

@@ -3,6 +3,9 @@
 Exit codes: 0 requirement met; 4 the run was stopped for safety; 6 requirement not met;
 7 it cannot be judged (incomplete recording, plan only, no measured sample, interrupted run);
 2 bad input (a missing, damaged or unfinished file).
+
+``--live [HOST:PORT]`` instead plays the recording to a Foxglove WebSocket server in real
+time (``--speed X``), exit 0 once played (``twin.pipeline.replay_live``).
 """
 
 from __future__ import annotations
@@ -11,13 +14,14 @@ import argparse
 import sys
 from pathlib import Path
 
+from twin.cli.live_flags import add_live_arguments, live_options
 from twin.cli.output import add_json_flag, print_json
 
 HELP = "Table 4 figures (target, actual final position, error) from a recording alone"
 EPILOG = (
     "exit codes: 0 requirement met; 4 the run was stopped for safety; 6 requirement not met; "
     "7 cannot be judged (incomplete recording, plan only, no measured sample, interrupted run); "
-    "2 bad input"
+    "2 bad input; with --live: 0 once the recording is played"
 )
 EXIT_NOT_MET = 6
 EXIT_UNJUDGED = 7
@@ -37,6 +41,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="re-drive the PyBullet twin through the measured joints and report collisions",
     )
+    add_live_arguments(parser)
     add_json_flag(parser)
 
 
@@ -47,6 +52,10 @@ def run(args: argparse.Namespace) -> int:
 
     if args.tolerance is not None and not 0.0 < args.tolerance <= 10_000.0:
         raise InputError(f"--tolerance {args.tolerance} mm outside (0, 10000]")
+    if args.live is not None:
+        return play_live(args)
+    if args.speed is not None:
+        raise InputError("--speed paces the --live playback; give --live too")
     rec = load(args.log)
     fig = figures(rec, args.tolerance)
     report = fig.as_dict()
@@ -75,3 +84,25 @@ def run(args: argparse.Namespace) -> int:
     if code:
         print(f"twin replay: {fig.verdict}: {fig.verdict_reason}", file=sys.stderr)
     return code
+
+
+def play_live(args: argparse.Namespace) -> int:
+    """``--live``: the recording to a Foxglove WebSocket server in real time (``--speed``)."""
+    import dataclasses
+
+    from twin.pipeline import replay_live
+
+    played = replay_live(
+        args.log,
+        live_options(args),
+        speed=1.0 if args.speed is None else args.speed,
+        on_note=lambda line: print(f"twin replay: {line}", file=sys.stderr),
+    )
+    if args.json:
+        print_json({"log": str(args.log), **dataclasses.asdict(played)})
+    else:
+        print(
+            f"{args.log}: {played.messages} messages on {played.channels} channels, "
+            f"{played.duration_s:.2f} s of log time in {played.wall_s:.2f} s"
+        )
+    return 0

@@ -17,11 +17,15 @@ HELP = "plan a scenario and execute it on the simulated arm or on the servo driv
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from twin.cli.live_flags import add_live_arguments
     from twin.cli.output import add_json_flag
 
     parser.add_argument("scenario", help="built-in scenario name or a TOML file")
     parser.add_argument("--planner", choices=PLANNERS, default="hmdp")
     parser.add_argument("--collision", choices=("body", "ee"), help="override the scenario's")
+    parser.add_argument(
+        "--resolution", type=float, default=1.0, metavar="DEG", help="planning grid step"
+    )
     parser.add_argument("--driver", choices=DRIVERS, default="sim", help="mock: no physics")
     parser.add_argument("--host", help="Modbus TCP host (e.g. 127.0.0.1)")
     parser.add_argument("--port", type=int, default=5020, help="Modbus TCP port (default 5020)")
@@ -72,6 +76,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "is renamed …_STOPPED.mcap or …_FAILED.mcap if the run does not succeed)",
     )
     parser.add_argument("--force", action="store_true", help="overwrite an existing --log file")
+    add_live_arguments(parser)
     add_json_flag(parser)
 
 
@@ -80,6 +85,7 @@ def options_from_args(args: argparse.Namespace) -> RunOptions:
     return RunOptions(
         planner=args.planner,
         collision=args.collision,
+        resolution_deg=args.resolution,
         driver=args.driver,
         host=args.host,
         port=args.port,
@@ -96,10 +102,12 @@ def options_from_args(args: argparse.Namespace) -> RunOptions:
         mode=args.mode,
         servo_noise_deg=args.servo_noise_deg,
         servo_lag_ms=args.servo_lag_ms,
+        speed=args.speed,
     )
 
 
 def run(args: argparse.Namespace) -> int:
+    from twin.cli.live_flags import live_options
     from twin.cli.output import print_json
     from twin.errors import EXIT_SAFETY_STOP
     from twin.pipeline import load_scenario
@@ -113,6 +121,7 @@ def run(args: argparse.Namespace) -> int:
         force=args.force,
         handle_signals=True,
         on_note=lambda line: print(line, file=sys.stderr),
+        live=live_options(args),
     )
     if args.json:
         print_json(report.to_dict())
