@@ -22,6 +22,8 @@ from twin.recording.writer import LATCHED_QOS
 
 @dataclass(frozen=True)
 class Playback:
+    """What a playback sent: messages, channels, the log time they cover, the wall time taken."""
+
     messages: int
     channels: int
     duration_s: float  # log time covered
