@@ -5,23 +5,30 @@ Lifecycle on the drives:
 - ``configure``: connect, FC08 echo check per station, read feedback (no writes).
 - ``activate``: only with ``armed=True`` (otherwise ``NotArmed`` and nothing is sent; an
   unarmed driver is a read-only monitor: ``configure`` + ``read``). Refuses with
-  ``ConfigurationError`` while a signal or address is only the profile's guess. Writes the
-  watchdog time (PA2_95, if commissioned) and the immediate-value data (ABS, speed, accel),
-  pulses alarm reset, sets servo ON and waits for ready.
+  ``ConfigurationError`` while a signal or address is only the profile's guess. In phases
+  across the stations, so that every watchdog is fed: the watchdog time (PA2_95, if
+  commissioned) and the immediate-value data (ABS, speed, accel) of all axes with CONT = 0,
+  alarm reset of each, servo ON of each, then it waits for ready; a timeout names the first
+  station that went longer than its watchdog without a query.
 - ``write``: streams the targets: per axis START OFF, immediate-value position, START ON
   (the rising edge makes the drive take the new target). With ``start_by_broadcast`` (only
   for a line that carries nothing but these drives) the two START writes go to station 0
-  once for all axes: 5 instead of 9 writes per cycle.
+  once for all axes: 5 instead of 9 writes per cycle. A CONT word (it carries servo ON) is
+  only written on a reading younger than half the watchdog (``ReadingsStale`` otherwise), so
+  that a drive dropped meanwhile is not switched back on.
 - ``read``: per axis feedback/command position and deviation (1006h..1008h) and the OUT word
   (ready, in-position, alarm), every cycle; alarm, lost ready and a deviation above
   ``max_following_error_deg`` raise. On RTU the cycle is bus-aware (``drivers.modbus_cycle``):
   feedback of every axis each cycle, the full reading and OUT word of one axis in turn.
 - ``mode="segment"`` (``drivers.modbus_segments``): each straight segment of the trajectory
   given to ``plan_motion`` runs as one synchronised move of the drives' own profile.
-- ``deactivate``: servo stop (a moving arm gets its measured position as the target, a
-  settled one keeps its own), wait for the motors to catch up, then servo OFF. Any
-  ``DriverError`` during a cycle triggers a safe stop at once (hold at the measured
-  position, servo OFF); after it the driver sends nothing more.
+- ``deactivate``: servo stop (a moving arm gets its measured position as an absolute target,
+  a settled one keeps its own), wait for the motors to catch up (polling every ``POLL_S``),
+  then servo OFF. The hold goes only to drives that answer with servo ON, ready and no
+  alarm: a stop never turns a drive on or starts a dropped one. Servo OFF is retried, sent
+  only while the link answers (a dead link gets read probes, never queued writes), and
+  ``ServoOffFailed`` says which drive did not confirm it. Any ``DriverError`` during a cycle
+  triggers the same safe stop at once; after it the driver sends nothing more.
 """
 
 from __future__ import annotations
@@ -219,7 +226,8 @@ class ModbusDriver(Driver):
         self.servo_off_failure = None
         self._last_command_rad = None
         self._segments = None
-        self._reads = modbus_cycle.ReadSchedule(len(self.axes)) if self.serial else None
+        bus_aware = self.serial is not None or self.mode == "segment"  # segment: dated reads
+        self._reads = modbus_cycle.ReadSchedule(len(self.axes)) if bus_aware else None
         try:
             self._activate_all()
         except DriverError as exc:
@@ -247,8 +255,14 @@ class ModbusDriver(Driver):
             command_rad = np.radians(
                 [a.to_deg(r.command_units) for a, r in zip(self.axes, readings, strict=True)]
             )
-            position_rad = self._segments.align_rad(position_rad, command_rad, self._sample_s)
+            position_rad = self._segments.align_rad(
+                position_rad, command_rad, self._sample_s, self._read_started_s
+            )
+        on_profile_s = None
+        if self._segments is not None:
+            on_profile_s = self._segments.trajectory_time_s(self._read_started_s)
         return JointState(
+            trajectory_time_s=on_profile_s,
             position_rad=position_rad,
             stamp_s=time_s,
             following_error_rad=np.radians(dev),
@@ -387,16 +401,19 @@ class ModbusDriver(Driver):
         return started_s
 
     def _read_cycle(self) -> list[AxisReading]:
-        """Bus-aware read: every axis's feedback; one axis's full reading and OUT word. Keeps
-        the estimated instant each axis was sampled in ``_sample_s``."""
+        """Bus-aware read: every axis's feedback; one axis's full reading and OUT word (all of
+        them once segment mode's last move has ended). Keeps the estimated instant each axis
+        was sampled in ``_sample_s``."""
         assert self._reads is not None
         k = self._reads.next_status_axis()
         p = self.binding.profile
         first = p.item("feedback_position").address
         readings = []
         self._sample_s = []
+        # once the last move has ended, every axis's status each cycle: arrival is seen at once
+        settling = self._segments is not None and self._segments.finished(time.monotonic())
         for i, axis in enumerate(self.axes):
-            full = i == k or not self._last_readings
+            full = i == k or not self._last_readings or settling
             regs, sampled_s = self._sampled_read(axis.station, first, 6 if full else 4)
             self._sample_s.append(sampled_s)
             if full:
@@ -418,10 +435,12 @@ class ModbusDriver(Driver):
         the bus allows, between the query's end (it leaves after the link's T2 gap) and the
         reply's start (T1 and the reply's bytes before it came back)."""
         link = self._link()
-        line, drive = self._line, self._drive_timing
         sent_s = max(time.monotonic(), self._reply_end_s + link.t2_s)
         regs = link.read_registers(station, address, count)
         self._reply_end_s = got_s = time.monotonic()
+        if self.serial is None:  # TCP: no line times, the middle of the transaction
+            return regs, 0.5 * (sent_s + got_s)
+        line, drive = self._line, self._drive_timing
         earliest = sent_s + 8 * line.char_s + line.gap_s
         latest = got_s - drive.t1_s(line) - (5 + 2 * count) * line.char_s
         return regs, 0.5 * (earliest + latest) if latest > earliest else latest
@@ -692,7 +711,9 @@ class ModbusDriver(Driver):
         if unconfirmed:
             watchdog = self.binding.commissioning.watchdog_timeout_s
             backstop = (
-                "" if watchdog is None else f"; the drives' watchdog ({watchdog:.2f} s) is left"
+                ""
+                if watchdog is None
+                else f"; only the drives' watchdog ({watchdog:.2f} s) stops those"
             )
             self.servo_off_failure = (
                 "servo OFF not confirmed: "
