@@ -16,6 +16,7 @@ from typing import Any
 _EXPORTS: dict[str, str] = {
     **dict.fromkeys(
         (
+            "LiveOptions",
             "PlanOptions",
             "PoseCheck",
             "ScenarioCheck",
@@ -35,6 +36,7 @@ _EXPORTS: dict[str, str] = {
             "plot",
             "record_run",
             "replay",
+            "replay_live",
             "run",
             "run_plan",
         ),

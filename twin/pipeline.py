@@ -8,8 +8,12 @@ A notebook's few lines (every name is also importable from ``twin``)::
     report = twin.run(scenario, driver="sim", log="run.mcap")  # a RunReport
     figures = twin.replay("run.mcap")                      # Table 4's row from the file
 
-``RunOptions`` and ``PlanOptions`` validate their values when built (the CLI builds the same
-objects, so both refuse the same input with the same one-line ``InputError``).
+``RunOptions``, ``PlanOptions`` and ``LiveOptions`` validate their values when built (the CLI
+builds the same objects, so both refuse the same input with the same one-line ``InputError``).
+
+Live view: ``run(..., live=LiveOptions())`` serves the recording's messages to Foxglove while
+the run goes (a simulated run is then paced at ``RunOptions.speed``, real time by default) and
+keeps serving ``linger_s`` after it; ``replay_live`` plays a finished recording the same way.
 
 Order of ``run``: build the driver and read where the arm is (read-only: nothing is written);
 without ``arm`` on real drives stop there. Then plan from the scenario's start (``run_plan``
@@ -44,9 +48,11 @@ if TYPE_CHECKING:
     from twin.analysis.compare import Comparison
     from twin.analysis.replay import Figures
     from twin.execution.loop import RunSink
+    from twin.live import LiveServer, Playback
     from twin.model.scenario import Scenario
     from twin.model.world import CollisionModel, World
     from twin.recording.recorder import RunRecorder
+    from twin.recording.sinks import MessageSink
 
 PLANNERS = ("hmdp", "mdp", "mdp-label", "astar", "rrtconnect")
 MOVE_CHECKS = ("conservative", "dense")
@@ -65,7 +71,10 @@ RUN_RANGES: dict[str, tuple[float, float, str, str]] = {
     "servo_noise_deg": (0.0, 1.0, "servo-noise-deg", "deg"),
     "servo_lag_ms": (0.0, 500.0, "servo-lag-ms", "ms"),
     "port": (0, 65535, "port", ""),
+    "speed": (0.01, 100.0, "speed", "x real time"),  # None: a simulated run as fast as it goes
 }
+SPEED_RANGE = RUN_RANGES["speed"][:2]
+LINGER_RANGE_S = (0.0, 3600.0)
 
 Progress = Callable[[str], None]
 
@@ -131,8 +140,12 @@ class RunOptions:
     mode: str = "auto"  # segment (whole moves per segment) or stream; auto: by the link
     servo_noise_deg: float = 0.0
     servo_lag_ms: float = 0.0
+    resolution_deg: float = 1.0  # the planning grid
+    speed: float | None = None  # a simulated run paced at this multiple of real time
 
     def __post_init__(self) -> None:
+        from twin.model.planning import RESOLUTION_RANGE_DEG
+
         check_choice(self.planner, PLANNERS, flag="planner", field="RunOptions.planner")
         check_choice(self.driver, DRIVERS, flag="driver", field="RunOptions.driver")
         check_choice(self.mode, MODES, flag="mode", field="RunOptions.mode")
@@ -143,8 +156,22 @@ class RunOptions:
                 self.collision, COLLISION_MODELS, flag="collision", field="RunOptions.collision"
             )
         for name, (lo, hi, flag, unit) in RUN_RANGES.items():
+            if name == "speed" and self.speed is None:
+                continue
             check_range(
                 getattr(self, name), lo, hi, flag=flag, field=f"RunOptions.{name}", unit=unit
+            )
+        check_range(
+            self.resolution_deg,
+            *RESOLUTION_RANGE_DEG,
+            flag="resolution",
+            field="RunOptions.resolution_deg",
+            unit="deg",
+        )
+        if self.speed is not None and not self.simulated_time:
+            raise InputError(
+                "--speed paces a simulated run; this one runs in real time already "
+                "(RunOptions.speed)"
             )
         if self.parity is not None:
             check_choice(self.parity, ("N", "E", "O"), flag="parity", field="RunOptions.parity")
@@ -161,9 +188,41 @@ class RunOptions:
                 "(RunOptions.commissioning)"
             )
 
+    @property
+    def simulated_time(self) -> bool:
+        """The run goes on simulated time (as fast as it goes, or paced by ``speed``)."""
+        return self.driver in SIMULATED_DRIVERS and not self.gui
+
     def plan_options(self) -> PlanOptions:
-        """The planning part: planner, collision model and seed."""
-        return PlanOptions(planner=self.planner, collision=self.collision, seed=self.seed)
+        """The planning part: planner, collision model, grid resolution and seed."""
+        return PlanOptions(
+            planner=self.planner,
+            collision=self.collision,
+            resolution_deg=self.resolution_deg,
+            seed=self.seed,
+        )
+
+
+@dataclass(frozen=True)
+class LiveOptions:
+    """The live view (``--live [HOST:PORT]``, ``--live-linger S``): a Foxglove WebSocket server
+    at ``address`` (loopback by default; port 0 takes a free one), up ``linger_s`` after the
+    end; checked when built."""
+
+    address: str = "127.0.0.1:8765"
+    linger_s: float = 2.0
+
+    def __post_init__(self) -> None:
+        from twin.live import parse_address
+
+        parse_address(self.address)
+        check_range(
+            self.linger_s,
+            *LINGER_RANGE_S,
+            flag="live-linger",
+            field="LiveOptions.linger_s",
+            unit="s",
+        )
 
 
 @dataclass(frozen=True)
@@ -413,6 +472,7 @@ def run(
     force: bool = False,
     handle_signals: bool = False,
     on_note: Callable[[str], None] | None = None,
+    live: LiveOptions | None = None,
     **overrides: Any,
 ) -> RunReport:
     """Plan the scenario and execute it on a driver (default: the PyBullet sim); a RunReport.
@@ -423,10 +483,12 @@ def run(
     ``RunSink`` instead. ``handle_signals``: SIGINT/SIGTERM while recording are logged and stop
     the run safely (the command line opts in; a library call leaves the process's handlers
     alone). ``on_note`` hears one line on the link (bus time, loop rate, execution mode)
-    before the motion. Raises NoPathError, DriverFailure, InputError; a safety stop is reported in
-    ``stopped`` (the arm was halted)."""
+    before the motion, and where the live view serves. ``live``: serve the recording's
+    messages to Foxglove while the run goes (needs ``log``; a simulated run is paced at
+    ``speed``, real time unless given). Raises NoPathError, DriverFailure, InputError; a safety
+    stop is reported in ``stopped`` (the arm was halted)."""
     opts = _options(RunOptions, options, overrides)
-    return _run(_scenario(scenario), None, opts, sink, log, force, handle_signals, on_note)
+    return _run(_scenario(scenario), None, opts, sink, log, force, handle_signals, on_note, live)
 
 
 def run_plan(
@@ -439,6 +501,7 @@ def run_plan(
     force: bool = False,
     handle_signals: bool = False,
     on_note: Callable[[str], None] | None = None,
+    live: LiveOptions | None = None,
     **overrides: Any,
 ) -> RunReport:
     """Execute a plan made earlier (``plan(...)``) on a driver: the same path on the sim and
@@ -446,7 +509,7 @@ def run_plan(
     if not result.feasible:
         raise no_path_error(result)
     opts = _options(RunOptions, options, {**overrides, "planner": result.planner})
-    return _run(_scenario(scenario), result, opts, sink, log, force, handle_signals, on_note)
+    return _run(_scenario(scenario), result, opts, sink, log, force, handle_signals, on_note, live)
 
 
 def _run(
@@ -458,14 +521,38 @@ def _run(
     force: bool = False,
     handle_signals: bool = False,
     on_note: Callable[[str], None] | None = None,
+    live: LiveOptions | None = None,
 ) -> RunReport:
+    if live is not None and (log is False or log is None):
+        raise InputError("the live view serves the recording's messages: give log as well")
     if log is False or log is None:
         return _execute(scenario, result, options, sink, on_note)
     if sink is not None:
         raise InputError("give either sink or log, not both")
+    if live is None:
+        return _record(scenario, result, options, log, force, handle_signals, on_note)
+    if options.speed is None and options.simulated_time:
+        options = dataclasses.replace(options, speed=1.0)  # to be watched: real time
+    with open_live(live, on_note) as server:
+        report = _record(scenario, result, options, log, force, handle_signals, on_note, server)
+        server.linger(live.linger_s)
+    return report
+
+
+def _record(
+    scenario: Scenario,
+    result: PlanResult | None,
+    options: RunOptions,
+    log: Path | str | bool,
+    force: bool,
+    handle_signals: bool,
+    on_note: Callable[[str], None] | None,
+    *sinks: MessageSink,
+) -> RunReport:
     from twin.recording.signals import stop_on_signals
 
-    recording = record_run(scenario, options, None if log is True else log, force=force)
+    path = None if log is True else log
+    recording = record_run(scenario, options, path, force=force, sinks=sinks)
     with stop_on_signals(recording) if handle_signals else recording as recorder:
         report = _execute(scenario, result, options, recorder, on_note)
         recorder.set_result(dataclasses.replace(report, log=str(recorder.path)).to_dict())
@@ -474,14 +561,52 @@ def _run(
 
 
 def record_run(
-    scenario: Scenario, options: RunOptions, path: Path | str | None = None, *, force: bool = False
+    scenario: Scenario,
+    options: RunOptions,
+    path: Path | str | None = None,
+    *,
+    force: bool = False,
+    sinks: Sequence[MessageSink] = (),
 ) -> RunRecorder:
     """The run's recorder (a ``RunSink`` writing one MCAP file; use it in a ``with`` block);
     ``path`` None: the default name in ``twin.paths.logs_dir()``, an existing file refused
-    unless ``force``."""
+    unless ``force``. ``sinks`` (a ``LiveServer``) get the very messages the file gets."""
     from twin.recording.recorder import start_run_recording
 
-    return start_run_recording(path, scenario, options, force=force)
+    return start_run_recording(path, scenario, options, force=force, sinks=sinks)
+
+
+def open_live(live: LiveOptions, on_note: Callable[[str], None] | None = None) -> LiveServer:
+    """Start the live view's server (a ``MessageSink``; close it, or use it in a ``with``);
+    ``on_note`` hears where it serves. InputError if the address is taken or foxglove-sdk is
+    missing."""
+    from twin.live import LiveServer, parse_address
+
+    server = LiveServer(parse_address(live.address))
+    if on_note is not None:
+        where = "" if server.address.loopback else " (reachable from the network)"
+        on_note(f"live view at {server.url}{where}")
+    return server
+
+
+def replay_live(
+    path: Path | str,
+    live: LiveOptions | None = None,
+    *,
+    speed: float = 1.0,
+    on_note: Callable[[str], None] | None = None,
+) -> Playback:
+    """Play a finished recording to a live view (``twin replay LOG --live``) at ``speed`` ×
+    real time, then keep serving ``live.linger_s``; the ``Playback`` (messages, channels,
+    log time covered, wall time)."""
+    from twin.live import play_recording
+
+    check_range(speed, *SPEED_RANGE, flag="speed", field="replay_live speed", unit="x real time")
+    live = live or LiveOptions()
+    with open_live(live, on_note) as server:
+        played = play_recording(Path(path), server, speed)
+        server.linger(live.linger_s)
+    return played
 
 
 def _execute(
@@ -552,7 +677,7 @@ def _execute(
             if sink is not None:
                 sink.event(0.0, "link", message=note, mode=mode, rate_hz=rate_hz)
         realtime = options.driver not in SIMULATED_DRIVERS or options.gui
-        clock = WallClock(period) if realtime else SimClock(period)
+        clock = WallClock(period) if realtime else SimClock(period, speed=options.speed)
         outcome = execute(driver, trajectory, mirror, guard, clock, scenario.goal_mm, sink=sink)
     required_mm = requirement_mm(scenario.has_obstacles)
     return RunReport(

@@ -137,9 +137,15 @@ class RunRecorder:
         self._last_flush_t_s = 0.0
         self._last_flush_wall = time.monotonic()
         self._cycles_since_flush = 0
+        # buffered cycles are handed to the sinks at least this often (wall time): the flush
+        # period, or less when a sink says it wants them sooner (its ``max_delay_s``)
+        self.deliver_period_s = flush_period_s
+        self._last_deliver_wall = self._last_flush_wall
         rosmsg.prepare_codecs()
         self.file = McapWriter(self.path, chunk_size=chunk_size)
-        self.out = FanOut([self.file, *sinks])
+        self.out = FanOut([self.file])
+        for sink in sinks:
+            self.attach_sink(sink)
         self._channels = {
             topic: self.out.add_channel(
                 topic,
@@ -226,12 +232,15 @@ class RunRecorder:
             self._min_clearance_mm = min(self._min_clearance_mm, float(clearance_mm))
             self.cycles += 1
             self._cycles_since_flush += 1
+            now = time.monotonic()
             if (
                 t_s - self._last_flush_t_s >= self.flush_period_s
                 or self._cycles_since_flush >= self.flush_every_cycles
-                or time.monotonic() - self._last_flush_wall >= self.flush_period_s
+                or now - self._last_flush_wall >= self.flush_period_s
             ):
                 self._flush(t_s)
+            elif now - self._last_deliver_wall >= self.deliver_period_s:
+                self._drain()  # a sink that wants cycles sooner (a live view) gets this batch
         finally:
             self._busy -= 1
         if not self._busy and self._when_idle:
@@ -268,8 +277,12 @@ class RunRecorder:
         self._result.update(result)
 
     def attach_sink(self, sink: MessageSink) -> None:
-        """Feed ``sink`` too from now on (it first gets the channels and latched messages)."""
+        """Feed ``sink`` too from now on (it first gets the channels and latched messages);
+        a sink with a ``max_delay_s`` gets the buffered cycles at least that often."""
         self.out.attach(sink)
+        delay_s = getattr(sink, "max_delay_s", None)
+        if delay_s is not None:
+            self.deliver_period_s = min(self.deliver_period_s, float(delay_s))
 
     def call_when_idle(self, callback: Callable[[], None]) -> None:
         """Run ``callback`` now, or right after the write in progress (for signal handlers)."""
@@ -377,6 +390,7 @@ class RunRecorder:
     def _drain(self) -> None:
         """Encode the buffered cycles as one batch and write them (cheaper than per cycle)."""
         batch, self._pending = self._pending, []
+        self._last_deliver_wall = time.monotonic()
         if not batch:
             return
         stamps = np.array([b[0] for b in batch], dtype=np.int64)

@@ -17,6 +17,9 @@ Contract for an implementation:
 - ``flush`` makes what was written so far durable or visible (a file flush, a network send);
   a no-op where nothing is buffered. ``close`` ends the sink; later calls are ignored.
 - A sink that fails raises; ``FanOut`` still closes the others and re-raises the first error.
+- A sink may have a ``max_delay_s`` attribute: how long buffered messages may wait before
+  they reach it (the run recorder then encodes its buffered cycles at least that often; a
+  live view wants ~1/30 s, the file is content with the recorder's flush period).
 """
 
 from __future__ import annotations

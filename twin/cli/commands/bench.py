@@ -17,6 +17,8 @@ BENCHES: dict[str, str] = {
     "control": "twin.bench.control",
     "bus": "twin.bench.bus",
     "segments": "twin.bench.segments",
+    "live": "twin.bench.live",
+    "sweep": "twin.bench.sweep",
 }
 
 
