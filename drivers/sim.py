@@ -11,6 +11,10 @@ Lifecycle as a servo: INACTIVE = servo OFF with the holding brake on (each joint
 zero-speed motor up to its effort limit); ACTIVE = servo ON, following position commands.
 The physics clock advances in ``read(time_s)`` up to ``time_s``, so the run loop's time base
 is the simulated time. Radians and seconds throughout; the URDF is in metres.
+
+Gripper: ``attach_payload`` hangs a box level below the tool point (it turns with joint 1, as a
+palletizer's tool does); its weight acts on the tool at every physics step and the box body
+follows it, until ``release_payload`` leaves it where it is. Boxes are visual only (no contacts).
 """
 
 from __future__ import annotations
@@ -58,6 +62,42 @@ class SimDriver(Driver):
         self._target: JointCommand | None = None
         self._target_time_s = 0.0
         self._rng = np.random.default_rng(self.seed)
+        self._tool = -1
+        self._payload: tuple[int, float, float] | None = None  # (body, hang + half height, kg)
+
+    # ---------------------------------------------------------------- gripper
+    def attach_payload(self, size_m: tuple[float, float, float], hang_m: float, mass_kg: float) -> None:
+        """Grip a box (radial, tangential, height) whose top face is ``hang_m`` below the tool."""
+        client = self._require_client()
+        half = [v / 2.0 for v in size_m]
+        shape = client.createVisualShape(
+            pybullet.GEOM_BOX, halfExtents=half, rgbaColor=[0.8, 0.6, 0.3, 1.0]
+        )
+        body = client.createMultiBody(0, -1, shape, [0, 0, 0])
+        self._payload = (body, hang_m + half[2], mass_kg)
+        self._follow_payload()
+
+    def release_payload(self) -> None:
+        """Open the gripper: the box stays where it is."""
+        if self._payload is not None:
+            self._follow_payload()
+            self._payload = None
+
+    def _follow_payload(self) -> None:
+        """Put the carried box below the tool (level, yawed with joint 1); apply its weight."""
+        if self._payload is None:
+            return
+        client = self._require_client()
+        body, drop_m, mass_kg = self._payload
+        tool = client.getLinkState(self._body, self._tool, computeForwardKinematics=True)[4]
+        yaw = client.getJointState(self._body, self._joints[0])[0]
+        centre = [tool[0], tool[1], tool[2] - drop_m]
+        client.resetBasePositionAndOrientation(
+            body, centre, client.getQuaternionFromEuler([0.0, 0.0, yaw])
+        )
+        client.applyExternalForce(
+            self._body, self._tool, [0.0, 0.0, -9.81 * mass_kg], list(tool), pybullet.WORLD_FRAME
+        )
 
     # ---------------------------------------------------------------- lifecycle hooks
     def _on_configure(self) -> None:
@@ -90,6 +130,7 @@ class SimDriver(Driver):
         self.sim_time_s, self.steps = 0.0, 0
         self._pending.clear()
         self._target = None
+        self._payload = None
         self._rng = np.random.default_rng(self.seed)
         self._brake()
 
@@ -105,6 +146,7 @@ class SimDriver(Driver):
             self._disconnect()
             raise ConfigurationError(f"sim driver: joints {missing} not in {self.urdf_path}")
         self._joints = [by_name[n][0] for n in self.joint_names]
+        self._tool = self._client.getNumJoints(self._body) - 1  # the URDF's last link: tool0
         self._force_nm = np.array([by_name[n][1] for n in self.joint_names])
         self._max_speed_rad_s = np.array([by_name[n][2] for n in self.joint_names])
         if np.any(self._force_nm <= 0) or np.any(self._max_speed_rad_s <= 0):
@@ -172,6 +214,7 @@ class SimDriver(Driver):
             self._release_due()
             if self._target is not None:
                 self._apply(self._target, self.sim_time_s)
+            self._follow_payload()
             client.stepSimulation()
             self.steps += 1
             self.sim_time_s = self.steps * self.physics_step_s

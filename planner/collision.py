@@ -5,6 +5,11 @@ Models:
   (shoulder→elbow), the forearm capsule (elbow→A) and the end-effector sphere at A.
 - ``ee``: the paper's model, point A alone.
 
+A carried box (``robot.payload``, body model only) is one more link, "payload": its axis-aligned
+bounding box (the box turns with θ1, so the bounds are exact at θ1 = 0°, 90° and conservative in
+between) against each obstacle, with the exact signed distance between two axis-aligned boxes
+(spheres: to their centre; cylinders: through their own bounding box, conservative).
+
 The clearance of a (link, obstacle) pair is the signed distance between the link's core (segment or
 point) and the obstacle, minus the link radius and the margin: negative means collision. Spheres
 use the closed-form segment distance; boxes (axis-aligned) and vertical cylinders minimise their
@@ -51,6 +56,30 @@ def point_signed_distance(obstacle: Obstacle, p_mm: np.ndarray) -> np.ndarray:
         outside = np.hypot(np.maximum(qr, 0.0), np.maximum(qz, 0.0))
         return outside + np.minimum(np.maximum(qr, qz), 0.0)
     raise TypeError(f"unknown obstacle type {type(obstacle).__name__}")
+
+
+def bounds_signed_distance(
+    obstacle: Obstacle, centre_mm: np.ndarray, half_mm: np.ndarray
+) -> np.ndarray:
+    """Signed distance (mm) from axis-aligned boxes (centre, half extents; (..., 3)) to an
+    obstacle: exact for boxes and spheres, never over-estimated for cylinders."""
+    centre = np.asarray(centre_mm, dtype=float)
+    half = np.asarray(half_mm, dtype=float)
+    if isinstance(obstacle, Sphere):
+        q = np.abs(np.asarray(obstacle.center_mm) - centre) - half
+        return _box_distance(q) - obstacle.radius_mm
+    if isinstance(obstacle, Box):
+        other = np.asarray(obstacle.size_mm, dtype=float) / 2.0
+    elif isinstance(obstacle, Cylinder):
+        other = np.array([obstacle.radius_mm, obstacle.radius_mm, obstacle.height_mm / 2.0])
+    else:
+        raise TypeError(f"unknown obstacle type {type(obstacle).__name__}")
+    return _box_distance(np.abs(np.asarray(obstacle.center_mm) - centre) - half - other)
+
+
+def _box_distance(q: np.ndarray) -> np.ndarray:
+    """Signed distance of a point from a box, given |p − c| − half per axis (..., 3)."""
+    return np.linalg.norm(np.maximum(q, 0.0), axis=-1) + np.minimum(np.max(q, axis=-1), 0.0)
 
 
 def segment_signed_distance(obstacle: Obstacle, p0: np.ndarray, p1: np.ndarray) -> np.ndarray:
@@ -116,7 +145,8 @@ class CollisionChecker:
     def link_names(self) -> tuple[str, ...]:
         if self.model == "ee":
             return ("end_effector",)
-        return tuple(s.name for s in self.robot.link_shapes())
+        names = tuple(s.name for s in self.robot.link_shapes())
+        return (*names, "payload") if self.robot.payload is not None else names
 
     @property
     def pairs(self) -> list[tuple[str, str]]:
@@ -126,7 +156,9 @@ class CollisionChecker:
     @property
     def lipschitz_mm_per_rad(self) -> np.ndarray:
         reach = self.robot.l2_mm + self.robot.l3_mm
-        return np.array([reach, reach, self.robot.l3_mm])
+        payload = self.robot.payload
+        turn = 0.0 if payload is None or self.model == "ee" else np.sqrt(2.0) * payload.half_diagonal_mm
+        return np.array([reach + turn, reach, self.robot.l3_mm])
 
     def displacement_bound_mm(self, dq_deg: np.ndarray) -> np.ndarray:
         """Upper bound on any arm point's travel for joint changes dq (degrees), shape (...,)."""
@@ -162,6 +194,11 @@ class CollisionChecker:
                 else:
                     d = segment_signed_distance(obs, p0, p1)
                 cols.append(d - radius - self.margin_mm)
+        payload = self.robot.payload
+        if payload is not None and self.model == "body":
+            centre, half = payload.bounds(tip, np.radians(q_deg[:, 0]))
+            for obs in self.obstacles:
+                cols.append(bounds_signed_distance(obs, centre, half) - self.margin_mm)
         if not cols:
             return np.full((len(q_deg), 0), np.inf)
         return np.stack(cols, axis=-1)

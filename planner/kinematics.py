@@ -49,6 +49,38 @@ class LinkShape:
 
 
 @dataclass(frozen=True)
+class Payload:
+    """A carried box hanging level below point A, part of the arm while it is carried.
+
+    The arm has no wrist: a palletizer's parallelogram keeps the tool level, so the box stays
+    level and turns with θ1 (its first edge lies along the arm's radial direction).
+    ``size_mm`` = (radial, tangential, height); ``hang_mm`` = from A down to the box's top face.
+    """
+
+    size_mm: tuple[float, float, float]
+    hang_mm: float
+
+    @property
+    def half_diagonal_mm(self) -> float:
+        """Half the footprint's diagonal: how far a corner is from the box's vertical axis."""
+        return math.hypot(self.size_mm[0], self.size_mm[1]) / 2.0
+
+    def bounds(self, tip_mm: np.ndarray, theta1_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Axis-aligned bounding box (centre, half extents), shape (..., 3) each, in mm.
+
+        ``tip_mm`` is point A (..., 3), ``theta1_rad`` the box's yaw (...,).
+        """
+        c, s = np.abs(np.cos(theta1_rad)), np.abs(np.sin(theta1_rad))
+        radial, tangential, height = (v / 2.0 for v in self.size_mm)
+        half = np.stack(
+            np.broadcast_arrays(c * radial + s * tangential, s * radial + c * tangential, height),
+            axis=-1,
+        )
+        centre = np.asarray(tip_mm, dtype=float) - np.array([0.0, 0.0, self.hang_mm + height])
+        return centre, half
+
+
+@dataclass(frozen=True)
 class Palletizer:
     """The robot description: D-H lengths, inclusive joint limits and the link volumes.
 
@@ -70,6 +102,7 @@ class Palletizer:
     pedestal_radius_mm: float = 350.0
     floor_z_mm: float = -1800.0
     joint_names: tuple[str, str, str] = field(default=JOINT_NAMES)
+    payload: Payload | None = None  # the box carried below A, if any (collision model only)
 
     # ---------------------------------------------------------------- description
     def dh_table(self) -> tuple[DHRow, DHRow, DHRow]:

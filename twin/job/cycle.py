@@ -1,0 +1,326 @@
+"""The pick-place cycle of one box as verified, timed motions.
+
+descend (onto the carton, slower at the end) → grip → lift (straight up) → transfer (planned,
+carrying the box) → approach (straight down onto the place, slower at the end) → release →
+retreat (straight up) → return (planned, empty) to above the pick.
+
+Straight moves are sampled every ``LINE_STEP_MM`` along the line, solved by IK on the branch of
+the previous sample, and certified like the planner's moves (``CollisionChecker.move_is_clear``).
+The transfers are planned by the chosen planner on the whole-arm model with the carried box as
+one more link (``Palletizer.payload``) against the fixed obstacles and every box placed so far.
+Collision checks: the arm against everything; the carried box against everything but what it
+rests on while it is set down or picked up. Every motion is timed within the joint limits (and,
+for straight moves, the job's end-effector speed) and verified again by its timing.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+import planner
+from planner.collision import CollisionChecker
+from planner.kinematics import Palletizer
+from planner.obstacles import Obstacle
+from planner.problem import PlanningProblem
+from planner.trajectory import Trajectory, TrajectoryError, retime
+from twin.errors import NoPathError
+from twin.job.layout import (
+    Placement,
+    box_obstacle,
+    grip_point_mm,
+    ik_near,
+    pick_deg,
+    stack_before,
+    supports,
+)
+from twin.job.spec import Job
+from twin.pipeline import SHORTCUT_BUFFER_MM, ee_path_length
+
+LINE_STEP_MM = 5.0
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One motion sent to the arm: a timed joint path, and what the arm holds meanwhile."""
+
+    name: str
+    path_deg: np.ndarray
+    trajectory: Trajectory
+    carrying: bool
+    rest_on: tuple[str, ...]  # obstacles the carried box may touch during this motion
+    planner: str | None = None  # the grid/sampling planner for transfers
+    planning_time_s: float = 0.0
+    path_cost_mm: float | None = None
+    bound_s: float = 0.0  # the physical lower bound of its duration
+
+
+@dataclass(frozen=True)
+class BoxCycle:
+    """The segments of one box; the gripper closes after ``grip_after`` and opens after
+    ``release_after`` (segment indices)."""
+
+    placement: Placement
+    segments: list[Segment]
+    grip_after: int
+    release_after: int
+
+    @property
+    def planning_time_s(self) -> float:
+        return sum(s.planning_time_s for s in self.segments)
+
+
+@dataclass
+class Checkers:
+    """The two collision checks of a motion: the arm, and the carried box (if any)."""
+
+    arm: CollisionChecker
+    carried: CollisionChecker | None
+
+    @classmethod
+    def build(
+        cls, job: Job, obstacles: tuple[Obstacle, ...], carrying: bool, rest_on: tuple[str, ...]
+    ) -> Checkers:
+        arm = CollisionChecker(job.robot, obstacles, job.margin_mm)
+        if not carrying:
+            return cls(arm, None)
+        others = tuple(o for o in obstacles if o.name not in rest_on)
+        return cls(arm, CollisionChecker(carrier(job), others, job.margin_mm))
+
+    def clearance(self, q_deg: np.ndarray) -> np.ndarray:
+        c = self.arm.clearance(q_deg)
+        return c if self.carried is None else np.minimum(c, self.carried.clearance(q_deg))
+
+    def moves_clear(self, path_deg: np.ndarray) -> bool:
+        a, b = path_deg[:-1], path_deg[1:]
+        ok = self.arm.move_is_clear(a, b)
+        if self.carried is not None:
+            ok &= self.carried.move_is_clear(a, b)
+        return bool(np.all(ok)) and bool(np.all(self.clearance(path_deg) >= 0))
+
+    def blocker(self, path_deg: np.ndarray) -> tuple[str, str] | None:
+        bad = path_deg[self.clearance(path_deg) < 0]
+        for checker in (self.arm, self.carried):
+            if checker is not None and len(bad) and np.any(checker.clearance(bad) < 0):
+                return checker.blocker(bad[checker.clearance(bad) < 0])
+        return None
+
+
+def carrier(job: Job) -> Palletizer:
+    """The robot description while it carries the job's box."""
+    return replace(job.robot, payload=job.payload)
+
+
+def motion_bound_s(robot: Palletizer, path_deg: np.ndarray) -> float:
+    """Max over joints of the least time for its displacement at its speed and acceleration."""
+    d = np.radians(np.abs(np.asarray(path_deg[-1]) - np.asarray(path_deg[0])))
+    v = np.radians(robot.max_velocity_deg_s)
+    a = np.radians(robot.max_acceleration_deg_s2)
+    t = np.where(d >= v * v / a, d / v + v / a, 2.0 * np.sqrt(d / a))
+    return float(t.max())
+
+
+def line_path(robot: Palletizer, q_from_deg: np.ndarray, p_to_mm: np.ndarray) -> np.ndarray | None:
+    """Joint path (N, 3) moving point A straight from FK(q_from) to p_to; None if out of reach."""
+    p0 = robot.forward_deg(q_from_deg)
+    n = max(1, math.ceil(float(np.linalg.norm(p_to_mm - p0)) / LINE_STEP_MM))
+    path = [np.asarray(q_from_deg, dtype=float)]
+    for t in np.arange(1, n + 1) / n:
+        q = ik_near(robot, p0 + t * (p_to_mm - p0), path[-1])
+        if q is None:
+            return None
+        path.append(q)
+    return np.array(path)
+
+
+def timed(
+    robot: Palletizer, path_deg: np.ndarray, checks: Checkers, speed_mm_s: float | None
+) -> Trajectory:
+    """Retime a verified path (shortcuts and blends checked; speed-limited at A if asked)."""
+    v = np.radians(robot.max_velocity_deg_s)
+    a = np.radians(robot.max_acceleration_deg_s2)
+    if speed_mm_s is not None and len(path_deg) > 1:
+        chords = np.linalg.norm(np.diff(robot.forward_deg(path_deg), axis=0), axis=1)
+        joint_s = np.max(np.radians(np.abs(np.diff(path_deg, axis=0))) / v, axis=1)
+        peak = float(np.max(chords / np.maximum(joint_s, 1e-12)))
+        v = v * min(1.0, speed_mm_s / max(peak, 1e-9))
+    reason = ""
+    for buffer_mm in (SHORTCUT_BUFFER_MM, 0.0):
+
+        def free(q_deg: np.ndarray, buffer_mm: float = buffer_mm) -> bool:
+            return bool(np.all(checks.clearance(np.atleast_2d(q_deg)) >= buffer_mm))
+
+        try:
+            return retime(path_deg, v, a, free, path_length=ee_path_length(robot))
+        except TrajectoryError as exc:
+            reason = str(exc)
+    raise NoPathError(f"no executable motion: {reason}")
+
+
+class CyclePlanner:
+    """Builds each box's cycle against the stack as it is before that box."""
+
+    def __init__(self, job: Job, plan: list[Placement], method: str = "hmdp", seed: int = 0):
+        self.job, self.plan, self.method, self.seed = job, plan, method, seed
+        q = pick_deg(job)
+        if q is None:
+            raise NoPathError("the pick is out of reach")
+        self.grip_deg = q
+        self.above_pick_deg = self._ik(
+            grip_point_mm(job, _pick_centre(job)) + [0, 0, job.motion.lift_mm], q, "above the pick"
+        )
+
+    def _ik(self, p_mm: np.ndarray, ref: np.ndarray, what: str) -> np.ndarray:
+        q = ik_near(self.job.robot, p_mm, ref)
+        if q is None:
+            raise NoPathError(f"{what}: point A {np.round(p_mm, 1).tolist()} mm is out of reach")
+        return q
+
+    def straight(
+        self,
+        name: str,
+        q_from: np.ndarray,
+        p_to: np.ndarray,
+        checks: Checkers,
+        speed_mm_s: float,
+        carrying: bool,
+        rest_on: tuple[str, ...],
+        who: str,
+    ) -> Segment:
+        robot = self.job.robot
+        path = line_path(robot, q_from, p_to)
+        if path is None:
+            raise NoPathError(f"{who}: {name}: the straight move leaves the reach at some point")
+        if not checks.moves_clear(path):
+            hit = checks.blocker(path)
+            what = f"the {hit[0]} hits {hit[1]}" if hit else "a move is not certified clear"
+            raise NoPathError(f"{who}: {name}: {what}")
+        traj = timed(robot, path, checks, speed_mm_s)
+        return Segment(name, path, traj, carrying, rest_on, bound_s=motion_bound_s(robot, path))
+
+    def transfer(
+        self,
+        name: str,
+        q_from: np.ndarray,
+        q_to: np.ndarray,
+        obstacles: tuple[Obstacle, ...],
+        carrying: bool,
+        who: str,
+    ) -> Segment:
+        job = self.job
+        robot = carrier(job) if carrying else job.robot
+        problem = PlanningProblem(
+            robot=robot,
+            obstacles=obstacles,
+            margin_mm=job.margin_mm,
+            start_deg=tuple(q_from),
+            goal_deg=tuple(q_to),
+            seed=self.seed,
+        )
+        result = planner.plan(problem, self.method)
+        if not result.feasible:
+            raise NoPathError(f"{who}: {name} ({result.planner}): {result.reason}")
+        checks = Checkers.build(job, obstacles, carrying, ())
+        traj = timed(job.robot, result.path_deg, checks, None)
+        return Segment(
+            name,
+            result.path_deg,
+            traj,
+            carrying,
+            (),
+            planner=result.planner,
+            planning_time_s=result.planning_time_s,
+            path_cost_mm=result.path_cost_mm,
+            bound_s=motion_bound_s(job.robot, result.path_deg),
+        )
+
+    def box_cycle(self, p: Placement, q_start: np.ndarray) -> BoxCycle:
+        """Every segment of box p, from q_start (usually above the pick) back to above the pick."""
+        job, m = self.job, self.job.motion
+        who = p.label
+        before = stack_before(job, self.plan, p.number)
+        after = (*before, _placed(job, p))
+        segments: list[Segment] = []
+        if np.max(np.abs(q_start - self.above_pick_deg)) > 1e-6:
+            segments.append(
+                self.transfer("to_pick", q_start, self.above_pick_deg, before, False, who)
+            )
+        grip_at = grip_point_mm(job, _pick_centre(job))
+        empty = Checkers.build(job, before, False, ())
+        segments += self._descent("descend", self.above_pick_deg, grip_at, empty, False, (), who)
+        grip_after = len(segments) - 1
+        picked_from = ("conveyor",)
+        lifting = Checkers.build(job, before, True, picked_from)
+        lift = self.straight(
+            "lift",
+            self.grip_deg,
+            grip_at + [0, 0, m.lift_mm],
+            lifting,
+            m.speed_mm_s,
+            True,
+            picked_from,
+            who,
+        )
+        segments.append(lift)
+        assert p.place_deg is not None
+        place_at = grip_point_mm(job, np.array(p.center_mm))
+        above = self._ik(
+            place_at + [0, 0, m.approach_mm], np.array(p.place_deg), f"{who}: above its place"
+        )
+        segments.append(self.transfer("transfer", lift.path_deg[-1], above, before, True, who))
+        rest = supports(job, p, before)
+        setting = Checkers.build(job, before, True, rest)
+        segments += self._descent("approach", above, place_at, setting, True, rest, who)
+        release_after = len(segments) - 1
+        leaving = Checkers.build(job, after, False, ())
+        retreat = self.straight(
+            "retreat",
+            segments[-1].path_deg[-1],
+            place_at + [0, 0, m.retreat_mm],
+            leaving,
+            m.speed_mm_s,
+            False,
+            (),
+            who,
+        )
+        segments.append(retreat)
+        segments.append(
+            self.transfer("return", retreat.path_deg[-1], self.above_pick_deg, after, False, who)
+        )
+        return BoxCycle(p, segments, grip_after, release_after)
+
+    def _descent(
+        self,
+        name: str,
+        q_from: np.ndarray,
+        p_to: np.ndarray,
+        checks: Checkers,
+        carrying: bool,
+        rest_on: tuple[str, ...],
+        who: str,
+    ) -> list[Segment]:
+        """Straight down to p_to: at the job's speed, then its last slow_mm slowly."""
+        m = self.job.motion
+        out = []
+        if m.slow_mm < m.approach_mm or name == "descend":
+            p_slow = p_to + [0, 0, m.slow_mm]
+            out.append(
+                self.straight(name, q_from, p_slow, checks, m.speed_mm_s, carrying, rest_on, who)
+            )
+            q_from = out[-1].path_deg[-1]
+        out.append(
+            self.straight(
+                f"{name}_slow", q_from, p_to, checks, m.slow_speed_mm_s, carrying, rest_on, who
+            )
+        )
+        return out
+
+
+def _pick_centre(job: Job) -> np.ndarray:
+    return np.array(job.pick_mm) - [0, 0, job.box_size_mm[2] / 2.0]
+
+
+def _placed(job: Job, p: Placement) -> Obstacle:
+    return box_obstacle(job, p)

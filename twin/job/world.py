@@ -1,0 +1,81 @@
+"""The twin's PyBullet world for a job: the stack grows, and the carried box is part of the arm.
+
+``JobWorld`` is a ``twin.model.world.World`` whose obstacles can be added as boxes are placed,
+and which, while a box is gripped, holds it as one more link ("payload"): the real box, level,
+yawed with θ1, hanging below point A. Its clearance to every obstacle joins the arm's (margin
+included), except to the surfaces it rests on while it is set down or picked up (``supports``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from planner.kinematics import Payload
+from planner.obstacles import Obstacle
+from twin.model.world import MM, Clearance, CollisionModel, World, pybullet
+
+
+class JobWorld(World):
+    """A World with a growing set of obstacles and an optional carried box."""
+
+    def __init__(self, *args: object, **kwargs: object) -> None:
+        super().__init__(*args, **kwargs)  # type: ignore[arg-type]
+        self._payload: tuple[Payload, int] | None = None
+        self.supports: frozenset[str] = frozenset()
+
+    def add_obstacle(self, obstacle: Obstacle) -> None:
+        """One more fixed obstacle (a placed box, a slip sheet)."""
+        self.obstacles = (*self.obstacles, obstacle)
+        self.obstacle_ids.append(self._add_obstacle(obstacle))
+
+    def grip(self, payload: Payload, supports: Sequence[str] = ()) -> None:
+        """The box is now carried (checked against everything but ``supports``)."""
+        self.release()
+        half = [v * MM / 2.0 for v in payload.size_mm]
+        col = self.client.createCollisionShape(pybullet.GEOM_BOX, halfExtents=half)
+        vis = self.client.createVisualShape(
+            pybullet.GEOM_BOX, halfExtents=half, rgbaColor=[0.8, 0.6, 0.3, 1.0]
+        )
+        body = self.client.createMultiBody(0, col, vis, [0, 0, 0])
+        self.client.setCollisionFilterGroupMask(body, -1, 0, 0)
+        self._payload = (payload, body)
+        self.supports = frozenset(supports)
+        self._follow(self.joint_positions())
+
+    def release(self) -> None:
+        if self._payload is not None:
+            self.client.removeBody(self._payload[1])
+            self._payload = None
+        self.supports = frozenset()
+
+    @property
+    def carrying(self) -> bool:
+        return self._payload is not None
+
+    def set_joint_positions(self, q_rad: Sequence[float]) -> None:
+        super().set_joint_positions(q_rad)
+        self._follow(np.asarray(q_rad, dtype=float))
+
+    def _follow(self, q_rad: np.ndarray) -> None:
+        if self._payload is None:
+            return
+        payload, body = self._payload
+        tip = self.robot.forward(q_rad)
+        centre = tip - np.array([0.0, 0.0, payload.hang_mm + payload.size_mm[2] / 2.0])
+        orn = self.client.getQuaternionFromEuler([0.0, 0.0, float(q_rad[0])])
+        self.client.resetBasePositionAndOrientation(body, (centre * MM).tolist(), orn)
+
+    def clearances(self, model: CollisionModel = "body") -> list[Clearance]:
+        """The arm's pairs, then (body model, while carrying) the box's against each obstacle."""
+        out = super().clearances(model)
+        if model == "ee" or self._payload is None:
+            return out
+        body = self._payload[1]
+        for obstacle, oid in zip(self.obstacles, self.obstacle_ids, strict=True):
+            if obstacle.name in self.supports:
+                continue
+            d = self._distance_m(body, None, oid) / MM
+            out.append(Clearance("payload", obstacle.name, d - self.margin_mm))
+        return out

@@ -1,0 +1,1 @@
+"""Built-in job files (``twin job NAME``)."""
