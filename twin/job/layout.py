@@ -138,11 +138,25 @@ def slip_sheet(job: Job, layer: int) -> Box | None:
 
 
 def stack_before(job: Job, plan: list[Placement], number: int) -> tuple[Obstacle, ...]:
-    """Fixed obstacles, slip sheets laid so far and the boxes placed before box ``number``."""
+    """Fixed obstacles, slip sheets laid so far and the boxes placed before box ``number``.
+
+    A finished layer is one obstacle, the bounds of its boxes' bounds (conservative: it covers
+    the gaps between them, which no motion enters), so the collision model stays small.
+    """
     layer = plan[number - 1].layer
     sheets = [s for k in range(1, layer + 1) if (s := slip_sheet(job, k)) is not None]
-    boxes = [box_obstacle(job, p) for p in plan[: number - 1]]
-    return (*job.fixed_obstacles(), *sheets, *boxes)
+    done = [_layer_block(job, [p for p in plan if p.layer == k]) for k in range(1, layer)]
+    boxes = [box_obstacle(job, p) for p in plan[: number - 1] if p.layer == layer]
+    return (*job.fixed_obstacles(), *sheets, *done, *boxes)
+
+
+def _layer_block(job: Job, layer: list[Placement]) -> Box:
+    """One box covering a finished layer's boxes (their axis-aligned bounds)."""
+    boxes = [box_obstacle(job, p) for p in layer]
+    lo = np.min([np.subtract(b.center_mm, np.array(b.size_mm) / 2) for b in boxes], axis=0)
+    hi = np.max([np.add(b.center_mm, np.array(b.size_mm) / 2) for b in boxes], axis=0)
+    name = f"layer_L{layer[0].layer}"
+    return Box(name, tuple((lo + hi) / 2), tuple(hi - lo))
 
 
 def supports(job: Job, p: Placement, obstacles: tuple[Obstacle, ...]) -> tuple[str, ...]:

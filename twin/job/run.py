@@ -1,0 +1,242 @@
+"""Run a job: every box's cycle planned against the stack, verified, then executed in one session.
+
+Each motion goes through the same run loop, command guard (whole-arm model with the carried box)
+and recorder as ``twin run``; the twin's mirror and the guard's checker are ``JobWorld``s that
+grow with the stack and carry the gripped box. The job stops at the first motion that stops (the
+reason names the box), or when a box has no path (NoPathError naming the box and what blocks it).
+``from_box`` N takes boxes 1..N−1 as placed (a partial pallet) and starts from N.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from twin.execution.loop import RunSink, SimClock, WallClock, execute
+from twin.execution.safety import ClearanceCheck, CommandGuard
+from twin.job.cycle import BoxCycle, CyclePlanner
+from twin.job.layout import Placement, box_obstacle, grip_point_mm, refuse_unbuildable, slip_sheet
+from twin.job.session import HeldDriver, grip, release
+from twin.job.spec import Job
+from twin.job.world import JobWorld
+from twin.pipeline import RunOptions, make_driver
+
+
+@dataclass
+class BoxResult:
+    """One placed (or attempted) box: targets and measurements in mm, times in s."""
+
+    number: int
+    layer: int
+    index: int
+    target_mm: list[float]
+    measured_mm: list[float] | None = None
+    error_mm: float | None = None
+    cycle_time_s: float | None = None
+    planning_time_ms: float | None = None
+    min_clearance_mm: float | None = None
+    bound_s: float = 0.0
+    placed: bool = False
+
+
+@dataclass
+class JobReport:
+    job: str
+    planner: str
+    driver: str
+    boxes_total: int
+    from_box: int
+    boxes: list[BoxResult] = field(default_factory=list)
+    job_time_s: float = 0.0
+    wall_time_s: float = 0.0
+    bound_s: float = 0.0
+    stopped: str | None = None
+    log: str | None = None
+
+    def summary(self) -> dict[str, object]:
+        """The ``twin job --json`` object."""
+        placed = [b for b in self.boxes if b.placed]
+        cycles = [b.cycle_time_s for b in placed if b.cycle_time_s is not None]
+        plans = [b.planning_time_ms for b in self.boxes if b.planning_time_ms is not None]
+        errors = [b.error_mm for b in placed if b.error_mm is not None]
+        clear = [b.min_clearance_mm for b in self.boxes if b.min_clearance_mm is not None]
+        return {
+            "job": self.job,
+            "planner": self.planner,
+            "driver": self.driver,
+            "boxes_total": self.boxes_total,
+            "from_box": self.from_box,
+            "boxes_placed": len(placed),
+            "job_time_s": self.job_time_s,
+            "wall_time_s": self.wall_time_s,
+            "real_time_factor": self.job_time_s / self.wall_time_s if self.wall_time_s else None,
+            "cycle_time_s_mean": float(np.mean(cycles)) if cycles else None,
+            "cycle_time_s_max": max(cycles) if cycles else None,
+            "picks_per_hour": 3600.0 * len(placed) / self.job_time_s if placed else None,
+            "planning_time_ms_median": float(np.median(plans)) if plans else None,
+            "planning_time_ms_max": max(plans) if plans else None,
+            "max_placement_error_mm": max(errors) if errors else None,
+            "min_clearance_mm": min(clear) if clear else None,
+            "time_over_bound": self.job_time_s / self.bound_s if self.bound_s else None,
+            "stopped": self.stopped,
+            "log": self.log,
+            "boxes": [vars(b) for b in self.boxes],
+        }
+
+
+@dataclass(frozen=True)
+class _Cell:
+    """What ``make_driver`` needs of a scenario: the robot and where the sim arm starts."""
+
+    robot: object
+    start_deg: np.ndarray
+
+
+Progress = Callable[[BoxResult], None]
+
+
+def run_job(
+    job: Job,
+    options: RunOptions,
+    *,
+    from_box: int = 1,
+    sink: RunSink | None = None,
+    progress: Progress | None = None,
+) -> JobReport:
+    """Build the pallet from box ``from_box`` on (raises NoPathError, DriverFailure...)."""
+    from twin.errors import InputError
+
+    check = refuse_unbuildable(job)
+    plan = check.placements
+    if not 1 <= from_box <= len(plan):
+        raise InputError(f"--from-box {from_box} is outside [1, {len(plan)}]")
+    cycles = CyclePlanner(job, plan, options.planner, options.seed)
+    start = np.array(job.home_deg) if job.home_deg is not None else cycles.above_pick_deg
+    report = JobReport(job.name, options.planner, options.driver, len(plan), from_box)
+    period = 1.0 / options.rate_hz
+    realtime = options.driver != "sim" or options.gui
+    clock = WallClock(period) if realtime else SimClock(period)
+    driver = HeldDriver(make_driver(options, _Cell(job.robot, start)))  # type: ignore[arg-type]
+    standing = _standing(job, plan, from_box)
+    wall0 = time.perf_counter()
+    with (
+        JobWorld(job.robot, standing, job.margin_mm, gui=options.gui) as mirror,
+        JobWorld(job.robot, standing, job.margin_mm) as checker,
+    ):
+        worlds = (mirror, checker)
+        guard = CommandGuard.for_robot(
+            job.robot, ClearanceCheck(checker, "body").violation, armed=True
+        )
+        if sink is not None:
+            sink.event(clock.now_s(), "job_started", job=job.name, from_box=from_box)
+        try:
+            driver.configure()
+            q = np.degrees(driver.read(clock.now_s(), period).position_rad)
+            for p in plan[from_box - 1 :]:
+                _add_sheet(job, p, worlds)
+                cycle = cycles.box_cycle(p, q)
+                box = _run_box(job, cycle, driver, worlds, guard, clock, sink, report)
+                report.boxes.append(box)
+                if progress is not None:
+                    progress(box)
+                if report.stopped is not None:
+                    break
+                for w in worlds:
+                    w.add_obstacle(box_obstacle(job, p))
+                q = np.degrees(driver.read(clock.now_s(), period).position_rad)
+        finally:
+            driver.end()
+    report.job_time_s = clock.now_s()
+    report.wall_time_s = time.perf_counter() - wall0
+    report.bound_s = sum(b.bound_s for b in report.boxes)
+    if sink is not None:
+        sink.event(
+            clock.now_s(),
+            "job_finished" if report.stopped is None else "job_stopped",
+            level="info" if report.stopped is None else "error",
+            boxes_placed=sum(b.placed for b in report.boxes),
+            stopped=report.stopped,
+        )
+    return report
+
+
+def _standing(job: Job, plan: list[Placement], from_box: int) -> tuple:
+    """The obstacles before the first box run: fixed ones, sheets and boxes taken as placed."""
+    done = plan[: from_box - 1]
+    layers = {p.layer for p in done}
+    sheets = [s for k in sorted(layers) if (s := slip_sheet(job, k)) is not None]
+    return (*job.fixed_obstacles(), *sheets, *(box_obstacle(job, p) for p in done))
+
+
+def _add_sheet(job: Job, p: Placement, worlds: tuple[JobWorld, ...]) -> None:
+    sheet = slip_sheet(job, p.layer)
+    if sheet is not None and all(o.name != sheet.name for o in worlds[0].obstacles):
+        for w in worlds:
+            w.add_obstacle(sheet)
+
+
+def _run_box(
+    job: Job,
+    cycle: BoxCycle,
+    driver: HeldDriver,
+    worlds: tuple[JobWorld, ...],
+    guard: CommandGuard,
+    clock: SimClock | WallClock,
+    sink: RunSink | None,
+    report: JobReport,
+) -> BoxResult:
+    p = cycle.placement
+    target = grip_point_mm(job, np.array(p.center_mm))
+    box = BoxResult(
+        p.number,
+        p.layer,
+        p.index,
+        [float(v) for v in p.center_mm],
+        planning_time_ms=1000.0 * cycle.planning_time_s,
+        bound_s=sum(s.bound_s for s in cycle.segments),
+    )
+    t_start = clock.now_s()
+    clearance = math.inf
+    for k, seg in enumerate(cycle.segments):
+        for w in worlds:
+            if seg.carrying:
+                w.grip(job.payload, seg.rest_on)
+            else:
+                w.release()
+        end_mm = job.robot.forward(seg.trajectory.goal_rad)
+        result = execute(driver, seg.trajectory, worlds[0], guard, clock, end_mm, sink=sink)
+        if result.min_clearance_mm is not None:
+            clearance = min(clearance, result.min_clearance_mm)
+        if result.stopped is not None:
+            report.stopped = f"{p.label}, {seg.name}: {result.stopped}"
+            break
+        if k == cycle.grip_after:
+            grip(driver.inner, job)
+            if sink is not None:
+                sink.event(clock.now_s(), "picked", box=p.number, layer=p.layer, index=p.index)
+        if k == cycle.release_after:
+            measured = job.robot.forward(np.radians(result.final_joints_deg))
+            centre = measured - [0, 0, job.hang_mm + job.box_size_mm[2] / 2.0]
+            release(driver.inner)
+            box.measured_mm = [float(v) for v in centre]
+            box.error_mm = float(np.linalg.norm(measured - target))
+            box.placed = True
+            if sink is not None:
+                sink.event(
+                    clock.now_s(),
+                    "placed",
+                    box=p.number,
+                    layer=p.layer,
+                    index=p.index,
+                    target_mm=box.target_mm,
+                    measured_mm=box.measured_mm,
+                    error_mm=box.error_mm,
+                )
+    box.min_clearance_mm = None if math.isinf(clearance) else clearance
+    if report.stopped is None:
+        box.cycle_time_s = clock.now_s() - t_start
+    return box
