@@ -18,6 +18,7 @@ COMMANDS: dict[str, str] = {
     "check": "twin.cli.commands.check",
     "plan": "twin.cli.commands.plan",
     "run": "twin.cli.commands.run",
+    "job": "twin.cli.commands.job",
     "servo-sim": "twin.cli.commands.servo_sim",
     "replay": "twin.cli.commands.replay",
     "compare": "twin.cli.commands.compare",

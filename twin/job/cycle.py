@@ -35,6 +35,7 @@ from twin.job.layout import (
     pick_deg,
     stack_before,
     supports,
+    up_mm,
 )
 from twin.job.spec import Job
 from twin.pipeline import SHORTCUT_BUFFER_MM, ee_path_length
@@ -169,7 +170,7 @@ class CyclePlanner:
             raise NoPathError("the pick is out of reach")
         self.grip_deg = q
         self.above_pick_deg = self._ik(
-            grip_point_mm(job, _pick_centre(job)) + [0, 0, job.motion.lift_mm], q, "above the pick"
+            grip_point_mm(job, _pick_centre(job)) + up_mm(job.motion.lift_mm), q, "above the pick"
         )
 
     def _ik(self, p_mm: np.ndarray, ref: np.ndarray, what: str) -> np.ndarray:
@@ -256,7 +257,7 @@ class CyclePlanner:
         lift = self.straight(
             "lift",
             self.grip_deg,
-            grip_at + [0, 0, m.lift_mm],
+            grip_at + up_mm(m.lift_mm),
             lifting,
             m.speed_mm_s,
             True,
@@ -267,7 +268,7 @@ class CyclePlanner:
         assert p.place_deg is not None
         place_at = grip_point_mm(job, np.array(p.center_mm))
         above = self._ik(
-            place_at + [0, 0, m.approach_mm], np.array(p.place_deg), f"{who}: above its place"
+            place_at + up_mm(m.approach_mm), np.array(p.place_deg), f"{who}: above its place"
         )
         segments.append(self.transfer("transfer", lift.path_deg[-1], above, before, True, who))
         rest = supports(job, p, before)
@@ -278,7 +279,7 @@ class CyclePlanner:
         retreat = self.straight(
             "retreat",
             segments[-1].path_deg[-1],
-            place_at + [0, 0, m.retreat_mm],
+            place_at + up_mm(m.retreat_mm),
             leaving,
             m.speed_mm_s,
             False,
@@ -305,7 +306,7 @@ class CyclePlanner:
         m = self.job.motion
         out = []
         if m.slow_mm < m.approach_mm or name == "descend":
-            p_slow = p_to + [0, 0, m.slow_mm]
+            p_slow = p_to + up_mm(m.slow_mm)
             out.append(
                 self.straight(name, q_from, p_slow, checks, m.speed_mm_s, carrying, rest_on, who)
             )
@@ -319,7 +320,7 @@ class CyclePlanner:
 
 
 def _pick_centre(job: Job) -> np.ndarray:
-    return np.array(job.pick_mm) - [0, 0, job.box_size_mm[2] / 2.0]
+    return np.array(job.pick_mm) - up_mm(job.box_size_mm[2] / 2.0)
 
 
 def _placed(job: Job, p: Placement) -> Obstacle:

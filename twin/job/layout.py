@@ -62,6 +62,11 @@ class JobCheck:
         return not self.problems
 
 
+def up_mm(dz_mm: float) -> np.ndarray:
+    """A vertical offset (mm)."""
+    return np.array([0.0, 0.0, dz_mm])
+
+
 def ik_near(robot: Palletizer, p_mm: np.ndarray, ref_deg: np.ndarray | None) -> np.ndarray | None:
     """The joint solution for point A at p_mm closest to ref_deg (first if no ref), or None."""
     solutions = robot.inverse(np.asarray(p_mm, dtype=float))
@@ -74,11 +79,11 @@ def ik_near(robot: Palletizer, p_mm: np.ndarray, ref_deg: np.ndarray | None) -> 
 
 def grip_point_mm(job: Job, box_center_mm: np.ndarray) -> np.ndarray:
     """Point A holding a box whose centre is box_center_mm."""
-    return np.asarray(box_center_mm, dtype=float) + [0, 0, job.box_size_mm[2] / 2 + job.hang_mm]
+    return np.asarray(box_center_mm, dtype=float) + up_mm(job.box_size_mm[2] / 2 + job.hang_mm)
 
 
 def pick_deg(job: Job) -> np.ndarray | None:
-    return ik_near(job.robot, np.array(job.pick_mm) + [0, 0, job.hang_mm], None)
+    return ik_near(job.robot, np.array(job.pick_mm) + up_mm(job.hang_mm), None)
 
 
 def layer_bottoms_mm(job: Job) -> list[float]:
@@ -160,7 +165,7 @@ def _layer_block(job: Job, layer: list[Placement]) -> Box:
 
 
 def supports(job: Job, p: Placement, obstacles: tuple[Obstacle, ...]) -> tuple[str, ...]:
-    """Names of the obstacles the box rests on at its target (top face at its bottom, overlapping)."""
+    """Names of the obstacles the box rests on at its target (top at its bottom, overlapping)."""
     bottom = p.center_mm[2] - job.box_size_mm[2] / 2.0
     half = footprint(job, p).half_bounds_mm()
     out = []
@@ -185,8 +190,8 @@ def check_job(job: Job) -> JobCheck:
     margin = job.margin_mm
     if pick_deg(job) is None:
         result.problems.append(
-            f"conveyor.pick_mm: point A {np.round(np.array(job.pick_mm) + [0, 0, job.hang_mm], 1).tolist()}"
-            " mm above the pick is out of reach"
+            f"conveyor.pick_mm: point A {job.hang_mm:g} mm above {list(job.pick_mm)} mm"
+            " is out of reach"
         )
     feet = [footprint(job, p) for p in plan]
     for k, p in enumerate(plan):
@@ -224,14 +229,16 @@ def _check_reach(job: Job, plan: list[Placement], p: Placement, result: JobCheck
     """IK at the place and above it, and the arm and the carried box clear there."""
     if p.place_deg is None:
         result.problems.append(
-            f"{p.label}: unreachable: no joint solution holds it at {np.round(p.center_mm, 1).tolist()} mm"
+            f"{p.label}: unreachable: no joint solution holds it at"
+            f" {np.round(p.center_mm, 1).tolist()} mm"
         )
         return
-    above = grip_point_mm(job, np.array(p.center_mm)) + [0, 0, job.motion.approach_mm]
+    above = grip_point_mm(job, np.array(p.center_mm)) + up_mm(job.motion.approach_mm)
     q_above = ik_near(job.robot, above, np.array(p.place_deg))
     if q_above is None:
         result.problems.append(
-            f"{p.label}: unreachable: no joint solution {job.motion.approach_mm:g} mm above its place"
+            f"{p.label}: unreachable: no joint solution"
+            f" {job.motion.approach_mm:g} mm above its place"
         )
         return
     obstacles = stack_before(job, plan, p.number)

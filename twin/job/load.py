@@ -263,7 +263,7 @@ def _integer(problems: _Problems, name: str, value: Any, lo: int, hi: int) -> in
 def _columns(
     problems: _Problems, where: str, table: dict[str, Any], pallet: Pallet | None
 ) -> tuple[tuple[float, float], ...] | None:
-    """rows (along the pallet's y) × columns (along x), centred, at ``pitch_mm`` or spread evenly."""
+    """rows (along the pallet's y) × columns (along x), centred, at ``pitch_mm`` or spread out."""
     rows = _integer(problems, f"{where}.rows", table.get("rows"), 1, MAX_PER_LAYER)
     cols = _integer(problems, f"{where}.columns", table.get("columns"), 1, MAX_PER_LAYER)
     if rows is None or cols is None or pallet is None:

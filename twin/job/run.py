@@ -13,13 +13,22 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 
+from planner.obstacles import Obstacle
 from twin.execution.loop import RunSink, SimClock, WallClock, execute
 from twin.execution.safety import ClearanceCheck, CommandGuard
 from twin.job.cycle import BoxCycle, CyclePlanner
-from twin.job.layout import Placement, box_obstacle, grip_point_mm, refuse_unbuildable, slip_sheet
+from twin.job.layout import (
+    Placement,
+    box_obstacle,
+    grip_point_mm,
+    refuse_unbuildable,
+    slip_sheet,
+    up_mm,
+)
 from twin.job.session import HeldDriver, grip, release
 from twin.job.spec import Job
 from twin.job.world import JobWorld
@@ -99,12 +108,20 @@ class _Cell:
 Progress = Callable[[BoxResult], None]
 
 
+class JobSink(RunSink, Protocol):
+    """A run sink that also takes the stack (``/obstacles``) and the job's own events."""
+
+    def obstacles(self, t_s: float, obstacles: tuple[Obstacle, ...]) -> None: ...
+
+    def job_event(self, t_s: float, kind: str, **fields: object) -> None: ...
+
+
 def run_job(
     job: Job,
     options: RunOptions,
     *,
     from_box: int = 1,
-    sink: RunSink | None = None,
+    sink: JobSink | None = None,
     progress: Progress | None = None,
 ) -> JobReport:
     """Build the pallet from box ``from_box`` on (raises NoPathError, DriverFailure...)."""
@@ -132,7 +149,7 @@ def run_job(
             job.robot, ClearanceCheck(checker, "body").violation, armed=True
         )
         if sink is not None:
-            sink.event(clock.now_s(), "job_started", job=job.name, from_box=from_box)
+            sink.job_event(clock.now_s(), "job_started", job=job.name, from_box=from_box)
         try:
             driver.configure()
             q = np.degrees(driver.read(clock.now_s(), period).position_rad)
@@ -147,6 +164,8 @@ def run_job(
                     break
                 for w in worlds:
                     w.add_obstacle(box_obstacle(job, p))
+                if sink is not None:
+                    sink.obstacles(clock.now_s(), mirror.obstacles)
                 q = np.degrees(driver.read(clock.now_s(), period).position_rad)
         finally:
             driver.end()
@@ -154,10 +173,9 @@ def run_job(
     report.wall_time_s = time.perf_counter() - wall0
     report.bound_s = sum(b.bound_s for b in report.boxes)
     if sink is not None:
-        sink.event(
+        sink.job_event(
             clock.now_s(),
             "job_finished" if report.stopped is None else "job_stopped",
-            level="info" if report.stopped is None else "error",
             boxes_placed=sum(b.placed for b in report.boxes),
             stopped=report.stopped,
         )
@@ -186,7 +204,7 @@ def _run_box(
     worlds: tuple[JobWorld, ...],
     guard: CommandGuard,
     clock: SimClock | WallClock,
-    sink: RunSink | None,
+    sink: JobSink | None,
     report: JobReport,
 ) -> BoxResult:
     p = cycle.placement
@@ -217,16 +235,16 @@ def _run_box(
         if k == cycle.grip_after:
             grip(driver.inner, job)
             if sink is not None:
-                sink.event(clock.now_s(), "picked", box=p.number, layer=p.layer, index=p.index)
+                sink.job_event(clock.now_s(), "picked", box=p.number, layer=p.layer, index=p.index)
         if k == cycle.release_after:
             measured = job.robot.forward(np.radians(result.final_joints_deg))
-            centre = measured - [0, 0, job.hang_mm + job.box_size_mm[2] / 2.0]
+            centre = measured - up_mm(job.hang_mm + job.box_size_mm[2] / 2.0)
             release(driver.inner)
             box.measured_mm = [float(v) for v in centre]
             box.error_mm = float(np.linalg.norm(measured - target))
             box.placed = True
             if sink is not None:
-                sink.event(
+                sink.job_event(
                     clock.now_s(),
                     "placed",
                     box=p.number,
@@ -239,4 +257,6 @@ def _run_box(
     box.min_clearance_mm = None if math.isinf(clearance) else clearance
     if report.stopped is None:
         box.cycle_time_s = clock.now_s() - t_start
+    if sink is not None:
+        sink.job_event(clock.now_s(), "box", **vars(box))
     return box

@@ -89,6 +89,7 @@ CHANNELS: dict[str, tuple[str, bool]] = {
     "/ee_pose": (rosmsg.POSE_STAMPED, False),
     "/metrics": (rosmsg.FLOAT64_ARRAY, False),
     "/events": (rosmsg.LOG, False),
+    "/job/events": (rosmsg.LOG, False),
 }
 CYCLE_TOPICS = (
     "/tf",
@@ -499,6 +500,24 @@ class RunRecorder:
         self._out.close(before_finish=self._finish)
 
     # ------------------------------------------------------------ extras
+    def obstacles(self, t_s: float, obstacles: Sequence[Obstacle]) -> None:
+        """/obstacles again, when the scene changed (a palletizing job placed a box); flushed."""
+        self._drain()
+        stamp = self._stamp(t_s)
+        markers = rosmsg.obstacle_markers(stamp, BASE_FRAME, obstacles, self.info.margin_mm)
+        self._out.write("/obstacles", stamp, rosmsg.serialize(markers))
+        self._flush(t_s)
+
+    def job_event(self, t_s: float, kind: str, **fields: object) -> None:
+        """One /job/events Log message (JSON text {"kind", "t_s", ...}); flushed at once."""
+        self._drain()
+        stamp = self._stamp(t_s)
+        text = json.dumps(to_jsonable({"kind": kind, "t_s": t_s, **fields}), default=str)
+        self._out.write(
+            "/job/events", stamp, rosmsg.serialize(rosmsg.log_msg(stamp, "info", NODE_NAME, text))
+        )
+        self._flush(t_s)
+
     def set_result(self, result: Mapping[str, Any]) -> None:
         """The run's own result (``twin run --json``), stored in ``palletizer.result`` at close."""
         self._result.update(result)

@@ -1,0 +1,120 @@
+"""``twin job FILE``: build a pallet box by box on the simulated arm, recorded to one MCAP.
+
+The work is ``twin.job.run.run_job``; this module parses, calls it and prints.
+Exit 2: a job that cannot be built (one line per box); 3: no path; 4: a stop.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from twin.pipeline import PLANNERS
+
+HELP = "run a palletizing job (pick, carry, place, box by box) on the simulated arm"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from twin.cli.output import add_json_flag
+
+    parser.add_argument("job", help="built-in job name (eur-4x3, fence-detour) or a TOML file")
+    parser.add_argument("--planner", choices=PLANNERS, default="hmdp")
+    parser.add_argument("--driver", choices=("sim", "modbus"), default="sim")
+    parser.add_argument(
+        "--from-box",
+        type=int,
+        default=1,
+        metavar="N",
+        help="resume: boxes 1..N-1 are already on the pallet (default 1)",
+    )
+    parser.add_argument("--check", action="store_true", help="check the job only, run nothing")
+    parser.add_argument("--gui", action="store_true", help="show the twin in a PyBullet window")
+    parser.add_argument("--seed", type=int, default=0, help="seed for the planner")
+    parser.add_argument("--rate", type=float, default=60.0, help="control rate in Hz (default 60)")
+    parser.add_argument("--log", type=Path, metavar="PATH", help="recording to write")
+    add_json_flag(parser)
+
+
+def run(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from twin.cli.output import print_json
+    from twin.errors import EXIT_SAFETY_STOP, InputError
+    from twin.job.layout import refuse_unbuildable
+    from twin.job.load import load_job
+    from twin.job.recording import start_job_recording
+    from twin.job.run import run_job
+    from twin.pipeline import RunOptions
+
+    if args.driver != "sim":
+        raise InputError("--driver modbus: the gripper coil is not wired to the job yet; use sim")
+    if not 1.0 <= args.rate <= 1000.0:
+        raise InputError(f"--rate {args.rate} Hz outside [1, 1000]")
+    job = load_job(args.job)
+    check = refuse_unbuildable(job)
+    if args.check:
+        gaps = ", ".join(
+            f"layer {k}: {g:.1f} mm" for k, g in check.min_gap_mm.items() if g is not None
+        )
+        print(
+            f"{job.name}: {job.boxes_total} boxes in {len(job.layers)} layers can be built"
+            f" (least gap between boxes {gaps or 'none'})"
+        )
+        return 0
+    options = RunOptions(planner=args.planner, gui=args.gui, seed=args.seed, rate_hz=args.rate)
+    todo = job.boxes_total - args.from_box + 1
+    with (
+        start_job_recording(args.log, job, options, args.from_box) as recorder,
+        tqdm(total=max(todo, 0), unit="box", disable=args.json, file=sys.stderr) as bar,
+    ):
+
+        def progress(box: object) -> None:
+            bar.set_postfix_str(f"box {box.number} error {box.error_mm or 0:.2f} mm")  # type: ignore[attr-defined]
+            bar.update(1)
+
+        report = run_job(job, options, from_box=args.from_box, sink=recorder, progress=progress)
+        report.log = str(recorder.path)
+        summary = report.summary()
+        recorder.set_result(summary)
+    if args.json:
+        print_json(summary)
+    else:
+        print_table(summary)
+    if summary["stopped"] is not None:
+        print(f"twin job: stopped: {summary['stopped']}", file=sys.stderr)
+        return EXIT_SAFETY_STOP
+    return 0
+
+
+def _f(value: object, fmt: str, none: str = "—") -> str:
+    return none if value is None else format(value, fmt)
+
+
+def print_table(s: dict[str, object]) -> None:
+    lines = [
+        f"job {s['job']}  planner {s['planner']}  driver {s['driver']}",
+        f"boxes placed        {s['boxes_placed']} of {s['boxes_total']} (from box {s['from_box']})",
+        f"job time            {_f(s['job_time_s'], '.1f')} s (wall {_f(s['wall_time_s'], '.1f')} s,"
+        f" {_f(s['real_time_factor'], '.1f')}× real time)",
+        f"cycle time          mean {_f(s['cycle_time_s_mean'], '.2f')} s,"
+        f" worst {_f(s['cycle_time_s_max'], '.2f')} s;"
+        f" {_f(s['time_over_bound'], '.2f')}× the joints' lower bound",
+        f"picks per hour      {_f(s['picks_per_hour'], '.0f')}",
+        f"planning per pick   median {_f(s['planning_time_ms_median'], '.1f')} ms,"
+        f" worst {_f(s['planning_time_ms_max'], '.1f')} ms",
+        f"min clearance       {_f(s['min_clearance_mm'], '.1f')} mm (margin included)",
+        f"max placement error {_f(s['max_placement_error_mm'], '.2f')} mm",
+        "",
+        f"{'box':>4} {'layer':>5} {'index':>5} {'target x, y, z (mm)':>26} {'error mm':>9}"
+        f" {'cycle s':>8} {'plan ms':>8}",
+    ]
+    for b in s["boxes"]:  # type: ignore[attr-defined]
+        target = ", ".join(f"{v:.0f}" for v in b["target_mm"])
+        lines.append(
+            f"{b['number']:>4} {b['layer']:>5} {b['index']:>5} {target:>26}"
+            f" {_f(b['error_mm'], '.2f'):>9} {_f(b['cycle_time_s'], '.2f'):>8}"
+            f" {_f(b['planning_time_ms'], '.1f'):>8}"
+        )
+    lines.append(f"log                 {s['log']}")
+    print("\n".join(lines))
