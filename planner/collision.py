@@ -27,6 +27,7 @@ use this certificate for every grid move; ``move_is_clear`` bisects moves it can
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -38,6 +39,9 @@ GOLDEN = (np.sqrt(5.0) - 1.0) / 2.0
 GOLDEN_ITERATIONS = 24
 REFINE_BELOW_MM = 600.0  # segment distances above this are kept as a (valid) lower bound
 CHUNK = 262_144
+# Up to this many configurations per call, boxes are measured all at once (the per-obstacle loop's
+# overhead dominates); above it, one obstacle at a time is faster.
+BATCH_BOXES_BELOW = 4096
 
 
 def point_signed_distance(obstacle: Obstacle, p_mm: np.ndarray) -> np.ndarray:
@@ -112,10 +116,13 @@ def _golden_min(
     obstacle: Obstacle, p0: np.ndarray, seg: np.ndarray, length: np.ndarray
 ) -> np.ndarray:
     """Minimum of the convex signed distance along p0 + t·seg, t in [0, 1], less its error."""
+    return _golden_search(
+        lambda t: point_signed_distance(obstacle, p0 + t[..., None] * seg), length
+    )
 
-    def f(t: np.ndarray) -> np.ndarray:
-        return point_signed_distance(obstacle, p0 + t[..., None] * seg)
 
+def _golden_search(f: Callable[[np.ndarray], np.ndarray], length: np.ndarray) -> np.ndarray:
+    """Golden-section minimum of convex f(t), t in [0, 1] (one per row), less its error bound."""
     a = np.zeros(length.shape)
     b = np.ones(length.shape)
     x1, x2 = b - GOLDEN * (b - a), a + GOLDEN * (b - a)
@@ -130,6 +137,29 @@ def _golden_min(
         f1, f2 = np.where(left, f_new, f2), np.where(left, f1, f_new)
     best = np.minimum(np.minimum(f1, f2), np.minimum(f(np.zeros_like(a)), f(np.ones_like(a))))
     return best - length * (b - a)
+
+
+def boxes_point_distance(centres: np.ndarray, halves: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Signed distance (N, K) from points (N, 3) to K axis-aligned boxes (centres, halves)."""
+    return _box_distance(np.abs(p[:, None, :] - centres[None]) - halves[None])
+
+
+def boxes_segment_distance(
+    centres: np.ndarray, halves: np.ndarray, p0: np.ndarray, p1: np.ndarray
+) -> np.ndarray:
+    """``segment_signed_distance`` for K boxes at once: (N, K), never over-estimated."""
+    seg = p1 - p0
+    length = np.linalg.norm(seg, axis=-1)
+    out = boxes_point_distance(centres, halves, p0 + 0.5 * seg) - 0.5 * length[:, None]
+    n, k = np.nonzero(out < REFINE_BELOW_MM)
+    if len(n):
+        c, h, a, d = centres[k], halves[k], p0[n], seg[n]
+
+        def f(t: np.ndarray) -> np.ndarray:
+            return _box_distance(np.abs(a + t[:, None] * d - c) - h)
+
+        out[n, k] = _golden_search(f, length[n])
+    return out
 
 
 @dataclass(frozen=True)
@@ -157,7 +187,11 @@ class CollisionChecker:
     def lipschitz_mm_per_rad(self) -> np.ndarray:
         reach = self.robot.l2_mm + self.robot.l3_mm
         payload = self.robot.payload
-        turn = 0.0 if payload is None or self.model == "ee" else np.sqrt(2.0) * payload.half_diagonal_mm
+        turn = (
+            0.0
+            if payload is None or self.model == "ee"
+            else np.sqrt(2.0) * payload.half_diagonal_mm
+        )
         return np.array([reach + turn, reach, self.robot.l3_mm])
 
     def displacement_bound_mm(self, dq_deg: np.ndarray) -> np.ndarray:
@@ -186,22 +220,37 @@ class CollisionChecker:
                 (elbow, tip, shapes[1].radius_mm),
                 (tip, tip, shapes[2].radius_mm),
             ]
-        cols = []
+        few = len(q_deg) <= BATCH_BOXES_BELOW
+        boxes = [k for k, obs in enumerate(self.obstacles) if few and isinstance(obs, Box)]
+        others = [k for k in range(len(self.obstacles)) if k not in set(boxes)]
+        centres = np.array([self.obstacles[k].center_mm for k in boxes]).reshape(-1, 3)
+        halves = np.array([self.obstacles[k].size_mm for k in boxes]).reshape(-1, 3) / 2.0  # type: ignore[union-attr]
+        blocks = []
         for p0, p1, radius in cores:
-            for obs in self.obstacles:
+            d = np.empty((len(q_deg), len(self.obstacles)))
+            if boxes and p0 is p1:
+                d[:, boxes] = boxes_point_distance(centres, halves, p0)
+            elif boxes:
+                d[:, boxes] = boxes_segment_distance(centres, halves, p0, p1)
+            for k in others:
+                obs = self.obstacles[k]
                 if p0 is p1:
-                    d = point_signed_distance(obs, p0)
+                    d[:, k] = point_signed_distance(obs, p0)
                 else:
-                    d = segment_signed_distance(obs, p0, p1)
-                cols.append(d - radius - self.margin_mm)
+                    d[:, k] = segment_signed_distance(obs, p0, p1)
+            blocks.append(d - radius - self.margin_mm)
         payload = self.robot.payload
         if payload is not None and self.model == "body":
             centre, half = payload.bounds(tip, np.radians(q_deg[:, 0]))
-            for obs in self.obstacles:
-                cols.append(bounds_signed_distance(obs, centre, half) - self.margin_mm)
-        if not cols:
+            blocks.append(
+                np.stack(
+                    [bounds_signed_distance(o, centre, half) for o in self.obstacles], axis=-1
+                ).reshape(len(q_deg), -1)
+                - self.margin_mm
+            )
+        if not self.obstacles:
             return np.full((len(q_deg), 0), np.inf)
-        return np.stack(cols, axis=-1)
+        return np.concatenate(blocks, axis=-1)
 
     def clearance(self, q_deg: np.ndarray) -> np.ndarray:
         """The smallest pair clearance (mm), shape (...,); +inf without obstacles."""

@@ -320,10 +320,17 @@ def _first_collision_s(
     ``step_deg`` between samples), or None."""
     dt = math.radians(step_deg) / float(np.max(v_max))
     times = np.append(np.arange(0.0, traj.duration_s, dt), traj.duration_s)
-    for t, q_deg in zip(times, np.degrees(traj.sample(times)), strict=True):
-        if not segment_free(q_deg[None]):
-            return float(t)
-    return None
+    q_deg = np.degrees(traj.sample(times))
+    if segment_free(q_deg):  # one call for the whole trajectory: the usual case
+        return None
+    lo, hi = 0, len(q_deg)  # the first sample that is not free lies in [lo, hi)
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if segment_free(q_deg[lo:mid]):
+            lo = mid
+        else:
+            hi = mid
+    return float(times[lo])
 
 
 def blend_checked(

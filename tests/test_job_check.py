@@ -114,3 +114,21 @@ def test_carried_box_is_part_of_the_arm() -> None:
     assert with_box.closest_pair(sweep[70]) == ("payload", "stack")
     assert np.all(without.move_is_clear(sweep[:-1], sweep[1:]))
     assert not np.all(with_box.move_is_clear(sweep[:-1], sweep[1:]))
+
+
+def test_a_transfer_that_clears_bare_is_replanned_with_the_box() -> None:
+    import planner
+    from planner.problem import PlanningProblem
+
+    loaded = Palletizer(payload=Payload((300.0, 300.0, 200.0), 0.0))
+    r = 750 + 2400 * math.cos(math.radians(330))
+    block = Box("stack", (r / math.sqrt(2), r / math.sqrt(2), -300.0), (400.0, 400.0, 500.0))
+    ends = {"start_deg": (10.0, 60.0, 270.0), "goal_deg": (80.0, 60.0, 270.0)}
+    sweep = np.array([[t, 60.0, 270.0] for t in np.linspace(10, 80, 141)])
+    assert CollisionChecker(Palletizer(), (block,), 20.0).clearance(sweep).min() >= 0
+    with_box = CollisionChecker(loaded, (block,), 20.0)
+    assert with_box.clearance(sweep).min() < 0  # the direct move is refused with the box
+    carried = planner.plan(PlanningProblem(loaded, (block,), 20.0, **ends), "hmdp")
+    assert carried.feasible  # re-planned round the block
+    assert with_box.clearance(carried.path_deg).min() >= 0
+    assert np.all(with_box.move_is_clear(carried.path_deg[:-1], carried.path_deg[1:]))

@@ -22,11 +22,10 @@ from twin.execution.loop import RunSink, SimClock, WallClock, execute
 from twin.execution.safety import ClearanceCheck, CommandGuard
 from twin.job.cycle import BoxCycle, CyclePlanner
 from twin.job.layout import (
-    Placement,
     box_obstacle,
     grip_point_mm,
     refuse_unbuildable,
-    slip_sheet,
+    stack_before,
     up_mm,
 )
 from twin.job.session import HeldDriver, grip, release
@@ -138,7 +137,7 @@ def run_job(
     realtime = options.driver != "sim" or options.gui
     clock = WallClock(period) if realtime else SimClock(period)
     driver = HeldDriver(make_driver(options, _Cell(job.robot, start)))  # type: ignore[arg-type]
-    standing = _standing(job, plan, from_box)
+    standing = stack_before(job, plan, from_box)
     wall0 = time.perf_counter()
     with (
         JobWorld(job.robot, standing, job.margin_mm, gui=options.gui) as mirror,
@@ -154,7 +153,8 @@ def run_job(
             driver.configure()
             q = np.degrees(driver.read(clock.now_s(), period).position_rad)
             for p in plan[from_box - 1 :]:
-                _add_sheet(job, p, worlds)
+                for w in worlds:
+                    w.sync(stack_before(job, plan, p.number))
                 cycle = cycles.box_cycle(p, q)
                 box = _run_box(job, cycle, driver, worlds, guard, clock, sink, report)
                 report.boxes.append(box)
@@ -180,21 +180,6 @@ def run_job(
             stopped=report.stopped,
         )
     return report
-
-
-def _standing(job: Job, plan: list[Placement], from_box: int) -> tuple:
-    """The obstacles before the first box run: fixed ones, sheets and boxes taken as placed."""
-    done = plan[: from_box - 1]
-    layers = {p.layer for p in done}
-    sheets = [s for k in sorted(layers) if (s := slip_sheet(job, k)) is not None]
-    return (*job.fixed_obstacles(), *sheets, *(box_obstacle(job, p) for p in done))
-
-
-def _add_sheet(job: Job, p: Placement, worlds: tuple[JobWorld, ...]) -> None:
-    sheet = slip_sheet(job, p.layer)
-    if sheet is not None and all(o.name != sheet.name for o in worlds[0].obstacles):
-        for w in worlds:
-            w.add_obstacle(sheet)
 
 
 def _run_box(

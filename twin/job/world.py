@@ -14,7 +14,8 @@ import numpy as np
 
 from planner.kinematics import Payload
 from planner.obstacles import Obstacle
-from twin.model.world import MM, Clearance, CollisionModel, World, pybullet
+from twin.model.urdf import SHAPE_LINKS
+from twin.model.world import MM, QUERY_RANGE_M, Clearance, CollisionModel, World, pybullet
 
 
 class JobWorld(World):
@@ -29,6 +30,24 @@ class JobWorld(World):
         """One more fixed obstacle (a placed box, a slip sheet)."""
         self.obstacles = (*self.obstacles, obstacle)
         self.obstacle_ids.append(self._add_obstacle(obstacle))
+
+    def sync(self, obstacles: Sequence[Obstacle]) -> None:
+        """Make the obstacles exactly these (by name): drop the others, add the new ones."""
+        wanted = {o.name for o in obstacles}
+        keep = [
+            (o, i)
+            for o, i in zip(self.obstacles, self.obstacle_ids, strict=True)
+            if o.name in wanted
+        ]
+        for o, i in zip(self.obstacles, self.obstacle_ids, strict=True):
+            if o.name not in wanted:
+                self.client.removeBody(i)
+        self.obstacles = tuple(o for o, _ in keep)
+        self.obstacle_ids = [i for _, i in keep]
+        have = {o.name for o in self.obstacles}
+        for o in obstacles:
+            if o.name not in have:
+                self.add_obstacle(o)
 
     def grip(self, payload: Payload, supports: Sequence[str] = ()) -> None:
         """The box is now carried (checked against everything but ``supports``)."""
@@ -68,14 +87,26 @@ class JobWorld(World):
         self.client.resetBasePositionAndOrientation(body, (centre * MM).tolist(), orn)
 
     def clearances(self, model: CollisionModel = "body") -> list[Clearance]:
-        """The arm's pairs, then (body model, while carrying) the box's against each obstacle."""
-        out = super().clearances(model)
-        if model == "ee" or self._payload is None:
-            return out
-        body = self._payload[1]
+        """The arm's pairs, then (body model, while carrying) the box's against each obstacle.
+
+        Body model: one closest-points query per obstacle for the whole arm (split by link),
+        the same pairs and distances as ``World.clearances`` at a third of the queries.
+        """
+        if model == "ee":
+            return super().clearances(model)
+        links = {self._link_index[link]: shape for shape, link in SHAPE_LINKS.items()}
+        arm: dict[str, list[Clearance]] = {shape: [] for shape in SHAPE_LINKS}
+        carried: list[Clearance] = []
         for obstacle, oid in zip(self.obstacles, self.obstacle_ids, strict=True):
-            if obstacle.name in self.supports:
-                continue
-            d = self._distance_m(body, None, oid) / MM
-            out.append(Clearance("payload", obstacle.name, d - self.margin_mm))
-        return out
+            nearest = dict.fromkeys(links, QUERY_RANGE_M)
+            for pt in self.client.getClosestPoints(self.body_id, oid, QUERY_RANGE_M):
+                if pt[3] in nearest:
+                    nearest[pt[3]] = min(nearest[pt[3]], pt[8])
+            for index, shape in links.items():
+                arm[shape].append(
+                    Clearance(shape, obstacle.name, nearest[index] / MM - self.margin_mm)
+                )
+            if self._payload is not None and obstacle.name not in self.supports:
+                d = self._distance_m(self._payload[1], None, oid) / MM
+                carried.append(Clearance("payload", obstacle.name, d - self.margin_mm))
+        return [c for shape in SHAPE_LINKS for c in arm[shape]] + carried

@@ -1,0 +1,63 @@
+"""A job end to end on the simulated arm (real PyBullet, real MCAP): placement, resume, recording."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from twin.job.load import parse_job
+from twin.job.recording import start_job_recording
+from twin.job.run import run_job
+from twin.pipeline import RunOptions
+
+EUR = Path(__file__).resolve().parent.parent / "twin" / "jobs" / "eur-4x3.toml"
+THREE = "[[-266.7, 450], [0, 450], [266.7, 450]]"
+
+
+def small_job(tmp_path: Path):  # noqa: ANN201 - a Job
+    text = EUR.read_text()
+    text = text[: text.index("[[layers]]")] + f'[[layers]]\nkind = "list"\nboxes_mm = {THREE}\n'
+    path = tmp_path / "three.toml"
+    path.write_text(text)
+    return parse_job(path, text)
+
+
+@pytest.mark.slow
+def test_job_places_every_box_and_resumes_to_the_same_stack(tmp_path: Path) -> None:
+    job = small_job(tmp_path)
+    log = tmp_path / "job.mcap"
+    with start_job_recording(log, job, RunOptions(), 1) as rec:
+        full = run_job(job, RunOptions(), sink=rec)
+        rec.set_result(full.summary())
+    assert full.stopped is None
+    assert [b.placed for b in full.boxes] == [True, True, True]
+    assert max(b.error_mm for b in full.boxes) < 2.0
+    assert min(b.min_clearance_mm for b in full.boxes) >= 0.0
+
+    resumed = run_job(job, RunOptions(), from_box=3)
+    assert resumed.stopped is None and [b.number for b in resumed.boxes] == [3]
+    np.testing.assert_allclose(resumed.boxes[0].measured_mm, full.boxes[2].measured_mm, atol=0.5)
+    assert resumed.boxes[0].target_mm == full.boxes[2].target_mm
+
+    with log.open("rb") as f:
+        reader = make_reader(f)
+        topics: dict[str, int] = {}
+        job_events = []
+        for _, channel, message in reader.iter_messages():
+            topics[channel.topic] = topics.get(channel.topic, 0) + 1
+            if channel.topic == "/job/events":
+                job_events.append(message.data)
+        f.seek(0)
+        attachments = [a.name for a in make_reader(f).iter_attachments()]
+        f.seek(0)
+        meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
+    assert topics["/obstacles"] == 1 + 3  # the cell, then once per placement
+    assert len(job_events) == 1 + 3 * 3 + 1  # started, (picked, placed, box) per box, finished
+    assert "scenario/three.toml" in attachments
+    boxes = json.loads(meta["palletizer.result"]["boxes"])
+    assert [b["number"] for b in boxes] == [1, 2, 3]
+    assert all(b["error_mm"] < 2.0 for b in boxes)
