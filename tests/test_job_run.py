@@ -1,4 +1,4 @@
-"""A job end to end on the simulated arm (real PyBullet, real MCAP): placement, resume, recording."""
+"""A job end to end on the sim arm (real PyBullet, real MCAP): placement, resume, recording."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ import pytest
 from mcap.reader import make_reader
 
 from twin.job.load import parse_job
+from twin.job.spec import Job
 from twin.job.recording import start_job_recording
 from twin.job.run import run_job
 from twin.pipeline import RunOptions
@@ -18,7 +19,7 @@ EUR = Path(__file__).resolve().parent.parent / "twin" / "jobs" / "eur-4x3.toml"
 THREE = "[[-266.7, 450], [0, 450], [266.7, 450]]"
 
 
-def small_job(tmp_path: Path):  # noqa: ANN201 - a Job
+def small_job(tmp_path: Path) -> Job:
     text = EUR.read_text()
     text = text[: text.index("[[layers]]")] + f'[[layers]]\nkind = "list"\nboxes_mm = {THREE}\n'
     path = tmp_path / "three.toml"
