@@ -10,9 +10,9 @@ import pytest
 from mcap.reader import make_reader
 
 from twin.job.load import parse_job
-from twin.job.spec import Job
 from twin.job.recording import start_job_recording
 from twin.job.run import run_job
+from twin.job.spec import Job
 from twin.pipeline import RunOptions
 
 EUR = Path(__file__).resolve().parent.parent / "twin" / "jobs" / "eur-4x3.toml"
