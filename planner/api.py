@@ -38,13 +38,19 @@ class _NoPath(Exception):
         self.reason, self.blocking = reason, blocking
 
 
-def plan(problem: PlanningProblem, method: str = "hmdp") -> PlanResult:
-    """Plan with one method ("hmdp", "mdp", "astar" = Dijkstra, "rrtconnect")."""
+def plan(
+    problem: PlanningProblem, method: str = "hmdp", checker: CollisionChecker | None = None
+) -> PlanResult:
+    """Plan with one method ("hmdp", "mdp", "astar" = Dijkstra, "rrtconnect").
+
+    ``checker`` replaces the problem's own collision checker (same robot, obstacles, margin and
+    model), e.g. one that reuses clearances from earlier problems of a growing scene.
+    """
     if method not in METHODS:
         raise ValueError(f"unknown planner {method!r} (allowed: {', '.join(METHODS)})")
     t0 = time.perf_counter()
     grid = JointGrid.for_robot(problem.robot, problem.resolution_deg)
-    checker = CollisionChecker(
+    checker = checker or CollisionChecker(
         problem.robot, problem.obstacles, problem.margin_mm, problem.collision
     )
     stats: dict[str, float] = {}

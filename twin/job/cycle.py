@@ -37,6 +37,7 @@ from twin.job.layout import (
     supports,
     up_mm,
 )
+from twin.job.reuse import Reuse
 from twin.job.spec import Job
 from twin.pipeline import SHORTCUT_BUFFER_MM, ee_path_length
 
@@ -114,6 +115,25 @@ def carrier(job: Job) -> Palletizer:
     return replace(job.robot, payload=job.payload)
 
 
+def transfer_problem(
+    job: Job,
+    q_from: np.ndarray,
+    q_to: np.ndarray,
+    obstacles: tuple[Obstacle, ...],
+    carrying: bool,
+    seed: int = 0,
+) -> PlanningProblem:
+    """The planning problem of a transfer (whole-arm model, the carried box as a link)."""
+    return PlanningProblem(
+        robot=carrier(job) if carrying else job.robot,
+        obstacles=obstacles,
+        margin_mm=job.margin_mm,
+        start_deg=tuple(q_from),
+        goal_deg=tuple(q_to),
+        seed=seed,
+    )
+
+
 def motion_bound_s(robot: Palletizer, path_deg: np.ndarray) -> float:
     """Max over joints of the least time for its displacement at its speed and acceleration."""
     d = np.radians(np.abs(np.asarray(path_deg[-1]) - np.asarray(path_deg[0])))
@@ -163,8 +183,18 @@ def timed(
 class CyclePlanner:
     """Builds each box's cycle against the stack as it is before that box."""
 
-    def __init__(self, job: Job, plan: list[Placement], method: str = "hmdp", seed: int = 0):
+    def __init__(
+        self,
+        job: Job,
+        plan: list[Placement],
+        method: str = "hmdp",
+        seed: int = 0,
+        *,
+        reuse: bool = True,
+    ) -> None:
+        """``reuse``: the HMDP's clearances are kept from pick to pick (``twin.job.reuse``)."""
         self.job, self.plan, self.method, self.seed = job, plan, method, seed
+        self.reuse = Reuse(job.margin_mm) if reuse and method == "hmdp" else None
         q = pick_deg(job)
         if q is None:
             raise NoPathError("the pick is out of reach")
@@ -211,16 +241,9 @@ class CyclePlanner:
         who: str,
     ) -> Segment:
         job = self.job
-        robot = carrier(job) if carrying else job.robot
-        problem = PlanningProblem(
-            robot=robot,
-            obstacles=obstacles,
-            margin_mm=job.margin_mm,
-            start_deg=tuple(q_from),
-            goal_deg=tuple(q_to),
-            seed=self.seed,
-        )
-        result = planner.plan(problem, self.method)
+        problem = transfer_problem(job, q_from, q_to, obstacles, carrying, self.seed)
+        checker = None if self.reuse is None else self.reuse.checker(problem.robot, obstacles)
+        result = planner.plan(problem, self.method, checker)
         if not result.feasible:
             raise NoPathError(f"{who}: {name} ({result.planner}): {result.reason}")
         checks = Checkers.build(job, obstacles, carrying, ())
@@ -236,6 +259,23 @@ class CyclePlanner:
             path_cost_mm=result.path_cost_mm,
             bound_s=motion_bound_s(job.robot, result.path_deg),
         )
+
+    def transfers(self, p: Placement) -> list[tuple[str, PlanningProblem]]:
+        """Box p's two planning problems (carrying, then empty), as its cycle poses them."""
+        job, m = self.job, self.job.motion
+        before = stack_before(job, self.plan, p.number)
+        grip_at = grip_point_mm(job, _pick_centre(job))
+        lift = line_path(job.robot, self.grip_deg, grip_at + up_mm(m.lift_mm))
+        place_at = grip_point_mm(job, np.array(p.center_mm))
+        assert p.place_deg is not None and lift is not None
+        above = self._ik(place_at + up_mm(m.approach_mm), np.array(p.place_deg), p.label)
+        retreat = line_path(job.robot, np.array(p.place_deg), place_at + up_mm(m.retreat_mm))
+        assert retreat is not None
+        after = (*before, _placed(job, p))
+        return [
+            ("transfer", transfer_problem(job, lift[-1], above, before, True, self.seed)),
+            ("return", transfer_problem(job, retreat[-1], self.above_pick_deg, after, False)),
+        ]
 
     def box_cycle(self, p: Placement, q_start: np.ndarray) -> BoxCycle:
         """Every segment of box p, from q_start (usually above the pick) back to above the pick."""

@@ -16,6 +16,7 @@ BENCHES: dict[str, str] = {
     "plan": "twin.bench.plan",
     "control": "twin.bench.control",
     "bus": "twin.bench.bus",
+    "job": "twin.bench.job",
 }
 
 
