@@ -3,17 +3,24 @@
 from __future__ import annotations
 
 import json
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 from mcap.reader import make_reader
 
+from twin.errors import RecordingError
 from twin.job.load import parse_job
 from twin.job.recording import start_job_recording
+from twin.job.replay import read_job
 from twin.job.run import run_job
 from twin.job.spec import Job
 from twin.pipeline import RunOptions
+from twin.recording.recover import recover
 
 EUR = Path(__file__).resolve().parent.parent / "twin" / "jobs" / "eur-4x3.toml"
 THREE = "[[-266.7, 450], [0, 450], [266.7, 450]]"
@@ -62,3 +69,36 @@ def test_job_places_every_box_and_resumes_to_the_same_stack(tmp_path: Path) -> N
     boxes = json.loads(meta["palletizer.result"]["boxes"])
     assert [b["number"] for b in boxes] == [1, 2, 3]
     assert all(b["error_mm"] < 2.0 for b in boxes)
+
+
+@pytest.mark.slow
+def test_a_killed_jobs_recording_keeps_its_boxes_and_resumes(tmp_path: Path) -> None:
+    small_job(tmp_path)
+    log = tmp_path / "killed.mcap"
+    cmd = [sys.executable, "-m", "twin.cli.app", "job", str(tmp_path / "three.toml"), "--log"]
+    proc = subprocess.Popen([*cmd, str(log)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            time.sleep(0.2)
+            if log.exists() and log.stat().st_size and _boxes(log) >= 1:
+                break
+        proc.send_signal(signal.SIGKILL)
+    finally:
+        proc.wait(timeout=30)
+    record = read_job(log)
+    assert 1 <= len(record.boxes) < 3 and not record.finished
+    assert record.resume_from == len(record.boxes) + 1
+    fixed = tmp_path / "fixed.mcap"
+    recover(log, fixed)
+    again = read_job(fixed)
+    assert again.complete and [b["number"] for b in again.boxes] == [
+        b["number"] for b in record.boxes
+    ]
+
+
+def _boxes(log: Path) -> int:
+    try:
+        return len(read_job(log).boxes)
+    except RecordingError:
+        return 0

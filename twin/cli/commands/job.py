@@ -18,7 +18,9 @@ HELP = "run a palletizing job (pick, carry, place, box by box) on the simulated 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from twin.cli.output import add_json_flag
 
-    parser.add_argument("job", help="built-in job name (eur-4x3, fence-detour) or a TOML file")
+    parser.add_argument(
+        "job", nargs="?", help="built-in job name (eur-4x3, fence-detour) or a TOML file"
+    )
     parser.add_argument("--planner", choices=PLANNERS, default="hmdp")
     parser.add_argument("--driver", choices=("sim", "modbus"), default="sim")
     parser.add_argument(
@@ -27,6 +29,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=1,
         metavar="N",
         help="resume: boxes 1..N-1 are already on the pallet (default 1)",
+    )
+    parser.add_argument(
+        "--resume", type=Path, metavar="LOG", help="resume after the boxes a job recording placed"
+    )
+    parser.add_argument(
+        "--replay",
+        type=Path,
+        metavar="LOG",
+        help="print a job recording's per-box table, run nothing",
     )
     parser.add_argument("--check", action="store_true", help="check the job only, run nothing")
     parser.add_argument("--gui", action="store_true", help="show the twin in a PyBullet window")
@@ -47,6 +58,10 @@ def run(args: argparse.Namespace) -> int:
     from twin.job.run import run_job
     from twin.pipeline import RunOptions
 
+    if args.replay is not None:
+        return replay(args.replay, args.json)
+    if args.job is None:
+        raise InputError("give a job (built-in name or TOML file), or --replay LOG")
     if args.driver != "sim":
         raise InputError("--driver modbus: the gripper coil is not wired to the job yet; use sim")
     if not 1.0 <= args.rate <= 1000.0:
@@ -63,6 +78,13 @@ def run(args: argparse.Namespace) -> int:
         )
         return 0
     options = RunOptions(planner=args.planner, gui=args.gui, seed=args.seed, rate_hz=args.rate)
+    if args.resume is not None:
+        from twin.job.replay import read_job
+
+        args.from_box = read_job(args.resume).resume_from
+        if args.from_box > job.boxes_total:
+            print(f"{args.resume}: every box of {job.name} is placed; nothing to resume")
+            return 0
     todo = job.boxes_total - args.from_box + 1
     with (
         start_job_recording(args.log, job, options, args.from_box) as recorder,
@@ -87,6 +109,31 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def replay(log: Path, as_json: bool) -> int:
+    from twin.cli.output import print_json
+    from twin.job.replay import read_job
+
+    record = read_job(log)
+    state = "finished" if record.finished else "not finished"
+    if not record.complete:
+        state += ", the file ends early (killed?)"
+    if as_json:
+        print_json(
+            {
+                "finished": record.finished,
+                "complete": record.complete,
+                "resume_from": record.resume_from,
+                "boxes": record.boxes,
+            }
+        )
+        return 0
+    print(
+        f"{log}: {len(record.boxes)} boxes recorded, {state}; resume from box {record.resume_from}"
+    )
+    print_boxes(record.boxes)
+    return 0
+
+
 def _f(value: object, fmt: str, none: str = "—") -> str:
     return none if value is None else format(value, fmt)
 
@@ -106,15 +153,24 @@ def print_table(s: dict[str, object]) -> None:
         f"min clearance       {_f(s['min_clearance_mm'], '.1f')} mm (margin included)",
         f"max placement error {_f(s['max_placement_error_mm'], '.2f')} mm",
         "",
-        f"{'box':>4} {'layer':>5} {'index':>5} {'target x, y, z (mm)':>26} {'error mm':>9}"
-        f" {'cycle s':>8} {'plan ms':>8}",
     ]
-    for b in s["boxes"]:  # type: ignore[attr-defined]
-        target = ", ".join(f"{v:.0f}" for v in b["target_mm"])
-        lines.append(
-            f"{b['number']:>4} {b['layer']:>5} {b['index']:>5} {target:>26}"
+    print("\n".join(lines))
+    print_boxes(s["boxes"])  # type: ignore[arg-type]
+    print(f"log                 {s['log']}")
+
+
+def print_boxes(boxes: list[dict[str, object]]) -> None:
+    """The per-box table: target and measured box centres, error, cycle and planning time."""
+    print(
+        f"{'box':>4} {'layer':>5} {'index':>5} {'target x, y, z (mm)':>22}"
+        f" {'measured x, y, z (mm)':>28} {'error mm':>9} {'cycle s':>8} {'plan ms':>8}"
+    )
+    for b in boxes:
+        target = ", ".join(f"{v:.0f}" for v in b["target_mm"])  # type: ignore[attr-defined]
+        measured = b["measured_mm"]
+        seen = "—" if measured is None else ", ".join(f"{v:.1f}" for v in measured)  # type: ignore[attr-defined]
+        print(
+            f"{b['number']:>4} {b['layer']:>5} {b['index']:>5} {target:>22} {seen:>28}"
             f" {_f(b['error_mm'], '.2f'):>9} {_f(b['cycle_time_s'], '.2f'):>8}"
             f" {_f(b['planning_time_ms'], '.1f'):>8}"
         )
-    lines.append(f"log                 {s['log']}")
-    print("\n".join(lines))
