@@ -85,6 +85,8 @@ def run(args: argparse.Namespace) -> int:
         if args.from_box > job.boxes_total:
             print(f"{args.resume}: every box of {job.name} is placed; nothing to resume")
             return 0
+    if not 1 <= args.from_box <= job.boxes_total:
+        raise InputError(f"--from-box {args.from_box} is outside [1, {job.boxes_total}]")
     todo = job.boxes_total - args.from_box + 1
     with (
         start_job_recording(args.log, job, options, args.from_box) as recorder,
