@@ -66,7 +66,9 @@ class SimDriver(Driver):
         self._payload: tuple[int, float, float] | None = None  # (body, hang + half height, kg)
 
     # ---------------------------------------------------------------- gripper
-    def attach_payload(self, size_m: tuple[float, float, float], hang_m: float, mass_kg: float) -> None:
+    def attach_payload(
+        self, size_m: tuple[float, float, float], hang_m: float, mass_kg: float
+    ) -> None:
         """Grip a box (radial, tangential, height) whose top face is ``hang_m`` below the tool."""
         client = self._require_client()
         half = [v / 2.0 for v in size_m]
