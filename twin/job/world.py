@@ -15,7 +15,11 @@ import numpy as np
 from planner.kinematics import Payload
 from planner.obstacles import Obstacle
 from twin.model.urdf import SHAPE_LINKS
-from twin.model.world import MM, QUERY_RANGE_M, Clearance, CollisionModel, World, pybullet
+from twin.model.world import MM, Clearance, CollisionModel, World, pybullet
+
+# Closest-point queries look this far (m); a farther pair reports this distance. Shorter than the
+# plain World's range: the broadphase then skips far pairs, which makes a cycle's check cheap.
+QUERY_RANGE_M = 1.0
 
 
 class JobWorld(World):
@@ -90,7 +94,8 @@ class JobWorld(World):
         """The arm's pairs, then (body model, while carrying) the box's against each obstacle.
 
         Body model: one closest-points query per obstacle for the whole arm (split by link),
-        the same pairs and distances as ``World.clearances`` at a third of the queries.
+        the same pairs as ``World.clearances`` at a third of the queries; distances beyond
+        ``QUERY_RANGE_M`` are reported as that range.
         """
         if model == "ee":
             return super().clearances(model)
@@ -107,6 +112,7 @@ class JobWorld(World):
                     Clearance(shape, obstacle.name, nearest[index] / MM - self.margin_mm)
                 )
             if self._payload is not None and obstacle.name not in self.supports:
-                d = self._distance_m(self._payload[1], None, oid) / MM
+                points = self.client.getClosestPoints(self._payload[1], oid, QUERY_RANGE_M)
+                d = min((pt[8] for pt in points), default=QUERY_RANGE_M) / MM
                 carried.append(Clearance("payload", obstacle.name, d - self.margin_mm))
         return [c for shape in SHAPE_LINKS for c in arm[shape]] + carried
