@@ -242,12 +242,13 @@ class CollisionChecker:
         payload = self.robot.payload
         if payload is not None and self.model == "body":
             centre, half = payload.bounds(tip, np.radians(q_deg[:, 0]))
-            blocks.append(
-                np.stack(
-                    [bounds_signed_distance(o, centre, half) for o in self.obstacles], axis=-1
-                ).reshape(len(q_deg), -1)
-                - self.margin_mm
-            )
+            d = np.empty((len(q_deg), len(self.obstacles)))
+            if boxes:
+                gap = np.abs(centres[None] - centre[:, None]) - half[:, None] - halves[None]
+                d[:, boxes] = _box_distance(gap)
+            for k in others:
+                d[:, k] = bounds_signed_distance(self.obstacles[k], centre, half)
+            blocks.append(d - self.margin_mm)
         if not self.obstacles:
             return np.full((len(q_deg), 0), np.inf)
         return np.concatenate(blocks, axis=-1)
