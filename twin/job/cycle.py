@@ -16,17 +16,17 @@ for straight moves, the job's end-effector speed) and verified again by its timi
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
 import planner
-from planner.collision import CollisionChecker
 from planner.kinematics import Palletizer
 from planner.obstacles import Obstacle
 from planner.problem import PlanningProblem
 from planner.trajectory import Trajectory, TrajectoryError, retime
 from twin.errors import NoPathError
+from twin.job.checks import Checkers, carrier
 from twin.job.layout import (
     Placement,
     box_obstacle,
@@ -72,47 +72,6 @@ class BoxCycle:
     @property
     def planning_time_s(self) -> float:
         return sum(s.planning_time_s for s in self.segments)
-
-
-@dataclass
-class Checkers:
-    """The two collision checks of a motion: the arm, and the carried box (if any)."""
-
-    arm: CollisionChecker
-    carried: CollisionChecker | None
-
-    @classmethod
-    def build(
-        cls, job: Job, obstacles: tuple[Obstacle, ...], carrying: bool, rest_on: tuple[str, ...]
-    ) -> Checkers:
-        arm = CollisionChecker(job.robot, obstacles, job.margin_mm)
-        if not carrying:
-            return cls(arm, None)
-        others = tuple(o for o in obstacles if o.name not in rest_on)
-        return cls(arm, CollisionChecker(carrier(job), others, job.margin_mm))
-
-    def clearance(self, q_deg: np.ndarray) -> np.ndarray:
-        c = self.arm.clearance(q_deg)
-        return c if self.carried is None else np.minimum(c, self.carried.clearance(q_deg))
-
-    def moves_clear(self, path_deg: np.ndarray) -> bool:
-        a, b = path_deg[:-1], path_deg[1:]
-        ok = self.arm.move_is_clear(a, b)
-        if self.carried is not None:
-            ok &= self.carried.move_is_clear(a, b)
-        return bool(np.all(ok)) and bool(np.all(self.clearance(path_deg) >= 0))
-
-    def blocker(self, path_deg: np.ndarray) -> tuple[str, str] | None:
-        bad = path_deg[self.clearance(path_deg) < 0]
-        for checker in (self.arm, self.carried):
-            if checker is not None and len(bad) and np.any(checker.clearance(bad) < 0):
-                return checker.blocker(bad[checker.clearance(bad) < 0])
-        return None
-
-
-def carrier(job: Job) -> Palletizer:
-    """The robot description while it carries the job's box."""
-    return replace(job.robot, payload=job.payload)
 
 
 def transfer_problem(

@@ -16,14 +16,14 @@ under the box's centre. ``refuse_unbuildable`` raises a ScenarioError listing th
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from planner.collision import CollisionChecker
 from planner.kinematics import Palletizer
 from planner.obstacles import Box, Obstacle
 from twin.errors import ScenarioError
+from twin.job.checks import Checkers
 from twin.job.footprint import Footprint, bounds_gap_mm, gap_mm, overhang_mm, overlap_mm
 from twin.job.spec import Job
 
@@ -256,14 +256,7 @@ def pose_collision(
 
     The arm is checked against everything; the carried box against all but ``rest_on``.
     """
-    arm = CollisionChecker(job.robot, obstacles, job.margin_mm)
-    if arm.clearance(q_deg) < 0:
-        return arm.closest_pair(q_deg)
-    others = tuple(o for o in obstacles if o.name not in rest_on)
-    carried = CollisionChecker(replace(job.robot, payload=job.payload), others, job.margin_mm)
-    if others and carried.clearance(q_deg) < 0:
-        return carried.closest_pair(q_deg)
-    return None
+    return Checkers.build(job, obstacles, True, rest_on).blocker(np.atleast_2d(q_deg))
 
 
 def refuse_unbuildable(job: Job, check: JobCheck | None = None) -> JobCheck:
