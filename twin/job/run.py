@@ -17,7 +17,9 @@ from typing import Protocol
 
 import numpy as np
 
+from planner.kinematics import Palletizer
 from planner.obstacles import Obstacle
+from twin.errors import InputError
 from twin.execution.loop import RunSink, SimClock, WallClock, execute
 from twin.execution.safety import ClearanceCheck, CommandGuard
 from twin.job.cycle import BoxCycle, CyclePlanner
@@ -100,7 +102,7 @@ class JobReport:
 class _Cell:
     """What ``make_driver`` needs of a scenario: the robot and where the sim arm starts."""
 
-    robot: object
+    robot: Palletizer
     start_deg: np.ndarray
 
 
@@ -124,8 +126,6 @@ def run_job(
     progress: Progress | None = None,
 ) -> JobReport:
     """Build the pallet from box ``from_box`` on (raises NoPathError, DriverFailure...)."""
-    from twin.errors import InputError
-
     check = refuse_unbuildable(job)
     plan = check.placements
     if not 1 <= from_box <= len(plan):
