@@ -15,6 +15,7 @@ from mcap.reader import make_reader
 
 from twin.errors import RecordingError
 from twin.job.load import parse_job
+from twin.job.plot import plot_pallet
 from twin.job.recording import start_job_recording
 from twin.job.replay import read_job
 from twin.job.run import run_job
@@ -69,6 +70,9 @@ def test_job_places_every_box_and_resumes_to_the_same_stack(tmp_path: Path) -> N
     boxes = json.loads(meta["palletizer.result"]["boxes"])
     assert [b["number"] for b in boxes] == [1, 2, 3]
     assert all(b["error_mm"] < 2.0 for b in boxes)
+    assert [b["number"] for b in read_job(log).boxes] == [1, 2, 3]
+    png = plot_pallet(log, tmp_path / "pallet.png")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 @pytest.mark.slow

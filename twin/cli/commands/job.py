@@ -39,6 +39,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="LOG",
         help="print a job recording's per-box table, run nothing",
     )
+    parser.add_argument(
+        "--plot", type=Path, metavar="PNG", help="with --replay: draw the pallet in 3D to PNG"
+    )
     parser.add_argument("--check", action="store_true", help="check the job only, run nothing")
     parser.add_argument("--gui", action="store_true", help="show the twin in a PyBullet window")
     parser.add_argument("--seed", type=int, default=0, help="seed for the planner")
@@ -59,7 +62,13 @@ def run(args: argparse.Namespace) -> int:
     from twin.pipeline import RunOptions
 
     if args.replay is not None:
+        if args.plot is not None:
+            from twin.job.plot import plot_pallet
+
+            print(f"pallet: {plot_pallet(args.replay, args.plot)}")
         return replay(args.replay, args.json)
+    if args.plot is not None:
+        raise InputError("--plot draws a recording: give it with --replay LOG")
     if args.job is None:
         raise InputError("give a job (built-in name or TOML file), or --replay LOG")
     if args.driver != "sim":
