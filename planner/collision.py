@@ -5,6 +5,11 @@ Models:
   (shoulder→elbow), the forearm capsule (elbow→A) and the end-effector sphere at A.
 - ``ee``: the paper's model, point A alone.
 
+A carried box (``robot.payload``, body model only) is one more link, "payload": its axis-aligned
+bounding box (the box turns with θ1, so the bounds are exact at θ1 = 0°, 90° and conservative in
+between) against each obstacle, with the exact signed distance between two axis-aligned boxes
+(spheres: to their centre; cylinders: through their own bounding box, conservative).
+
 The clearance of a (link, obstacle) pair is the signed distance between the link's core (segment or
 point) and the obstacle, minus the link radius and the margin: negative means collision. Spheres
 use the closed-form segment distance; boxes (axis-aligned) and vertical cylinders minimise their
@@ -14,14 +19,16 @@ since the shapes are convex) and subtract the search's error bound, so the value
 
 Moves between configurations are certified with a Lipschitz bound: while the joints move by
 Δθ (rad) no point of the arm moves more than ``Σ_j |Δθ_j|·R_j`` mm, with R_1 = R_2 = l2 + l3 (the
-farthest arm point from the base axis and from the shoulder) and R_3 = l3; a clearance therefore
-changes at most that much. A move from a to b is collision-free if c(a) ≥ 0, c(b) ≥ 0 and
+farthest arm point from the base axis and from the shoulder) and R_3 = l3 (a carried box adds
+√2 × its footprint's half diagonal to R_1: its bounds' half extents change with θ1); a clearance
+therefore changes at most that much. A move from a to b is collision-free if c(a) ≥ 0, c(b) ≥ 0 and
 c(a) + c(b) ≥ bound (the clearance along it is at least (c(a) + c(b) − bound) / 2). The planners
 use this certificate for every grid move; ``move_is_clear`` bisects moves it cannot certify.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -33,6 +40,10 @@ GOLDEN = (np.sqrt(5.0) - 1.0) / 2.0
 GOLDEN_ITERATIONS = 24
 REFINE_BELOW_MM = 600.0  # segment distances above this are kept as a (valid) lower bound
 CHUNK = 262_144
+# Up to this many configurations per call, the boxes are measured all at once per link: the
+# per-pair loop's overhead dominates on a scene of many boxes (a job's stack, 3-15 obstacles:
+# 1.5-8x faster for 50-500 configurations); at a few thousand both ways cost the same.
+BATCH_BOXES_BELOW = 1024
 
 
 def point_signed_distance(obstacle: Obstacle, p_mm: np.ndarray) -> np.ndarray:
@@ -42,15 +53,37 @@ def point_signed_distance(obstacle: Obstacle, p_mm: np.ndarray) -> np.ndarray:
     if isinstance(obstacle, Sphere):
         return np.linalg.norm(d, axis=-1) - obstacle.radius_mm
     if isinstance(obstacle, Box):
-        q = np.abs(d) - np.asarray(obstacle.size_mm, dtype=float) / 2.0
-        outside = np.linalg.norm(np.maximum(q, 0.0), axis=-1)
-        return outside + np.minimum(np.max(q, axis=-1), 0.0)
+        return _box_distance(np.abs(d) - np.asarray(obstacle.size_mm, dtype=float) / 2.0)
     if isinstance(obstacle, Cylinder):
         qr = np.hypot(d[..., 0], d[..., 1]) - obstacle.radius_mm
         qz = np.abs(d[..., 2]) - obstacle.height_mm / 2.0
         outside = np.hypot(np.maximum(qr, 0.0), np.maximum(qz, 0.0))
         return outside + np.minimum(np.maximum(qr, qz), 0.0)
     raise TypeError(f"unknown obstacle type {type(obstacle).__name__}")
+
+
+def bounds_signed_distance(
+    obstacle: Obstacle, centre_mm: np.ndarray, half_mm: np.ndarray
+) -> np.ndarray:
+    """Signed distance (mm) from axis-aligned boxes (centre, half extents; (..., 3)) to an
+    obstacle: exact for boxes and spheres, never over-estimated for cylinders."""
+    centre = np.asarray(centre_mm, dtype=float)
+    half = np.asarray(half_mm, dtype=float)
+    if isinstance(obstacle, Sphere):
+        q = np.abs(np.asarray(obstacle.center_mm) - centre) - half
+        return _box_distance(q) - obstacle.radius_mm
+    if isinstance(obstacle, Box):
+        other = np.asarray(obstacle.size_mm, dtype=float) / 2.0
+    elif isinstance(obstacle, Cylinder):
+        other = np.array([obstacle.radius_mm, obstacle.radius_mm, obstacle.height_mm / 2.0])
+    else:
+        raise TypeError(f"unknown obstacle type {type(obstacle).__name__}")
+    return _box_distance(np.abs(np.asarray(obstacle.center_mm) - centre) - half - other)
+
+
+def _box_distance(q: np.ndarray) -> np.ndarray:
+    """Signed distance of a point from a box, given |p − c| − half per axis (..., 3)."""
+    return np.linalg.norm(np.maximum(q, 0.0), axis=-1) + np.minimum(np.max(q, axis=-1), 0.0)
 
 
 def segment_signed_distance(
@@ -96,10 +129,15 @@ def _golden_min(
     iterations: int = GOLDEN_ITERATIONS,
 ) -> np.ndarray:
     """Minimum of the convex signed distance along p0 + t·seg, t in [0, 1], less its error."""
+    return _golden_search(
+        lambda t: point_signed_distance(obstacle, p0 + t[..., None] * seg), length, iterations
+    )
 
-    def f(t: np.ndarray) -> np.ndarray:
-        return point_signed_distance(obstacle, p0 + t[..., None] * seg)
 
+def _golden_search(
+    f: Callable[[np.ndarray], np.ndarray], length: np.ndarray, iterations: int
+) -> np.ndarray:
+    """Golden-section minimum of convex f(t), t in [0, 1] (one per row), less its error bound."""
     a = np.zeros(length.shape)
     b = np.ones(length.shape)
     x1, x2 = b - GOLDEN * (b - a), a + GOLDEN * (b - a)
@@ -116,6 +154,41 @@ def _golden_min(
     return best - length * (b - a)
 
 
+def boxes_segment_distance(
+    centres: np.ndarray, halves: np.ndarray, p0: np.ndarray, p1: np.ndarray | None
+) -> np.ndarray:
+    """Signed distance (N, K) from points p0 (p1 None) or segments p0→p1 (N, 3) to K
+    axis-aligned boxes (centres, halves (K, 3)): ``segment_signed_distance`` for K boxes at once
+    (the same midpoint bound, refined by one golden-section search over every near pair)."""
+
+    def f(t: np.ndarray, rows: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+        p = p0[rows] if p1 is None else p0[rows] + t[:, None] * (p1 - p0)[rows]
+        return _box_distance(np.abs(p - centres[boxes]) - halves[boxes])
+
+    n, k = len(p0), len(centres)
+    rows, boxes = np.repeat(np.arange(n), k), np.tile(np.arange(k), n)
+    if p1 is None:
+        return f(np.zeros(n * k), rows, boxes).reshape(n, k)
+    length = np.linalg.norm(p1 - p0, axis=-1)
+    out = f(np.full(n * k, 0.5), rows, boxes) - 0.5 * length[rows]
+    near = out < REFINE_BELOW_MM
+    if near.any():
+        r, b = rows[near], boxes[near]
+        out[near] = _golden_search(lambda t: f(t, r, b), length[r], GOLDEN_ITERATIONS)
+    return out.reshape(n, k)
+
+
+@dataclass(frozen=True)
+class Bounds:
+    """A link whose core is an axis-aligned box (the carried box's bounds), (N, 3) each."""
+
+    centre_mm: np.ndarray
+    half_mm: np.ndarray
+
+
+Core = tuple[np.ndarray, np.ndarray | None, float] | Bounds
+
+
 @dataclass(frozen=True)
 class CollisionChecker:
     """Clearances of one robot against a set of obstacles under one collision model."""
@@ -129,7 +202,8 @@ class CollisionChecker:
     def link_names(self) -> tuple[str, ...]:
         if self.model == "ee":
             return ("end_effector",)
-        return tuple(s.name for s in self.robot.link_shapes())
+        names = tuple(s.name for s in self.robot.link_shapes())
+        return (*names, "payload") if self.robot.payload is not None else names
 
     @property
     def pairs(self) -> list[tuple[str, str]]:
@@ -138,6 +212,14 @@ class CollisionChecker:
 
     @property
     def lipschitz_mm_per_rad(self) -> np.ndarray:
+        payload = self.robot.payload
+        if payload is None or self.model == "ee":
+            return self._arm_lipschitz_mm_per_rad
+        turn = np.sqrt(2.0) * payload.half_diagonal_mm
+        return self._arm_lipschitz_mm_per_rad + np.array([turn, 0.0, 0.0])
+
+    @property
+    def _arm_lipschitz_mm_per_rad(self) -> np.ndarray:
         reach = self.robot.l2_mm + self.robot.l3_mm
         return np.array([reach, reach, self.robot.l3_mm])
 
@@ -146,16 +228,17 @@ class CollisionChecker:
         """Per pair (P, 3): the bound of ``lipschitz_mm_per_rad`` for that pair's link alone.
 
         A frame-2 link (the upper arm) does not move with joint 3 and lies within l2 of the
-        shoulder; links on frame 3 get the whole arm's bound.
+        shoulder; links on frame 3 get the bare arm's bound, a carried box the whole bound.
         """
-        whole = self.lipschitz_mm_per_rad
         if self.model == "ee":
-            per_link = [whole]
+            per_link = [self.lipschitz_mm_per_rad]
         else:
-            l2 = self.robot.l2_mm
+            l2, arm = self.robot.l2_mm, self._arm_lipschitz_mm_per_rad
             per_link = [
-                np.array([l2, l2, 0.0]) if s.frame == 2 else whole for s in self.robot.link_shapes()
+                np.array([l2, l2, 0.0]) if s.frame == 2 else arm for s in self.robot.link_shapes()
             ]
+            if self.robot.payload is not None:
+                per_link.append(self.lipschitz_mm_per_rad)
         return np.repeat(np.array(per_link), len(self.obstacles), axis=0)
 
     def displacement_bound_mm(self, dq_deg: np.ndarray) -> np.ndarray:
@@ -176,17 +259,19 @@ class CollisionChecker:
             out[start : start + CHUNK] = self._pairs_chunk(flat[start : start + CHUNK], chosen)
         return out.reshape(*lead, len(chosen))
 
-    def cores(self, q_deg: np.ndarray) -> list[tuple[np.ndarray, np.ndarray | None, float]]:
-        """Per link: the core segment (p0, p1) or point (p0, None) in mm, and its radius.
+    def cores(self, q_deg: np.ndarray) -> list[Core]:
+        """Per link: the core segment (p0, p1) or point (p0, None) in mm, and its radius; a
+        carried box's ``Bounds``.
 
         Generic over ``robot.link_shapes()``: a capsule of length L on D-H frame f runs along
         that frame's x axis back from its origin (frames 2 and 3: the upper arm and forearm).
         """
+        q_deg = np.asarray(q_deg, dtype=float)
         pts = self.robot.link_points(np.radians(q_deg))
         if self.model == "ee":
             return [(pts[:, 2], None, 0.0)]
         lengths = {2: self.robot.l2_mm, 3: self.robot.l3_mm}
-        out: list[tuple[np.ndarray, np.ndarray | None, float]] = []
+        out: list[Core] = []
         for shape in self.robot.link_shapes():
             end = pts[:, shape.frame - 1]
             if shape.length_mm == 0.0:
@@ -194,17 +279,38 @@ class CollisionChecker:
                 continue
             back = (end - pts[:, shape.frame - 2]) * (shape.length_mm / lengths[shape.frame])
             out.append((end - back, end, shape.radius_mm))
+        if self.robot.payload is not None:
+            out.append(Bounds(*self.robot.payload.bounds(pts[:, 2], np.radians(q_deg[:, 0]))))
         return out
 
     def _pairs_chunk(self, q_deg: np.ndarray, chosen: np.ndarray) -> np.ndarray:
         if len(chosen) == 0:
             return np.full((len(q_deg), 0), np.inf)
         cores = self.cores(q_deg)
-        return np.stack([self.core_clearance(cores, int(k)) for k in chosen], axis=-1)
+        boxes = [k for k, o in enumerate(self.obstacles) if isinstance(o, Box)]
+        n_obs = len(self.obstacles)
+        if len(q_deg) > BATCH_BOXES_BELOW or len(boxes) < 2 or len(chosen) < len(self.pairs):
+            return np.stack([self.core_clearance(cores, int(k)) for k in chosen], axis=-1)
+        out = np.empty((len(q_deg), len(self.pairs)))
+        centres = np.array([self.obstacles[k].center_mm for k in boxes])
+        halves = np.array([self.obstacles[k].size_mm for k in boxes]) / 2.0  # type: ignore[union-attr]
+        others = [k for k in range(n_obs) if k not in set(boxes)]
+        for link, core in enumerate(cores):
+            cols = link * n_obs + np.array(boxes)
+            if isinstance(core, Bounds):
+                gap = np.abs(centres[None] - core.centre_mm[:, None]) - core.half_mm[:, None]
+                out[:, cols] = _box_distance(gap - halves[None]) - self.margin_mm
+            else:
+                p0, p1, radius = core
+                d = boxes_segment_distance(centres, halves, p0, p1)
+                out[:, cols] = d - radius - self.margin_mm
+            for k in others:
+                out[:, link * n_obs + k] = self.core_clearance(cores, link * n_obs + k)
+        return out
 
     def core_clearance(
         self,
-        cores: list[tuple[np.ndarray, np.ndarray | None, float]],
+        cores: list[Core],
         pair: int,
         rows: np.ndarray | slice = slice(None),
         iterations: int = GOLDEN_ITERATIONS,
@@ -212,7 +318,11 @@ class CollisionChecker:
         """One pair's clearance (mm) from precomputed ``cores`` (optionally some rows only);
         with fewer golden-section ``iterations`` a looser lower bound (``golden_slack``)."""
         n_obs = len(self.obstacles)
-        (p0, p1, radius), obs = cores[pair // n_obs], self.obstacles[pair % n_obs]
+        core, obs = cores[pair // n_obs], self.obstacles[pair % n_obs]
+        if isinstance(core, Bounds):
+            d = bounds_signed_distance(obs, core.centre_mm[rows], core.half_mm[rows])
+            return d - self.margin_mm
+        p0, p1, radius = core
         if p1 is None:
             d = point_signed_distance(obs, p0[rows])
         else:

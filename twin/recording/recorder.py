@@ -38,6 +38,7 @@ from typing import Any
 
 import numpy as np
 
+from planner.obstacles import Obstacle
 from twin.errors import NoPathError, SafetyStopError
 from twin.jsonable import to_jsonable
 from twin.recording import rosmsg
@@ -74,6 +75,7 @@ CHANNELS: dict[str, tuple[str, bool]] = {
     "/ee_pose": (rosmsg.POSE_STAMPED, False),
     "/metrics": (rosmsg.FLOAT64_ARRAY, False),
     "/events": (rosmsg.LOG, False),
+    "/job/events": (rosmsg.LOG, False),
 }
 CYCLE_TOPICS = ("/tf", "/joint_states", "/joint_commands", "/ee_pose", "/metrics")
 # /metrics is a Float64MultiArray of these, one per cycle (its layout names them too).
@@ -258,6 +260,25 @@ class RunRecorder:
                 self.path = self.path.rename(final)
 
     # ------------------------------------------------------------ extras
+    def obstacles(self, t_s: float, obstacles: Sequence[Obstacle]) -> None:
+        """/obstacles again, when the scene changed (a palletizing job placed a box); flushed."""
+        with self._critical():
+            self._drain()
+            stamp = self._stamp(t_s)
+            markers = rosmsg.obstacle_markers(stamp, BASE_FRAME, obstacles, self.info.margin_mm)
+            self._write("/obstacles", stamp, rosmsg.serialize(markers))
+            self._flush(t_s)
+
+    def job_event(self, t_s: float, kind: str, **fields: object) -> None:
+        """One /job/events Log message (JSON text {"kind", "t_s", ...}); flushed at once."""
+        with self._critical():
+            self._drain()
+            stamp = self._stamp(t_s)
+            text = json.dumps(to_jsonable({"kind": kind, "t_s": t_s, **fields}), default=str)
+            log = rosmsg.log_msg(stamp, "info", NODE_NAME, text)
+            self._write("/job/events", stamp, rosmsg.serialize(log))
+            self._flush(t_s)
+
     def set_result(self, result: Mapping[str, Any]) -> None:
         """The run's own result (``twin run --json``), stored in ``palletizer.result`` at close."""
         self._result.update(result)

@@ -17,6 +17,7 @@ BENCHES: dict[str, str] = {
     "control": "twin.bench.control",
     "bus": "twin.bench.bus",
     "segments": "twin.bench.segments",
+    "job": "twin.bench.job",
 }
 
 
