@@ -45,3 +45,11 @@ def test_bad_options_are_one_line_errors(tmp_path: Path) -> None:
         out.stderr
     )
     assert "Traceback" not in out.stderr
+
+
+def test_an_existing_log_is_kept_unless_forced(tmp_path: Path) -> None:
+    log = tmp_path / "job.mcap"
+    log.write_bytes(b"kept")
+    out = twin("job", "eur-4x3", "--from-box", "36", "--log", str(log))
+    assert out.returncode == 2 and f"{log}: exists; give another name, or --force" in out.stderr
+    assert log.read_bytes() == b"kept" and "Traceback" not in out.stderr

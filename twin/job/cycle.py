@@ -149,9 +149,11 @@ class CyclePlanner:
         method: str = "hmdp",
         seed: int = 0,
         *,
-        reuse: bool = True,
+        reuse: bool = False,
     ) -> None:
-        """``reuse``: the HMDP's clearances are kept from pick to pick (``twin.job.reuse``)."""
+        """``reuse``: the HMDP's clearances are kept from pick to pick (``twin.job.reuse``); off
+        by default: on the planner's octree map and batched boxes it is slower than planning
+        from scratch (``twin bench job`` measures both)."""
         self.job, self.plan, self.method, self.seed = job, plan, method, seed
         self.reuse = Reuse(job.margin_mm) if reuse and method == "hmdp" else None
         q = pick_deg(job)

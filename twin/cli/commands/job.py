@@ -47,6 +47,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="seed for the planner")
     parser.add_argument("--rate", type=float, default=60.0, help="control rate in Hz (default 60)")
     parser.add_argument("--log", type=Path, metavar="PATH", help="recording to write")
+    parser.add_argument("--force", action="store_true", help="overwrite an existing --log file")
     add_json_flag(parser)
 
 
@@ -98,7 +99,7 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--from-box {args.from_box} is outside [1, {job.boxes_total}]")
     todo = job.boxes_total - args.from_box + 1
     with (
-        start_job_recording(args.log, job, options, args.from_box) as recorder,
+        start_job_recording(args.log, job, options, args.from_box, force=args.force) as recorder,
         tqdm(total=max(todo, 0), unit="box", disable=args.json, file=sys.stderr) as bar,
     ):
 
