@@ -89,8 +89,8 @@ CHANNELS: dict[str, tuple[str, bool]] = {
     "/ee_pose": (rosmsg.POSE_STAMPED, False),
     "/metrics": (rosmsg.FLOAT64_ARRAY, False),
     "/events": (rosmsg.LOG, False),
-    "/job/events": (rosmsg.LOG, False),
 }
+JOB_EVENTS = "/job/events"  # a palletizing job's own events (rcl_interfaces/Log), job runs only
 CYCLE_TOPICS = (
     "/tf",
     "/joint_states",
@@ -276,18 +276,9 @@ class McapRecordingWriter:
         self._writer.start(profile="ros2", library=f"palletizer-twin ({FORMAT})")
         self._channels: dict[str, int] = {}
         self._sequence: dict[int, int] = {}
-        schemas: dict[str, int] = {}
+        self._schemas: dict[str, int] = {}
         for topic, (msgtype, latched) in CHANNELS.items():
-            if msgtype not in schemas:
-                schemas[msgtype] = self._writer.register_schema(
-                    msgtype, "ros2msg", rosmsg.msgdef(msgtype)
-                )
-            qos = LATCHED_QOS if latched else VOLATILE_QOS
-            cid = self._writer.register_channel(
-                topic, "cdr", schemas[msgtype], {"offered_qos_profiles": qos}
-            )
-            self._channels[topic] = cid
-            self._sequence[cid] = 0
+            self.add_channel(topic, msgtype, latched)
         self.closed = False
         self._busy = 0
         self._pending_signal: int | None = None
@@ -296,6 +287,21 @@ class McapRecordingWriter:
         if install_signal_handlers and threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
                 self._previous_handlers[sig] = signal.signal(sig, self._on_signal)
+
+    def add_channel(self, topic: str, msgtype: str, latched: bool) -> None:
+        """Register a channel (once; later calls for the same topic do nothing)."""
+        if topic in self._channels:
+            return
+        if msgtype not in self._schemas:
+            self._schemas[msgtype] = self._writer.register_schema(
+                msgtype, "ros2msg", rosmsg.msgdef(msgtype)
+            )
+        qos = LATCHED_QOS if latched else VOLATILE_QOS
+        cid = self._writer.register_channel(
+            topic, "cdr", self._schemas[msgtype], {"offered_qos_profiles": qos}
+        )
+        self._channels[topic] = cid
+        self._sequence[cid] = 0
 
     def write(self, topic: str, stamp_ns: int, data: bytes) -> None:
         self.write_cycle(stamp_ns, ((topic, data),))
@@ -513,8 +519,9 @@ class RunRecorder:
         self._drain()
         stamp = self._stamp(t_s)
         text = json.dumps(to_jsonable({"kind": kind, "t_s": t_s, **fields}), default=str)
+        self._out.add_channel(JOB_EVENTS, rosmsg.LOG, latched=False)
         self._out.write(
-            "/job/events", stamp, rosmsg.serialize(rosmsg.log_msg(stamp, "info", NODE_NAME, text))
+            JOB_EVENTS, stamp, rosmsg.serialize(rosmsg.log_msg(stamp, "info", NODE_NAME, text))
         )
         self._flush(t_s)
 
