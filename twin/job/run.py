@@ -24,6 +24,7 @@ from twin.execution.loop import RunSink, SimClock, WallClock, execute
 from twin.execution.safety import ClearanceCheck, CommandGuard
 from twin.job.cycle import BoxCycle, CyclePlanner
 from twin.job.layout import (
+    JobCheck,
     box_obstacle,
     grip_point_mm,
     refuse_unbuildable,
@@ -124,10 +125,13 @@ def run_job(
     from_box: int = 1,
     sink: JobSink | None = None,
     progress: Progress | None = None,
+    check: JobCheck | None = None,
 ) -> JobReport:
-    """Build the pallet from box ``from_box`` on (raises NoPathError, DriverFailure...)."""
-    check = refuse_unbuildable(job)
-    plan = check.placements
+    """Build the pallet from box ``from_box`` on (raises NoPathError, DriverFailure...).
+
+    ``check``: the job's check if the caller has run it already (else it is run here).
+    """
+    plan = refuse_unbuildable(job, check).placements
     if not 1 <= from_box <= len(plan):
         raise InputError(f"--from-box {from_box} is outside [1, {len(plan)}]")
     cycles = CyclePlanner(job, plan, options.planner, options.seed)

@@ -106,7 +106,9 @@ def run(args: argparse.Namespace) -> int:
             bar.set_postfix_str(f"box {box.number} error {box.error_mm or 0:.2f} mm")  # type: ignore[attr-defined]
             bar.update(1)
 
-        report = run_job(job, options, from_box=args.from_box, sink=recorder, progress=progress)
+        report = run_job(
+            job, options, from_box=args.from_box, sink=recorder, progress=progress, check=check
+        )
         report.log = str(recorder.path)
         summary = report.summary()
         recorder.set_result(summary)
