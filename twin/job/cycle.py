@@ -42,6 +42,7 @@ from twin.job.spec import Job
 from twin.pipeline import SHORTCUT_BUFFER_MM, ee_path_length
 
 LINE_STEP_MM = 5.0
+CHECK_STEP_DEG = 0.25  # retime's own sampling of a timed motion (planner.trajectory)
 
 
 @dataclass(frozen=True)
@@ -139,8 +140,20 @@ def timed(
     raise NoPathError(f"no executable motion: {reason}")
 
 
+def trajectory_clear(traj: Trajectory, checks: Checkers, robot: Palletizer) -> bool:
+    """The timed motion, sampled as its timing checked it, is clear of today's obstacles."""
+    v_max = float(np.max(np.radians(robot.max_velocity_deg_s)))
+    dt = math.radians(CHECK_STEP_DEG) / v_max
+    times = np.append(np.arange(0.0, traj.duration_s, dt), traj.duration_s)
+    return bool(np.all(checks.clearance(np.degrees(traj.sample(times))) >= 0))
+
+
 class CyclePlanner:
-    """Builds each box's cycle against the stack as it is before that box."""
+    """Builds each box's cycle against the stack as it is before that box.
+
+    The straight moves at the pick are the same for every box: their timing is kept and only
+    checked again, sampled, against the stack of the day.
+    """
 
     def __init__(
         self,
@@ -154,6 +167,7 @@ class CyclePlanner:
         """``reuse``: the HMDP's clearances are kept from pick to pick (``twin.job.reuse``)."""
         self.job, self.plan, self.method, self.seed = job, plan, method, seed
         self.reuse = Reuse(job.margin_mm) if reuse and method == "hmdp" else None
+        self._timed: dict[tuple[str, bytes], Trajectory] = {}  # the pick's moves recur per box
         q = pick_deg(job)
         if q is None:
             raise NoPathError("the pick is out of reach")
@@ -187,7 +201,10 @@ class CyclePlanner:
             hit = checks.blocker(path)
             what = f"the {hit[0]} hits {hit[1]}" if hit else "a move is not certified clear"
             raise NoPathError(f"{who}: {name}: {what}")
-        traj = timed(robot, path, checks, speed_mm_s)
+        key = (name, path.tobytes())
+        traj = self._timed.get(key)
+        if traj is None or not trajectory_clear(traj, checks, robot):
+            traj = self._timed[key] = timed(robot, path, checks, speed_mm_s)
         return Segment(name, path, traj, carrying, rest_on, bound_s=motion_bound_s(robot, path))
 
     def transfer(
