@@ -75,8 +75,8 @@ CHANNELS: dict[str, tuple[str, bool]] = {
     "/ee_pose": (rosmsg.POSE_STAMPED, False),
     "/metrics": (rosmsg.FLOAT64_ARRAY, False),
     "/events": (rosmsg.LOG, False),
-    "/job/events": (rosmsg.LOG, False),
 }
+JOB_EVENTS = "/job/events"  # a palletizing job's own events (rcl_interfaces/Log), job runs only
 CYCLE_TOPICS = ("/tf", "/joint_states", "/joint_commands", "/ee_pose", "/metrics")
 # /metrics is a Float64MultiArray of these, one per cycle (its layout names them too).
 METRICS = ("tracking_error_mm", "clearance_mm", "path_deviation_mm", "time_lag_mm")
@@ -276,7 +276,14 @@ class RunRecorder:
             stamp = self._stamp(t_s)
             text = json.dumps(to_jsonable({"kind": kind, "t_s": t_s, **fields}), default=str)
             log = rosmsg.log_msg(stamp, "info", NODE_NAME, text)
-            self._write("/job/events", stamp, rosmsg.serialize(log))
+            if JOB_EVENTS not in self._channels:  # registered on first use
+                self._channels[JOB_EVENTS] = self.out.add_channel(
+                    JOB_EVENTS,
+                    rosmsg.LOG,
+                    rosmsg.msgdef(rosmsg.LOG).decode(),
+                    ROS2_MESSAGE_ENCODING,
+                )
+            self._write(JOB_EVENTS, stamp, rosmsg.serialize(log))
             self._flush(t_s)
 
     def set_result(self, result: Mapping[str, Any]) -> None:
