@@ -20,10 +20,11 @@ since the shapes are convex) and subtract the search's error bound, so the value
 Moves between configurations are certified with a Lipschitz bound: while the joints move by
 Δθ (rad) no point of the arm moves more than ``Σ_j |Δθ_j|·R_j`` mm, with R_1 = R_2 = l2 + l3 (the
 farthest arm point from the base axis and from the shoulder) and R_3 = l3 (a carried box adds
-√2 × its footprint's half diagonal to R_1: its bounds' half extents change with θ1); a clearance
-therefore changes at most that much. A move from a to b is collision-free if c(a) ≥ 0, c(b) ≥ 0 and
-c(a) + c(b) ≥ bound (the clearance along it is at least (c(a) + c(b) − bound) / 2). The planners
-use this certificate for every grid move; ``move_is_clear`` bisects moves it cannot certify.
+√2 × its footprint's half diagonal to R_1: its bounds' half extents change with θ1); a
+clearance therefore changes at most that much. A move from a to b is collision-free if
+c(a) ≥ 0, c(b) ≥ 0 and c(a) + c(b) ≥ bound (the clearance along it is at least
+(c(a) + c(b) − bound) / 2). The planners use this certificate for every grid move;
+``move_is_clear`` bisects moves it cannot certify.
 """
 
 from __future__ import annotations

@@ -3,6 +3,9 @@ the move certificate's bound with the box turning with θ1."""
 
 from __future__ import annotations
 
+import math
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -12,6 +15,8 @@ import planner.collision as collision
 from planner.cmap import collision_map
 from planner.collision import CollisionChecker, edge_ok
 from planner.grid import GridFields, JointGrid, action_moves
+from planner.kinematics import Palletizer, Payload
+from planner.obstacles import Box
 from planner.problem import PlanningProblem
 from twin.job.checks import carrier
 from twin.job.layout import placements, stack_before
@@ -66,3 +71,20 @@ def test_each_pair_changes_less_than_its_bound_along_a_move(q, dq) -> None:
     exact = np.minimum(pairs, pairs[0]) < collision.REFINE_BELOW_MM - 200.0
     exact[:, -len(STACK) :] = True
     assert np.all((np.abs(pairs - pairs[0]) <= bound + 1e-6) | ~exact)
+
+
+def test_a_turning_box_needs_more_than_the_bare_arms_bound() -> None:
+    """Arm stretched out at θ1 = 0 (A at 3,700 mm), a long box (1,200 mm radial): turning θ1
+    by 1° moves its bounds' side face by (3,700 + 600) mm/rad, beyond the bare arm's 3,901."""
+    robot = replace(Palletizer(), payload=Payload((1200.0, 200.0, 200.0), 0.0))
+    q = np.array([0.0, 30.0, 330.0])
+    a = robot.forward_deg(q)
+    assert np.hypot(a[0], a[1]) == pytest.approx(3700.0)
+    wall = Box("wall", (a[0], 500.0, a[2] - 100.0), (400.0, 200.0, 400.0))  # 300 mm beside it
+    checker = CollisionChecker(robot, (wall,), 0.0)
+    before, after = checker.pair_clearances(np.array([q, q + np.array([1.0, 0.0, 0.0])]))[:, -1]
+    assert before == pytest.approx(300.0)
+    change = before - after
+    bare = math.radians(1.0) * (robot.l2_mm + robot.l3_mm)
+    assert bare < change <= math.radians(1.0) * checker.pair_lipschitz_mm_per_rad[-1, 0]
+    assert change <= checker.displacement_bound_mm(np.array([1.0, 0.0, 0.0]))
