@@ -40,6 +40,10 @@ def test_an_unbuildable_job_is_refused_naming_each_box(tmp_path: Path) -> None:
 def test_bad_options_are_one_line_errors(tmp_path: Path) -> None:
     out = twin("job", "eur-4x3", "--from-box", "99")
     assert out.returncode == 2 and "--from-box 99 is outside [1, 36]" in out.stderr
+    out = twin("job", "eur-4x3", "--rate", "0")
+    assert out.returncode == 2 and "--rate 0.0 Hz outside [1, 1000] (RunOptions.rate_hz)" in (
+        out.stderr
+    )
     out = twin("job", "no-such-job")
     assert out.returncode == 2 and "not a built-in job (built-in: eur-4x3, fence-detour)" in (
         out.stderr

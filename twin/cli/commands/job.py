@@ -74,8 +74,7 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("give a job (built-in name or TOML file), or --replay LOG")
     if args.driver != "sim":
         raise InputError("--driver modbus: the gripper coil is not wired to the job yet; use sim")
-    if not 1.0 <= args.rate <= 1000.0:
-        raise InputError(f"--rate {args.rate} Hz outside [1, 1000]")
+    options = RunOptions(planner=args.planner, gui=args.gui, seed=args.seed, rate_hz=args.rate)
     job = load_job(args.job)
     check = refuse_unbuildable(job)
     if args.check:
@@ -87,7 +86,6 @@ def run(args: argparse.Namespace) -> int:
             f" (least gap between boxes {gaps or 'none'})"
         )
         return 0
-    options = RunOptions(planner=args.planner, gui=args.gui, seed=args.seed, rate_hz=args.rate)
     if args.resume is not None:
         from twin.job.replay import read_job
 
