@@ -41,12 +41,16 @@ class _NoPath(Exception):
         self.reason, self.blocking, self.proven = reason, blocking, proven
 
 
-def plan(problem: PlanningProblem, method: str = "hmdp") -> PlanResult:
+def plan(
+    problem: PlanningProblem, method: str = "hmdp", checker: CollisionChecker | None = None
+) -> PlanResult:
     """Plan with one method (``METHODS``).
 
     "mdp" is the flat MDP solved by value-iteration sweeps (the paper's way), "mdp-label" the
     same flat model on its own full-grid map solved by label-setting (Dijkstra in C, as the
     HMDP solves its levels; deterministic transitions only), "astar" the exact search.
+    ``checker`` replaces the problem's own collision checker (same robot, obstacles, margin and
+    model), e.g. one that reuses clearances from earlier problems of a growing scene.
     """
     if method not in METHODS:
         raise ValueError(f"unknown planner {method!r} (allowed: {', '.join(METHODS)})")
@@ -54,7 +58,7 @@ def plan(problem: PlanningProblem, method: str = "hmdp") -> PlanResult:
         raise ValueError("mdp-label solves the deterministic transition model only")
     t0 = time.perf_counter()
     grid = JointGrid.for_robot(problem.robot, problem.resolution_deg)
-    checker = CollisionChecker(
+    checker = checker or CollisionChecker(
         problem.robot, problem.obstacles, problem.margin_mm, problem.collision
     )
     stats: dict[str, float] = {}

@@ -19,6 +19,7 @@ BENCHES: dict[str, str] = {
     "segments": "twin.bench.segments",
     "live": "twin.bench.live",
     "sweep": "twin.bench.sweep",
+    "job": "twin.bench.job",
 }
 
 
