@@ -74,11 +74,11 @@ def imported_modules(path: Path) -> set[str]:
     return names
 
 
-# Inside twin, data flows model → execution → recording → live → analysis → paper → sweep →
+# Inside twin, data flows model → execution → recording → live → job → analysis → paper → sweep →
 # bench → cli; a package may import those before it and the top-level library modules, never
 # those after.
 TWIN_LAYERS = (
-    "model", "execution", "recording", "live", "analysis", "paper", "sweep", "bench", "cli"
+    "model", "execution", "recording", "live", "job", "analysis", "paper", "sweep", "bench", "cli"
 )  # fmt: skip
 
 
