@@ -38,6 +38,7 @@ from typing import Any
 
 import numpy as np
 
+from planner.obstacles import Obstacle
 from twin.errors import NoPathError, SafetyStopError
 from twin.jsonable import to_jsonable
 from twin.recording import rosmsg
@@ -75,6 +76,7 @@ CHANNELS: dict[str, tuple[str, bool]] = {
     "/metrics": (rosmsg.FLOAT64_ARRAY, False),
     "/events": (rosmsg.LOG, False),
 }
+JOB_EVENTS = "/job/events"  # a palletizing job's own events (rcl_interfaces/Log), job runs only
 CYCLE_TOPICS = ("/tf", "/joint_states", "/joint_commands", "/ee_pose", "/metrics")
 # /metrics is a Float64MultiArray of these, one per cycle (its layout names them too).
 METRICS = ("tracking_error_mm", "clearance_mm", "path_deviation_mm", "time_lag_mm")
@@ -272,6 +274,32 @@ class RunRecorder:
                 self.path = self.path.rename(final)
 
     # ------------------------------------------------------------ extras
+    def obstacles(self, t_s: float, obstacles: Sequence[Obstacle]) -> None:
+        """/obstacles again, when the scene changed (a palletizing job placed a box); flushed."""
+        with self._critical():
+            self._drain()
+            stamp = self._stamp(t_s)
+            markers = rosmsg.obstacle_markers(stamp, BASE_FRAME, obstacles, self.info.margin_mm)
+            self._write("/obstacles", stamp, rosmsg.serialize(markers))
+            self._flush(t_s)
+
+    def job_event(self, t_s: float, kind: str, **fields: object) -> None:
+        """One /job/events Log message (JSON text {"kind", "t_s", ...}); flushed at once."""
+        with self._critical():
+            self._drain()
+            stamp = self._stamp(t_s)
+            text = json.dumps(to_jsonable({"kind": kind, "t_s": t_s, **fields}), default=str)
+            log = rosmsg.log_msg(stamp, "info", NODE_NAME, text)
+            if JOB_EVENTS not in self._channels:  # registered on first use
+                self._channels[JOB_EVENTS] = self.out.add_channel(
+                    JOB_EVENTS,
+                    rosmsg.LOG,
+                    rosmsg.msgdef(rosmsg.LOG).decode(),
+                    ROS2_MESSAGE_ENCODING,
+                )
+            self._write(JOB_EVENTS, stamp, rosmsg.serialize(log))
+            self._flush(t_s)
+
     def set_result(self, result: Mapping[str, Any]) -> None:
         """The run's own result (``twin run --json``), stored in ``palletizer.result`` at close."""
         self._result.update(result)
