@@ -95,9 +95,10 @@ def recorded(path: Path, topic: str) -> list[tuple[int, bytes]]:
 def check_against_recording(seen: Seen, log: Path) -> None:
     assert seen.subprotocol == "foxglove.sdk.v1"
     assert seen.server_info["name"] == "palletizer-twin"
-    assert set(seen.channels) == set(CHANNELS)  # every channel, advertised with its schema
     with open(log, "rb") as f:
         summary = make_reader(f).get_summary()
+    # every channel of the recording (a job's adds /job/events), advertised with its schema
+    assert set(seen.channels) == {ch.topic for ch in summary.channels.values()} >= set(CHANNELS)
     for ch in summary.channels.values():  # the recording's channels and schemas, as they are
         schema = summary.schemas[ch.schema_id]
         channel = seen.channels[ch.topic]
@@ -147,6 +148,22 @@ def test_a_client_watching_a_run_sees_the_recordings_channels_and_joint_states(
     assert report["stopped"] is None and report["settled"]
     # paced: 3.7 s of motion at 2× takes over 1.5 s of wall time (unpaced it is ~0.1 s)
     assert report["wall_time_s"] > 0.4 * report["duration_s"] / 2
+    check_against_recording(seen, log)
+
+
+@pytest.mark.slow
+def test_a_client_watching_a_job_sees_its_channels_and_joint_states(tmp_path: Path) -> None:
+    port, log = free_port(), tmp_path / "job.mcap"
+    job = twin(
+        "job", "eur-4x3", "--from-box", "12", "--log", str(log), "--live", f"127.0.0.1:{port}",
+        "--speed", "20", "--live-linger", "0.5", "--json",
+    )  # fmt: skip
+    seen = asyncio.run(watch(port, connect_timeout_s=120.0))
+    out, err = job.communicate(timeout=300)
+    assert job.returncode == 0, err
+    assert f"twin job: live view at ws://127.0.0.1:{port}" in err
+    assert json.loads(out)["stopped"] is None
+    assert "/job/events" in seen.channels
     check_against_recording(seen, log)
 
 

@@ -193,6 +193,13 @@ class RunOptions:
         """The run goes on simulated time (as fast as it goes, or paced by ``speed``)."""
         return self.driver in SIMULATED_DRIVERS and not self.gui
 
+    def watched(self) -> RunOptions:
+        """These options for a run watched live: a simulated run paced at real time unless
+        ``speed`` says otherwise."""
+        if self.speed is None and self.simulated_time:
+            return dataclasses.replace(self, speed=1.0)
+        return self
+
     def plan_options(self) -> PlanOptions:
         """The planning part: planner, collision model, grid resolution and seed."""
         return PlanOptions(
@@ -531,8 +538,7 @@ def _run(
         raise InputError("give either sink or log, not both")
     if live is None:
         return _record(scenario, result, options, log, force, handle_signals, on_note)
-    if options.speed is None and options.simulated_time:
-        options = dataclasses.replace(options, speed=1.0)  # to be watched: real time
+    options = options.watched()
     with open_live(live, on_note) as server:
         report = _record(scenario, result, options, log, force, handle_signals, on_note, server)
         server.linger(live.linger_s)

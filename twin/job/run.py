@@ -139,7 +139,7 @@ def run_job(
     report = JobReport(job.name, options.planner, options.driver, len(plan), from_box)
     period = 1.0 / options.rate_hz
     realtime = options.driver != "sim" or options.gui
-    clock = WallClock(period) if realtime else SimClock(period)
+    clock = WallClock(period) if realtime else SimClock(period, speed=options.speed)
     driver = HeldDriver(make_driver(options, _Cell(job.robot, start)))  # type: ignore[arg-type]
     standing = stack_before(job, plan, from_box)
     wall0 = time.perf_counter()

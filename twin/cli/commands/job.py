@@ -16,6 +16,7 @@ HELP = "run a palletizing job (pick, carry, place, box by box) on the simulated 
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from twin.cli.live_flags import add_live_arguments
     from twin.cli.output import add_json_flag
 
     parser.add_argument(
@@ -48,19 +49,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rate", type=float, default=60.0, help="control rate in Hz (default 60)")
     parser.add_argument("--log", type=Path, metavar="PATH", help="recording to write")
     parser.add_argument("--force", action="store_true", help="overwrite an existing --log file")
+    add_live_arguments(parser)
     add_json_flag(parser)
 
 
 def run(args: argparse.Namespace) -> int:
+    import contextlib
+
     from tqdm import tqdm
 
+    from twin.cli.live_flags import live_options
     from twin.cli.output import print_json
     from twin.errors import EXIT_SAFETY_STOP, InputError
     from twin.job.layout import refuse_unbuildable
     from twin.job.load import load_job
     from twin.job.recording import start_job_recording
     from twin.job.run import run_job
-    from twin.pipeline import RunOptions
+    from twin.pipeline import RunOptions, open_live
 
     if args.replay is not None:
         if args.plot is not None:
@@ -74,7 +79,12 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("give a job (built-in name or TOML file), or --replay LOG")
     if args.driver != "sim":
         raise InputError("--driver modbus: the gripper coil is not wired to the job yet; use sim")
-    options = RunOptions(planner=args.planner, gui=args.gui, seed=args.seed, rate_hz=args.rate)
+    live = live_options(args)
+    options = RunOptions(
+        planner=args.planner, gui=args.gui, seed=args.seed, rate_hz=args.rate, speed=args.speed
+    )
+    if live is not None:
+        options = options.watched()  # a simulated job paced at real time, to be watched
     job = load_job(args.job)
     check = refuse_unbuildable(job)
     if args.check:
@@ -96,21 +106,29 @@ def run(args: argparse.Namespace) -> int:
     if not 1 <= args.from_box <= job.boxes_total:
         raise InputError(f"--from-box {args.from_box} is outside [1, {job.boxes_total}]")
     todo = job.boxes_total - args.from_box + 1
-    with (
-        start_job_recording(args.log, job, options, args.from_box, force=args.force) as recorder,
-        tqdm(total=max(todo, 0), unit="box", disable=args.json, file=sys.stderr) as bar,
-    ):
+    with contextlib.ExitStack() as serving:
+        sinks = []
+        if live is not None:
+            sinks.append(serving.enter_context(open_live(live, note)))
+        with (
+            start_job_recording(
+                args.log, job, options, args.from_box, force=args.force, sinks=sinks
+            ) as recorder,
+            tqdm(total=max(todo, 0), unit="box", disable=args.json, file=sys.stderr) as bar,
+        ):
 
-        def progress(box: object) -> None:
-            bar.set_postfix_str(f"box {box.number} error {box.error_mm or 0:.2f} mm")  # type: ignore[attr-defined]
-            bar.update(1)
+            def progress(box: object) -> None:
+                bar.set_postfix_str(f"box {box.number} error {box.error_mm or 0:.2f} mm")  # type: ignore[attr-defined]
+                bar.update(1)
 
-        report = run_job(
-            job, options, from_box=args.from_box, sink=recorder, progress=progress, check=check
-        )
-        report.log = str(recorder.path)
-        summary = report.summary()
-        recorder.set_result(summary)
+            report = run_job(
+                job, options, from_box=args.from_box, sink=recorder, progress=progress, check=check
+            )
+            report.log = str(recorder.path)
+            summary = report.summary()
+            recorder.set_result(summary)
+        for server in sinks:
+            server.linger(live.linger_s)
     if args.json:
         print_json(summary)
     else:
@@ -119,6 +137,10 @@ def run(args: argparse.Namespace) -> int:
         print(f"twin job: stopped: {summary['stopped']}", file=sys.stderr)
         return EXIT_SAFETY_STOP
     return 0
+
+
+def note(line: str) -> None:
+    print(f"twin job: {line}", file=sys.stderr)
 
 
 def replay(log: Path, as_json: bool) -> int:
