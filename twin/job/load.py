@@ -6,7 +6,6 @@ See ``twin/jobs/eur-4x3.toml`` for the format. The obstacle tables are the scena
 from __future__ import annotations
 
 import tomllib
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -16,6 +15,7 @@ from planner.kinematics import Palletizer
 from planner.obstacles import Box
 from twin.errors import ScenarioError
 from twin.job.spec import PALLETS, Job, Layer, Motion, Pallet
+from twin.model import scenario as scenario_files
 from twin.model.scenario import (
     MAX_EXTENT_MM,
     MAX_MARGIN_MM,
@@ -25,6 +25,8 @@ from twin.model.scenario import (
     _unknown_keys,
     _vector,
 )
+
+JOBS_PACKAGE = "twin.jobs"
 
 TOP_KEYS = {
     "name",
@@ -58,21 +60,13 @@ MAX_SPEED_MM_S = 5000.0
 
 
 def builtin_names() -> list[str]:
-    files = resources.files("twin.jobs").iterdir()
-    return sorted(f.name.removesuffix(".toml") for f in files if f.name.endswith(".toml"))
+    """The built-in jobs (``twin/jobs/*.toml``), sorted."""
+    return scenario_files.builtin_names(JOBS_PACKAGE)
 
 
 def resolve(name_or_path: str) -> Path:
-    builtin = resources.files("twin.jobs") / f"{name_or_path}.toml"
-    if builtin.is_file():
-        return Path(str(builtin))
-    path = Path(name_or_path)
-    if path.is_file():
-        return path
-    raise ScenarioError(
-        f"{name_or_path}: no such job file, and not a built-in job "
-        f"(built-in: {', '.join(builtin_names())})"
-    )
+    """A built-in job's name, or a path to a job file."""
+    return scenario_files.resolve(name_or_path, JOBS_PACKAGE, "job")
 
 
 def load_job(name_or_path: str, robot: Palletizer | None = None) -> Job:

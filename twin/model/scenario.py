@@ -67,23 +67,23 @@ class Scenario:
         return bool(self.obstacles)
 
 
-def builtin_names() -> list[str]:
-    """Names of the scenarios shipped with the package, sorted."""
-    files = resources.files("twin.scenarios").iterdir()
+def builtin_names(package: str = "twin.scenarios") -> list[str]:
+    """Names of the TOML files shipped in ``package`` (scenarios, or ``twin.jobs``), sorted."""
+    files = resources.files(package).iterdir()
     return sorted(f.name.removesuffix(".toml") for f in files if f.name.endswith(".toml"))
 
 
-def resolve(name_or_path: str) -> Path:
-    """A built-in name, or a path to a TOML file."""
-    builtin = resources.files("twin.scenarios") / f"{name_or_path}.toml"
+def resolve(name_or_path: str, package: str = "twin.scenarios", kind: str = "scenario") -> Path:
+    """A built-in name (a TOML file of ``package``), or a path to a TOML file."""
+    builtin = resources.files(package) / f"{name_or_path}.toml"
     if builtin.is_file():
         return Path(str(builtin))
     path = Path(name_or_path)
     if path.is_file():
         return path
     raise ScenarioError(
-        f"{name_or_path}: no such scenario file, and not a built-in scenario "
-        f"(built-in: {', '.join(builtin_names())})"
+        f"{name_or_path}: no such {kind} file, and not a built-in {kind} "
+        f"(built-in: {', '.join(builtin_names(package))})"
     )
 
 
