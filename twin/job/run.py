@@ -31,7 +31,7 @@ from twin.job.layout import (
     stack_before,
     up_mm,
 )
-from twin.job.session import HeldDriver, grip, release
+from twin.job.session import HeldDriver, grip, release, require_gripper
 from twin.job.spec import Job
 from twin.job.world import JobWorld
 from twin.pipeline import RunOptions, make_driver
@@ -141,6 +141,7 @@ def run_job(
     realtime = options.driver != "sim" or options.gui
     clock = WallClock(period) if realtime else SimClock(period)
     driver = HeldDriver(make_driver(options, _Cell(job.robot, start)))  # type: ignore[arg-type]
+    require_gripper(driver.inner)
     standing = stack_before(job, plan, from_box)
     wall0 = time.perf_counter()
     with (

@@ -67,11 +67,16 @@ class HeldDriver:
             self.inner.cleanup()
 
 
+def require_gripper(driver: Driver) -> None:
+    """Refuse, before anything moves, a driver with no gripper output."""
+    if not hasattr(driver, "attach_payload"):
+        raise DriverFailure(f"the {driver.kind} driver has no gripper output")
+
+
 def grip(driver: Driver, job: Job) -> None:
     """Close the gripper on the job's box."""
-    attach = getattr(driver, "attach_payload", None)
-    if attach is None:
-        raise DriverFailure(f"the {driver.kind} driver has no gripper output")
+    require_gripper(driver)
+    attach = driver.attach_payload  # type: ignore[attr-defined]
     size_m = tuple(v / 1000.0 for v in job.box_size_mm)
     attach(size_m, job.hang_mm / 1000.0, job.box_mass_kg)
 
