@@ -316,8 +316,23 @@ def test_the_library_serves_a_run_and_stops_after_lingering(tmp_path: Path) -> N
     port = int(note.rsplit(":", 1)[1])
     assert report.stopped is None and report.wall_time_s > 0.5 * report.duration_s / 20
     assert load(report.log).metadata["options"]["speed"] == 20.0
-    with socket.socket() as s:  # stopped: the port is free again
-        s.bind(("127.0.0.1", port))
+    assert _port_frees(port), f"the live server still holds 127.0.0.1:{port}"
+
+
+def _port_frees(port: int, within_s: float = 3.0) -> bool:
+    """True once 127.0.0.1:``port`` can be bound again (the SDK stops its server off-thread;
+    SO_REUSEADDR only passes over TIME_WAIT, never over a listener still there)."""
+    deadline = time.monotonic() + within_s
+    while True:
+        with socket.socket() as s:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            try:
+                s.bind(("127.0.0.1", port))
+                return True
+            except OSError:
+                if time.monotonic() > deadline:
+                    return False
+        time.sleep(0.05)
 
 
 def test_replay_refuses_speed_without_live(tmp_path: Path) -> None:

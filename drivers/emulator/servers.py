@@ -68,6 +68,7 @@ class TcpServer:
         class Server(socketserver.ThreadingTCPServer):
             allow_reuse_address = True
             daemon_threads = True
+            block_on_close = False  # a client still connected must not hold up the stop
 
         self._server = Server((host, port), Handler)
         self.host, self.port = self._server.server_address[:2]
