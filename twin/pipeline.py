@@ -632,8 +632,7 @@ def _execute(
 
     robot = scenario.robot
     try:
-        measured_rad = read_only_check(options, scenario)
-        mode = execution_mode(options, scenario)
+        measured_rad, mode = read_only_check(options, scenario)
     except DriverError as exc:
         raise DriverFailure(f"{options.driver} driver: {exc}") from None
     if options.driver not in SIMULATED_DRIVERS and not options.arm:
@@ -752,24 +751,6 @@ def segment_path_bound_deg(driver: Driver) -> np.ndarray | None:
 
     assert isinstance(driver, ModbusDriver)
     return driver.segment_bound_deg
-
-
-def execution_mode(options: RunOptions, scenario: Scenario) -> str:
-    """``options.mode``, or for ``auto``: segment where the link is slow per cycle (an RTU
-    bus, or a TCP link measured slow at connect), stream otherwise (and on the sim)."""
-    if options.mode != "auto":
-        return options.mode
-    if options.driver != "modbus":
-        return "stream"
-    from drivers.modbus import ModbusDriver
-
-    driver = make_driver(options, scenario)
-    assert isinstance(driver, ModbusDriver)
-    try:
-        driver.configure()
-        return driver.suggested_mode()
-    finally:
-        driver.cleanup()
 
 
 def build_trajectory(
@@ -915,12 +896,18 @@ def make_driver(options: RunOptions, scenario: Scenario, mode: str = "stream") -
     )
 
 
-def read_only_check(options: RunOptions, scenario: Scenario) -> np.ndarray:
-    """Connect, read the joints once, disconnect: nothing is written. Checks the limits."""
+def read_only_check(options: RunOptions, scenario: Scenario) -> tuple[np.ndarray, str]:
+    """Connect, read the joints once, disconnect: nothing is written. Checks the limits.
+
+    Returns the measured joints (rad, clipped onto the limits) and the execution mode:
+    ``options.mode``, or for ``auto`` segment where the link is slow per cycle (an RTU bus, or
+    a TCP link measured slow at connect), stream otherwise (and on the sim), decided in the
+    same session."""
     driver = make_driver(options, scenario)
     try:
         driver.configure()
         q = np.asarray(driver.read(0.0, 1.0 / options.rate_hz).position_rad, dtype=float)
+        mode = options.mode if options.mode != "auto" else _suggested_mode(driver)
     finally:
         driver.cleanup()
     robot = scenario.robot
@@ -932,7 +919,17 @@ def read_only_check(options: RunOptions, scenario: Scenario) -> np.ndarray:
             f"measured {robot.joint_names[j]} = {math.degrees(q[j]):.3f}° is outside "
             f"[{robot.lower_deg[j]}, {robot.upper_deg[j]}]°; bring the arm into range first"
         )
-    return np.clip(q, robot.lower_rad, robot.upper_rad)
+    return np.clip(q, robot.lower_rad, robot.upper_rad), mode
+
+
+def _suggested_mode(driver: Driver) -> str:
+    """The Modbus driver's choice from its link (configured); stream for every other kind."""
+    if driver.kind != "modbus":
+        return "stream"
+    from drivers.modbus import ModbusDriver
+
+    assert isinstance(driver, ModbusDriver)
+    return driver.suggested_mode()
 
 
 def run_scenario(
