@@ -178,6 +178,17 @@ class Driver(ABC):
         """One line on the link's timing and mode, to say at start (None: nothing to say)."""
         return None
 
+    def response_s(self) -> float | None:
+        """How long after a cycle's read the arm may still be on its way to the set-point
+        written then (the link's writes and the drive's ramp), once configured; None: not
+        stated (the run loop then allows one control period)."""
+        return None
+
+    def max_unwatched_s(self) -> float | None:
+        """The longest the arm may run between two samples (a real drive moves on between
+        the loop's calls); None: the arm moves only inside them (a simulated arm)."""
+        return None
+
     def check_command(self, command: JointCommand) -> None:
         """Refuse a command outside the joint limits (the last line of defence in the driver)."""
         q = np.asarray(command.position_rad, dtype=float)

@@ -13,9 +13,12 @@ Lifecycle on the drives:
 - ``write``: streams the targets: per axis START OFF, immediate-value position, START ON
   (the rising edge makes the drive take the new target). With ``start_by_broadcast`` (only
   for a line that carries nothing but these drives) the two START writes go to station 0
-  once for all axes: 5 instead of 9 writes per cycle. A CONT word (it carries servo ON) is
-  only written on a reading younger than half the watchdog (``ReadingsStale`` otherwise), so
-  that a drive dropped meanwhile is not switched back on.
+  once for all axes: 5 instead of 9 writes per cycle. Servo ON is written once, at
+  activation: after it, START (and the servo stop's START) goes through its own CONT coil
+  (FC05 on CONTn = 0200h + n − 1, profile §4.5), never through the CONT word, so a drive that
+  another client or its watchdog switched off stays off and the next read sees it lose ready
+  (a stop naming the station). A START is only written on a reading younger than half the
+  watchdog (``ReadingsStale`` otherwise): the arm was not watched meanwhile.
 - ``read``: per axis feedback/command position and deviation (1006h..1008h) and the OUT word
   (ready, in-position, alarm), every cycle; alarm, lost ready and a deviation above
   ``max_following_error_deg`` raise. On RTU the cycle is bus-aware (``drivers.modbus_cycle``):
@@ -25,10 +28,11 @@ Lifecycle on the drives:
 - ``deactivate``: servo stop (a moving arm gets its measured position as an absolute target,
   a settled one keeps its own), wait for the motors to catch up (polling every ``POLL_S``),
   then servo OFF. The hold goes only to drives that answer with servo ON, ready and no
-  alarm: a stop never turns a drive on or starts a dropped one. Servo OFF is retried, sent
-  only while the link answers (a dead link gets read probes, never queued writes), and
-  ``ServoOffFailed`` says which drive did not confirm it. Any ``DriverError`` during a cycle
-  triggers the same safe stop at once; after it the driver sends nothing more.
+  alarm, through the START coil: a stop never turns a drive on or starts a dropped one.
+  Servo OFF is retried, sent only while the link answers (a dead link gets read probes,
+  never queued writes), and ``ServoOffFailed`` says which drive did not confirm it. Any
+  ``DriverError`` during a cycle triggers the same safe stop at once; after it the driver
+  sends nothing more.
 """
 
 from __future__ import annotations
@@ -273,8 +277,6 @@ class ModbusDriver(Driver):
         self._check_not_stopped()
         q = np.asarray(command.position_rad, dtype=float)
         self._check_speed(q, time_s, period_s)
-        sig = self.binding.signals
-        on, start = sig["servo_on"].mask, sig["start"].mask
         imm = self.binding.immediate.position
         targets = [axis.to_units(math.degrees(a)) for axis, a in zip(self.axes, q, strict=True)]
         try:
@@ -287,18 +289,18 @@ class ModbusDriver(Driver):
                 self._segments.on_write(now_tau_s, period_s)
             elif self._broadcast_start:
                 self._check_fresh()
-                self._broadcast_cont(on)
+                self._broadcast_start_coil(False)
                 for axis, units in zip(self.axes, targets, strict=True):
                     self._write_item(axis.station, imm, units, signed=True)
                 self._check_fresh()
-                self._broadcast_cont(on | start)
+                self._broadcast_start_coil(True)
             else:
                 for axis, units in zip(self.axes, targets, strict=True):
                     self._check_fresh()
-                    self._write_item(axis.station, self._cont, on, signed=False)
+                    self._write_start_coil(axis.station, False)
                     self._write_item(axis.station, imm, units, signed=True)
                     self._check_fresh()
-                    self._write_item(axis.station, self._cont, on | start, signed=False)
+                    self._write_start_coil(axis.station, True)
         except DriverError as exc:
             self._safe_stop(exc)
             raise
@@ -345,6 +347,22 @@ class ModbusDriver(Driver):
             cycle = self.measured_cycle_s or 0.0
         return "segment" if cycle > modbus_cycle.STREAM_MAX_CYCLE_S else "stream"
 
+    def response_s(self) -> float | None:
+        """One streamed cycle's link time (the RTU bus time, or the TCP time measured at
+        ``configure``) plus the drive's ramp (the commissioned immediate-value acceleration
+        time): how long the arm may trail a set-point after the cycle that wrote it."""
+        bus_s = self.bus_plan.bus_s if self.bus_plan is not None else self.measured_cycle_s
+        if bus_s is None:
+            return None
+        return bus_s + self.binding.commissioning.accel_time_ms / 1000.0
+
+    def max_unwatched_s(self) -> float:
+        """Half the drives' communication watchdog (PA2_95, commissioned; else
+        ``STALE_READING_S``): the drive itself takes a master silent for the whole watchdog
+        as lost, and no START is written on a reading older than this."""
+        c = self.binding.commissioning
+        return STALE_READING_S if c.watchdog_timeout_s is None else c.watchdog_timeout_s / 2
+
     def link_note(self) -> str | None:
         parts = []
         if self.bus_plan is not None:
@@ -381,23 +399,22 @@ class ModbusDriver(Driver):
             self._write_item(move.station, address, value, signed)
 
     def _start_all(self) -> float:
-        """A START edge on every axis (broadcast, or station by station); START ends OFF.
-        Returns the estimated instant the drives took it (the edge's frame on the line)."""
-        sig = self.binding.signals
-        on, start = sig["servo_on"].mask, sig["start"].mask
+        """A START edge on every axis through the START coil (broadcast, or station by
+        station); START ends OFF. Returns the estimated instant the drives took it (the edge's
+        frame on the line)."""
         frame_s = 0.0
         if self.serial is not None:
             frame_s = modbus_cycle.start_transactions(1, True)[0].query_bytes * self._line.char_s
         if self._broadcast_start:
-            self._broadcast_cont(on | start)
+            self._broadcast_start_coil(True)
             started_s = time.monotonic() + frame_s
-            self._broadcast_cont(on)
+            self._broadcast_start_coil(False)
             return started_s
         for axis in self.axes:
-            self._write_item(axis.station, self._cont, on | start, signed=False)
+            self._write_start_coil(axis.station, True)
         started_s = time.monotonic()
         for axis in self.axes:
-            self._write_item(axis.station, self._cont, on, signed=False)
+            self._write_start_coil(axis.station, False)
         return started_s
 
     def _read_cycle(self) -> list[AxisReading]:
@@ -492,9 +509,16 @@ class ModbusDriver(Driver):
         regs = self.binding.profile.encode_item(value, signed)
         self._link().write_registers(station, address, regs)
 
-    def _broadcast_cont(self, word: int) -> None:
-        regs = self.binding.profile.encode_item(word, signed=False)
-        self._link().broadcast_registers(self.binding.profile.broadcast_station, self._cont, regs)
+    @property
+    def _start_coil(self) -> int:
+        """The START signal's own coil: CONTn is coil 0200h + n − 1 (profile §4.5, confirmed)."""
+        return self.binding.profile.cont_coil_base + self.binding.signals["start"].number - 1
+
+    def _write_start_coil(self, station: int, on: bool) -> None:
+        self._link().write_coil(station, self._start_coil, on)
+
+    def _broadcast_start_coil(self, on: bool) -> None:
+        self._link().broadcast_coil(self.binding.profile.broadcast_station, self._start_coil, on)
 
     @property
     def _broadcast_start(self) -> bool:
@@ -519,16 +543,14 @@ class ModbusDriver(Driver):
         return readings
 
     def _check_fresh(self) -> None:
-        """Refuse to write a CONT word (which carries servo ON) on readings older than half the
-        drives' watchdog: a drive may have dropped since (a paused process, a stalled link),
-        and the word would switch it back on."""
-        c = self.binding.commissioning
-        limit_s = STALE_READING_S if c.watchdog_timeout_s is None else c.watchdog_timeout_s / 2
+        """Refuse to START on readings older than half the drives' watchdog: the arm went
+        unwatched meanwhile (a paused process, a stalled link)."""
+        limit_s = self.max_unwatched_s()
         age_s = time.monotonic() - self._last_read_s
         if age_s > limit_s:
             raise ReadingsStale(
                 f"last reading {age_s:.2f} s old, over {limit_s:.2f} s (half the drives' "
-                "watchdog): not writing servo ON to drives that may have dropped"
+                "watchdog): not starting a move on an arm that went unwatched"
             )
 
     def _supervise(self, readings: list[AxisReading]) -> None:
@@ -660,20 +682,19 @@ class ModbusDriver(Driver):
     def _hold_all(self) -> None:
         """Servo stop: each live axis (``_live_stations``) gets its measured position as an
         absolute target (ABS status rewritten, in case another client changed it) and a START
-        edge; a dropped or alarmed drive gets nothing here: a stop never turns a drive on or
-        starts one."""
-        sig = self.binding.signals
-        on, start = sig["servo_on"].mask, sig["start"].mask
+        edge through the START coil (servo ON is not rewritten: a drive that drops meanwhile
+        stays off); a dropped or alarmed drive gets nothing here: a stop never turns a drive
+        on or starts one."""
         imm = self.binding.immediate
         live = self._live_stations()
         for axis, units in zip(self.axes, self._last_feedback_units, strict=True):
             if axis.station not in live:
                 continue
             try:
-                self._write_item(axis.station, self._cont, on, False)
+                self._write_start_coil(axis.station, False)
                 self._write_item(axis.station, imm.status_mcode, IMMEDIATE_STATUS_ABS, False)
                 self._write_item(axis.station, imm.position, units, True)
-                self._write_item(axis.station, self._cont, on | start, False)
+                self._write_start_coil(axis.station, True)
             except DriverError:
                 continue
 

@@ -10,10 +10,12 @@ mode, once the last move has ended, every axis is read in full each cycle (arriv
 once); segment mode reads this way over TCP too, for the command positions that date the
 samples. Then the writes:
 
-- stream: per axis the immediate-value position, and START as two broadcasts (or, without
-  broadcast, per axis CONT, position, CONT);
+- stream: per axis the immediate-value position, and START as two broadcasts of its coil
+  (FC05; or, without broadcast, per axis START coil, position, START coil): servo ON, in the
+  CONT word, is written only at activation;
 - segment: at most one of: one axis's next move (position, speed, accel and decel times, one
-  FC10 of 4 items), or the START of a move (two broadcasts, or two CONT writes per axis).
+  FC10 of 4 items), or the START of a move (two broadcasts, or two START coil writes per
+  axis).
 
 The cycle plan is the bus time of the worst cycle (``drivers.bus_timing``) and the loop rate
 that holds it with a margin.
@@ -28,7 +30,6 @@ from drivers.bus_timing import (
     DriveTiming,
     LineFormat,
     Transaction,
-    broadcast_items,
     cycle_s,
     plan_cycle,
     read_items,
@@ -52,10 +53,16 @@ def write_items_cont() -> Transaction:
     return write_items(1, "FC10 0000h CONT")
 
 
+def start_coil(broadcast: bool) -> Transaction:
+    """FC05 on the START coil: query 8 bytes, reply the echo (8), none for a broadcast."""
+    label = "FC05 START coil"
+    return Transaction(label + " broadcast", 8, None) if broadcast else Transaction(label, 8, 8)
+
+
 def start_transactions(axes: int, broadcast: bool) -> list[Transaction]:
     if broadcast:
-        return [broadcast_items(1, "FC10 0000h broadcast")] * 2
-    return [write_items_cont()] * (2 * axes)
+        return [start_coil(True)] * 2
+    return [start_coil(False)] * (2 * axes)
 
 
 def write_transactions(
@@ -70,7 +77,7 @@ def write_transactions(
     position = write_items(1, "FC10 immediate position")
     if broadcast:
         return [position] * axes + start_transactions(axes, True)
-    return [write_items_cont(), position, write_items_cont()] * axes
+    return [start_coil(False), position, start_coil(False)] * axes
 
 
 def plan(mode: str, axes: int, line: LineFormat, drive: DriveTiming, broadcast: bool) -> CyclePlan:

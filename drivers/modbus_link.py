@@ -240,18 +240,25 @@ class ModbusLink:
             station=station,
         )
 
-    def broadcast_registers(self, station: int, address: int, values: Sequence[int]) -> None:
-        """FC10 to the broadcast station: every drive on the line carries it out, none replies."""
+    def write_coil(self, station: int, address: int, on: bool) -> None:
+        """FC05 (one CONT signal, the others untouched); never retried."""
+        self._call(
+            lambda: self._client.write_coil(address, on, device_id=station),
+            f"station {station} write coil 0x{address:04X}",
+            retry=False,
+            station=station,
+        )
+
+    def broadcast_coil(self, station: int, address: int, on: bool) -> None:
+        """FC05 to the broadcast station: every drive on the line sets the signal, none replies."""
 
         def request() -> None:
-            self._client.write_registers(
-                address, list(values), device_id=station, no_response_expected=True
-            )
+            self._client.write_coil(address, on, device_id=station, no_response_expected=True)
 
         try:
             self._transact(request)
         except (ModbusException, OSError, LinkLost) as exc:
-            raise self._lost(f"broadcast write 0x{address:04X}", exc) from None
+            raise self._lost(f"broadcast coil 0x{address:04X}", exc) from None
         self.stats["broadcasts"] += 1
 
     def echo(self, station: int, value: int) -> int:

@@ -44,9 +44,14 @@ def driver_kwargs(**extra: Any) -> dict[str, Any]:
 
 
 @contextmanager
-def tcp_emulator(faults: Faults | None = None, watchdog_s: float = 0.0) -> Iterator[TcpServer]:
-    """The emulator in this process on a free loopback port."""
-    server = TcpServer(Emulator(emulator_binding(), faults, watchdog_s), "127.0.0.1", 0).start()
+def tcp_emulator(
+    faults: Faults | None = None,
+    watchdog_s: float = 0.0,
+    initial_units: dict[int, int] | None = None,
+) -> Iterator[TcpServer]:
+    """The emulator in this process on a free loopback port (axes at ``initial_units``)."""
+    emulator = Emulator(emulator_binding(), faults, watchdog_s, initial_units=initial_units)
+    server = TcpServer(emulator, "127.0.0.1", 0).start()
     try:
         yield server
     finally:

@@ -54,8 +54,11 @@ IMMEDIATE_POSITION = 0x5101
 INCREMENTAL = 33488896  # 0x01FF0000: status INC, M code none
 PERIOD_S = 1.0 / 60.0
 LIMITS = MonitorLimits()
+WATCHDOG_S = 0.5  # the emulator commissioning's PA2_95
+MAX_GAP_S = WATCHDOG_S / 2  # the monitor's longest gap between two samples on these drives
+MARGIN_MM = 50.0  # the built-in scenarios' collision margin: the path deviation bound
 # how far a joint may get past a limit before the next cycle sees it: one bounded step
-ONE_CYCLE_DEG = LIMITS.speed_slack * 60.0 * LIMITS.overrun_factor * PERIOD_S
+ONE_CYCLE_DEG = LIMITS.speed_slack * 60.0 * MAX_GAP_S
 
 
 @dataclass
@@ -163,13 +166,48 @@ def check_no_position_write_after_the_stop(status: dict[str, Any], report: dict[
 needs_mbpoll = pytest.mark.skipif(shutil.which("mbpoll") is None, reason="mbpoll not installed")
 
 
+@contextmanager
+def machine_load(busy: int) -> Iterator[None]:
+    """``busy`` processes spinning ``while 1: pass`` for the duration (2 fill this 2-core
+    machine), each ended by its own pid afterwards."""
+    hogs = [subprocess.Popen([sys.executable, "-c", "while 1: pass"]) for _ in range(busy)]
+    try:
+        yield
+    finally:
+        for hog in hogs:
+            hog.kill()
+            hog.wait(timeout=10)
+
+
+# ---------------------------------------------------------------- the bounds under load
+@pytest.mark.slow
+def test_a_run_on_a_heavily_loaded_machine_does_not_stop_falsely(tmp_path: Path) -> None:
+    """With two busy loops beside it, an armed stream run still completes: the monitor's
+    bounds (half the watchdog between samples, the measured link cycle and ramp, the collision
+    margin) leave room for a loaded scheduler, and the CONT word is never rewritten between
+    activation and servo OFF."""
+    with machine_load(2), servo_sim(tmp_path, "--start-deg", START_ARG) as sim:
+        run = run_to_end(sim.port, tmp_path / "run.mcap")
+        time.sleep(0.3)
+        status = sim.stop()
+    assert run.returncode == 0, run.stderr
+    assert run.report["stopped"] is None and run.report["settled"] and run.report["met"]
+    assert run.report["max_path_deviation_mm"] <= MARGIN_MM
+    assert status["watchdog_trips"] == 0 and cont_words_after_activation(status) == 0
+    assert all(status["stations"][n]["servo_on_edges"] == 1 for n in ("1", "2", "3"))
+
+
 # ---------------------------------------------------------------- item 1: runaways
 @needs_mbpoll
 @pytest.mark.slow
-def test_incremental_mode_from_a_second_client_is_stopped_within_a_cycle(tmp_path: Path) -> None:
+@pytest.mark.parametrize("busy", [0, 2])
+def test_incremental_mode_from_a_second_client_is_stopped_within_a_cycle(
+    tmp_path: Path, busy: int
+) -> None:
     """Reported: joint 1 measured at 462.7° (limit 120°), exit 0. Now: a stop at the first
-    cycle that sees the drive leave its path, long before the limit."""
-    with servo_sim(tmp_path, "--start-deg", START_ARG) as sim:
+    cycle that sees the drive leave its path, long before the limit; on a loaded machine too
+    (``busy`` spinning processes)."""
+    with machine_load(busy), servo_sim(tmp_path, "--start-deg", START_ARG) as sim:
         with twin_run(sim.port, tmp_path / "run.mcap") as proc:
             wait_armed(sim.status_file)
             time.sleep(0.8)
@@ -209,23 +247,26 @@ def test_a_second_clients_target_and_start_is_stopped(tmp_path: Path) -> None:
 # ---------------------------------------------------------------- item 2: slow links
 @pytest.mark.slow
 @pytest.mark.parametrize(
-    ("scenario", "delay_ms", "after"),
-    [("paper-free", "50", "1000"), ("detour-sphere", "60", "80")],
+    ("scenario", "delay_ms", "after", "busy"),
+    [
+        ("paper-free", "50", "1000", 0),
+        ("detour-sphere", "60", "80", 0),
+        ("paper-free", "50", "1000", 2),
+    ],
 )
 def test_a_slow_link_is_a_safety_stop(
-    tmp_path: Path, scenario: str, delay_ms: str, after: str
+    tmp_path: Path, scenario: str, delay_ms: str, after: str, busy: int
 ) -> None:
-    """Reported: exit 0 with 1760 mm tracking error; 11 cycles in 5.1 s on detour-sphere."""
+    """Reported: exit 0 with 1760 mm tracking error; 11 cycles in 5.1 s on detour-sphere.
+    Also on a loaded machine (``busy`` spinning processes)."""
     faults = ("--fault-delay-ms", delay_ms, "--fault-after", after)
-    with servo_sim(tmp_path, "--start-deg", START_ARG, *faults) as sim:
+    with machine_load(busy), servo_sim(tmp_path, "--start-deg", START_ARG, *faults) as sim:
         run = run_to_end(sim.port, tmp_path / "run.mcap", scenario)
         time.sleep(0.6)
         status = sim.stop()
     check_safety_stop(run, {"cycle_overrun"})
-    assert (
-        run.report["stopped"].startswith("cycle took ")
-        and "10 × the period" in run.report["stopped"]
-    )
+    assert run.report["stopped"].startswith("cycle took ")
+    assert "over the bound 250.0 ms (half the drives' watchdog; " in run.report["stopped"]
     assert 0 <= hold_writes(status, run.report) <= 3
     if run.report["min_clearance_mm"] is not None:
         assert run.report["min_clearance_mm"] >= 0.0
@@ -286,27 +327,82 @@ def test_the_stop_after_a_watchdog_trip_never_turns_a_drive_on(tmp_path: Path) -
     )
 
 
-@needs_mbpoll
+def check_switched_off_stays_off(run: Run, status: dict[str, Any]) -> None:
+    """The run stopped on station 2's lost ready, station 2 was switched on once (at
+    activation) and never again, and only the two live axes got a hold."""
+    check_safety_stop(run, {"drive_alarm"})
+    assert run.report["stopped"].startswith("drive_alarm: J2 (station 2): drive no longer ready")
+    assert status["stations"]["2"]["servo_on_edges"] == 1
+    assert [status["stations"][n]["servo_on_edges"] for n in ("1", "3")] == [1, 1]
+    assert hold_writes(status, run.report) <= 2
+    assert not any(s["servo_on"] for s in status["stations"].values())
+
+
+def cont_words_after_activation(status: dict[str, Any]) -> int:
+    """CONT-word writes beyond activation's (alarm reset, 0, servo ON per station) and servo
+    OFF's (one per station): any other would rewrite servo ON."""
+    return status["writes_by_address"].get(f"0x{CONT:04X}", 0) - 3 * 3 - 3
+
+
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=False,
-    reason="known race in stream mode (README, Safety): every CONT write carries servo ON, so a "
-    "CONT=0 that lands between the cycle's read and its CONT write is undone before the loop "
-    "can see it; STARTing through the CONT coils (FC05) would close it. Seen 1 run in 2.",
-)
+def test_a_drive_switched_off_between_read_and_write_stays_off(tmp_path: Path) -> None:
+    """The worst instant for another client's CONT = 0: right after the run read station 2's
+    OUT word, before the cycle's writes (the emulator clears station 2's CONT word there, the
+    first time after activation). Before: every cycle's CONT write carried servo ON and undid
+    it, so the run went on; now START goes through its coil, station 2 stays off and the next
+    read stops the run, naming it."""
+    faults = Faults(cont_off_after_read=2, after_requests=400)  # some 25 cycles in
+    initial = {1: 0, 2: 150 * UNITS_PER_DEG, 3: 210 * UNITS_PER_DEG}
+    with tcp_emulator(faults, initial_units=initial) as server:
+        run = run_to_end(server.port, tmp_path / "run.mcap")
+        time.sleep(0.6)
+        status = server.emulator.status()
+    assert status["requests"] > 400 and server.emulator.faults.cont_off_after_read is None
+    check_switched_off_stays_off(run, status)
+    assert cont_words_after_activation(status) == 0
+
+
+@pytest.mark.slow
 def test_a_drive_switched_off_by_another_client_is_not_switched_back_on(tmp_path: Path) -> None:
+    """A second client watches station 2's CONT word and writes CONT = 0 as soon as it sees
+    the cycle's first START write (START dropped, servo ON still set): inside the cycle's
+    write phase, where a CONT word carrying servo ON would switch the drive back on."""
     with servo_sim(tmp_path, "--start-deg", START_ARG) as sim:
         with twin_run(sim.port, tmp_path / "run.mcap") as proc:
             wait_armed(sim.status_file)
-            time.sleep(0.8)
-            mbpoll_write(sim.port, 2, CONT, 0)
+            time.sleep(0.5)
+            attacks = switch_off_at_start_edges(sim.port, proc, station=2)
             run = finish(proc, tmp_path / "run.mcap")
         time.sleep(0.6)
         status = sim.stop()
-    check_safety_stop(run, {"drive_alarm", "path_deviation", "following_error"})
-    assert "station 2" in run.report["stopped"] or run.report["stop_kind"] != "drive_alarm"
-    assert hold_writes(status, run.report) <= 2  # the two live axes held, station 2 left off
-    assert not any(s["servo_on"] for s in status["stations"].values())
+    assert attacks >= 1
+    check_switched_off_stays_off(run, status)
+
+
+def switch_off_at_start_edges(port: int, proc: subprocess.Popen, station: int) -> int:
+    """Poll ``station``'s CONT word; each time START is seen falling with servo ON still set,
+    write CONT = 0. Returns how many CONT = 0 writes were sent (until the run ends, 5 s)."""
+    attacks, was_started = 0, False
+    deadline = time.monotonic() + 5.0
+    with socket.create_connection(("127.0.0.1", port), timeout=2.0) as sock:
+        while proc.poll() is None and time.monotonic() < deadline:
+            word = mbap_read_item(sock, station, CONT)
+            servo_on, started = bool(word & 1), bool(word & 2)
+            if servo_on and was_started and not started:
+                mbap_write(sock, station, CONT, [0])
+                sock.recv(64)
+                attacks += 1
+            was_started = started
+    return attacks
+
+
+def mbap_read_item(sock: socket.socket, station: int, address: int) -> int:
+    """A raw Modbus TCP FC03 read of one 32-bit item; the reply's value."""
+    pdu = struct.pack(">BHH", 0x03, address, 2)
+    sock.sendall(struct.pack(">HHHB", random.randrange(65536), 0, len(pdu) + 1, station) + pdu)
+    reply = sock.recv(64)
+    assert len(reply) == 7 + 2 + 4, reply.hex()
+    return struct.unpack(">I", reply[9:13])[0]
 
 
 # ---------------------------------------------------------------- item 4: refused servo OFF
@@ -508,5 +604,5 @@ def test_a_hostile_second_client_never_gets_an_unsafe_exit_0(tmp_path: Path, see
     deg = np.degrees(load(log).measured_rad)
     assert np.all(deg >= LOWER_DEG - LIMITS.limit_tolerance_deg)
     assert np.all(deg <= UPPER_DEG + LIMITS.limit_tolerance_deg)
-    assert report["max_path_deviation_mm"] <= LIMITS.path_deviation_limit_mm
+    assert report["max_path_deviation_mm"] <= MARGIN_MM
     assert report["final_error_mm"] <= 3.0 and math.isfinite(report["final_error_mm"])

@@ -7,7 +7,9 @@ communication watchdog (CONT9-24 forced OFF), the immediate-value and positionin
 (split and batch form) and a servo model per axis that runs the latched move's trapezoidal
 profile in real time. ``reply_delay_s`` gives the drive's T1 for a request. Only accepted
 writes count as writes. Fault injection: reply delay, dropped replies, an exception code, a
-drive alarm, a stalled axis, and a disconnect after N requests.
+drive alarm, a stalled axis, a disconnect after N requests, and another client's CONT = 0
+landing at the worst instant (right after a read of the station's OUT word). Each station
+counts its servo-ON edges.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ import threading
 import time
 from collections import Counter
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 from drivers.emulator.areas import (
@@ -84,6 +86,10 @@ class Faults:
     stall_station: int | None = None
     fault_station: int = 1
     disconnect_after: int | None = None
+    # this station's CONT word is cleared once, just after a reply to a read of its OUT word
+    # (once ``after_requests`` have passed): another client's CONT = 0 between the run's read
+    # and its next write, deterministically
+    cont_off_after_read: int | None = None
 
 
 @dataclass
@@ -99,6 +105,7 @@ class Station:
     servo_on_since_s: float | None = None
     last_query_s: float | None = None
     timed_out: bool = False
+    servo_on_edges: int = 0
 
 
 class Emulator:
@@ -222,6 +229,9 @@ class Emulator:
                 self.counts["exceptions"] += 1
             elif fc in WRITE_FCS:
                 self._count_write(fc, pdu)
+            elif faulty and station == f.cont_off_after_read and self._reads_out_word(pdu):
+                self._set_cont(targets[0], 0)
+                self.faults = replace(f, cont_off_after_read=None)
             if faulty and f.drop_every and (n - f.after_requests) % f.drop_every == 0:
                 self.counts["dropped"] += 1
                 return None
@@ -229,6 +239,12 @@ class Emulator:
                 time.sleep(f.delay_s)
             self.counts["replies"] += 1
             return reply
+
+    def _reads_out_word(self, pdu: bytes) -> bool:
+        if len(pdu) != 5 or pdu[0] != FC_READ:
+            return False
+        address, count = struct.unpack(">HH", pdu[1:5])
+        return address <= self.profile.item("comm_out").address < address + count // 2
 
     def _count_write(self, fc: int, pdu: bytes) -> None:
         self.counts["writes"] += 1
@@ -482,6 +498,7 @@ class Emulator:
         if want_on and not s.axis.servo_on and s.servo_on_since_s is None:
             s.servo_on_since_s = self.now_s()
         if want_on != s.axis.servo_on:
+            s.servo_on_edges += want_on
             s.axis.set_servo(want_on)
         if rising & sig["start"].mask and s.axis.servo_on:
             self._start(s)
@@ -546,6 +563,7 @@ class Emulator:
                     "servo_on": s.axis.servo_on,
                     "alarm": s.alarm,
                     "cont": s.cont,
+                    "servo_on_edges": s.servo_on_edges,
                 }
             return {
                 **{k: self.counts[k] for k in STATUS_COUNTS},

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import shutil
 import statistics
 import tempfile
@@ -119,8 +118,8 @@ def measure_sim(seconds: float) -> dict[str, Any]:
 def loop_rate(commissioning: Path, move_deg: float, **link: Any) -> dict[str, Any]:
     """Run the full loop on the modbus driver as fast as it goes; figures from its cycles."""
     import drivers
-    from twin.execution.loop import LoopSettings, WallClock, execute
-    from twin.execution.safety import ClearanceCheck, CommandGuard, MonitorLimits
+    from twin.execution.loop import WallClock, execute
+    from twin.execution.safety import ClearanceCheck, CommandGuard
     from twin.model.world import World
     from twin.pipeline import joint_limits
 
@@ -144,8 +143,6 @@ def loop_rate(commissioning: Path, move_deg: float, **link: Any) -> dict[str, An
             guard,
             WallClock(FAST_PERIOD_S),
             robot.forward(traj.goal_rad),
-            # as fast as it goes: every cycle overruns the nominal period, by design
-            settings=LoopSettings(monitor=MonitorLimits(overrun_factor=math.inf)),
             sink=sink,
         )
     dt_ms = np.diff(sink.t_s) * 1000.0

@@ -242,10 +242,17 @@ def execute(
     settled = False
     period = clock.period_s
     goal = trajectory.goal_rad
-    monitor = MotionMonitor(world, trajectory, period, settings.monitor)
     t = t0 = clock.now_s()
     try:
         driver.configure()
+        monitor = MotionMonitor(
+            world,
+            trajectory,
+            period,
+            settings.monitor,
+            response_s=driver.response_s(),
+            max_unwatched_s=driver.max_unwatched_s(),
+        )
         driver.activate()
         driver.plan_motion(trajectory)
         t = t0 = clock.now_s()

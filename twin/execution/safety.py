@@ -14,6 +14,7 @@ is a short tag for events; its message is one line.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -163,12 +164,22 @@ class CommandGuard:
 class MonitorLimits:
     """What the run loop allows the *measured* arm, every cycle (formulas in ``MotionMonitor``).
 
-    ``response_s`` is the drive's allowed response time (the time it may trail a set-point);
-    ``catch_up`` the drive's speed margin over the joint's limit (1.2 × on the Fuji driver):
-    how fast a lag left by a late cycle is made up;
-    ``path_deviation_limit_mm`` bounds the end effector's distance from the checked path (the
-    built-in scenarios' obstacle margin: an arm that stays within it of a path checked with
-    that margin does not reach the obstacles; the swept check measures the real clearance);
+    Three bounds are derived, not set, unless given here (None):
+
+    - ``response_s``, how long the arm may trail a set-point after the cycle that wrote it:
+      the driver's ``response_s()`` (Modbus: one streamed cycle's measured link time plus
+      the drive's commissioned ramp time), one control period if the driver states none;
+    - ``max_gap_s``, the longest time between two samples: the driver's
+      ``max_unwatched_s()`` (Modbus: half the drives' communication watchdog PA2_95, the
+      time the drive itself allows a master to be silent, halved), none for an arm that
+      moves only inside the loop's calls (the simulated arm);
+    - ``path_deviation_limit_mm``, the end effector's distance from the checked path: the
+      world's collision margin (the path was checked with it: an arm within it of the path
+      does not reach an obstacle; the swept check measures the real clearance), or without
+      a margin the most one control period at the speed limits moves the end effector.
+
+    ``catch_up`` is the drive's speed margin over the joint's limit (the Modbus driver sets
+    the drives' speed to 1.2 × the limit): how fast a lag left by a late cycle is made up;
     ``resolution_deg`` is the collision model's resolution (the trajectory is checked at the
     same step), the step of the swept check between two measurements; a step over
     ``sweep_cap_deg`` (a runaway, stopped anyway) is checked at the measured pose only.
@@ -176,14 +187,26 @@ class MonitorLimits:
 
     limit_tolerance_deg: float = 0.1
     following_static_deg: float = 1.0
-    response_s: float = 0.1
+    response_s: float | None = None
     catch_up: float = 0.2
-    overrun_factor: float = 10.0
+    max_gap_s: float | None = None
     speed_slack: float = 1.5
     step_tolerance_deg: float = 0.1
-    path_deviation_limit_mm: float = 50.0
+    path_deviation_limit_mm: float | None = None
     resolution_deg: float = 0.25
     sweep_cap_deg: float = 30.0
+
+
+@dataclass(frozen=True)
+class MonitorBounds:
+    """The derived bounds of one run (``MonitorLimits``' None resolved), and where each
+    came from (for the stop's message)."""
+
+    response_s: float
+    max_gap_s: float
+    max_gap_source: str
+    path_deviation_mm: float
+    path_deviation_source: str
 
 
 @dataclass(frozen=True)
@@ -214,24 +237,27 @@ class MotionMonitor:
     the control period T, per joint j (v_j its speed limit):
 
     - joint limits: lower_j − tol ≤ q_j ≤ upper_j + tol (tol = ``limit_tolerance_deg``);
-    - measured step: |q_j − q_prev_j| ≤ slack · v_j · min(dt + r, F·T) + step_tol (F the
-      overrun factor, r the read's duration: two readings of a joint are at most dt + r apart;
+    - measured step: |q_j − q_prev_j| ≤ slack · v_j · min(dt + r, G) + step_tol (G the
+      longest gap, r the read's duration: two readings of a joint are at most dt + r apart;
       slack covers the drive's own speed margin, 1.2 on the Fuji profile): a larger step is
       faster than the joint may move, or more than the mirror can have checked between two
       samples;
-    - cycle time: dt ≤ F · T (a longer gap leaves the arm unwatched);
+    - cycle time: dt ≤ G (``MonitorBounds.max_gap_s``: a longer gap leaves the arm
+      unwatched longer than the drive itself allows its master to be silent);
     - swept collision: poses interpolated from q_prev to q at ``resolution_deg`` (whole-arm
       model, the world's margin); the cycle's clearance is the minimum over them;
     - following error against the trajectory's profile at the measurement time,
       |q_j − q_plan_j(tau)| ≤ v_j · (D + T + t_r) + e_static: a set-point is sent one period
       ahead, the drive may trail it by its response time t_r, and the plan moved on for
       D = max(dt + r, D_prev − c · dt) since the arm was last commanded in time (a late
-      cycle's lag is made up at the drive's margin c only; 60°/s at 60 Hz, r = 0: 9.0°);
+      cycle's lag is made up at the drive's margin c only); t_r is
+      ``MonitorBounds.response_s`` (60°/s at 60 Hz, r = 0, t_r = 23 ms: 4.4°);
     - path deviation: the distance of q from the checked path (the trajectory sampled at
       ``resolution_deg``, as a joint-space polyline): the offset from the nearest point, less
       v_j · r per joint (the skew of a sequential read), mapped to the end effector (and never
       more than the time lag: the planned pose is on the path too), ≤
-      ``path_deviation_limit_mm``. The time lag (end effector from q_plan(tau)) is reported.
+      ``MonitorBounds.path_deviation_mm``. The time lag (end effector from q_plan(tau)) is
+      reported.
 
     Any breach raises ``SafetyStop`` with one line naming the joint, the value and the bound;
     ``observe`` computes the cycle's figures first and hands them to ``report`` so that the
@@ -244,7 +270,13 @@ class MotionMonitor:
         trajectory: Trajectory,
         period_s: float,
         limits: MonitorLimits | None = None,
+        *,
+        response_s: float | None = None,
+        max_unwatched_s: float | None = None,
     ) -> None:
+        """``response_s`` and ``max_unwatched_s``: what the driver states
+        (``Driver.response_s``, ``Driver.max_unwatched_s``), used where ``limits`` gives
+        None."""
         self.world = world
         self.robot = world.robot
         self.trajectory = trajectory
@@ -253,8 +285,42 @@ class MotionMonitor:
         self.v_max_rad_s = np.radians(self.robot.max_velocity_deg_s)
         self._path_rad = checked_path(trajectory, self.limits.resolution_deg, self.v_max_rad_s)
         self._path_ee_mm = self.robot.forward(self._path_rad)
+        self.bounds = self._derive_bounds(response_s, max_unwatched_s)
         self._previous: _Sample | None = None
         self._debt_s = 0.0
+
+    def _derive_bounds(
+        self, response_s: float | None, max_unwatched_s: float | None
+    ) -> MonitorBounds:
+        lim = self.limits
+        if lim.max_gap_s is not None:
+            gap_s, gap_source = lim.max_gap_s, "the monitor's limit"
+        elif max_unwatched_s is not None:
+            gap_s, gap_source = max_unwatched_s, "half the drives' watchdog"
+        else:
+            gap_s, gap_source = math.inf, "none: the arm moves only inside the loop's calls"
+        if lim.path_deviation_limit_mm is not None:
+            path_mm, path_source = lim.path_deviation_limit_mm, "the monitor's limit"
+        elif self.world.margin_mm > 0:
+            path_mm, path_source = self.world.margin_mm, "the collision margin"
+        else:
+            path_mm, path_source = self.period_reach_mm(), "one period at the speed limits"
+        response = lim.response_s if lim.response_s is not None else response_s
+        return MonitorBounds(
+            response_s=self.period_s if response is None else float(response),
+            max_gap_s=float(gap_s),
+            max_gap_source=gap_source,
+            path_deviation_mm=float(path_mm),
+            path_deviation_source=path_source,
+        )
+
+    def period_reach_mm(self) -> float:
+        """The farthest the end effector moves from any pose of the checked path when every
+        joint moves v_j · T, in the worst of the sign combinations."""
+        signs = np.array(list(itertools.product((-1.0, 1.0), repeat=len(self.v_max_rad_s))))
+        steps = signs * self.v_max_rad_s * self.period_s
+        moved = self.robot.forward(self._path_rad[:, None, :] + steps[None, :, :])
+        return float(np.max(np.linalg.norm(moved - self._path_ee_mm[:, None, :], axis=-1)))
 
     @property
     def joint_names(self) -> tuple[str, ...]:
@@ -322,11 +388,11 @@ class MotionMonitor:
     def following_bound_rad(self, debt_s: float) -> np.ndarray:
         """v_j · (D + T + t_r) + e_static, per joint."""
         static = math.radians(self.limits.following_static_deg)
-        window_s = debt_s + self.period_s + self.limits.response_s
+        window_s = debt_s + self.period_s + self.bounds.response_s
         return self.v_max_rad_s * window_s + static
 
     def _step_limit_rad(self, dt_s: float) -> np.ndarray:
-        window = min(dt_s, self.limits.overrun_factor * self.period_s)
+        window = min(dt_s, self.bounds.max_gap_s)
         tol = math.radians(self.limits.step_tolerance_deg)
         return self.limits.speed_slack * self.v_max_rad_s * window + tol
 
@@ -385,12 +451,12 @@ class MotionMonitor:
             )
 
     def _check_cycle(self, dt_s: float) -> None:
-        bound = self.limits.overrun_factor * self.period_s
+        bound = self.bounds.max_gap_s
         if dt_s > bound:
             raise SafetyStop(
                 "cycle_overrun",
                 f"cycle took {dt_s * 1000:.1f} ms, over the bound {bound * 1000:.1f} ms "
-                f"({self.limits.overrun_factor:g} × the period {self.period_s * 1000:.1f} ms)",
+                f"({self.bounds.max_gap_source}; the period is {self.period_s * 1000:.1f} ms)",
             )
 
     def _check_following(self, error: np.ndarray, debt_s: float) -> None:
@@ -404,14 +470,14 @@ class MotionMonitor:
             )
 
     def _check_path(self, figures: CycleFigures, deviation_rad: np.ndarray) -> None:
-        bound = self.limits.path_deviation_limit_mm
+        bound = self.bounds.path_deviation_mm
         if figures.path_deviation_mm > bound:
             j = int(np.argmax(np.abs(deviation_rad)))
             raise SafetyStop(
                 "path_deviation",
                 f"end effector {figures.path_deviation_mm:.1f} mm from the checked path, over "
-                f"the bound {bound:g} mm ({self.joint_names[j]} "
-                f"{math.degrees(deviation_rad[j]):+.2f}° off it)",
+                f"the bound {bound:.1f} mm ({self.bounds.path_deviation_source}; "
+                f"{self.joint_names[j]} {math.degrees(deviation_rad[j]):+.2f}° off it)",
             )
 
 
