@@ -186,13 +186,14 @@ def test_guard_refuses_the_command_before_the_arm_gets_there(blocked_world: Worl
 
 def test_following_error_over_the_bound_stops(free_world: World) -> None:
     """A drive that trails its set-points by 200 ms stays on the path but not on time: the
-    loop's own following error (against the profile) trips the stop at v·(dt + T + 100 ms) + 1°
-    = 9.00° at 60 Hz, whatever the drive reports about itself."""
+    loop's own following error (against the profile) trips the stop at v·(dt + T + t_r) + 1°,
+    t_r one period for a driver that states no response (the sim): 4.00° at 60 Hz, whatever
+    the drive reports about itself."""
     sink = CollectingSink()
     result, _ = run_sim(free_world, straight(), sink=sink, lag_s=0.2)
     assert result.stop_kind == "following_error"
-    assert result.stopped.startswith("joint") and "over the bound 9.00°" in result.stopped
-    assert result.max_path_deviation_mm < 5.0 < 200.0 < result.max_time_lag_mm
+    assert result.stopped.startswith("joint") and "over the bound 4.00°" in result.stopped
+    assert result.max_path_deviation_mm < 5.0 < 100.0 < result.max_time_lag_mm
     assert sink.kinds()[-2:] == ["safety_stop", "servo_off"]
 
 
@@ -249,8 +250,9 @@ def wait_for_servo_off(status_file: Path, timeout_s: float) -> None:
     ("faults", "kinds"),
     [
         (["--fault-alarm-after-s", "0.3"], {"drive_alarm"}),
-        # the stalled joint leaves the path long before its drive reports 5° of deviation
-        (["--fault-following-error", "2"], {"path_deviation"}),
+        # the stalled joint leaves the path and falls behind its profile long before its drive
+        # reports 5° of deviation
+        (["--fault-following-error", "2"], {"path_deviation", "following_error"}),
         (["--fault-disconnect-after", "250"], {"link_lost"}),
         # a late or lost reply times out, or the retried read makes a cycle far over its period
         # or lets the arm fall behind its profile

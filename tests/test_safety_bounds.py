@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterator
+from dataclasses import dataclass, field
 
 import numpy as np
 import pytest
@@ -16,8 +17,10 @@ from hypothesis import strategies as st
 import drivers
 from planner.kinematics import Palletizer
 from planner.trajectory import Trajectory, retime
-from twin.execution.safety import MonitorLimits, MotionMonitor, SafetyStop
+from twin.execution.loop import execute
+from twin.execution.safety import CommandGuard, MonitorLimits, MotionMonitor, SafetyStop
 from twin.model.world import World
+from twin.pipeline import joint_limits
 
 ROBOT = Palletizer()
 V_MAX = np.radians(ROBOT.max_velocity_deg_s)
@@ -119,3 +122,79 @@ def test_the_modbus_driver_states_its_response_and_its_watch_window() -> None:
             assert driver.max_unwatched_s() == pytest.approx(0.25)
         finally:
             driver.cleanup()
+
+
+def test_the_axis_lead_is_what_axis_by_axis_motion_explains(world: World) -> None:
+    """Joints at the same speed limit: a step of (2°, 1°, 0°) runs 2 time units on joint 1,
+    1 on joint 2, whose half-way lead over the chord is 1° · (1 − 1/2) = 0.5°."""
+    monitor = MotionMonitor(world, trajectory(), PERIOD_S)
+    q0 = np.radians(START_DEG)
+    monitor.start(q0, 0.0)
+    np.testing.assert_allclose(monitor.axis_lead_rad(), 0.0)
+    monitor.commanded(q0 + np.radians([2.0, 1.0, 0.0]))
+    np.testing.assert_allclose(np.degrees(monitor.axis_lead_rad()), [0.0, 0.5, 0.0], atol=1e-12)
+
+
+@dataclass
+class GapClock:
+    """Simulated time with one gap of ``gap_s`` before cycle ``at_cycle``."""
+
+    period_s: float
+    at_cycle: int
+    gap_s: float
+    cycle: int = 0
+
+    def now_s(self) -> float:
+        return self.cycle * self.period_s + (self.gap_s if self.cycle >= self.at_cycle else 0.0)
+
+    def wait_next(self) -> None:
+        self.cycle += 1
+
+
+@dataclass
+class SetPoints:
+    """A RunSink keeping the plan's set-point of each cycle."""
+
+    desired_rad: list[np.ndarray] = field(default_factory=list)
+
+    def plan(self, t_s: float, path_deg: np.ndarray, times_s: np.ndarray, ee: np.ndarray) -> None:
+        return None
+
+    def cycle(
+        self,
+        t_s: float,
+        measured_rad: np.ndarray,
+        commanded_rad: np.ndarray,
+        *_: object,
+        **__: object,
+    ) -> None:
+        self.desired_rad.append(np.asarray(commanded_rad, dtype=float))
+
+    def event(self, t_s: float, kind: str, level: str = "info", **fields: object) -> None:
+        return None
+
+    def close(self) -> None:
+        return None
+
+
+@pytest.mark.parametrize("gap_periods", [1.0, 10.0])
+def test_a_late_cycle_delays_the_plan_instead_of_making_it_jump(
+    world: World, gap_periods: float
+) -> None:
+    """The plan's time advances at most (1 + c) · T per cycle: after a gap of 10 periods the
+    next set-point is at most 1.2 periods of motion on, and the run still completes."""
+    traj = trajectory()
+    driver = drivers.make(
+        "mock",
+        joint_names=ROBOT.joint_names,
+        limits=joint_limits(ROBOT),
+        initial_position_rad=traj.sample(0.0),
+    )
+    guard = CommandGuard.for_robot(ROBOT, None, armed=True)
+    sink = SetPoints()
+    clock = GapClock(PERIOD_S, at_cycle=20, gap_s=gap_periods * PERIOD_S)
+    result = execute(driver, traj, world, guard, clock, ROBOT.forward(traj.goal_rad), sink=sink)
+    assert result.stopped is None and result.settled
+    steps_deg = np.degrees(np.abs(np.diff(np.array(sink.desired_rad), axis=0)))
+    one_period_deg = np.degrees(V_MAX) * PERIOD_S
+    assert np.all(steps_deg <= (1.0 + MonitorLimits().catch_up) * one_period_deg + 1e-9)

@@ -11,6 +11,12 @@ failure (lost link, drive alarm) stops the run: servo stop then servo OFF (the d
 ``servo_off_failed`` with what happened), and a one-line reason in ``RunResult.stopped``. After
 the trajectory the loop holds the goal until the arm is in position or a timeout passes.
 
+A late cycle delays the plan: the trajectory's time advances at most (1 + c) · T per cycle (c
+the drives' speed margin, ``MonitorLimits.catch_up``), a step the drives still make within one
+cycle, so after a gap the next set-point is not one they could reach only axis by axis, off
+the checked path. Not when the drives run their own profile (segment mode: the driver reports
+where on the trajectory they are, and the plan's time stays the wall time).
+
 Time: ``SimClock`` runs as fast as the physics (simulated time), ``WallClock`` paces cycles on
 the monotonic clock (real drives, or the GUI). The sink (recording) follows docs/CONTRACTS.md.
 """
@@ -263,11 +269,16 @@ def execute(
         start_state = driver.read(t, period)
         guard.start_from(start_state.position_rad, t)
         monitor.start(start_state.position_rad, t)
+        max_advance_s = (1.0 + settings.monitor.catch_up) * period
+        held_s, t_previous = 0.0, t
         while True:
             t = clock.now_s()
-            tau = t - t0
             state = driver.read(t, period)
             read_s = clock.now_s() - t
+            if state.trajectory_time_s is None:  # set-points, not the drives' own profile
+                held_s += max(t - t_previous - max_advance_s, 0.0)
+            t_previous = t
+            tau = t - t0 - held_s
             _observe(monitor, state, trajectory.sample(tau), t, tau, read_s, tally, sink)
             if tau >= trajectory.duration_s:
                 if _in_position(state, goal, settings):
@@ -278,6 +289,7 @@ def execute(
             nxt = tau + period  # the set-point is for the next read, one period on
             command = JointCommand(trajectory.sample(nxt), trajectory.velocity(nxt), nxt)
             guard.send(driver, command, t, period)
+            monitor.commanded(command.position_rad)
             clock.wait_next()
         if sink is not None:
             sink.event(t, "settled" if settled else "settle_timeout", level="info")

@@ -254,7 +254,9 @@ class MotionMonitor:
       ``MonitorBounds.response_s`` (60°/s at 60 Hz, r = 0, t_r = 23 ms: 4.4°);
     - path deviation: the distance of q from the checked path (the trajectory sampled at
       ``resolution_deg``, as a joint-space polyline): the offset from the nearest point, less
-      v_j · r per joint (the skew of a sequential read), mapped to the end effector (and never
+      v_j · r per joint (the skew of a sequential read) and ``axis_lead_rad`` (the drives take
+      the last set-point step axis by axis, not along the chord), mapped to the end effector
+      (and never
       more than the time lag: the planned pose is on the path too), ≤
       ``MonitorBounds.path_deviation_mm``. The time lag (end effector from q_plan(tau)) is
       reported.
@@ -287,6 +289,8 @@ class MotionMonitor:
         self._path_ee_mm = self.robot.forward(self._path_rad)
         self.bounds = self._derive_bounds(response_s, max_unwatched_s)
         self._previous: _Sample | None = None
+        self._last_command_rad: np.ndarray | None = None
+        self._command_step_rad = np.zeros(len(self.v_max_rad_s))
         self._debt_s = 0.0
 
     def _derive_bounds(
@@ -329,6 +333,24 @@ class MotionMonitor:
     def start(self, q_rad: np.ndarray, t_s: float) -> None:
         """The measurement before the first cycle (at activation)."""
         self._previous = _Sample(np.asarray(q_rad, dtype=float).copy(), float(t_s))
+        self._last_command_rad = self._previous.q_rad.copy()
+        self._command_step_rad = np.zeros_like(self._last_command_rad)
+
+    def commanded(self, q_rad: np.ndarray) -> None:
+        """A set-point was written (the next samples show the drives on their way to it)."""
+        q = np.asarray(q_rad, dtype=float)
+        if self._last_command_rad is not None:
+            self._command_step_rad = np.abs(q - self._last_command_rad)
+        self._last_command_rad = q.copy()
+
+    def axis_lead_rad(self) -> np.ndarray:
+        """How far each joint may lead the chord of the last set-point step s: the drives
+        take a step axis by axis, each at its own speed u_j = (1 + c) · v_j, so joint j is
+        done after t_j = |s_j| / u_j while the slowest takes t_max: |s_j| · (1 − t_j / t_max)."""
+        step = self._command_step_rad
+        t_axis = step / (self.v_max_rad_s * (1.0 + self.limits.catch_up))
+        t_max = float(np.max(t_axis))
+        return np.zeros_like(step) if t_max <= 0.0 else step * (1.0 - t_axis / t_max)
 
     def observe(
         self,
@@ -352,7 +374,7 @@ class MotionMonitor:
         clearance, closest = self._swept_clearance(swept, q)
         plan = self.trajectory.sample(tau_s)
         following = np.abs(q - plan)
-        skew_rad = self.v_max_rad_s * read_s
+        skew_rad = self.v_max_rad_s * read_s + self.axis_lead_rad()
         nearest, deviation_rad = self._path_deviation(q, skew_rad)
         nearest_ee = self.robot.forward(nearest)
         ee = self.robot.forward(q)
@@ -416,8 +438,7 @@ class MotionMonitor:
 
     def _path_deviation(self, q: np.ndarray, skew_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The nearest point of the checked polyline, and q's offset from it (rad) beyond what
-        the read's skew explains (each joint may have been read up to ``skew_rad`` of motion
-        away from the others)."""
+        the read's skew and the drives' axis-by-axis motion explain (``skew_rad`` per joint)."""
         a, b = self._path_rad[:-1], self._path_rad[1:]
         ab = b - a
         length2 = np.einsum("ij,ij->i", ab, ab)
