@@ -543,11 +543,12 @@ def test_rtu_parity_a_pty_refuses_names_the_cause(tmp_path: Path) -> None:
 
 # ---------------------------------------------------------------- fuzz: a hostile second client
 FUZZ_ADDRESSES = (CONT, 0x0100, 0x1006, 0x415E, 0x415D, IMMEDIATE_STATUS, IMMEDIATE_POSITION)
+FUZZ_COILS = (0x0208, 0x0209, 0x020A, 0x0305)  # servo ON, START, alarm reset; OUT6 (read-only)
 
 
 def fuzz_frames(rng: random.Random) -> bytes:
-    """One hostile message: random bytes, a bad MBAP header, or a plausible FC03/FC10."""
-    kind = rng.randrange(5)
+    """One hostile message: random bytes, a bad MBAP header, or a plausible FC03/FC10/FC05."""
+    kind = rng.randrange(6)
     tid, station = rng.randrange(65536), rng.choice((0, 1, 2, 3, 7, 247))
     if kind == 0:
         return rng.randbytes(rng.randrange(1, 40))
@@ -559,6 +560,9 @@ def fuzz_frames(rng: random.Random) -> bytes:
     address &= 0xFFFF
     if kind == 2:
         pdu = struct.pack(">BHH", 0x03, address, rng.choice((1, 2, 4, 200)))
+    elif kind == 5:  # a CONT coil: servo ON, START, alarm reset from another client
+        coil = rng.choice((*FUZZ_COILS, rng.randrange(65536)))
+        pdu = struct.pack(">BHH", 0x05, coil, rng.choice((0x0000, 0xFF00, rng.randrange(65536))))
     else:
         value = rng.choice((0, 1, 3, 4, INCREMENTAL, rng.randrange(2**32)))
         regs = [(value >> 16) & 0xFFFF, value & 0xFFFF]

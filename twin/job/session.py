@@ -54,6 +54,12 @@ class HeldDriver:
     def write(self, command: JointCommand, time_s: float, period_s: float) -> None:
         self.inner.write(command, time_s, period_s)
 
+    def response_s(self) -> float | None:
+        return self.inner.response_s()
+
+    def max_unwatched_s(self) -> float | None:
+        return self.inner.max_unwatched_s()
+
     def deactivate(self) -> None:
         """Between motions the drives hold their last set-point; ``end`` stops them."""
 
