@@ -1,28 +1,33 @@
 """Runs a sweep's jobs on Ray (the default) or a local process pool, gathering one table.
 
+Both engines keep ``workers`` processes warm for the whole sweep: each one is started once,
+imports what a run uses before its first run (``twin.sweep.worker.warm_up``, counted in the
+engine's start, not in the runs) and then serves runs one after the other, each with its own
+PyBullet clients and its own MCAP; each has one BLAS/OpenMP thread (``THREAD_ENV``).
+
 Ray: ``ray.init(num_cpus=workers)`` starts a local instance (and stops it after), or
 ``ray.init(address=...)`` joins an existing cluster (or uses the instance this process has
-already started), where each job is a task of one CPU and at most ``workers`` run at once.
-Every worker process runs its jobs one after the other, each with its own PyBullet clients
-and its own MCAP. Rows arrive as runs finish; Ctrl-C cancels what is left and keeps them.
+already started); a worker is an actor of one CPU (``WarmWorker``), at most the cluster's
+CPUs of them. The local engine is a spawn ``ProcessPoolExecutor``. Rows arrive as runs
+finish; Ctrl-C cancels what is left and keeps them.
 """
 
 from __future__ import annotations
 
-import itertools
+import contextlib
 import multiprocessing
 import os
 import time
-from collections.abc import Callable, Iterator
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from collections.abc import Callable, Iterator, Mapping
+from concurrent.futures import ProcessPoolExecutor, as_completed, wait
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 from twin.errors import InputError
 from twin.sweep.spec import RunJob, SweepSpec, expand
 from twin.sweep.table import ResultsTable, columns
-from twin.sweep.worker import RESULT_COLUMNS, run_one
+from twin.sweep.worker import RESULT_COLUMNS, THREAD_ENV, WarmWorker, blank_row, run_one, warm_up
 
 ENGINES = ("ray", "local")
 RAY_HINT = "pip install 'palletizer-twin[sweep]' (or pip install ray), or use --engine local"
@@ -38,7 +43,7 @@ class SweepOutcome:
     workers: int
     total_runs: int
     skipped: int  # already in the table (resume)
-    engine_start_s: float  # of wall_s: starting or joining Ray (0 for the local pool)
+    engine_start_s: float  # of wall_s: starting the engine and warming its workers
     parquet_path: Path | None = None  # None: pyarrow is not installed
     finished: int = 0
     failures: int = 0
@@ -69,11 +74,14 @@ def run_sweep(
     resume: bool = False,
     progress: Callable[[dict[str, Any], int], None] | None = None,
     on_start: Callable[[int], None] | None = None,
+    worker_env: Mapping[str, str] = THREAD_ENV,
 ) -> SweepOutcome:
     """Run every job of ``spec`` not yet in ``out_dir``'s table; ``progress(row, failures)``
     after each finished run. KeyboardInterrupt stops the sweep with the rows so far kept.
 
-    ``workers``: runs at once (default: this machine's CPUs, or the cluster's with ``address``).
+    ``workers``: runs at once (default: this machine's CPUs, or the cluster's with ``address``;
+    never more than the runs). ``worker_env``: environment variables of the worker processes
+    (default: one BLAS/OpenMP thread each; ``{}`` leaves them as they are, for comparison).
     """
     if engine not in ENGINES:
         raise InputError(f"--engine {engine!r}: choose one of {list(ENGINES)}")
@@ -85,17 +93,20 @@ def run_sweep(
     jobs = expand(spec, out_dir.resolve())
     ResultsTable.check_free(out_dir, resume=resume)  # before Ray takes seconds to start
     wall0 = time.perf_counter()
-    session = RaySession(address, workers) if engine == "ray" else None
+    pool: Engine = (
+        RayEngine(address, workers, len(jobs), worker_env)
+        if engine == "ray"
+        else LocalEngine(min(workers or os.cpu_count() or 1, len(jobs)), worker_env)
+    )
     engine_start_s = time.perf_counter() - wall0
     try:
-        workers = workers or (session.cpus if session else os.cpu_count() or 1)
         table = ResultsTable(out_dir, columns(spec.param_keys, RESULT_COLUMNS), resume=resume)
         todo = [j for j in jobs if j.run_id not in table.done_ids]
         outcome = SweepOutcome(
             out_dir=out_dir,
             csv_path=table.path,
             engine=engine,
-            workers=workers,
+            workers=pool.workers,
             total_runs=len(jobs),
             skipped=len(jobs) - len(todo),
             engine_start_s=engine_start_s,
@@ -103,13 +114,12 @@ def run_sweep(
         if on_start is not None:
             on_start(len(todo))
         try:
-            rows = session.rows(todo, workers) if session else _local_rows(todo, workers)
-            for row in rows:
+            for row in pool.rows(todo):
                 table.append(row)
                 outcome.rows.append(row)
                 outcome.finished += 1
                 outcome.failures += is_failure(row)
-                outcome.run_wall_s += float(row["run_wall_s"])
+                outcome.run_wall_s += float(row["run_wall_s"] or 0.0)
                 if progress is not None:
                     progress(row, outcome.failures)
         except KeyboardInterrupt:
@@ -117,17 +127,28 @@ def run_sweep(
         finally:
             outcome.parquet_path = table.close()
     finally:
-        if session is not None:
-            session.close()
+        pool.close()
     outcome.wall_s = time.perf_counter() - wall0
     return outcome
 
 
-class RaySession:
-    """Ray for one sweep: joins the running instance or ``address``, else starts a local one
-    with ``workers`` CPUs (and stops only what it started)."""
+class Engine(Protocol):
+    """Warm worker processes running jobs: ``rows`` yields each job's row as it finishes."""
 
-    def __init__(self, address: str | None, workers: int | None) -> None:
+    workers: int
+
+    def rows(self, jobs: list[RunJob]) -> Iterator[dict[str, Any]]: ...
+
+    def close(self) -> None: ...
+
+
+class RayEngine:
+    """Ray for one sweep: joins the running instance or ``address``, else starts a local one
+    with ``workers`` CPUs (and stops only what it started); then one warm actor per worker."""
+
+    def __init__(
+        self, address: str | None, workers: int | None, runs: int, env: Mapping[str, str]
+    ) -> None:
         try:
             import ray
         except ImportError:
@@ -146,34 +167,91 @@ class RaySession:
                 raise InputError(
                     f"--address {address}: cannot join the Ray cluster: {exc}"
                 ) from None
-        self.cpus = max(1, int(ray.cluster_resources().get("CPU", 1)))
-
-    def rows(self, jobs: list[RunJob], workers: int) -> Iterator[dict[str, Any]]:
-        """Rows as runs finish, with at most ``workers`` tasks in flight."""
-        ray = self.ray
-        task = ray.remote(num_cpus=1, max_retries=0)(run_one)
-        queue = iter(jobs)
-        pending = [task.remote(job) for job in itertools.islice(queue, workers)]
+        cpus = max(1, int(ray.cluster_resources().get("CPU", 1)))
+        self.workers = max(1, min(workers or cpus, cpus, runs))
+        options: dict[str, Any] = {"num_cpus": 1, "max_restarts": 0, "max_task_retries": 0}
+        if env:
+            options["runtime_env"] = {"env_vars": dict(env)}
+        self._actor_class = ray.remote(WarmWorker).options(**options)
+        self.actors: list[Any] = []
         try:
-            while pending:
-                done, pending = ray.wait(pending, num_returns=1)
-                pending += [task.remote(job) for job in itertools.islice(queue, 1)]
-                yield ray.get(done[0])
-        finally:
-            for ref in pending:
-                ray.cancel(ref, force=True)
+            self.actors = [self._actor_class.remote() for _ in range(self.workers)]
+            ray.get([a.ready.remote() for a in self.actors])  # warm before the first run
+        except BaseException:
+            self.close()
+            raise
+
+    def rows(self, jobs: list[RunJob]) -> Iterator[dict[str, Any]]:
+        """Rows as runs finish, each actor running one job at a time; a job whose worker died
+        is a row saying so (and a new worker takes the actor's place)."""
+        ray = self.ray
+        queue = iter(jobs)
+        pending: dict[Any, tuple[int, RunJob]] = {}
+
+        def submit(slot: int) -> None:
+            job = next(queue, None)
+            if job is not None:
+                pending[self.actors[slot].run.remote(job)] = (slot, job)
+
+        for slot in range(len(self.actors)):
+            submit(slot)
+        while pending:
+            (ref,), _ = ray.wait(list(pending), num_returns=1)
+            slot, job = pending.pop(ref)
+            try:
+                row = ray.get(ref)
+            except ray.exceptions.RayError as exc:  # the worker process died under the run
+                row = blank_row(job) | {"error": f"worker lost: {type(exc).__name__}"}
+                self.actors[slot] = self._actor_class.remote()
+            submit(slot)
+            yield row
 
     def close(self) -> None:
+        for actor in self.actors:
+            self.ray.kill(actor)
+        self.actors = []
         if self.started:
             self.ray.shutdown()
+            self.started = False
 
 
-def _local_rows(jobs: list[RunJob], workers: int) -> Iterator[dict[str, Any]]:
-    context = multiprocessing.get_context("spawn")
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=context)
-    futures = [pool.submit(run_one, job) for job in jobs]
+class LocalEngine:
+    """A spawn process pool of ``workers`` processes, each warmed up when it starts."""
+
+    def __init__(self, workers: int, env: Mapping[str, str]) -> None:
+        self.workers = max(1, workers)
+        self.pool = ProcessPoolExecutor(
+            max_workers=self.workers,
+            mp_context=multiprocessing.get_context("spawn"),
+            initializer=warm_up,
+        )
+        with child_environment(env):  # the pool starts a process per submit, up to workers
+            wait([self.pool.submit(os.getpid) for _ in range(self.workers)])
+
+    def rows(self, jobs: list[RunJob]) -> Iterator[dict[str, Any]]:
+        futures = [self.pool.submit(run_one, job) for job in jobs]
+        try:
+            for future in as_completed(futures):
+                yield future.result()
+        finally:
+            for future in futures:
+                future.cancel()
+
+    def close(self) -> None:
+        self.pool.shutdown(wait=True, cancel_futures=True)
+
+
+@contextlib.contextmanager
+def child_environment(env: Mapping[str, str]) -> Iterator[None]:
+    """``env`` in this process's environment while child processes are started (they copy it
+    at start; this process, its numpy already loaded, is not affected), then as it was."""
+    saved = {k: os.environ.get(k) for k in env}
+    os.environ.update(env)
     try:
-        for future in as_completed(futures):
-            yield future.result()
+        yield
     finally:
-        pool.shutdown(wait=True, cancel_futures=True)
+        for key, value in saved.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value

@@ -4,12 +4,16 @@ A ``modbus`` run drives the project's servo emulator, started for that run on a 
 loopback port at the scenario's start pose (in real time: such runs take seconds).
 
 ``run_one`` is what an engine ships to a worker process; it never raises for a run that
-fails (no path, a safety stop, a bad parameter): the row says what happened.
+fails (no path, a safety stop, a bad parameter): the row says what happened. A worker process
+serves many runs: ``warm_up`` (once, when it starts) imports what a run uses, so no run pays
+for it, and ``THREAD_ENV`` (set before the process imports numpy) keeps it to one thread.
 """
 
 from __future__ import annotations
 
 import contextlib
+import importlib
+import os
 import time
 from collections.abc import Iterator, Sequence
 from typing import Any
@@ -37,6 +41,49 @@ RESULT_COLUMNS = (
     "run_wall_s",
     "log",
 )
+# One BLAS/OpenMP thread per worker: an engine already runs a process per CPU, and OpenBLAS's
+# own threads (one per core, spinning after each call) would take CPU from the other runs.
+THREAD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+# What a run imports lazily (~1 s the first time in a process; the rest follows from these).
+RUN_MODULES = (
+    "pybullet",
+    "drivers.sim",
+    "planner.api",
+    "twin.pipeline",
+    "twin.model.planning",
+    "twin.model.world",
+    "twin.execution.loop",
+    "twin.execution.safety",
+    "twin.execution.segment_mode",
+    "twin.recording.recorder",
+    "twin.recording.signals",
+    "twin.analysis.replay",
+    "twin.scenarios",
+)
+
+
+def warm_up() -> int:
+    """Import what a run uses and build the message encoders, once per worker process before
+    its first run (engines call it when a worker starts); returns the process id."""
+    for name in RUN_MODULES:
+        importlib.import_module(name)
+    from twin.recording import rosmsg
+
+    rosmsg.prepare_codecs()
+    return os.getpid()
+
+
+class WarmWorker:
+    """One worker process serving many runs, one after the other (the Ray engine's actor)."""
+
+    def __init__(self) -> None:
+        self.pid = warm_up()
+
+    def ready(self) -> int:
+        return self.pid
+
+    def run(self, job: RunJob) -> dict[str, Any]:
+        return run_one(job)
 
 
 def run_one(job: RunJob) -> dict[str, Any]:
@@ -45,8 +92,7 @@ def run_one(job: RunJob) -> dict[str, Any]:
     from twin.pipeline import load_scenario, run
 
     wall0 = time.perf_counter()
-    row: dict[str, Any] = {"run_id": job.run_id, "index": job.index, **job.params}
-    row.update(dict.fromkeys(RESULT_COLUMNS))
+    row = blank_row(job)
     try:
         scenario = apply_scenario_params(load_scenario(job.scenario), job.params)
         row["obstacle_count"] = len(scenario.obstacles)
@@ -68,6 +114,13 @@ def run_one(job: RunJob) -> dict[str, Any]:
     except Exception as exc:  # a crashed run is a row, not the end of the sweep
         row["error"] = f"{type(exc).__name__}: {exc}"
     row["run_wall_s"] = time.perf_counter() - wall0
+    return row
+
+
+def blank_row(job: RunJob) -> dict[str, Any]:
+    """The job's parameters, every result null (a run that did not happen, until filled in)."""
+    row: dict[str, Any] = {"run_id": job.run_id, "index": job.index, **job.params}
+    row.update(dict.fromkeys(RESULT_COLUMNS))
     return row
 
 
