@@ -19,11 +19,15 @@ import pytest
 websockets = pytest.importorskip("websockets")
 pytest.importorskip("foxglove")
 
+from hypothesis import given  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
 from mcap.reader import make_reader  # noqa: E402
 from rosbags.typesys import Stores, get_typestore  # noqa: E402
 
 from twin.errors import InputError  # noqa: E402
 from twin.live import LiveServer, parse_address  # noqa: E402
+from twin.live.mailbox import Mailbox  # noqa: E402
+from twin.live.server import VIEWER_PERIOD_S  # noqa: E402
 from twin.recording.recorder import CHANNELS  # noqa: E402
 
 TYPESTORE = get_typestore(Stores.ROS2_HUMBLE)  # rosbags' shipped definitions, not the project's
@@ -43,6 +47,7 @@ class Seen:
     server_info: dict = field(default_factory=dict)
     channels: dict[str, dict] = field(default_factory=dict)  # topic -> advertised channel
     messages: dict[str, list[tuple[int, bytes]]] = field(default_factory=dict)
+    refused_subscribes: int = 0  # the SDK's race (see watch)
 
 
 async def watch(port: int, connect_timeout_s: float = 60.0) -> Seen:
@@ -72,6 +77,14 @@ async def watch(port: int, connect_timeout_s: float = 60.0) -> Seen:
             msg = json.loads(frame)
             if msg["op"] == "serverInfo":
                 seen.server_info = msg
+            elif msg["op"] == "status" and msg["message"].startswith("Unknown channel ID: "):
+                # foxglove-sdk 0.30 advertises a new channel to a client before it knows the
+                # channel for that client; a subscribe sent at once can be refused: again
+                cid = int(msg["message"].rsplit(" ", 1)[1])
+                seen.refused_subscribes += 1
+                await asyncio.sleep(0.05)
+                await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+                    {"id": cid, "channelId": cid}]}))  # fmt: skip
             elif msg["op"] == "advertise":
                 new = [c for c in msg["channels"] if c["topic"] not in seen.channels]
                 for c in new:
@@ -109,9 +122,13 @@ def check_against_recording(seen: Seen, log: Path) -> None:
         "/robot_description"][0]).data  # fmt: skip
     assert urdf.startswith("<?xml") and "<robot" in urdf
 
+    # /joint_states sampled (the newest at each send, ~30 a second), the final state included
     live = seen.messages["/joint_states"]
     stored = dict(recorded(log, "/joint_states"))
-    assert len(live) >= 0.5 * len(stored) > 50
+    assert 10 <= len(live) <= len(stored) and live[-1][0] == max(stored)
+    # events are not sampled: once subscribed, the client gets every one, to the last
+    events = seen.messages["/events"]
+    assert events and events == recorded(log, "/events")[-len(events) :]
     for log_time, data in live:
         ours = TYPESTORE.deserialize_cdr(data, "sensor_msgs/msg/JointState")
         theirs = TYPESTORE.deserialize_cdr(stored[log_time], "sensor_msgs/msg/JointState")
@@ -342,3 +359,51 @@ def test_replay_refuses_speed_without_live(tmp_path: Path) -> None:
         text=True,
     )
     assert done.returncode == 2 and "--speed paces the --live playback" in done.stderr
+
+
+# a put (channel 0..3; channels 0 and 1 sampled) or a take (None)
+STEPS = st.lists(st.one_of(st.none(), st.integers(0, 3)), max_size=60)
+
+
+@given(STEPS)
+def test_the_mailbox_sends_every_event_and_the_newest_state(steps: list[int | None]) -> None:
+    box, sampled = Mailbox(), {0, 1}
+    for cid in sampled:
+        box.sample(cid)
+    taken: list[list[tuple[int, int, bytes]]] = []
+    since_take: list[tuple[int, int, bytes]] = []
+    expected: list[list[tuple[int, int, bytes]]] = []
+    for t, cid in enumerate([*steps, None]):
+        if cid is None:
+            taken.append(box.take())
+            newest = {m[0]: m for m in since_take if m[0] in sampled}
+            expected.append([m for m in since_take if m[0] not in sampled or newest[m[0]] is m])
+            since_take = []
+        else:
+            message = (cid, t, bytes([t % 256]))
+            box.put(*message)
+            since_take.append(message)
+    assert taken == expected
+    puts = sum(cid is not None for cid in steps)
+    assert box.replaced == puts - sum(map(len, taken))
+
+
+def test_a_fast_writer_reaches_the_viewers_at_30_hz_with_its_last_state() -> None:
+    """However fast cycles are written, a sampled channel is sent at most once per publisher
+    period (plus once at close), its newest message last; every event is sent."""
+    server = LiveServer(parse_address("127.0.0.1:0"))
+    try:
+        state = server.add_channel("/joint_states", "sensor_msgs/msg/JointState", "", "cdr")
+        events = server.add_channel("/events", "rcl_interfaces/msg/Log", "", "cdr")
+        wall0 = time.monotonic()
+        for k in range(20_000):
+            server.write(state, k, b"s%d" % k)
+            if k % 1000 == 0:
+                server.write(events, k, b"e%d" % k)
+        server.close()
+        elapsed_s = time.monotonic() - wall0
+    finally:
+        server.stop()
+    sent_states = server.sent - 20
+    assert 1 <= sent_states <= elapsed_s / VIEWER_PERIOD_S + 2
+    assert server.mailbox.replaced == 20_000 - sent_states

@@ -4,16 +4,21 @@
 it every channel (topic, ``ros2msg`` schema, ``cdr``) and the very bytes it gives the MCAP
 writer, so Foxglove or Lichtblick connected to it sees exactly what the file holds.
 
-Never in the control loop's way: ``Channel.log`` only queues the message for each subscribed
-client (the SDK drops a slow client's oldest data when its queue is full), and the recorder,
-which batches cycles to encode them cheaply, hands this sink its buffered cycles every
-``max_delay_s`` (1/30 s: a viewer gets cycles at most ~30 times a second, in small batches).
+Never in the control loop's way: ``write`` (on the loop's thread) only leaves the encoded
+message, without copying it, in a ``Mailbox``; the server's own publisher thread sends what
+is there every ``VIEWER_PERIOD_S`` (1/30 s): of a channel written every cycle (``/tf``,
+``/joint_states``, ...) the newest message only, so a viewer gets the arm's state 30 times a
+second however fast the loop runs, and every message of the others (``/events``, the latched
+topics). ``Channel.log`` then only queues it for each subscribed client (the SDK drops a slow
+client's oldest data when its queue is full). The recorder, which batches cycles to encode
+them cheaply, hands this sink its buffered cycles every ``max_delay_s`` (1/30 s too).
 A latched topic (``/robot_description``, ``/tf_static``, ``/obstacles``, ``/plan/*``) is sent
 again to each client that subscribes after it was written.
 
-``close()`` (the sink's, which the recorder calls when its file is done) ends the messages;
-the server keeps serving the viewers until ``stop()`` (``linger`` first, so the last state
-stays on their screens); ``with LiveServer(...)`` stops it at the end of the block.
+``close()`` (the sink's, which the recorder calls when its file is done) sends what is left
+and ends the messages; the server keeps serving the viewers until ``stop()`` (``linger``
+first, so the last state stays on their screens); ``with LiveServer(...)`` stops it at the end
+of the block.
 
 The SDK (0.30) speaks the protocol under its current name, subprotocol ``foxglove.sdk.v1``
 (the same messages as ``foxglove.websocket.v1``, which it no longer accepts).
@@ -28,12 +33,14 @@ from dataclasses import dataclass
 from typing import Any
 
 from twin.errors import InputError
+from twin.live.mailbox import Mailbox
+from twin.recording.rosmsg import LOG
 from twin.recording.sinks import ROS2_MESSAGE_ENCODING, ROS2_SCHEMA_ENCODING
 
 DEFAULT_HOST = "127.0.0.1"
 SERVER_NAME = "palletizer-twin"
 LIVE_HINT = "pip install 'palletizer-twin[live]' (or pip install foxglove-sdk)"
-VIEWER_PERIOD_S = 1 / 30  # buffered cycles reach the viewers at least (and about) this often
+VIEWER_PERIOD_S = 1 / 30  # the publisher sends what is waiting this often
 
 
 @dataclass(frozen=True)
@@ -95,6 +102,14 @@ class LiveServer:
         self.address = Address(address.host, self._server.port)
         self.closed = False  # no more messages
         self.stopped = False
+        self.mailbox = Mailbox()
+        self.sent = 0  # messages handed to the SDK
+        self._send_lock = threading.Lock()
+        self._stopping = threading.Event()
+        self._publisher = threading.Thread(
+            target=self._publish_every_period, name="live-view publisher", daemon=True
+        )
+        self._publisher.start()
 
     @property
     def url(self) -> str:
@@ -125,42 +140,63 @@ class LiveServer:
             cid = len(self._channels) - 1
             if latched:
                 self._latched[cid] = None
+            elif schema_name != LOG:  # a state, written every cycle: the newest is enough
+                self.mailbox.sample(cid)
             return cid
 
     def write(self, channel_id: int, log_time_ns: int, data: bytes) -> None:
-        """Queue one message for the subscribed clients (never waits for them)."""
+        """Leave one message for the publisher thread (never waits for it or the clients)."""
         if self.closed:
             return
+        data = data if isinstance(data, bytes) else bytes(data)  # a view is the writer's
         if channel_id in self._latched:
             with self._lock:
-                self._latched[channel_id] = (log_time_ns, bytes(data))
-        self._channels[channel_id].log(data, log_time=log_time_ns)
+                self._latched[channel_id] = (log_time_ns, data)
+        self.mailbox.put(channel_id, log_time_ns, data)
 
     def flush(self) -> None:
-        """Nothing to do: every message is queued for the clients as it is written."""
+        """Nothing to do: the publisher sends what is waiting every ``VIEWER_PERIOD_S``."""
 
     def close(self) -> None:
-        """No more messages; the server keeps serving until ``stop()``."""
-        self.closed = True
+        """Send what is left; no more messages. The server keeps serving until ``stop()``."""
+        if not self.closed:
+            self.closed = True
+            self._publish()
 
     def stop(self) -> None:
-        """Close the channels and stop the server (once)."""
+        """Send what is left, close the channels and stop the server (once)."""
         if self.stopped:
             return
+        self._stopping.set()
+        self._publisher.join()
+        self._publish()
         self.closed = self.stopped = True
         self._server.stop()
         for channel in self._channels:
             channel.close()
 
+    # ------------------------------------------------------------ publisher thread
+    def _publish_every_period(self) -> None:
+        while not self._stopping.wait(VIEWER_PERIOD_S):
+            self._publish()
+
+    def _publish(self) -> None:
+        with self._send_lock:
+            for channel_id, log_time_ns, data in self.mailbox.take():
+                self._channels[channel_id].log(data, log_time=log_time_ns)
+                self.sent += 1
+
     # ------------------------------------------------------------ ServerListener
     def on_subscribe(self, client: Any, channel: Any) -> None:
-        """A client subscribed: a latched topic's last message goes out again."""
+        """A client subscribed: a latched topic's last message goes out again, with the
+        publisher's next send (logged from inside this callback, it was seen lost at times:
+        the subscription may not be in place yet)."""
         with self._lock:
             self.subscriptions += 1
             index = next((i for i, c in enumerate(self._channels) if c.id() == channel.id), None)
             last = self._latched.get(index) if index is not None else None
-        if last is not None:
-            self._channels[index].log(last[1], log_time=last[0])
+        if last is not None and not self.stopped:
+            self.mailbox.put(index, *last)
 
     def on_unsubscribe(self, client: Any, channel: Any) -> None:
         return None
