@@ -1,18 +1,22 @@
 """``twin bench live``: the control loop's rate with and without a viewer on the live view.
 
-A scenario runs as ``twin run --live`` runs it (the recorder feeding the Foxglove server),
-interleaved under three conditions: no live view, a live server with no client, and a live
-server with a connected client (``twin.live.probe`` in its own process, subscribed to every
-channel before the motion starts). Two pacings: the sim at its fastest and a sim paced at
-real time (``--speed 1``). The loop rate is the run's cycles over its loop wall time; the
-figure to watch is the rate with a client over the rate without the live view (medians, and
-the best of each: the runs least disturbed by other load on the machine).
+A scenario runs as ``twin run --live`` runs it (the recorder feeding the Foxglove server)
+under three conditions: no live view, a live server with no client, and a live server with a
+connected client (``twin.live.probe`` in its own process, subscribed to every channel before
+the motion starts). Two pacings: the sim at its fastest (at ``--fast-rate`` Hz, so a run has
+enough cycles to time: thousands, seconds of wall time) and a sim paced at real time
+(``--speed 1``, at ``--rate`` Hz). The conditions are interleaved in blocks, each block in a
+rotated order (A B C, B C A, C A B, ...), so a change in the machine's other load falls on
+every condition alike. The loop rate is the run's cycles over its loop wall time; the figure
+to watch is, per block, the rate with a client over the rate without the live view: its
+median over the blocks, with the spread (the lowest and highest block, the quartiles).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import subprocess
 import sys
@@ -31,10 +35,13 @@ SUBSCRIBE_TIMEOUT_S = 30.0
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scenario", default="detour-sphere", help="scenario to run")
-    parser.add_argument("--rate", type=float, default=60.0, help="control rate in Hz")
-    parser.add_argument("--repeats", type=int, default=3, help="interleaved repeats (median)")
+    parser.add_argument("--rate", type=float, default=60.0, help="real-time run's rate (Hz)")
     parser.add_argument(
-        "--paced-repeats", type=int, default=1, help="repeats of the real-time run (default 1)"
+        "--fast-rate", type=float, default=480.0, help="the fastest runs' control rate (Hz)"
+    )
+    parser.add_argument("--repeats", type=int, default=5, help="blocks of the fastest runs")
+    parser.add_argument(
+        "--paced-repeats", type=int, default=3, help="blocks of the real-time runs (default 3)"
     )
     parser.add_argument("--json", type=Path, metavar="FILE", help="also write the figures here")
 
@@ -72,40 +79,67 @@ def _one_run(scenario: Any, options: Any, condition: str, folder: Path) -> dict[
     return out
 
 
-def measure(scenario_name: str, rate_hz: float, repeats: int, paced_repeats: int) -> dict:
+def spread(values: list[float]) -> dict[str, float]:
+    """Median, quartiles and extremes of a few figures."""
+    q1, _, q3 = statistics.quantiles(values, n=4) if len(values) > 1 else [values[0]] * 3
+    median = statistics.median(values)
+    return {"median": median, "q1": q1, "q3": q3, "min": min(values), "max": max(values)}
+
+
+def pacing_figures(scenario: Any, options: Any, blocks: int, folder: Path) -> dict[str, Any]:
+    """``blocks`` runs of each condition, interleaved in rotated order; paired ratios."""
+    runs: dict[str, list[dict[str, float]]] = {c: [] for c in CONDITIONS}
+    for block in range(blocks):
+        for k in range(len(CONDITIONS)):
+            condition = CONDITIONS[(block + k) % len(CONDITIONS)]
+            runs[condition].append(_one_run(scenario, options, condition, folder))
+    rates = {c: [r["rate_hz"] for r in runs[c]] for c in CONDITIONS}
+    paired = {
+        f"{c} over no live view": [
+            a / b for a, b in zip(rates[c], rates[CONDITIONS[0]], strict=True)
+        ]
+        for c in CONDITIONS[1:]
+    }
+    client = spread(paired[f"{CONDITIONS[2]} over no live view"])
+    return {
+        "blocks": blocks,
+        "cycles_per_run": runs[CONDITIONS[0]][0]["cycles"],
+        "loop_rate_hz": {c: spread(rates[c]) for c in CONDITIONS},
+        "paired_ratios": {name: spread(values) for name, values in paired.items()},
+        "with_client_over_without_live": client["median"],
+        "all_rates_hz": rates,
+        "client_messages": [r["client_messages"] for r in runs[CONDITIONS[2]]],
+        "goal": f">= {GOAL_RATIO}",
+        "goal_met_by_median": client["median"] >= GOAL_RATIO,
+    }
+
+
+def measure(scenario_name: str, rates_hz: tuple[float, float], blocks: tuple[int, int]) -> dict:
     from twin.model.scenario import load_scenario
     from twin.pipeline import RunOptions
 
     scenario = load_scenario(scenario_name)
-    figures: dict[str, Any] = {"scenario": scenario_name, "control_rate_hz": rate_hz}
+    figures: dict[str, Any] = {"scenario": scenario_name, "load_before": os.getloadavg()}
     with tempfile.TemporaryDirectory(prefix="twin-bench-live-") as tmp:
-        for pacing, speed, n in (("fastest", None, repeats), ("real time", 1.0, paced_repeats)):
+        for pacing, speed, rate_hz, n in (
+            ("fastest", None, rates_hz[0], blocks[0]),
+            ("real time", 1.0, rates_hz[1], blocks[1]),
+        ):
             options = RunOptions(rate_hz=rate_hz, speed=speed)
-            runs: dict[str, list[dict[str, float]]] = {c: [] for c in CONDITIONS}
-            for _ in range(n):
-                for condition in CONDITIONS:
-                    runs[condition].append(_one_run(scenario, options, condition, Path(tmp)))
-            rates = {c: statistics.median(r["rate_hz"] for r in runs[c]) for c in CONDITIONS}
-            best = {c: max(r["rate_hz"] for r in runs[c]) for c in CONDITIONS}
-            figures[pacing] = {
-                "repeats": n,
-                "loop_rate_hz": rates,
-                "best_loop_rate_hz": best,
-                "best_with_client_over_best_without_live": best[CONDITIONS[2]]
-                / best[CONDITIONS[0]],
-                "all_rates_hz": {c: [r["rate_hz"] for r in runs[c]] for c in CONDITIONS},
-                "cycles": runs[CONDITIONS[0]][0]["cycles"],
-                "client_messages": [r["client_messages"] for r in runs[CONDITIONS[2]]],
-                "with_client_over_without_live": rates[CONDITIONS[2]] / rates[CONDITIONS[0]],
-                "goal": f">= {GOAL_RATIO}",
-            }
+            figures[pacing] = {"control_rate_hz": rate_hz} | pacing_figures(
+                scenario, options, n, Path(tmp)
+            )
+    figures["load_after"] = os.getloadavg()
     return figures
 
 
 def run(args: argparse.Namespace) -> int:
-    if not 1.0 <= args.rate <= 1000.0 or args.repeats < 1 or args.paced_repeats < 1:
-        raise InputError("--rate must be in [1, 1000] Hz, --repeats and --paced-repeats >= 1")
-    figures = measure(args.scenario, args.rate, args.repeats, args.paced_repeats)
+    rates = (args.fast_rate, args.rate)
+    if not all(1.0 <= r <= 1000.0 for r in rates) or args.repeats < 1 or args.paced_repeats < 1:
+        raise InputError(
+            "--rate and --fast-rate must be in [1, 1000] Hz, --repeats and --paced-repeats >= 1"
+        )
+    figures = measure(args.scenario, rates, (args.repeats, args.paced_repeats))
     text = json.dumps(figures, indent=2)
     print(text)
     if args.json:

@@ -13,6 +13,7 @@ import sys
 import time
 
 SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
+REFUSED = "Unknown channel ID: "
 
 
 async def watch(url: str, connect_timeout_s: float = 30.0) -> dict[str, int]:
@@ -36,7 +37,14 @@ async def watch(url: str, connect_timeout_s: float = 30.0) -> dict[str, int]:
                 counts["bytes"] += len(frame)
                 continue
             msg = json.loads(frame)
-            if msg.get("op") == "advertise":
+            if msg.get("op") == "status" and msg["message"].startswith(REFUSED):
+                # foxglove-sdk 0.30 can refuse a subscribe sent right after a new channel's
+                # advertise (it tells the client before it knows the channel for it): again
+                cid = int(msg["message"][len(REFUSED) :])
+                await asyncio.sleep(0.05)
+                await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+                    {"id": cid, "channelId": cid}]}))  # fmt: skip
+            elif msg.get("op") == "advertise":
                 new = [c["id"] for c in msg["channels"] if c["id"] not in subscribed]
                 subscribed.update(new)
                 subs = [{"id": cid, "channelId": cid} for cid in new]
