@@ -5,11 +5,13 @@ under three conditions: no live view, a live server with no client, and a live s
 connected client (``twin.live.probe`` in its own process, subscribed to every channel before
 the motion starts). Two pacings: the sim at its fastest (at ``--fast-rate`` Hz, so a run has
 enough cycles to time: thousands, seconds of wall time) and a sim paced at real time
-(``--speed 1``, at ``--rate`` Hz). The conditions are interleaved in blocks, each block in a
-rotated order (A B C, B C A, C A B, ...), so a change in the machine's other load falls on
-every condition alike. The loop rate is the run's cycles over its loop wall time; the figure
-to watch is, per block, the rate with a client over the rate without the live view: its
-median over the blocks, with the spread (the lowest and highest block, the quartiles).
+(``--speed 1``, at ``--rate`` Hz). After one untimed run (a process's first run is slower),
+the conditions are interleaved in blocks, each block in a rotated order (A B C, B C A, ...),
+so a change in the machine's other load falls on every condition alike. The loop rate is the
+run's cycles over its loop wall time; the figure to watch is, per block, the rate with a
+client over the rate without the live view: its median over the blocks, with the spread
+(quartiles, extremes). The same ratios of cycles per CPU second of the loop's thread and of
+the process are printed too: what the live view costs the loop, whatever the other load.
 """
 
 from __future__ import annotations
@@ -68,11 +70,18 @@ def _one_run(scenario: Any, options: Any, condition: str, folder: Path) -> dict[
                     if time.monotonic() > deadline or client.poll() is not None:
                         raise InputError("the probe client did not subscribe to every channel")
                     time.sleep(0.02)
+            thread0, process0 = time.thread_time(), time.process_time()
             report = run(scenario, options, sink=recorder)
+            thread_s, process_s = time.thread_time() - thread0, time.process_time() - process0
     finally:
         if live is not None:
             live.stop()
-    out = {"rate_hz": report.cycles / report.wall_time_s, "cycles": report.cycles}
+    out = {
+        "rate_hz": report.cycles / report.wall_time_s,
+        "cycles_per_thread_cpu_s": report.cycles / thread_s,
+        "cycles_per_process_cpu_s": report.cycles / process_s,
+        "cycles": report.cycles,
+    }
     if client is not None:
         stdout, _ = client.communicate(timeout=30)
         out["client_messages"] = json.loads(stdout)["messages"]
@@ -86,6 +95,12 @@ def spread(values: list[float]) -> dict[str, float]:
     return {"median": median, "q1": q1, "q3": q3, "min": min(values), "max": max(values)}
 
 
+def paired_ratios(runs: dict[str, list[dict[str, float]]], key: str) -> dict[str, list[float]]:
+    """Per block, each live condition's ``key`` over the no-live-view run's."""
+    base = [r[key] for r in runs[CONDITIONS[0]]]
+    return {c: [r[key] / b for r, b in zip(runs[c], base, strict=True)] for c in CONDITIONS[1:]}
+
+
 def pacing_figures(scenario: Any, options: Any, blocks: int, folder: Path) -> dict[str, Any]:
     """``blocks`` runs of each condition, interleaved in rotated order; paired ratios."""
     runs: dict[str, list[dict[str, float]]] = {c: [] for c in CONDITIONS}
@@ -94,18 +109,21 @@ def pacing_figures(scenario: Any, options: Any, blocks: int, folder: Path) -> di
             condition = CONDITIONS[(block + k) % len(CONDITIONS)]
             runs[condition].append(_one_run(scenario, options, condition, folder))
     rates = {c: [r["rate_hz"] for r in runs[c]] for c in CONDITIONS}
-    paired = {
-        f"{c} over no live view": [
-            a / b for a, b in zip(rates[c], rates[CONDITIONS[0]], strict=True)
-        ]
-        for c in CONDITIONS[1:]
-    }
-    client = spread(paired[f"{CONDITIONS[2]} over no live view"])
+    client = spread(paired_ratios(runs, "rate_hz")[CONDITIONS[2]])
+    cpu_keys = ("cycles_per_thread_cpu_s", "cycles_per_process_cpu_s")
     return {
         "blocks": blocks,
         "cycles_per_run": runs[CONDITIONS[0]][0]["cycles"],
         "loop_rate_hz": {c: spread(rates[c]) for c in CONDITIONS},
-        "paired_ratios": {name: spread(values) for name, values in paired.items()},
+        "paired_ratios_over_no_live_view": {
+            c: spread(values) for c, values in paired_ratios(runs, "rate_hz").items()
+        },
+        # cycles per CPU second (the loop's own thread; the whole process, the live server's
+        # threads included), from the start of the run (planning too): the live view's cost
+        # on the loop, whatever share of the CPUs the machine's other load leaves it
+        "cpu_paired_ratios_over_no_live_view": {
+            key: {c: spread(v) for c, v in paired_ratios(runs, key).items()} for key in cpu_keys
+        },
         "with_client_over_without_live": client["median"],
         "all_rates_hz": rates,
         "client_messages": [r["client_messages"] for r in runs[CONDITIONS[2]]],
@@ -121,6 +139,8 @@ def measure(scenario_name: str, rates_hz: tuple[float, float], blocks: tuple[int
     scenario = load_scenario(scenario_name)
     figures: dict[str, Any] = {"scenario": scenario_name, "load_before": os.getloadavg()}
     with tempfile.TemporaryDirectory(prefix="twin-bench-live-") as tmp:
+        # untimed: a process's first run pays for imports and first uses (encoders, PyBullet)
+        _one_run(scenario, RunOptions(rate_hz=rates_hz[0]), CONDITIONS[2], Path(tmp))
         for pacing, speed, rate_hz, n in (
             ("fastest", None, rates_hz[0], blocks[0]),
             ("real time", 1.0, rates_hz[1], blocks[1]),
