@@ -276,3 +276,24 @@ def load_scenario_text(name: str) -> str:
     from twin.model.scenario import load_scenario
 
     return load_scenario(name).text
+
+
+def test_pool_workers_start_warm_with_one_thread_and_leave_this_process_alone() -> None:
+    import os
+
+    from twin.sweep.engine import LocalEngine
+    from twin.sweep.worker import THREAD_ENV
+
+    before = {k: os.environ.get(k) for k in THREAD_ENV}
+    engine = LocalEngine(2, THREAD_ENV)
+    try:
+        for name, value in THREAD_ENV.items():
+            assert engine.pool.submit(os.getenv, name).result() == value
+        assert engine.pool.submit(_has_module, "twin.execution.loop").result()
+    finally:
+        engine.close()
+    assert {k: os.environ.get(k) for k in THREAD_ENV} == before
+
+
+def _has_module(name: str) -> bool:
+    return name in sys.modules
