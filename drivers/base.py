@@ -56,6 +56,9 @@ class JointState:
     # where on the trajectory the drives' own motion is at ``stamp_s`` (a driver that runs
     # whole moves knows when it started them); None: the loop's clock is the reference
     trajectory_time_s: float | None = None
+    # how long after the read began the positions are for (a driver that reads the axes one
+    # after the other and moves the readings to one instant says which); 0: the read's start
+    sampled_after_s: float = 0.0
 
 
 @dataclass(frozen=True)

@@ -68,6 +68,7 @@ SETTLED_DEVIATION_UNITS = 1
 STALE_READING_S = 0.25  # without a commissioned watchdog
 POLL_S = 0.01  # the stop sequence's and activation's polling pace (bus replies come first)
 SERVO_OFF_TRIES = 3
+READ_QUERY_BYTES = 8  # an FC03 query: station, FC, address, count, CRC
 
 
 class ReadingsStale(DriverError):
@@ -119,7 +120,6 @@ class ModbusDriver(Driver):
     _segments: SegmentRunner | None = field(default=None, init=False)
     _read_started_s: float = field(default=0.0, init=False)
     _sample_s: list[float] = field(default_factory=list, init=False)
-    _reply_end_s: float = field(default=0.0, init=False)
     binding: Binding = field(init=False)
     link: ModbusLink | None = field(default=None, init=False)
     stopped_by: DriverError | None = field(default=None, init=False)
@@ -251,20 +251,23 @@ class ModbusDriver(Driver):
         dev = [a.span_to_deg(r.deviation_units) for a, r in zip(self.axes, readings, strict=True)]
         in_pos = self.binding.signals["in_position"]
         position_rad = np.radians(deg)
+        sampled_s = None
         if self._segments is not None and self._sample_s:
             command_rad = np.radians(
                 [a.to_deg(r.command_units) for a, r in zip(self.axes, readings, strict=True)]
             )
-            position_rad = self._segments.align_rad(
-                position_rad, command_rad, self._sample_s, self._read_started_s
+            position_rad, sampled_s = self._segments.align_rad(
+                position_rad, command_rad, self._sample_s
             )
+        sampled_s = self._read_started_s if sampled_s is None else sampled_s
         on_profile_s = None
         if self._segments is not None:
-            on_profile_s = self._segments.trajectory_time_s(self._read_started_s)
+            on_profile_s = self._segments.trajectory_time_s(sampled_s)
         return JointState(
             trajectory_time_s=on_profile_s,
             position_rad=position_rad,
             stamp_s=time_s,
+            sampled_after_s=sampled_s - self._read_started_s,
             following_error_rad=np.radians(dev),
             in_position=all(in_pos.is_on(r.out_word) for r in readings),
         )
@@ -382,15 +385,13 @@ class ModbusDriver(Driver):
 
     def _start_all(self) -> float:
         """A START edge on every axis (broadcast, or station by station); START ends OFF.
-        Returns the estimated instant the drives took it (the edge's frame on the line)."""
+        Returns the estimated instant the drives took it: the edge's frame complete on the
+        line (its last byte, then the silence that ends it)."""
         sig = self.binding.signals
         on, start = sig["servo_on"].mask, sig["start"].mask
-        frame_s = 0.0
-        if self.serial is not None:
-            frame_s = modbus_cycle.start_transactions(1, True)[0].query_bytes * self._line.char_s
         if self._broadcast_start:
             self._broadcast_cont(on | start)
-            started_s = time.monotonic() + frame_s
+            started_s = self._link().last_end_s + (self._line.gap_s if self.serial else 0.0)
             self._broadcast_cont(on)
             return started_s
         for axis in self.axes:
@@ -401,25 +402,28 @@ class ModbusDriver(Driver):
         return started_s
 
     def _read_cycle(self) -> list[AxisReading]:
-        """Bus-aware read: every axis's feedback; one axis's full reading and OUT word (all of
-        them once segment mode's last move has ended). Keeps the estimated instant each axis
-        was sampled in ``_sample_s``."""
+        """Bus-aware read: every axis's feedback, back to back (the three samples as close in
+        time as the bus allows), then the OUT word of the axis whose full reading this cycle
+        took (of every axis once segment mode's last move has ended). Keeps the estimated
+        instant each axis was sampled in ``_sample_s``."""
         assert self._reads is not None
         k = self._reads.next_status_axis()
         p = self.binding.profile
         first = p.item("feedback_position").address
-        readings = []
-        self._sample_s = []
         # once the last move has ended, every axis's status each cycle: arrival is seen at once
         settling = self._segments is not None and self._segments.finished(time.monotonic())
-        for i, axis in enumerate(self.axes):
-            full = i == k or not self._last_readings or settling
-            regs, sampled_s = self._sampled_read(axis.station, first, 6 if full else 4)
+        full = [i == k or not self._last_readings or settling for i in range(len(self.axes))]
+        self._sample_s = []
+        registers = []
+        for axis, whole in zip(self.axes, full, strict=True):
+            regs, sampled_s = self._sampled_read(axis.station, first, 6 if whole else 4)
+            registers.append(regs)
             self._sample_s.append(sampled_s)
-            if full:
+        readings = []
+        for i, (axis, whole, regs) in enumerate(zip(self.axes, full, registers, strict=True)):
+            if whole:
                 fb, cmd, dev = p.decode_items(regs, signed=True)
                 out_regs = self._link().read_registers(axis.station, p.item("comm_out").address, 2)
-                self._reply_end_s = time.monotonic()
                 (out,) = p.decode_items(out_regs, False)
                 readings.append(AxisReading(fb, cmd, dev, out))
             else:
@@ -431,19 +435,17 @@ class ModbusDriver(Driver):
         return readings
 
     def _sampled_read(self, station: int, address: int, count: int) -> tuple[list[int], float]:
-        """FC03, and the instant the drive most likely sampled the data: the middle of what
-        the bus allows, between the query's end (it leaves after the link's T2 gap) and the
-        reply's start (T1 and the reply's bytes before it came back)."""
+        """FC03, and the instant the drive sampled the data. RTU: when the query's frame was
+        complete on the line for the drive (sent, after the link's T2 gap, by the request that was
+        answered, a retry's if it took one; its 8 bytes at the line's character time, then the
+        3.5 characters of silence that end it). TCP (no line times): the middle of the
+        transaction."""
         link = self._link()
-        sent_s = max(time.monotonic(), self._reply_end_s + link.t2_s)
         regs = link.read_registers(station, address, count)
-        self._reply_end_s = got_s = time.monotonic()
-        if self.serial is None:  # TCP: no line times, the middle of the transaction
-            return regs, 0.5 * (sent_s + got_s)
-        line, drive = self._line, self._drive_timing
-        earliest = sent_s + 8 * line.char_s + line.gap_s
-        latest = got_s - drive.t1_s(line) - (5 + 2 * count) * line.char_s
-        return regs, 0.5 * (earliest + latest) if latest > earliest else latest
+        if self.serial is None:
+            return regs, 0.5 * (link.last_sent_s + link.last_end_s)
+        line = self._line
+        return regs, link.last_sent_s + READ_QUERY_BYTES * line.char_s + line.gap_s
 
     def _on_deactivate(self) -> None:
         """Servo stop, then OFF: a settled arm keeps its target, a moving one holds where it

@@ -26,6 +26,7 @@ from pymodbus.exceptions import ModbusException, ModbusIOException
 from drivers.base import DriverError, LinkLost
 
 T = TypeVar("T")
+FC10_QUERY_BYTES = 9  # station, FC, address, count, byte count, CRC; plus 2 a register
 
 logging.getLogger("pymodbus").setLevel(logging.CRITICAL)
 
@@ -67,6 +68,11 @@ class SerialEndpoint:
     def describe(self) -> str:
         return f"rtu:{self.device}@{self.baud}/{self.parity}/{self.stopbits}"
 
+    @property
+    def char_s(self) -> float:
+        """One character on the line: start, 8 data bits, parity, stop bits."""
+        return (1 + 8 + (self.parity != "N") + self.stopbits) / self.baud
+
 
 class ModbusLink:
     """Request/response on one bus, one transaction at a time."""
@@ -86,6 +92,7 @@ class ModbusLink:
         self.backoff_s = backoff_s
         self.stats: Counter[str] = Counter()
         self._last_reply_s = 0.0
+        self.last_sent_s = 0.0  # when the last request was handed to the transport (a retry's)
         self.answered = True  # did the last transaction get an answer (a reply or an exception)
         self._contact_s: dict[int, float] = {}
         self._silence_limit_s: float | None = None
@@ -162,10 +169,7 @@ class ModbusLink:
             # pymodbus 3.16.1 polls a serial reply every max(4 characters, 1 ms) and needs one
             # unchanged poll to end it: up to 2 ms late at 115200. Poll every 1.5 characters
             # (RTU's t1.5: no gap inside a frame is longer); the frame ends by length and CRC.
-            char_s = (1 + 8 + (self.endpoint.parity != "N") + self.endpoint.stopbits) / (
-                self.endpoint.baud
-            )
-            self._client._recv_interval = max(1.5 * char_s, 1e-4)
+            self._client._recv_interval = max(1.5 * self.endpoint.char_s, 1e-4)
         else:
             transport.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
 
@@ -241,7 +245,10 @@ class ModbusLink:
         )
 
     def broadcast_registers(self, station: int, address: int, values: Sequence[int]) -> None:
-        """FC10 to the broadcast station: every drive on the line carries it out, none replies."""
+        """FC10 to the broadcast station: every drive on the line carries it out, none replies.
+
+        The gap before the next query (T3, taken as T2) runs from the frame's end on the wire:
+        the write returns once the port has the bytes, before a serial line has sent them."""
 
         def request() -> None:
             self._client.write_registers(
@@ -249,7 +256,7 @@ class ModbusLink:
             )
 
         try:
-            self._transact(request)
+            self._transact(request, query_bytes=FC10_QUERY_BYTES + 2 * len(values))
         except (ModbusException, OSError, LinkLost) as exc:
             raise self._lost(f"broadcast write 0x{address:04X}", exc) from None
         self.stats["broadcasts"] += 1
@@ -288,11 +295,13 @@ class ModbusLink:
             raise ExceptionReply(f"{what}: exception {code:02X}h ({name})", code)
         return reply
 
-    def _transact(self, request: Callable[[], T]) -> T:
-        """Send after the T2 gap; on any failure close the transport before re-raising."""
+    def _transact(self, request: Callable[[], T], query_bytes: int = 0) -> T:
+        """Send after the T2 gap; on any failure close the transport before re-raising.
+        ``query_bytes`` (a request without a reply): the transaction ends when that many
+        bytes have left on the line, not before."""
         self._respect_t2()
         self.stats["requests"] += 1
-        sent_s = time.monotonic()
+        self.last_sent_s = sent_s = time.monotonic()
         try:
             if not self._client.connected:
                 self.connect()
@@ -303,10 +312,20 @@ class ModbusLink:
             self.close(abort=True)
             raise
         finally:
-            self._last_reply_s = time.monotonic()
+            self._last_reply_s = max(time.monotonic(), sent_s + query_bytes * self._char_s)
             self._reply_s_total += self._last_reply_s - sent_s
         self.answered = True
         return reply
+
+    @property
+    def _char_s(self) -> float:
+        return self.endpoint.char_s if isinstance(self.endpoint, SerialEndpoint) else 0.0
+
+    @property
+    def last_end_s(self) -> float:
+        """When (``time.monotonic``) the last transaction ended on the line: its reply's
+        arrival, or a broadcast's last byte."""
+        return self._last_reply_s
 
     def _lost(self, what: str, exc: BaseException) -> LinkLost:
         if isinstance(exc, ModbusIOException):

@@ -48,7 +48,8 @@ TIME_RAW_PER_S = 10_000  # accel/decel time in 0.1 ms
 MIN_DATING_SPAN_RAD = math.radians(1.0)
 DATING_EDGE = 0.002  # progress this close to 0 or 1: the profile is too flat to date a sample
 MIN_DATING_SPEED_RAD_S = math.radians(1.0)
-MAX_MOTOR_DELAY_S = 0.1
+MAX_MOTOR_LAG_S = 0.1
+LAG_SPEED_FRACTION = 0.5
 
 
 class TrajectoryLike(Protocol):
@@ -87,6 +88,39 @@ class Segment:
             return 0.5 * speed * ramp + speed * (t_s - ramp)
         left = total - t_s
         return 1.0 - 0.5 * accel * left * left
+
+    def lagged_progress(self, t_s: float, lag_s: float) -> float:
+        """``progress`` through a first-order lag of time constant ``lag_s`` (a motor trailing
+        the drive's command from rest at START): on each piece of the trapezoid, where the
+        command is c0 + v0·t + a·t²/2, the lag's output is c − τ·c' + τ²·a plus the decay
+        of its start's offset from that, exp(−t/τ)."""
+        if lag_s <= 0.0:
+            return self.progress(t_s)
+        if t_s <= 0.0:
+            return 0.0
+        ramp, total = self.ramp_s, self.duration_s
+        speed = 1.0 / (total - ramp)
+        accel = speed / ramp if ramp > 0 else 0.0
+        edge = 0.5 * speed * ramp
+        pieces = (  # start time, progress, speed and acceleration of the command there
+            (0.0, 0.0, 0.0 if ramp > 0 else speed, accel),
+            (ramp, edge, speed, 0.0),
+            (total - ramp, 1.0 - edge, speed, -accel),
+            (total, 1.0, 0.0, 0.0),
+        )
+        motor = 0.0
+        for k, (t0, c0, v0, a) in enumerate(pieces):
+            end = pieces[k + 1][0] if k + 1 < len(pieces) else math.inf
+            into = min(t_s, end) - t0
+            if into < 0.0:
+                continue
+            command = c0 + v0 * into + 0.5 * a * into * into
+            particular = command - lag_s * (v0 + a * into) + lag_s * lag_s * a
+            offset = motor - (c0 - lag_s * v0 + lag_s * lag_s * a)
+            motor = particular + offset * math.exp(-into / lag_s)
+            if t_s <= end:
+                break
+        return motor
 
     def position_rad(self, t_s: float) -> np.ndarray:
         return self.start_rad + (self.target_rad - self.start_rad) * self.progress(t_s)
@@ -224,6 +258,7 @@ class SegmentRunner:
     started_at_s: float = field(default=-math.inf, init=False)
     _pending: list[AxisMove] = field(default_factory=list, init=False)
     _uploaded: int = field(default=-1, init=False)
+    _lag_s: dict[int, float] = field(default_factory=dict, init=False)
 
     def preload(self) -> None:
         """Upload the first segment before the loop begins."""
@@ -269,35 +304,55 @@ class SegmentRunner:
         """The last move was started and has ended by ``now_s`` (on ``clock``)."""
         return self.done and now_s >= self.started_at_s + self._duration_s()
 
+    def _motor_lag_s(self, joint: int, segment: Segment, t_s: float, lag_rad: float) -> float:
+        """Joint ``joint``'s motor lag as a first-order time constant: its deviation over the
+        profile's speed, measured while the axis runs at cruise speed or near it (at least
+        ``LAG_SPEED_FRACTION`` of its peak: there a first-order lag trails by exactly its time
+        constant) and kept for the ramps and the arrival, where the ratio does not hold."""
+        velocity = float(segment.velocity_rad_s(t_s)[joint])
+        peak = float(segment.peak_velocity_rad_s[joint])
+        if peak > MIN_DATING_SPEED_RAD_S and abs(velocity) >= LAG_SPEED_FRACTION * peak:
+            self._lag_s[joint] = min(max(lag_rad / velocity, 0.0), MAX_MOTOR_LAG_S)
+        return self._lag_s.get(joint, 0.0)
+
     def align_rad(
-        self, q_rad: np.ndarray, command_rad: np.ndarray, sample_s: list[float], at_s: float
-    ) -> np.ndarray:
+        self, q_rad: np.ndarray, command_rad: np.ndarray, sample_s: list[float]
+    ) -> tuple[np.ndarray, float | None]:
         """Readings taken one axis after the other, moved to one instant along the running
-        move's own profile: the pose of the arm at one time, not three axes at three times.
+        move's own profile: the pose of the arm at one time, not three axes at three times;
+        and that instant (on ``clock``), or None before the first START (nothing moved).
 
         Each axis's sample is dated by its command position, a point on the drive's profile
         (``Segment.time_at``), where that is well defined (the axis moves, off the profile's
-        flat ends); else by ``sample_s``, the bus's estimate on ``clock``. The motor trails
-        the command by its deviation, read as a delay (deviation / profile speed), so each
-        reading is moved along the profile delayed by that much, to the instant ``at_s`` (on
-        ``clock``: the cycle's start, the time the loop stamps the reading with)."""
-        if self.started < 0:
-            return q_rad
-        segment = self.segments[self.started]
+        flat ends). An axis that cannot be dated so is dated from one that can (the one with
+        the longest move) plus the time between their samples on the bus (``sample_s``, on
+        ``clock``): the samples of one cycle are dated on one clock, so that none is moved
+        along the profile by the other clock's error. With no axis dated by its command, all
+        are dated by ``sample_s``. The instant is the middle sample's (the shortest moves,
+        where the profile model can be least exact); the motor trails the command through a
+        first-order lag (``_motor_lag_s``), so each other reading is moved along the lagged
+        profile (``Segment.lagged_progress``) to it."""
         q = np.asarray(q_rad, dtype=float)
+        if self.started < 0:
+            return q, None
+        segment = self.segments[self.started]
         command = np.asarray(command_rad, dtype=float)
         dated = [segment.time_at(j, float(c)) for j, c in enumerate(command)]
         starts = [t - self.started_at_s for t in sample_s]
-        times = [s if d is None else d for s, d in zip(starts, dated, strict=True)]
+        span = segment.target_rad - segment.start_rad
+        reference = max(
+            (j for j, d in enumerate(dated) if d is not None),
+            key=lambda j: abs(span[j]),
+            default=None,
+        )
+        offset_s = 0.0 if reference is None else dated[reference] - starts[reference]
+        times = [s + offset_s if d is None else d for s, d in zip(starts, dated, strict=True)]
+        at = sorted(times)[len(times) // 2]
         out = q.copy()
         for j, t in enumerate(times):
-            speed = float(segment.velocity_rad_s(t)[j])
-            delay = (command[j] - q[j]) / speed if abs(speed) > MIN_DATING_SPEED_RAD_S else 0.0
-            delay = min(max(delay, 0.0), MAX_MOTOR_DELAY_S)
-            at = at_s - self.started_at_s - delay
-            shift = segment.position_rad(at) - segment.position_rad(t - delay)
-            out[j] += shift[j]
-        return out
+            lag = self._motor_lag_s(j, segment, t, float(command[j] - q[j]))
+            out[j] += span[j] * (segment.lagged_progress(at, lag) - segment.lagged_progress(t, lag))
+        return out, self.started_at_s + at
 
 
 def make_runner(

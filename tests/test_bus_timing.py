@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import itertools
+import os
+import select
+import time
 
 import pytest
 from hypothesis import given
@@ -20,6 +23,7 @@ from drivers.bus_timing import (
     write_items,
     write_positioning_sets,
 )
+from drivers.modbus_link import ModbusLink, SerialEndpoint
 from drivers.profile import load_profile
 
 PROFILE = load_profile()
@@ -106,3 +110,29 @@ def test_loop_rate_refuses_nonsense() -> None:
         loop_rate_hz(0.0)
     with pytest.raises(ValueError):
         loop_rate_hz(0.01, margin=0.5)
+
+
+@pytest.mark.parametrize("baud", [9600, 38400])
+def test_the_gap_after_a_broadcast_runs_from_the_frame_end_on_the_line(baud: int) -> None:
+    """A broadcast's write returns once the port has the bytes; its frame ends on the line
+    13 characters later (FC10 of 2 registers), and T3 (as T2) runs from there: the next
+    frame cannot leave before the end of the first plus T2 plus its own bytes."""
+    master, slave = os.openpty()
+    link = ModbusLink(SerialEndpoint(os.ttyname(slave), baud, "N", 2), t2_s=PROFILE.t2_s(baud))
+    try:
+        link.connect()
+        frame_s = 13 * link.endpoint.char_s
+        before_s = time.monotonic()
+        link.broadcast_registers(0, 0x0000, [0, 0])
+        first_end_s = link.last_end_s
+        link.broadcast_registers(0, 0x0000, [0, 0])
+        assert first_end_s >= before_s + frame_s
+        assert link.last_end_s >= first_end_s + link.t2_s + frame_s
+        sent = b""
+        while select.select([master], [], [], 0.2)[0]:
+            sent += os.read(master, 64)
+        assert sent == 2 * sent[:13] and sent[:2] == b"\x00\x10"  # both frames, nothing else
+    finally:
+        link.close()
+        os.close(master)
+        os.close(slave)

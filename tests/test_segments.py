@@ -157,19 +157,42 @@ def test_runner_uploads_ahead_and_starts_on_time_but_never_early() -> None:
     assert runner.started_at_s >= second.start_s - period / 2
 
 
+def lagged_motor(segment, t_s: float, lag_s: float = 0.01) -> np.ndarray:
+    """A motor trailing the drive's command through a first-order lag, simulated in 0.1 ms
+    steps (not the runner's closed form)."""
+    motor, dt = 0.0, 1e-4
+    for k in range(round(t_s / dt)):
+        motor += (segment.progress((k + 0.5) * dt) - motor) * (1.0 - math.exp(-dt / lag_s))
+    return segment.start_rad + (segment.target_rad - segment.start_rad) * motor
+
+
+def test_the_lagged_profile_is_a_first_order_lag_of_the_drives_command() -> None:
+    (_, segment) = segments_of(stop_and_go(WAYPOINTS_DEG))
+    for t in (0.003, 0.2, 0.5, 0.9, 1.3, segment.duration_s + 0.02):
+        expected = lagged_motor(segment, t)
+        got = segment.start_rad + (segment.target_rad - segment.start_rad) * (
+            segment.lagged_progress(t, 0.01)
+        )
+        assert np.allclose(got, expected, atol=math.radians(0.002)), t
+
+
 def test_align_moves_readings_taken_at_different_times_to_one_instant() -> None:
+    """Three axes read 30 ms apart, a motor 10 ms behind its command: the readings are moved
+    to the middle sample's instant, in the cruise (where the lag is learnt) and in the
+    arrival, where two axes' commands have stopped and the bus dates them."""
     (_, segment) = segments_of(stop_and_go(WAYPOINTS_DEG))
     runner = SegmentRunner([segment], [[]], lambda m: None, lambda: 0.0)
     runner.started, runner.started_at_s = 0, 10.0
-    delay = 0.01  # the motor trails its command by 10 ms
-    times = [0.40, 0.43, 0.46]  # three axes read 30 ms apart
-    command = np.array([segment.position_rad(t)[j] for j, t in enumerate(times)])
-    measured = np.array([segment.position_rad(t - delay)[j] for j, t in enumerate(times)])
-    samples = [10.0 + t + 0.005 for t in times]  # the bus's estimate, 5 ms off: not used
-    aligned = runner.align_rad(measured, command, samples, 10.0 + times[-1])
-    # exact in the cruise, within a²-terms of the delay estimate in the ramps (here 0.001°)
-    assert np.allclose(aligned, segment.position_rad(times[-1] - delay), atol=math.radians(0.002))
-    assert not np.allclose(measured, segment.position_rad(times[-1] - delay), atol=0.01)
+    for times, bus_error_s in (([0.60, 0.63, 0.66], 0.005), ([1.28, 1.31, 1.34], 0.0)):
+        command = np.array([segment.position_rad(t)[j] for j, t in enumerate(times)])
+        measured = np.array([lagged_motor(segment, t)[j] for j, t in enumerate(times)])
+        samples = [10.0 + t + bus_error_s for t in times]  # the bus's estimate
+        aligned, at_s = runner.align_rad(measured, command, samples)
+        assert at_s == pytest.approx(10.0 + times[1], abs=1e-4)
+        expected = lagged_motor(segment, times[1])
+        assert np.allclose(aligned, expected, atol=math.radians(0.003)), times
+        assert not np.allclose(measured, expected, atol=math.radians(0.1))
+    assert segment.time_at(2, float(command[2])) is None  # the last one was dated by the bus
 
 
 @pytest.mark.slow
@@ -196,7 +219,7 @@ def test_segment_mode_over_a_paced_38400_pty_keeps_the_path(tmp_path: Path, twin
     figures = figures_of(json.loads(run.stdout), trace)
     assert figures["mode"] == "segment" and figures["stopped"] is None
     assert figures["true_path_deviation_mm"] <= 2.0
-    assert figures["path_deviation_mm"] <= 10.0  # the twin's samples, dated on a loaded machine
+    assert figures["path_deviation_mm"] <= 2.0  # the twin's own figure, from its samples
     assert figures["final_error_mm"] <= 1.0
     assert status["crc_errors"] == 0 and status["writes"] > 0
 

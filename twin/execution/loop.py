@@ -261,7 +261,9 @@ def execute(
             tau = t - t0
             state = driver.read(t, period)
             read_s = clock.now_s() - t
-            _observe(monitor, state, trajectory.sample(tau), t, tau, read_s, tally, sink)
+            sampled = t + state.sampled_after_s  # the instant the positions are for
+            plan = trajectory.sample(sampled - t0)
+            _observe(monitor, state, plan, sampled, sampled - t0, read_s, tally, sink)
             if tau >= trajectory.duration_s:
                 if _in_position(state, goal, settings):
                     settled = True
