@@ -5,7 +5,9 @@ a retried write can execute twice), and its sync client leaves the socket open a
 "CLOSING CONNECTION" error. This wrapper therefore uses ``retries=0`` and a short timeout,
 retries only reads (idempotent) once after a reconnect with backoff, never retries writes,
 closes the transport itself on every failure, and leaves the RTU inter-frame gap T2 between a
-reply and the next query. Registers are 16-bit; the profile turns them into items.
+reply (or a broadcast's last byte on the line) and the next query. Over RTU a reply is taken
+as its bytes arrive (``_SerialClient``), not by pymodbus's polling. Registers are 16-bit; the
+profile turns them into items.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from __future__ import annotations
 import contextlib
 import errno
 import logging
+import select
 import socket
 import time
 from collections import Counter
@@ -21,7 +24,7 @@ from dataclasses import dataclass
 from typing import Any, TypeVar
 
 from pymodbus.client import ModbusSerialClient, ModbusTcpClient
-from pymodbus.exceptions import ModbusException, ModbusIOException
+from pymodbus.exceptions import ConnectionException, ModbusException, ModbusIOException
 
 from drivers.base import DriverError, LinkLost
 
@@ -74,6 +77,32 @@ class SerialEndpoint:
         return (1 + 8 + (self.parity != "N") + self.stopbits) / self.baud
 
 
+class _SerialClient(ModbusSerialClient):
+    """pymodbus's sync serial client, receiving as bytes arrive instead of by polling.
+
+    pymodbus 3.16.1 polls the port every ``_recv_interval`` and ends a read only after one
+    poll that found nothing new: 1 to 2 ms late per reply at 38400 baud, a tenth of the
+    transaction. Here a read waits on the port (``select``) and returns what has arrived;
+    pymodbus's framer asks again until the frame is complete by its length and CRC."""
+
+    received_s = 0.0  # when the last bytes were taken from the port
+
+    def recv(self, size: int | None) -> bytes:
+        if not self.socket:
+            raise ConnectionException(str(self))
+        try:
+            fd = self.socket.fileno()
+            if not select.select([fd], [], [], self.comm_params.timeout_connect)[0]:
+                return b""
+            waiting = self.socket.in_waiting
+            data = self.socket.read(waiting if size is None else max(min(size, waiting), 1))
+            self.received_s = time.monotonic()
+            return data
+        except OSError:
+            self.close()
+            raise ConnectionException(str(self)) from None
+
+
 class ModbusLink:
     """Request/response on one bus, one transaction at a time."""
 
@@ -104,7 +133,7 @@ class ModbusLink:
         ep = self.endpoint
         if isinstance(ep, TcpEndpoint):
             return ModbusTcpClient(ep.host, port=ep.port, timeout=self.timeout_s, retries=0)
-        return ModbusSerialClient(
+        return _SerialClient(
             ep.device,
             baudrate=ep.baud,
             parity=ep.parity,
@@ -166,10 +195,6 @@ class ModbusLink:
             return
         if isinstance(self.endpoint, SerialEndpoint):
             transport.reset_input_buffer()
-            # pymodbus 3.16.1 polls a serial reply every max(4 characters, 1 ms) and needs one
-            # unchanged poll to end it: up to 2 ms late at 115200. Poll every 1.5 characters
-            # (RTU's t1.5: no gap inside a frame is longer); the frame ends by length and CRC.
-            self._client._recv_interval = max(1.5 * self.endpoint.char_s, 1e-4)
         else:
             transport.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
 
@@ -312,10 +337,16 @@ class ModbusLink:
             self.close(abort=True)
             raise
         finally:
-            self._last_reply_s = max(time.monotonic(), sent_s + query_bytes * self._char_s)
+            # a reply ended when its last bytes were taken from the port (not after decoding)
+            ended_s = time.monotonic() if query_bytes else self._reply_taken_s(sent_s)
+            self._last_reply_s = max(ended_s, sent_s + query_bytes * self._char_s)
             self._reply_s_total += self._last_reply_s - sent_s
         self.answered = True
         return reply
+
+    def _reply_taken_s(self, sent_s: float) -> float:
+        taken_s = getattr(self._client, "received_s", 0.0)
+        return taken_s if taken_s > sent_s else time.monotonic()
 
     @property
     def _char_s(self) -> float:
