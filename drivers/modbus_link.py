@@ -85,7 +85,18 @@ class _SerialClient(ModbusSerialClient):
     transaction. Here a read waits on the port (``select``) and returns what has arrived;
     pymodbus's framer asks again until the frame is complete by its length and CRC."""
 
+    not_before_s = 0.0  # the next request is written no sooner (the T2 gap)
+    sent_s = 0.0  # when the last request was written to the port
     received_s = 0.0  # when the last bytes were taken from the port
+
+    def send(self, request: bytes, addr: tuple[str, int] | None = None) -> int:
+        """Write the encoded request once the T2 gap has passed: pymodbus's own work before
+        the write (encoding, locking) happens inside the gap, not after it."""
+        wait_s = self.not_before_s - time.monotonic()
+        if wait_s > 0:
+            time.sleep(wait_s)
+        self.sent_s = time.monotonic()
+        return int(super().send(request, addr))
 
     def recv(self, size: int | None) -> bytes:
         if not self.socket:
@@ -121,7 +132,7 @@ class ModbusLink:
         self.backoff_s = backoff_s
         self.stats: Counter[str] = Counter()
         self._last_reply_s = 0.0
-        self.last_sent_s = 0.0  # when the last request was handed to the transport (a retry's)
+        self.last_sent_s = 0.0  # when the last request was written (a retry's)
         self.answered = True  # did the last transaction get an answer (a reply or an exception)
         self._contact_s: dict[int, float] = {}
         self._silence_limit_s: float | None = None
@@ -321,12 +332,19 @@ class ModbusLink:
         return reply
 
     def _transact(self, request: Callable[[], T], query_bytes: int = 0) -> T:
-        """Send after the T2 gap; on any failure close the transport before re-raising.
+        """Send after the T2 gap (over RTU the client waits for it just before its write);
+        on any failure close the transport before re-raising.
         ``query_bytes`` (a request without a reply): the transaction ends when that many
         bytes have left on the line, not before."""
-        self._respect_t2()
+        not_before_s = self._last_reply_s + self.t2_s
+        if isinstance(self._client, _SerialClient):
+            self._client.not_before_s = not_before_s  # waited for at the write itself
+        else:
+            wait_s = not_before_s - time.monotonic()
+            if wait_s > 0:
+                time.sleep(wait_s)
         self.stats["requests"] += 1
-        self.last_sent_s = sent_s = time.monotonic()
+        sent_s = time.monotonic()
         try:
             if not self._client.connected:
                 self.connect()
@@ -337,6 +355,8 @@ class ModbusLink:
             self.close(abort=True)
             raise
         finally:
+            sent_s = max(sent_s, getattr(self._client, "sent_s", 0.0))
+            self.last_sent_s = sent_s
             # a reply ended when its last bytes were taken from the port (not after decoding)
             ended_s = time.monotonic() if query_bytes else self._reply_taken_s(sent_s)
             self._last_reply_s = max(ended_s, sent_s + query_bytes * self._char_s)
@@ -366,11 +386,6 @@ class ModbusLink:
         else:
             why = _short(exc)
         return LinkLost(f"{what}: no answer from {self.endpoint.describe()} ({why})")
-
-    def _respect_t2(self) -> None:
-        wait = self._last_reply_s + self.t2_s - time.monotonic()
-        if wait > 0:
-            time.sleep(wait)
 
 
 def _short(exc: BaseException) -> str:

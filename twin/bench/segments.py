@@ -11,7 +11,14 @@ stop-at-every-waypoint trajectory). Figures, all at the end effector:
   polyline (its waypoints), mapped through the kinematics: the largest over the run;
 - ``true_path_deviation_mm``: the same for the emulated arm's own positions (all axes at one
   instant, ``servo-sim --trace``), what the arm really did between the twin's samples;
-- ``final_error_mm``, ``motion_time_s`` (the run's duration) and its ratio to the sim's;
+- ``final_error_mm``; ``swept_collisions``: cycles whose swept check (the motion since the
+  previous sample) came inside an obstacle's margin, with ``swept_min_clearance_mm``;
+- ``motion_time_s`` (the run's duration) and ``motion_time_vs_sim``: its ratio to the sim's
+  run of the *same* timed trajectory (segment mode's: the drives' per-segment synchronised
+  trapezoids, at rest at every waypoint; ``twin run --mode segment`` on the sim), like with
+  like; beside it ``motion_time_vs_blended_sim``, the ratio to the sim's default run of the
+  blended plan, which does not stop at the waypoints (nothing hidden: that is what the stops
+  cost);
 - the loop's rate and the driver's computed bus plan (the line it printed at start).
 """
 
@@ -78,9 +85,12 @@ def figures_of(report: dict[str, Any], trace: Path | None) -> dict[str, Any]:
     recording = load(report["log"])
     waypoints = np.asarray(report["waypoints_deg"], dtype=float)
     deviation = path_deviation_mm(recording.robot, waypoints, np.degrees(recording.measured_rad))
+    clearance = np.asarray(recording.clearance_mm, dtype=float)
     out: dict[str, Any] = {
         "path_deviation_mm": float(np.max(deviation)),
         "final_error_mm": report["final_error_mm"],
+        "swept_collisions": int(np.sum(clearance < 0.0)),
+        "swept_min_clearance_mm": report["min_clearance_mm"],
         "motion_time_s": report["duration_s"],
         "trajectory_duration_s": report["trajectory_duration_s"],
         "max_time_lag_mm": report["max_tracking_error_mm"],
@@ -158,13 +168,16 @@ def run(args: argparse.Namespace) -> int:
                 sims[f"sim_{mode}"] = figures_of(report, None)
             links = run_links(scenario, folder, modes)
             for result in links.values():
-                result["motion_time_vs_sim"] = (
-                    result["motion_time_s"] / (sims["sim_stream"]["motion_time_s"])
+                motion_s = result["motion_time_s"]
+                result["motion_time_vs_sim"] = motion_s / sims["sim_segment"]["motion_time_s"]
+                result["motion_time_vs_blended_sim"] = (
+                    motion_s / sims["sim_stream"]["motion_time_s"]
                 )
-                result["motion_time_vs_sim_segment"] = (
-                    result["motion_time_s"] / (sims["sim_segment"]["motion_time_s"])
-                )
-            figures["scenarios"][scenario] = {**sims, **links}
+            plans = {
+                "blended_plan_s": sims["sim_stream"]["trajectory_duration_s"],
+                "segment_plan_s": sims["sim_segment"]["trajectory_duration_s"],
+            }
+            figures["scenarios"][scenario] = {**plans, **sims, **links}
     text = json.dumps(figures, indent=2)
     print(text)
     if args.json:
