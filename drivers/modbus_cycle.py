@@ -1,14 +1,14 @@
 """What the Modbus driver puts on an RTU bus per control cycle, and the rate that holds.
 
-Every cycle reads each axis's feedback and command position (FC03 1006h, two items: the
-command position, a point on the drive's own profile, dates the sample in segment mode); one
-axis per cycle, in turn, is read in full instead (with the deviation: 1006h..1008h) along
-with its OUT word (ready, in-position, alarm at 0100h), so each axis's status and alarm word
-is read every ``axes`` cycles: that is the worst-case delay before a drive alarm or a dropped
-ready is seen (the drive's own reaction to an alarm does not wait for it). In segment
-mode, once the last move has ended, every axis is read in full each cycle (arrival seen at
-once); segment mode reads this way over TCP too, for the command positions that date the
-samples. Then the writes:
+Every cycle reads each axis's feedback and command position (FC03 1006h, two items: the command
+position, a point on the drive's own profile, dates the sample in segment mode), the three back
+to back; one axis per cycle, in turn, is read in full instead (with the deviation:
+1006h..1008h) and its OUT word after the three (ready, in-position, alarm at 0100h), so each
+axis's status and alarm word is read every ``axes`` cycles: that is the worst-case delay before
+a drive alarm or a dropped ready is seen (the drive's own reaction to an alarm does not wait
+for it). In segment mode, once the last move has ended, every axis is read in full each cycle
+(arrival seen at once); segment mode reads this way over TCP too, for the command positions
+that date the samples. Then the writes:
 
 - stream: per axis the immediate-value position, and START as two broadcasts (or, without
   broadcast, per axis CONT, position, CONT);

@@ -5,6 +5,7 @@ from __future__ import annotations
 import itertools
 import os
 import select
+import threading
 import time
 
 import pytest
@@ -132,6 +133,36 @@ def test_the_gap_after_a_broadcast_runs_from_the_frame_end_on_the_line(baud: int
         while select.select([master], [], [], 0.2)[0]:
             sent += os.read(master, 64)
         assert sent == 2 * sent[:13] and sent[:2] == b"\x00\x10"  # both frames, nothing else
+    finally:
+        link.close()
+        os.close(master)
+        os.close(slave)
+
+
+def test_a_reply_arriving_in_pieces_is_taken_whole_as_soon_as_it_is_complete() -> None:
+    """The RTU link reads a reply as its bytes arrive (no polling): a reply that comes in
+    three pieces is assembled by the frame's length and CRC, not cut at the first piece."""
+    from drivers.emulator.framing import rtu_frame
+
+    master, slave = os.openpty()
+    link = ModbusLink(SerialEndpoint(os.ttyname(slave), 38400, "N", 2), t2_s=0.0)
+    reply = rtu_frame(1, bytes.fromhex("0308") + bytes(range(1, 9)))
+
+    def drive() -> None:
+        select.select([master], [], [], 2.0)
+        os.read(master, 64)
+        for piece in (reply[:3], reply[3:9], reply[9:]):
+            os.write(master, piece)
+            time.sleep(0.01)
+
+    try:
+        link.connect()
+        thread = threading.Thread(target=drive)
+        thread.start()
+        registers = link.read_registers(1, 0x1006, 4)
+        thread.join()
+        assert registers == [0x0102, 0x0304, 0x0506, 0x0708]
+        assert link.stats["read_retries"] == 0
     finally:
         link.close()
         os.close(master)
