@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import itertools
 import math
-import shutil
 import struct
 from pathlib import Path
 
@@ -196,32 +195,51 @@ def test_align_moves_readings_taken_at_different_times_to_one_instant() -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(shutil.which("socat") is None, reason="socat not installed")
-def test_segment_mode_over_a_paced_38400_pty_keeps_the_path(tmp_path: Path, twin_cli) -> None:
+@pytest.mark.parametrize(
+    ("scenario", "link"),
+    [("paper-free", "38400"), ("detour-sphere", "38400"), ("detour-sphere", "115200"),
+     ("detour-sphere", "tcp")],
+)  # fmt: skip
+def test_segment_mode_keeps_the_path_over_paced_rtu_and_tcp(
+    tmp_path: Path, twin_cli, scenario: str, link: str
+) -> None:
+    """The issue's figures on a paced pty pair (11 bits a byte) and over TCP: the twin's own
+    path deviation and the emulated arm's true one within 2 mm, final error within 1 mm, no
+    stop (the swept check saw no collision), motion time within 10 % of the sim's run of the
+    same timed trajectory."""
+    import json
+
     from twin.bench.bus import paced_commissioning
     from twin.bench.segments import figures_of
 
     trace, log = tmp_path / "trace.csv", tmp_path / "run.mcap"
-    with socat_pair(tmp_path) as (server_end, client_end):
-        args = ["--serial", server_end, "--baud", "38400", "--parity", "N", "--stopbits", "2"]
-        with servo_sim(tmp_path, *args, "--start-deg", "0,150,210", "--trace", str(trace)) as sim:
-            run = twin_cli(
-                "run", "paper-free", "--driver", "modbus", "--serial", client_end,
-                "--baud", "38400", "--parity", "N", "--stopbits", "2",
-                "--commissioning", str(paced_commissioning(tmp_path)),
-                "--arm", "--log", str(log), "--json",
-            )  # fmt: skip
+    start = ("--start-deg", "0,150,210", "--trace", str(trace))
+    common = ("--commissioning", str(paced_commissioning(tmp_path)), "--arm", "--log", str(log))
+    if link == "tcp":
+        with servo_sim(tmp_path, *start) as sim:
+            args = ("--driver", "modbus", "--host", "127.0.0.1", "--port", str(sim.port))
+            run = twin_cli("run", scenario, *args, *common, "--mode", "segment", "--json")
             status = sim.stop()
+    else:
+        line = ("--baud", link, "--parity", "N", "--stopbits", "2")
+        with (
+            socat_pair(tmp_path) as (server_end, client_end),
+            servo_sim(tmp_path, "--serial", server_end, *line, *start) as sim,
+        ):
+            args = ("--driver", "modbus", "--serial", client_end, *line)
+            run = twin_cli("run", scenario, *args, *common, "--json")
+            status = sim.stop()
+        assert f"rtu {link} 8N2: 3 axes" in run.stderr and "mode segment" in run.stderr
     assert run.returncode == 0, run.stderr
-    assert "rtu 38400 8N2: 3 axes" in run.stderr and "mode segment" in run.stderr
-    import json
-
     figures = figures_of(json.loads(run.stdout), trace)
     assert figures["mode"] == "segment" and figures["stopped"] is None
     assert figures["true_path_deviation_mm"] <= 2.0
     assert figures["path_deviation_mm"] <= 2.0  # the twin's own figure, from its samples
-    assert figures["final_error_mm"] <= 1.0
+    assert figures["final_error_mm"] <= 1.0 and figures["swept_collisions"] == 0
     assert status["crc_errors"] == 0 and status["writes"] > 0
+    sim_run = twin_cli("run", scenario, "--mode", "segment", "--json")
+    assert sim_run.returncode == 0, sim_run.stderr
+    assert figures["motion_time_s"] <= 1.10 * json.loads(sim_run.stdout)["duration_s"]
 
 
 def test_the_runner_says_where_on_the_trajectory_the_drives_are() -> None:
