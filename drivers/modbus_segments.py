@@ -328,10 +328,10 @@ class SegmentRunner:
         the longest move) plus the time between their samples on the bus (``sample_s``, on
         ``clock``): the samples of one cycle are dated on one clock, so that none is moved
         along the profile by the other clock's error. With no axis dated by its command, all
-        are dated by ``sample_s``. The instant is the middle sample's (the shortest moves,
-        where the profile model can be least exact); the motor trails the command through a
-        first-order lag (``_motor_lag_s``), so each other reading is moved along the lagged
-        profile (``Segment.lagged_progress``) to it."""
+        are dated by ``sample_s``. The instant is the middle sample's (no reading is moved
+        farther than one gap between samples, where a model of the motion may be wrong); the
+        motor trails the command through a first-order lag (``_motor_lag_s``), so each other
+        reading is moved along the lagged profile (``Segment.lagged_progress``) to it."""
         q = np.asarray(q_rad, dtype=float)
         if self.started < 0:
             return q, None
