@@ -387,7 +387,6 @@ class ModbusDriver(Driver):
         """A START edge on every axis (broadcast, or station by station); START ends OFF.
         Returns the estimated instant the drives took it: the edge's frame complete on the
         line (its last byte, then the silence that ends it)."""
-        self._check_fresh()  # the runner may have waited for the START's time
         sig = self.binding.signals
         on, start = sig["servo_on"].mask, sig["start"].mask
         if self._broadcast_start:

@@ -11,9 +11,8 @@ times give accelerations proportional to the displacements too, so every axis ru
 normalised trapezoid: all start together, arrive together, and the joint-space path is the
 straight segment. The START edge goes to all drives in one broadcast where the commissioning
 allows it (else station by station, one transaction apart). The next segment is uploaded, one
-axis per cycle, while the current one moves; it starts when the trajectory says it starts (the
-write waits for that instant when it is less than half a period away, so that a START is not
-a cycle late) and never before the current move has ended.
+axis per cycle, while the current one moves; it starts when the trajectory says it starts and
+never before the current move has ended.
 
 Path bound (joint j, per segment, in degrees), what the drives' rounding leaves:
 
@@ -255,7 +254,6 @@ class SegmentRunner:
     write_move: Callable[[AxisMove], None]
     start: Callable[[], float]
     clock: Callable[[], float] = time.monotonic
-    sleep: Callable[[float], None] = time.sleep
     started: int = field(default=-1, init=False)
     started_at_s: float = field(default=-math.inf, init=False)
     _pending: list[AxisMove] = field(default_factory=list, init=False)
@@ -274,19 +272,14 @@ class SegmentRunner:
         return self.started == len(self.segments) - 1
 
     def on_write(self, now_tau_s: float, period_s: float) -> None:
-        """START the next segment at its time, never before it and never before the current
-        move has ended: in this write if that is at most half a period away (waiting for it
-        with ``sleep``), else in a later one; otherwise upload one axis of the one after.
+        """START the next segment when it is due (half a period early at most, and never
+        before the current move has ended); otherwise upload one axis of the one after.
         ``now_tau_s`` is the trajectory time now, at this write."""
         nxt = self.started + 1
-        if nxt < len(self.segments) and self._uploaded == nxt and not self._pending:
+        ready = nxt < len(self.segments) and self._uploaded == nxt and not self._pending
+        if ready and now_tau_s >= self.segments[nxt].start_s - 0.5 * period_s:
             now = self.clock()
-            due_s = now + self.segments[nxt].start_s - now_tau_s
-            if self.started >= 0:
-                due_s = max(due_s, self.started_at_s + self._duration_s() + END_SLACK_S)
-            if due_s - now <= 0.5 * period_s:
-                if due_s > now:
-                    self.sleep(due_s - now)
+            if self.started < 0 or now >= self.started_at_s + self._duration_s() + END_SLACK_S:
                 self.started, self.started_at_s = nxt, self.start()
                 if nxt + 1 < len(self.segments):
                     self._pending = list(self.moves[nxt + 1])
