@@ -287,7 +287,8 @@ class ModbusDriver(Driver):
                 elapsed_s = time.monotonic() - self._read_started_s  # since this cycle's read
                 now_tau_s = command.trajectory_time_s - period_s + elapsed_s
                 self._check_fresh()  # a START would re-energise a drive that dropped out
-                self._segments.on_write(now_tau_s, period_s)
+                commands = [r.command_units for r in self._last_readings]
+                self._segments.on_write(now_tau_s, period_s, self._segments.arrived(commands))
             elif self._broadcast_start:
                 self._check_fresh()
                 self._broadcast_cont(on)

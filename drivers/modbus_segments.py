@@ -271,13 +271,23 @@ class SegmentRunner:
     def done(self) -> bool:
         return self.started == len(self.segments) - 1
 
-    def on_write(self, now_tau_s: float, period_s: float) -> None:
-        """START the next segment when it is due (half a period early at most, and never
-        before the current move has ended); otherwise upload one axis of the one after.
+    def arrived(self, command_units: list[int]) -> bool:
+        """Do the drives' own command positions (the last reading) say that the running move
+        has ended on its targets? True before the first START."""
+        if self.started < 0:
+            return True
+        moves = self.moves[self.started]
+        return all(c == m.target_units for c, m in zip(command_units, moves, strict=True))
+
+    def on_write(self, now_tau_s: float, period_s: float, arrived: bool) -> None:
+        """START the next segment when it is due (half a period early at most), and never
+        before the current move has ended: by the clock and by the drives' own command
+        positions (``arrived``, from this cycle's reading: a drive that took the last START
+        late is still on its way); otherwise upload one axis of the one after.
         ``now_tau_s`` is the trajectory time now, at this write."""
         nxt = self.started + 1
         ready = nxt < len(self.segments) and self._uploaded == nxt and not self._pending
-        if ready and now_tau_s >= self.segments[nxt].start_s - 0.5 * period_s:
+        if ready and arrived and now_tau_s >= self.segments[nxt].start_s - 0.5 * period_s:
             now = self.clock()
             if self.started < 0 or now >= self.started_at_s + self._duration_s() + END_SLACK_S:
                 self.started, self.started_at_s = nxt, self.start()

@@ -149,7 +149,13 @@ def test_runner_uploads_ahead_and_starts_on_time_but_never_early() -> None:
     first, second = runner.segments
     for tau in np.arange(0.0, traj.duration_s + 0.2, period):
         clock[0] = tau
-        runner.on_write(tau, period)
+        if runner.started == 0 and not runner._pending:  # the second is ready: drives late
+            runner.on_write(tau + 10.0, period, arrived=False)
+            assert calls.count("START") == 1  # not while the drives are still on their way
+        targets = [m.target_units for m in runner.moves[max(runner.started, 0)]]
+        runner.on_write(tau, period, runner.arrived(targets))
+    targets = [m.target_units for m in runner.moves[runner.started]]
+    assert runner.arrived(targets) and not runner.arrived([targets[0] + 1, *targets[1:]])
     assert calls[3] == "START" and calls[4:7] == ["up1", "up2", "up3"] and calls[7] == "START"
     assert calls.count("START") == 2 and runner.done
     assert runner.started_at_s >= first.duration_s  # the second only after the first ended
