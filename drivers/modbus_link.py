@@ -5,7 +5,9 @@ a retried write can execute twice), and its sync client leaves the socket open a
 "CLOSING CONNECTION" error. This wrapper therefore uses ``retries=0`` and a short timeout,
 retries only reads (idempotent) once after a reconnect with backoff, never retries writes,
 closes the transport itself on every failure, and leaves the RTU inter-frame gap T2 between a
-reply and the next query. Registers are 16-bit; the profile turns them into items.
+reply (or a broadcast's last byte on the line) and the next query. Over RTU a reply is taken
+as its bytes arrive (``_SerialClient``), not by pymodbus's polling. Registers are 16-bit; the
+profile turns them into items.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from __future__ import annotations
 import contextlib
 import errno
 import logging
+import select
 import socket
 import time
 from collections import Counter
@@ -21,11 +24,12 @@ from dataclasses import dataclass
 from typing import Any, TypeVar
 
 from pymodbus.client import ModbusSerialClient, ModbusTcpClient
-from pymodbus.exceptions import ModbusException, ModbusIOException
+from pymodbus.exceptions import ConnectionException, ModbusException, ModbusIOException
 
 from drivers.base import DriverError, LinkLost
 
 T = TypeVar("T")
+FC05_QUERY_BYTES = 8  # station, FC, address, value, CRC
 
 logging.getLogger("pymodbus").setLevel(logging.CRITICAL)
 
@@ -67,6 +71,48 @@ class SerialEndpoint:
     def describe(self) -> str:
         return f"rtu:{self.device}@{self.baud}/{self.parity}/{self.stopbits}"
 
+    @property
+    def char_s(self) -> float:
+        """One character on the line: start, 8 data bits, parity, stop bits."""
+        return (1 + 8 + (self.parity != "N") + self.stopbits) / self.baud
+
+
+class _SerialClient(ModbusSerialClient):
+    """pymodbus's sync serial client, receiving as bytes arrive instead of by polling.
+
+    pymodbus 3.16.1 polls the port every ``_recv_interval`` and ends a read only after one
+    poll that found nothing new: 1 to 2 ms late per reply at 38400 baud, a tenth of the
+    transaction. Here a read waits on the port (``select``) and returns what has arrived;
+    pymodbus's framer asks again until the frame is complete by its length and CRC."""
+
+    not_before_s = 0.0  # the next request is written no sooner (the T2 gap)
+    sent_s = 0.0  # when the last request was written to the port
+    received_s = 0.0  # when the last bytes were taken from the port
+
+    def send(self, request: bytes, addr: tuple[str, int] | None = None) -> int:
+        """Write the encoded request once the T2 gap has passed: pymodbus's own work before
+        the write (encoding, locking) happens inside the gap, not after it."""
+        wait_s = self.not_before_s - time.monotonic()
+        if wait_s > 0:
+            time.sleep(wait_s)
+        self.sent_s = time.monotonic()
+        return int(super().send(request, addr))
+
+    def recv(self, size: int | None) -> bytes:
+        if not self.socket:
+            raise ConnectionException(str(self))
+        try:
+            fd = self.socket.fileno()
+            if not select.select([fd], [], [], self.comm_params.timeout_connect)[0]:
+                return b""
+            waiting = self.socket.in_waiting
+            data = self.socket.read(waiting if size is None else max(min(size, waiting), 1))
+            self.received_s = time.monotonic()
+            return data
+        except OSError:
+            self.close()
+            raise ConnectionException(str(self)) from None
+
 
 class ModbusLink:
     """Request/response on one bus, one transaction at a time."""
@@ -86,6 +132,7 @@ class ModbusLink:
         self.backoff_s = backoff_s
         self.stats: Counter[str] = Counter()
         self._last_reply_s = 0.0
+        self.last_sent_s = 0.0  # when the last request was written (a retry's)
         self.answered = True  # did the last transaction get an answer (a reply or an exception)
         self._contact_s: dict[int, float] = {}
         self._silence_limit_s: float | None = None
@@ -97,7 +144,7 @@ class ModbusLink:
         ep = self.endpoint
         if isinstance(ep, TcpEndpoint):
             return ModbusTcpClient(ep.host, port=ep.port, timeout=self.timeout_s, retries=0)
-        return ModbusSerialClient(
+        return _SerialClient(
             ep.device,
             baudrate=ep.baud,
             parity=ep.parity,
@@ -159,13 +206,6 @@ class ModbusLink:
             return
         if isinstance(self.endpoint, SerialEndpoint):
             transport.reset_input_buffer()
-            # pymodbus 3.16.1 polls a serial reply every max(4 characters, 1 ms) and needs one
-            # unchanged poll to end it: up to 2 ms late at 115200. Poll every 1.5 characters
-            # (RTU's t1.5: no gap inside a frame is longer); the frame ends by length and CRC.
-            char_s = (1 + 8 + (self.endpoint.parity != "N") + self.endpoint.stopbits) / (
-                self.endpoint.baud
-            )
-            self._client._recv_interval = max(1.5 * char_s, 1e-4)
         else:
             transport.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
 
@@ -250,13 +290,16 @@ class ModbusLink:
         )
 
     def broadcast_coil(self, station: int, address: int, on: bool) -> None:
-        """FC05 to the broadcast station: every drive on the line sets the signal, none replies."""
+        """FC05 to the broadcast station: every drive on the line sets the signal, none replies.
+
+        The gap before the next query (T3, taken as T2) runs from the frame's end on the wire:
+        the write returns once the port has the bytes, before a serial line has sent them."""
 
         def request() -> None:
             self._client.write_coil(address, on, device_id=station, no_response_expected=True)
 
         try:
-            self._transact(request)
+            self._transact(request, query_bytes=FC05_QUERY_BYTES)
         except (ModbusException, OSError, LinkLost) as exc:
             raise self._lost(f"broadcast coil 0x{address:04X}", exc) from None
         self.stats["broadcasts"] += 1
@@ -295,9 +338,18 @@ class ModbusLink:
             raise ExceptionReply(f"{what}: exception {code:02X}h ({name})", code)
         return reply
 
-    def _transact(self, request: Callable[[], T]) -> T:
-        """Send after the T2 gap; on any failure close the transport before re-raising."""
-        self._respect_t2()
+    def _transact(self, request: Callable[[], T], query_bytes: int = 0) -> T:
+        """Send after the T2 gap (over RTU the client waits for it just before its write);
+        on any failure close the transport before re-raising.
+        ``query_bytes`` (a request without a reply): the transaction ends when that many
+        bytes have left on the line, not before."""
+        not_before_s = self._last_reply_s + self.t2_s
+        if isinstance(self._client, _SerialClient):
+            self._client.not_before_s = not_before_s  # waited for at the write itself
+        else:
+            wait_s = not_before_s - time.monotonic()
+            if wait_s > 0:
+                time.sleep(wait_s)
         self.stats["requests"] += 1
         sent_s = time.monotonic()
         try:
@@ -310,10 +362,28 @@ class ModbusLink:
             self.close(abort=True)
             raise
         finally:
-            self._last_reply_s = time.monotonic()
+            sent_s = max(sent_s, getattr(self._client, "sent_s", 0.0))
+            self.last_sent_s = sent_s
+            # a reply ended when its last bytes were taken from the port (not after decoding)
+            ended_s = time.monotonic() if query_bytes else self._reply_taken_s(sent_s)
+            self._last_reply_s = max(ended_s, sent_s + query_bytes * self._char_s)
             self._reply_s_total += self._last_reply_s - sent_s
         self.answered = True
         return reply
+
+    def _reply_taken_s(self, sent_s: float) -> float:
+        taken_s = getattr(self._client, "received_s", 0.0)
+        return taken_s if taken_s > sent_s else time.monotonic()
+
+    @property
+    def _char_s(self) -> float:
+        return self.endpoint.char_s if isinstance(self.endpoint, SerialEndpoint) else 0.0
+
+    @property
+    def last_end_s(self) -> float:
+        """When (``time.monotonic``) the last transaction ended on the line: its reply's
+        arrival, or a broadcast's last byte."""
+        return self._last_reply_s
 
     def _lost(self, what: str, exc: BaseException) -> LinkLost:
         if isinstance(exc, ModbusIOException):
@@ -323,11 +393,6 @@ class ModbusLink:
         else:
             why = _short(exc)
         return LinkLost(f"{what}: no answer from {self.endpoint.describe()} ({why})")
-
-    def _respect_t2(self) -> None:
-        wait = self._last_reply_s + self.t2_s - time.monotonic()
-        if wait > 0:
-            time.sleep(wait)
 
 
 def _short(exc: BaseException) -> str:

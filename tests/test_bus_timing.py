@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import itertools
+import os
+import select
+import threading
+import time
 
 import pytest
 from hypothesis import given
@@ -20,6 +24,7 @@ from drivers.bus_timing import (
     write_items,
     write_positioning_sets,
 )
+from drivers.modbus_link import ModbusLink, SerialEndpoint
 from drivers.profile import load_profile
 
 PROFILE = load_profile()
@@ -106,3 +111,59 @@ def test_loop_rate_refuses_nonsense() -> None:
         loop_rate_hz(0.0)
     with pytest.raises(ValueError):
         loop_rate_hz(0.01, margin=0.5)
+
+
+@pytest.mark.parametrize("baud", [9600, 38400])
+def test_the_gap_after_a_broadcast_runs_from_the_frame_end_on_the_line(baud: int) -> None:
+    """A broadcast's write returns once the port has the bytes; its frame ends on the line
+    8 characters later (FC05, the START coil), and T3 (as T2) runs from there: the next
+    frame cannot leave before the end of the first plus T2 plus its own bytes."""
+    master, slave = os.openpty()
+    link = ModbusLink(SerialEndpoint(os.ttyname(slave), baud, "N", 2), t2_s=PROFILE.t2_s(baud))
+    try:
+        link.connect()
+        frame_s = 8 * link.endpoint.char_s
+        before_s = time.monotonic()
+        link.broadcast_coil(0, 0x0209, True)
+        first_end_s = link.last_end_s
+        link.broadcast_coil(0, 0x0209, True)
+        assert first_end_s >= before_s + frame_s
+        assert link.last_end_s >= first_end_s + link.t2_s + frame_s
+        sent = b""
+        while select.select([master], [], [], 0.2)[0]:
+            sent += os.read(master, 64)
+        assert sent == 2 * sent[:8] and sent[:2] == b"\x00\x05"  # both frames, nothing else
+    finally:
+        link.close()
+        os.close(master)
+        os.close(slave)
+
+
+def test_a_reply_arriving_in_pieces_is_taken_whole_as_soon_as_it_is_complete() -> None:
+    """The RTU link reads a reply as its bytes arrive (no polling): a reply that comes in
+    three pieces is assembled by the frame's length and CRC, not cut at the first piece."""
+    from drivers.emulator.framing import rtu_frame
+
+    master, slave = os.openpty()
+    link = ModbusLink(SerialEndpoint(os.ttyname(slave), 38400, "N", 2), t2_s=0.0)
+    reply = rtu_frame(1, bytes.fromhex("0308") + bytes(range(1, 9)))
+
+    def drive() -> None:
+        select.select([master], [], [], 2.0)
+        os.read(master, 64)
+        for piece in (reply[:3], reply[3:9], reply[9:]):
+            os.write(master, piece)
+            time.sleep(0.01)
+
+    try:
+        link.connect()
+        thread = threading.Thread(target=drive)
+        thread.start()
+        registers = link.read_registers(1, 0x1006, 4)
+        thread.join()
+        assert registers == [0x0102, 0x0304, 0x0506, 0x0708]
+        assert link.stats["read_retries"] == 0
+    finally:
+        link.close()
+        os.close(master)
+        os.close(slave)

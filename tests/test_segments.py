@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import itertools
 import math
-import shutil
 import struct
 from pathlib import Path
 
@@ -150,55 +149,103 @@ def test_runner_uploads_ahead_and_starts_on_time_but_never_early() -> None:
     first, second = runner.segments
     for tau in np.arange(0.0, traj.duration_s + 0.2, period):
         clock[0] = tau
-        runner.on_write(tau, period)
+        if runner.started == 0 and not runner._pending:  # the second is ready: drives late
+            runner.on_write(tau + 10.0, period, arrived=False)
+            assert calls.count("START") == 1  # not while the drives are still on their way
+        targets = [m.target_units for m in runner.moves[max(runner.started, 0)]]
+        runner.on_write(tau, period, runner.arrived(targets))
+    targets = [m.target_units for m in runner.moves[runner.started]]
+    assert runner.arrived(targets) and not runner.arrived([targets[0] + 1, *targets[1:]])
     assert calls[3] == "START" and calls[4:7] == ["up1", "up2", "up3"] and calls[7] == "START"
     assert calls.count("START") == 2 and runner.done
     assert runner.started_at_s >= first.duration_s  # the second only after the first ended
     assert runner.started_at_s >= second.start_s - period / 2
 
 
+def lagged_motor(segment, t_s: float, lag_s: float = 0.01) -> np.ndarray:
+    """A motor trailing the drive's command through a first-order lag, simulated in 0.1 ms
+    steps (not the runner's closed form)."""
+    motor, dt = 0.0, 1e-4
+    for k in range(round(t_s / dt)):
+        motor += (segment.progress((k + 0.5) * dt) - motor) * (1.0 - math.exp(-dt / lag_s))
+    return segment.start_rad + (segment.target_rad - segment.start_rad) * motor
+
+
+def test_the_lagged_profile_is_a_first_order_lag_of_the_drives_command() -> None:
+    (_, segment) = segments_of(stop_and_go(WAYPOINTS_DEG))
+    for t in (0.003, 0.2, 0.5, 0.9, 1.3, segment.duration_s + 0.02):
+        expected = lagged_motor(segment, t)
+        got = segment.start_rad + (segment.target_rad - segment.start_rad) * (
+            segment.lagged_progress(t, 0.01)
+        )
+        assert np.allclose(got, expected, atol=math.radians(0.002)), t
+
+
 def test_align_moves_readings_taken_at_different_times_to_one_instant() -> None:
+    """Three axes read 30 ms apart, a motor 10 ms behind its command: the readings are moved
+    to the middle sample's instant, in the cruise (where the lag is learnt) and in the
+    arrival, where two axes' commands have stopped and the bus dates them."""
     (_, segment) = segments_of(stop_and_go(WAYPOINTS_DEG))
     runner = SegmentRunner([segment], [[]], lambda m: None, lambda: 0.0)
     runner.started, runner.started_at_s = 0, 10.0
-    delay = 0.01  # the motor trails its command by 10 ms
-    times = [0.40, 0.43, 0.46]  # three axes read 30 ms apart
-    command = np.array([segment.position_rad(t)[j] for j, t in enumerate(times)])
-    measured = np.array([segment.position_rad(t - delay)[j] for j, t in enumerate(times)])
-    samples = [10.0 + t + 0.005 for t in times]  # the bus's estimate, 5 ms off: not used
-    aligned = runner.align_rad(measured, command, samples, 10.0 + times[-1])
-    # exact in the cruise, within a²-terms of the delay estimate in the ramps (here 0.001°)
-    assert np.allclose(aligned, segment.position_rad(times[-1] - delay), atol=math.radians(0.002))
-    assert not np.allclose(measured, segment.position_rad(times[-1] - delay), atol=0.01)
+    for times, bus_error_s in (([0.60, 0.63, 0.66], 0.005), ([1.28, 1.31, 1.34], 0.0)):
+        command = np.array([segment.position_rad(t)[j] for j, t in enumerate(times)])
+        measured = np.array([lagged_motor(segment, t)[j] for j, t in enumerate(times)])
+        samples = [10.0 + t + bus_error_s for t in times]  # the bus's estimate
+        aligned, at_s = runner.align_rad(measured, command, samples)
+        assert at_s == pytest.approx(10.0 + times[1], abs=1e-4)
+        expected = lagged_motor(segment, times[1])
+        assert np.allclose(aligned, expected, atol=math.radians(0.003)), times
+        assert not np.allclose(measured, expected, atol=math.radians(0.1))
+    assert segment.time_at(2, float(command[2])) is None  # the last one was dated by the bus
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(shutil.which("socat") is None, reason="socat not installed")
-def test_segment_mode_over_a_paced_38400_pty_keeps_the_path(tmp_path: Path, twin_cli) -> None:
+@pytest.mark.parametrize(
+    ("scenario", "link"),
+    [("paper-free", "38400"), ("detour-sphere", "38400"), ("detour-sphere", "115200"),
+     ("detour-sphere", "tcp")],
+)  # fmt: skip
+def test_segment_mode_keeps_the_path_over_paced_rtu_and_tcp(
+    tmp_path: Path, twin_cli, scenario: str, link: str
+) -> None:
+    """The issue's figures on a paced pty pair (11 bits a byte) and over TCP: the twin's own
+    path deviation and the emulated arm's true one within 2 mm, final error within 1 mm, no
+    stop (the swept check saw no collision), motion time within 10 % of the sim's run of the
+    same timed trajectory."""
+    import json
+
     from twin.bench.bus import paced_commissioning
     from twin.bench.segments import figures_of
 
     trace, log = tmp_path / "trace.csv", tmp_path / "run.mcap"
-    with socat_pair(tmp_path) as (server_end, client_end):
-        args = ["--serial", server_end, "--baud", "38400", "--parity", "N", "--stopbits", "2"]
-        with servo_sim(tmp_path, *args, "--start-deg", "0,150,210", "--trace", str(trace)) as sim:
-            run = twin_cli(
-                "run", "paper-free", "--driver", "modbus", "--serial", client_end,
-                "--baud", "38400", "--parity", "N", "--stopbits", "2",
-                "--commissioning", str(paced_commissioning(tmp_path)),
-                "--arm", "--log", str(log), "--json",
-            )  # fmt: skip
+    start = ("--start-deg", "0,150,210", "--trace", str(trace))
+    common = ("--commissioning", str(paced_commissioning(tmp_path)), "--arm", "--log", str(log))
+    if link == "tcp":
+        with servo_sim(tmp_path, *start) as sim:
+            args = ("--driver", "modbus", "--host", "127.0.0.1", "--port", str(sim.port))
+            run = twin_cli("run", scenario, *args, *common, "--mode", "segment", "--json")
             status = sim.stop()
+    else:
+        line = ("--baud", link, "--parity", "N", "--stopbits", "2")
+        with (
+            socat_pair(tmp_path) as (server_end, client_end),
+            servo_sim(tmp_path, "--serial", server_end, *line, *start) as sim,
+        ):
+            args = ("--driver", "modbus", "--serial", client_end, *line)
+            run = twin_cli("run", scenario, *args, *common, "--json")
+            status = sim.stop()
+        assert f"rtu {link} 8N2: 3 axes" in run.stderr and "mode segment" in run.stderr
     assert run.returncode == 0, run.stderr
-    assert "rtu 38400 8N2: 3 axes" in run.stderr and "mode segment" in run.stderr
-    import json
-
     figures = figures_of(json.loads(run.stdout), trace)
     assert figures["mode"] == "segment" and figures["stopped"] is None
     assert figures["true_path_deviation_mm"] <= 2.0
-    assert figures["path_deviation_mm"] <= 10.0  # the twin's samples, dated on a loaded machine
-    assert figures["final_error_mm"] <= 1.0
+    assert figures["path_deviation_mm"] <= 2.0  # the twin's own figure, from its samples
+    assert figures["final_error_mm"] <= 1.0 and figures["swept_collisions"] == 0
     assert status["crc_errors"] == 0 and status["writes"] > 0
+    sim_run = twin_cli("run", scenario, "--mode", "segment", "--json")
+    assert sim_run.returncode == 0, sim_run.stderr
+    assert figures["motion_time_s"] <= 1.10 * json.loads(sim_run.stdout)["duration_s"]
 
 
 def test_the_runner_says_where_on_the_trajectory_the_drives_are() -> None:

@@ -279,7 +279,10 @@ def execute(
                 held_s += max(t - t_previous - max_advance_s, 0.0)
             t_previous = t
             tau = t - t0 - held_s
-            _observe(monitor, state, trajectory.sample(tau), t, tau, read_s, tally, sink)
+            sampled_s = t + state.sampled_after_s  # the instant the positions are for
+            sampled_tau = tau + state.sampled_after_s
+            plan = trajectory.sample(sampled_tau)
+            _observe(monitor, state, plan, sampled_s, sampled_tau, read_s, tally, sink)
             if tau >= trajectory.duration_s:
                 if _in_position(state, goal, settings):
                     settled = True
