@@ -30,7 +30,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from scipy import ndimage
 
-from planner.collision import GOLDEN_ITERATIONS, CollisionChecker, golden_slack
+from planner.collision import GOLDEN_ITERATIONS, CollisionChecker, golden_slack, is_exact
 from planner.grid import JointGrid, action_moves
 from planner.problem import PlanningProblem
 
@@ -127,6 +127,8 @@ def build_map(
     ext = -(-shape // (1 << top))
     blocks = np.stack(np.meshgrid(*(np.arange(n) for n in ext), indexing="ij"), -1).reshape(-1, 3)
     near = np.ones((len(blocks), n_pairs), dtype=bool)
+    n_obs = len(checker.obstacles)
+    searched = [not is_exact(checker.obstacles[p % n_obs]) for p in range(n_pairs)]
     evaluations = 0
     exact_states = 0
     for level in range(top, -1, -1):
@@ -145,15 +147,16 @@ def build_map(
                 continue
             evaluations += len(rows)
             if level == 0:
-                c = checker.core_clearance(cores, p, rows)
+                c = checker.core_clearance(cores, p, rows, refine_below_mm=far_mm + TOL_MM)
                 value[rows] = np.minimum(value[rows], c)
                 continue
             r = reach[rows, p]
-            # Coarse blocks need bounds, not exact values: a shorter golden-section search,
-            # whose lower bound c is within `slack` of the true clearance.
+            # Coarse blocks need bounds, not exact values: a searched distance (cylinders) gets
+            # a shorter golden-section search, whose lower bound c is within `slack` of the
+            # true clearance; closed forms are exact.
             iterations = _iterations_for(float(np.min(r)), max_core_mm)
-            c = checker.core_clearance(cores, p, rows, iterations)
-            slack = max_core_mm * golden_slack(iterations)
+            c = checker.core_clearance(cores, p, rows, iterations, far_mm + TOL_MM + r)
+            slack = max_core_mm * golden_slack(iterations) if searched[p] else 0.0
             hit = c + slack + r < -TOL_MM
             far = c - r >= far_mm + TOL_MM
             blocked[rows[hit]] = True

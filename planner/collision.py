@@ -12,10 +12,10 @@ between) against each obstacle, with the exact signed distance between two axis-
 
 The clearance of a (link, obstacle) pair is the signed distance between the link's core (segment or
 point) and the obstacle, minus the link radius and the margin: negative means collision. Spheres
-use the closed-form segment distance; boxes (axis-aligned) and vertical cylinders minimise their
-exact signed distance along the segment by golden-section search (it is convex along a segment,
-since the shapes are convex) and subtract the search's error bound, so the value is conservative
-(never larger than the truth) by at most ~1e-6 of the link length.
+and axis-aligned boxes use closed forms (``segment_box_distance``: exact to rounding); vertical
+cylinders minimise their exact signed distance along the segment by golden-section search (it is
+convex along a segment, since the shapes are convex) and subtract the search's error bound, so
+the value is conservative (never larger than the truth) by at most ~1e-5 of the link length.
 
 Moves between configurations are certified with a Lipschitz bound: while the joints move by
 Δθ (rad) no point of the arm moves more than ``Σ_j |Δθ_j|·R_j`` mm, with R_1 = R_2 = l2 + l3 (the
@@ -45,6 +45,7 @@ CHUNK = 262_144
 # per-pair loop's overhead dominates on a scene of many boxes (a job's stack, 3-15 obstacles:
 # 1.5-8x faster for 50-500 configurations); at a few thousand both ways cost the same.
 BATCH_BOXES_BELOW = 1024
+FLAT_MM = 1e-9  # a segment's extent along an axis below which its box distance ignores it
 
 
 def point_signed_distance(obstacle: Obstacle, p_mm: np.ndarray) -> np.ndarray:
@@ -88,13 +89,19 @@ def _box_distance(q: np.ndarray) -> np.ndarray:
 
 
 def segment_signed_distance(
-    obstacle: Obstacle, p0: np.ndarray, p1: np.ndarray, iterations: int = GOLDEN_ITERATIONS
+    obstacle: Obstacle,
+    p0: np.ndarray,
+    p1: np.ndarray,
+    iterations: int = GOLDEN_ITERATIONS,
+    refine_below_mm: float | np.ndarray = REFINE_BELOW_MM,
 ) -> np.ndarray:
     """Signed distance (mm) from segments p0→p1 (..., 3) to an obstacle; never over-estimated.
 
-    Far from the obstacle (lower bound ≥ REFINE_BELOW_MM) the cheap midpoint bound is returned:
-    clearances that large never decide a collision or a move certificate. Fewer ``iterations``
-    give a looser lower bound, by at most the segment's length × ``golden_slack(iterations)``.
+    Far from the obstacle (lower bound ≥ ``refine_below_mm``, per segment or one for all) the
+    cheap midpoint bound is returned: clearances that large never decide a collision or a move
+    certificate (the collision map passes the least value its decisions need). Fewer
+    ``iterations`` give a looser lower bound for a cylinder, by at most the segment's length ×
+    ``golden_slack(iterations)``.
     """
     p0 = np.asarray(p0, dtype=float)
     p1 = np.asarray(p1, dtype=float)
@@ -110,10 +117,87 @@ def segment_signed_distance(
     lead = length.shape
     p0, seg, length = p0.reshape(-1, 3), seg.reshape(-1, 3), length.reshape(-1)
     out = point_signed_distance(obstacle, p0 + 0.5 * seg) - 0.5 * length
-    near = out < REFINE_BELOW_MM
-    if near.any():
+    near = out < np.reshape(refine_below_mm, (-1,))
+    if near.any() and isinstance(obstacle, Box):
+        centre, half = np.asarray(obstacle.center_mm), np.asarray(obstacle.size_mm) / 2.0
+        out[near] = segment_box_distance(p0[near] - centre, seg[near], half)
+    elif near.any():
         out[near] = _golden_min(obstacle, p0[near], seg[near], length[near], iterations)
     return out.reshape(lead)
+
+
+def is_exact(obstacle: Obstacle) -> bool:
+    """Whether segment distances to this obstacle are closed-form (no search slack)."""
+    return not isinstance(obstacle, Cylinder)
+
+
+def segment_box_distance(a: np.ndarray, b: np.ndarray, half: np.ndarray) -> np.ndarray:
+    """Exact signed distance (mm) from segments a + t·b, t in [0, 1] (N, 3), given relative to
+    the centres of axis-aligned boxes with half extents ``half`` ((N, 3) or (3,)).
+
+    A segment that touches the box gets its penetration (``_box_penetration``); else the root
+    of D²'s derivative, D² the squared distance outside (``_box_outside_squared``).
+    """
+    out = np.sqrt(_box_outside_squared(a, b, half))
+    touching = out == 0.0
+    if touching.any():
+        h = half if np.ndim(half) == 1 else half[touching]
+        out[touching] = _box_penetration(a[touching], b[touching], h)
+    return out
+
+
+def _box_outside_squared(a: np.ndarray, b: np.ndarray, half: np.ndarray) -> np.ndarray:
+    """min over t in [0, 1] of D²(t), the squared distance from a + t·b to the box.
+
+    Axis j is inside its slab while t is in [lo_j, hi_j], so D²(t) = Σ_j b_j²·dist(t, [lo_j,
+    hi_j])² (+ a constant for axes with b_j ≈ 0): convex, with a derivative that is monotone
+    and piecewise linear between the six slab crossings. The minimiser is its root, found by
+    one linear interpolation between the crossings (or ends) that bracket it.
+    """
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        enter, leave = (-half - a) / b, (half - a) / b
+    # Axes along which the segment moves less than FLAT_MM keep a constant excess (at most
+    # FLAT_MM low); dividing by so small a b_j would lose D²'s precision.
+    flat = np.abs(b) < FLAT_MM
+    beta = np.where(flat, 0.0, b * b)
+    lo = np.where(flat, 0.0, np.fmin(enter, leave))
+    hi = np.where(flat, 1.0, np.fmax(enter, leave))
+    ends = np.broadcast_to(np.array([0.0, 1.0]), (*a.shape[:-1], 2))
+    knots = np.concatenate([np.clip(lo, 0.0, 1.0), np.clip(hi, 0.0, 1.0), ends], axis=-1)
+    k = knots[..., :, None]
+    after = np.maximum(k - hi[..., None, :], 0.0) - np.maximum(lo[..., None, :] - k, 0.0)
+    slope = np.sum(beta[..., None, :] * after, axis=-1)
+    falling = slope <= 0.0
+    t_lo = np.where(falling, knots, 0.0).max(axis=-1)
+    s_lo = np.where(falling, slope, -np.inf).max(axis=-1)
+    t_hi = np.where(falling, 1.0, knots).min(axis=-1)
+    s_hi = np.where(falling, np.inf, slope).min(axis=-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = t_lo - s_lo * (t_hi - t_lo) / (s_hi - s_lo)
+    t = np.where(np.isfinite(s_lo), t, 0.0)[..., None]  # rising from t = 0 on: minimum there
+    gap = np.maximum(t - hi, 0.0) + np.maximum(lo - t, 0.0)
+    still = np.where(flat, np.maximum(np.abs(a) - half - FLAT_MM, 0.0), 0.0)
+    return np.sum(beta * gap * gap + still * still, axis=-1)
+
+
+def _box_penetration(a: np.ndarray, b: np.ndarray, half: np.ndarray) -> np.ndarray:
+    """min over t in [0, 1] of max_i |a_i + b_i·t| − h_i: the signed distance of a segment
+    that touches the box (≤ 0), where it equals the box's signed distance.
+
+    The max of three rising lines u_i = |b_i|·t + σ_i·a_i − h_i and three falling ones
+    w_j = −|b_j|·t − σ_j·a_j − h_j (σ = sign b); by Helly's theorem in one dimension its
+    minimum is the largest of the nine pairwise minima of max(u_i, w_j), each at the pair's
+    crossing clipped into [0, 1].
+    """
+    slope = np.abs(b)
+    sign = np.where(b >= 0.0, 1.0, -1.0)
+    rise, fall = sign * a - half, -sign * a - half
+    den = slope[..., :, None] + slope[..., None, :]
+    num = fall[..., None, :] - rise[..., :, None]
+    t = np.clip(np.divide(num, den, out=np.zeros_like(num), where=den > 0.0), 0.0, 1.0)
+    u = rise[..., :, None] + slope[..., :, None] * t
+    w = fall[..., None, :] - slope[..., None, :] * t
+    return np.maximum(u, w).max(axis=(-2, -1))
 
 
 def golden_slack(iterations: int) -> float:
@@ -160,22 +244,18 @@ def boxes_segment_distance(
 ) -> np.ndarray:
     """Signed distance (N, K) from points p0 (p1 None) or segments p0→p1 (N, 3) to K
     axis-aligned boxes (centres, halves (K, 3)): ``segment_signed_distance`` for K boxes at once
-    (the same midpoint bound, refined by one golden-section search over every near pair)."""
-
-    def f(t: np.ndarray, rows: np.ndarray, boxes: np.ndarray) -> np.ndarray:
-        p = p0[rows] if p1 is None else p0[rows] + t[:, None] * (p1 - p0)[rows]
-        return _box_distance(np.abs(p - centres[boxes]) - halves[boxes])
-
+    (the same midpoint bound, refined by ``segment_box_distance`` over every near pair)."""
     n, k = len(p0), len(centres)
     rows, boxes = np.repeat(np.arange(n), k), np.tile(np.arange(k), n)
+    rel = p0[rows] - centres[boxes]
     if p1 is None:
-        return f(np.zeros(n * k), rows, boxes).reshape(n, k)
+        return _box_distance(np.abs(rel) - halves[boxes]).reshape(n, k)
+    seg = (p1 - p0)[rows]
     length = np.linalg.norm(p1 - p0, axis=-1)
-    out = f(np.full(n * k, 0.5), rows, boxes) - 0.5 * length[rows]
+    out = _box_distance(np.abs(rel + 0.5 * seg) - halves[boxes]) - 0.5 * length[rows]
     near = out < REFINE_BELOW_MM
     if near.any():
-        r, b = rows[near], boxes[near]
-        out[near] = _golden_search(lambda t: f(t, r, b), length[r], GOLDEN_ITERATIONS)
+        out[near] = segment_box_distance(rel[near], seg[near], halves[boxes[near]])
     return out.reshape(n, k)
 
 
@@ -315,9 +395,11 @@ class CollisionChecker:
         pair: int,
         rows: np.ndarray | slice = slice(None),
         iterations: int = GOLDEN_ITERATIONS,
+        refine_below_mm: float | np.ndarray = REFINE_BELOW_MM,
     ) -> np.ndarray:
         """One pair's clearance (mm) from precomputed ``cores`` (optionally some rows only);
-        with fewer golden-section ``iterations`` a looser lower bound (``golden_slack``)."""
+        with fewer golden-section ``iterations`` a looser lower bound (``golden_slack``); where
+        a cheap lower bound of the clearance is ≥ ``refine_below_mm``, that bound."""
         n_obs = len(self.obstacles)
         core, obs = cores[pair // n_obs], self.obstacles[pair % n_obs]
         if isinstance(core, Bounds):
@@ -327,7 +409,8 @@ class CollisionChecker:
         if p1 is None:
             d = point_signed_distance(obs, p0[rows])
         else:
-            d = segment_signed_distance(obs, p0[rows], p1[rows], iterations)
+            below = np.asarray(refine_below_mm) + radius + self.margin_mm
+            d = segment_signed_distance(obs, p0[rows], p1[rows], iterations, below)
         return d - radius - self.margin_mm
 
     def clearance(self, q_deg: np.ndarray) -> np.ndarray:

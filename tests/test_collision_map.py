@@ -10,6 +10,7 @@ from planner.collision import (
     CollisionChecker,
     edge_ok,
     point_signed_distance,
+    segment_box_distance,
     segment_signed_distance,
 )
 from planner.kinematics import Palletizer
@@ -87,6 +88,51 @@ def test_segment_distance_is_conservative_and_tight(obstacle, ends) -> None:
     assert got <= sampled + 1e-6
     if sampled < 600:  # below the refinement threshold the value is (nearly) exact
         assert got >= sampled - slack - 0.05
+
+
+def dense_segment_distance(obstacle, p0, p1, samples=20_001) -> np.ndarray:
+    """Reference: the least point distance over densely sampled points of each segment, and
+    how far below it the true minimum can lie (1-Lipschitz: half the sample spacing)."""
+    t = np.linspace(0.0, 1.0, samples)[:, None, None]
+    sampled = point_signed_distance(obstacle, p0 + t * (p1 - p0)).min(axis=0)
+    return sampled, np.linalg.norm(p1 - p0, axis=-1) / (2 * (samples - 1))
+
+
+coordinate = st.floats(-2500, 2500)
+# Segments with some coordinates shared by both ends (parallel to a face or an axis: the
+# closed form's divisions by zero) as often as general ones.
+segment_ends = st.tuples(*[coordinate] * 3).flatmap(
+    lambda p0: st.tuples(st.just(p0), st.tuples(*[st.one_of(st.just(v), coordinate) for v in p0]))
+)
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    st.tuples(*[st.floats(-2000, 2000)] * 3),
+    st.tuples(*[st.floats(1, 1500)] * 3),
+    st.lists(segment_ends, min_size=1, max_size=8),
+)
+def test_closed_form_box_distance_matches_a_dense_reference(centre, size, ends) -> None:
+    box = Box("b", centre, size)
+    p0 = np.array([e[0] for e in ends], dtype=float)
+    p1 = np.array([e[1] for e in ends], dtype=float)
+    got = segment_box_distance(p0 - np.array(centre), p1 - p0, np.array(size) / 2.0)
+    sampled, spacing = dense_segment_distance(box, p0, p1)
+    assert np.all(got <= sampled + 1e-6)  # attained: never above any point of the segment
+    assert np.all(got >= sampled - spacing - 1e-6)  # and nothing lower lies between samples
+    # one box per segment, (N, 3) half extents, gives the same values
+    halves = np.broadcast_to(np.array(size) / 2.0, p0.shape)
+    assert np.allclose(segment_box_distance(p0 - np.array(centre), p1 - p0, halves), got)
+
+
+def test_box_distance_by_hand_inside_parallel_and_through() -> None:
+    half = np.array([100.0, 200.0, 300.0])
+    a = np.array([[0.0, 0.0, 0.0], [150.0, -900.0, 0.0], [-500.0, 0.0, 0.0], [0.0, 0.0, 400.0]])
+    b = np.array([[10.0, 0.0, 0.0], [0.0, 1800.0, 0.0], [1000.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    got = segment_box_distance(a, b, half)
+    # inside from the centre: deepest at t = 0, 100 mm from the x faces; parallel 50 mm out;
+    # through the centre: −100 (the x faces); a point 100 mm above the top face
+    assert np.allclose(got, [-100.0, 50.0, -100.0, 100.0])
 
 
 @settings(max_examples=40, deadline=None)
