@@ -18,7 +18,11 @@ map decides every move as the plain check does while ``mb`` < ``REFINE_BELOW_MM`
 than ~3.3°); on coarser grids it can be the less conservative of two sound lower bounds.
 
 ``collision_map(problem)`` caches maps in memory per robot, obstacle set, margin, model and
-resolution (``clear_cache()`` empties it, e.g. for cold benchmarks).
+resolution (``clear_cache()`` empties it, e.g. for cold benchmarks), and on disk when
+``PALLETIZER_MAP_CACHE`` enables it (planner.cmap_store). ``add_obstacle(problem, obstacle)``
+builds the map of the scene with one more obstacle from the scene's map: only the new
+obstacle's pairs are refined, and v is the smaller of the two maps' values (every pair's
+contribution is a min, so the result decides every state and move as a full build would).
 """
 
 from __future__ import annotations
@@ -30,8 +34,10 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from scipy import ndimage
 
+from planner import cmap_store
 from planner.collision import GOLDEN_ITERATIONS, CollisionChecker, golden_slack, is_exact
 from planner.grid import JointGrid, action_moves
+from planner.obstacles import Obstacle
 from planner.problem import PlanningProblem
 
 TOL_MM = 0.1
@@ -52,6 +58,7 @@ class CollisionMap:
     build_s: float
     exact_states: int  # states where at least one pair was evaluated exactly
     pair_evaluations: int  # (block or state, pair) clearance evaluations in all
+    source: str = "built"  # "built", "disk" (build_s is then the load time) or "added"
     _labels: np.ndarray | None = field(default=None, repr=False)
 
     @property
@@ -85,7 +92,7 @@ def cache_key(problem: PlanningProblem, kind: str) -> tuple[object, ...]:
 def collision_map(
     problem: PlanningProblem, checker: CollisionChecker | None = None, kind: str = "moves"
 ) -> CollisionMap:
-    """The scene's collision map, from the in-memory cache or built now.
+    """The scene's collision map: from the in-memory cache, from disk (if enabled) or built now.
 
     ``kind="moves"`` is exact for every move certificate; ``kind="states"`` only for which
     states are free (pairs are dropped once they are certainly clear, threshold 0 instead of the
@@ -98,13 +105,74 @@ def collision_map(
     checker = checker or CollisionChecker(
         problem.robot, problem.obstacles, problem.margin_mm, problem.collision
     )
+    bound = _move_bound_mm(problem, grid, checker)
+    t0 = time.perf_counter()
+    stored = cmap_store.load(key, grid.shape)
+    if stored is not None:
+        v, figures = stored
+        cmap = CollisionMap(
+            grid,
+            checker,
+            v,
+            bound,
+            time.perf_counter() - t0,
+            int(figures["exact_states"]),
+            int(figures["pair_evaluations"]),
+            "disk",
+        )
+    else:
+        cmap = build_map(grid, checker, bound, bound if kind == "moves" else 0.0)
+        cmap_store.save(key, cmap.v, _figures(cmap))
+    _remember(key, cmap)
+    return cmap
+
+
+def add_obstacle(problem: PlanningProblem, obstacle: Obstacle, kind: str = "moves") -> CollisionMap:
+    """The map of ``problem`` with ``obstacle`` added (last), from ``problem``'s own map (cached
+    or built now) and the new obstacle's pairs alone; cached under the extended problem, so
+    planning ``replace(problem, obstacles=(*problem.obstacles, obstacle))`` finds it."""
+    base = collision_map(problem, kind=kind)
+    grown = replace(problem, obstacles=(*problem.obstacles, obstacle))
+    key = cache_key(grown, kind)
+    if key in _CACHE:
+        return _CACHE[key]
+    checker = CollisionChecker(grown.robot, grown.obstacles, grown.margin_mm, grown.collision)
+    alone = replace(checker, obstacles=(obstacle,))
+    bound = base.move_bound_mm
+    part = build_map(base.grid, alone, bound, bound if kind == "moves" else 0.0)
+    cmap = CollisionMap(
+        base.grid,
+        checker,
+        np.minimum(base.v, part.v),
+        bound,
+        part.build_s,
+        part.exact_states,
+        part.pair_evaluations,
+        "added",
+    )
+    cmap_store.save(key, cmap.v, _figures(cmap))
+    _remember(key, cmap)
+    return cmap
+
+
+def _move_bound_mm(problem: PlanningProblem, grid: JointGrid, checker: CollisionChecker) -> float:
+    """The largest grid move's travel bound ``mb`` (module docstring)."""
     moves = action_moves(problem.actions, problem.joint2_sense)
-    bound = float(checker.displacement_bound_mm(moves * grid.step_deg).max())
-    cmap = build_map(grid, checker, bound, bound if kind == "moves" else 0.0)
+    return float(checker.displacement_bound_mm(moves * grid.step_deg).max())
+
+
+def _figures(cmap: CollisionMap) -> dict[str, float]:
+    return {
+        "build_s": cmap.build_s,
+        "exact_states": cmap.exact_states,
+        "pair_evaluations": cmap.pair_evaluations,
+    }
+
+
+def _remember(key: tuple[object, ...], cmap: CollisionMap) -> None:
     if len(_CACHE) >= CACHE_SIZE:
         _CACHE.pop(next(iter(_CACHE)))
     _CACHE[key] = cmap
-    return cmap
 
 
 def clear_cache() -> None:

@@ -2,10 +2,15 @@
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from planner import cmap_store
+from planner.cmap import add_obstacle, cache_key, clear_cache, collision_map
 from planner.collision import (
     CollisionChecker,
     edge_ok,
@@ -13,11 +18,19 @@ from planner.collision import (
     segment_box_distance,
     segment_signed_distance,
 )
+from planner.grid import action_moves
 from planner.kinematics import Palletizer
 from planner.obstacles import Box, Cylinder, Sphere
+from planner.problem import PlanningProblem
+from planner.scenes import wall_scene
 
 ROBOT = Palletizer()
 PAPER_SPHERE = Sphere("sphere", (0.0, 320.0, 1300.0), 400.0)
+CLUTTER = (
+    Sphere("s", (901.0, 631.0, 750.0), 200.0),
+    Box("b", (500.0, 2000.0, 0.0), (400.0, 400.0, 800.0)),
+    Cylinder("c", (-1000.0, 2500.0, 500.0), 300.0, 1000.0),
+)
 
 
 def test_upper_arm_on_the_z_axis_is_320_mm_from_the_paper_sphere() -> None:
@@ -174,3 +187,86 @@ def test_blocker_names_the_link_nearest_the_base_when_links_tie() -> None:
     checker = CollisionChecker(ROBOT, (PAPER_SPHERE,), 50.0, "body")
     wall = np.array([[t1, 90.0, t3] for t1 in range(0, 121, 10) for t3 in range(210, 331, 10)])
     assert checker.blocker(wall) == ("upper_arm", "sphere")
+
+
+def small_problem(obstacles, res: float = 6.0) -> PlanningProblem:
+    return PlanningProblem(
+        ROBOT, obstacles, 50.0, (0, 150, 210), (120, 30, 330), resolution_deg=res
+    )
+
+
+def decisions(cmap) -> list[np.ndarray]:
+    """Every state's and every move's verdict under a map."""
+    grid, out = cmap.grid, [cmap.free]
+    for off in action_moves():
+        src = tuple(slice(max(0, -o), n - max(0, o)) for o, n in zip(off, grid.shape, strict=True))
+        dst = tuple(slice(max(0, o), n - max(0, -o)) for o, n in zip(off, grid.shape, strict=True))
+        bound = cmap.checker.displacement_bound_mm(off * grid.step_deg)
+        out.append(edge_ok(cmap.v[src], cmap.v[dst], bound))
+    return out
+
+
+@pytest.mark.parametrize("kind", ["moves", "states"])
+def test_adding_one_obstacle_decides_as_a_full_build(kind) -> None:
+    *walls, placed = wall_scene(1).obstacles  # a box placed beside a cylinder and a wall
+    before = (*walls, Cylinder("c", (900.0, 600.0, 700.0), 250.0, 900.0))
+    clear_cache()
+    grown = add_obstacle(small_problem(tuple(before), 3.0), placed, kind)
+    assert grown.source == "added" and grown.checker.obstacles[-1] == placed
+    assert collision_map(small_problem((*before, placed), 3.0), kind=kind) is grown
+    clear_cache()
+    full = collision_map(small_problem((*before, placed), 3.0), kind=kind)
+    assert full.source == "built"
+    assert grown.pair_evaluations < full.pair_evaluations
+    if kind == "states":
+        assert np.array_equal(grown.free, full.free)
+    else:
+        for mine, theirs in zip(decisions(grown), decisions(full), strict=True):
+            assert np.array_equal(mine, theirs)
+
+
+def test_disk_cache_serves_the_same_map_and_ignores_corrupt_or_foreign_files(
+    tmp_path, monkeypatch
+) -> None:
+    monkeypatch.setenv(cmap_store.ENV, str(tmp_path))
+    pb = small_problem(CLUTTER)
+    clear_cache()
+    built = collision_map(pb)
+    [stored] = tmp_path.glob("*.npz")
+    clear_cache()
+    loaded = collision_map(pb)
+    assert built.source == "built" and loaded.source == "disk"
+    assert np.array_equal(loaded.v, built.v) and loaded.exact_states == built.exact_states
+    stored.write_bytes(stored.read_bytes()[:1000])  # truncated by a crash
+    clear_cache()
+    assert collision_map(pb).source == "built" and np.array_equal(collision_map(pb).v, built.v)
+    other = small_problem(CLUTTER[:1])
+    clear_cache()
+    collision_map(other)
+    [foreign] = set(tmp_path.glob("*.npz")) - {stored}
+    foreign.replace(stored)  # a file under the wrong name (say, a hash collision)
+    clear_cache()
+    assert collision_map(pb).source == "built"
+    assert not list(tmp_path.glob("*.tmp"))
+
+
+def test_concurrent_writers_of_one_map_leave_a_readable_file(tmp_path, monkeypatch) -> None:
+    monkeypatch.setenv(cmap_store.ENV, str(tmp_path))
+    pb = small_problem(CLUTTER)
+    clear_cache()
+    cmap = collision_map(pb)
+    key = cache_key(pb, "moves")
+    figures = {"build_s": 0.0, "exact_states": 1, "pair_evaluations": 2}
+    with ThreadPoolExecutor(4) as pool:
+        list(pool.map(lambda _: cmap_store.save(key, cmap.v, figures), range(16)))
+    v, stored = cmap_store.load(key, cmap.grid.shape)
+    assert np.array_equal(v, cmap.v) and stored == figures
+    assert len(list(tmp_path.glob("*.npz"))) == 1 and not list(tmp_path.glob("*.tmp"))
+
+
+def test_disk_cache_is_off_unless_enabled(tmp_path, monkeypatch) -> None:
+    monkeypatch.delenv(cmap_store.ENV, raising=False)
+    assert cmap_store.cache_dir() is None
+    monkeypatch.setenv(cmap_store.ENV, "on")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    assert cmap_store.cache_dir() == tmp_path / "palletizer-twin" / "cmap"
