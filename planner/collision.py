@@ -395,11 +395,12 @@ class CollisionChecker:
         pair: int,
         rows: np.ndarray | slice = slice(None),
         iterations: int = GOLDEN_ITERATIONS,
-        refine_below_mm: float | np.ndarray = REFINE_BELOW_MM,
+        refine_below_mm: float | np.ndarray | None = None,
     ) -> np.ndarray:
         """One pair's clearance (mm) from precomputed ``cores`` (optionally some rows only);
         with fewer golden-section ``iterations`` a looser lower bound (``golden_slack``); where
-        a cheap lower bound of the clearance is ≥ ``refine_below_mm``, that bound."""
+        a cheap lower bound of the clearance is ≥ ``refine_below_mm`` (or its distance is ≥
+        REFINE_BELOW_MM), that bound."""
         n_obs = len(self.obstacles)
         core, obs = cores[pair // n_obs], self.obstacles[pair % n_obs]
         if isinstance(core, Bounds):
@@ -409,7 +410,9 @@ class CollisionChecker:
         if p1 is None:
             d = point_signed_distance(obs, p0[rows])
         else:
-            below = np.asarray(refine_below_mm) + radius + self.margin_mm
+            below = REFINE_BELOW_MM
+            if refine_below_mm is not None:
+                below = np.minimum(below, np.asarray(refine_below_mm) + radius + self.margin_mm)
             d = segment_signed_distance(obs, p0[rows], p1[rows], iterations, below)
         return d - radius - self.margin_mm
 
