@@ -14,7 +14,10 @@ collision maps (planner.cmap), in this order:
    so the certified-move graph is built on those states of the start's component only, and
    scipy's Dijkstra runs with ``limit=C``. A goal reached within C is the grid optimum; else C
    grows ×1.2 until the ellipsoid holds the whole component: then the search was exhaustive and
-   "no path" is proven under the move check.
+   "no path" is proven under the move check. After each failed round, the states the start
+   reaches inside the ellipsoid (breadth-first, in C) are checked for a move out of them: if
+   there is none, they are all the start can reach, and "no path" is proven without growing C
+   (a pocket behind a wall that the move check closes).
 ``move_check="dense"`` adds the moves the certificate rejects between free states when
 ``CollisionChecker.move_is_clear`` (bisection of the move until every piece is certified, the
 collision model's own resolution) passes them.
@@ -33,7 +36,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import dijkstra
+from scipy.sparse.csgraph import breadth_first_order, dijkstra
 
 from planner.cmap import CollisionMap, collision_map
 from planner.collision import CollisionChecker, edge_ok
@@ -117,7 +120,41 @@ def exact_search(
             reached.ravel()[np.flatnonzero(region.ravel())[np.isfinite(dist)]] = True
             stats["search_s"] = time.perf_counter() - t0
             return SearchResult(None, float("inf"), "moves", reached, stats)
+        pocket = _reached(graph, s, symmetric, region)
+        if not _escapes(cmap, pocket, moves, move_check):
+            stats["search_s"] = time.perf_counter() - t0
+            return SearchResult(None, float("inf"), "moves", pocket, stats)
         budget *= BUDGET_GROWTH
+
+
+def _reached(graph: csr_matrix, s: int, symmetric: bool, region: np.ndarray) -> np.ndarray:
+    """The states of ``region`` (bool grid) that the region's move graph reaches from node s."""
+    order = breadth_first_order(graph, s, directed=not symmetric, return_predecessors=False)
+    reached = np.zeros(region.shape, dtype=bool)
+    reached.ravel()[np.flatnonzero(region.ravel())[order]] = True
+    return reached
+
+
+def _escapes(cmap: CollisionMap, pocket: np.ndarray, moves: np.ndarray, move_check: str) -> bool:
+    """Whether any move the search would take (certified, or dense-passed under the dense
+    check) leads from a state of ``pocket`` to a state outside it. None: the pocket holds every
+    state the start can reach, so a pocket without the goal proves "no path"."""
+    grid = cmap.grid
+    shape = np.array(grid.shape)
+    inside = np.argwhere(pocket)
+    for off in moves:
+        to = inside + off
+        keep = np.all((to >= 0) & (to < shape), axis=1)
+        a, b = inside[keep], to[keep]
+        out = ~pocket[tuple(b.T)]
+        a, b = a[out], b[out]
+        bound = cmap.checker.displacement_bound_mm(off * grid.step_deg)
+        va, vb = cmap.v[tuple(a.T)], cmap.v[tuple(b.T)]
+        if edge_ok(va, vb, bound).any():
+            return True
+        if move_check == "dense" and _dense_pass(cmap, a[(va >= 0) & (vb >= 0)], off).any():
+            return True
+    return False
 
 
 def move_graph(

@@ -161,3 +161,14 @@ def test_paper_sphere_is_proven_by_free_components_without_a_search() -> None:
     found = exact_search(pb, grid.nearest(pb.start_deg), grid.nearest(pb.goal_deg))
     assert found.path is None and found.proof == "states"
     assert "moves_map_s" not in found.stats
+
+
+@pytest.mark.parametrize("res", [10.0, 8.0])
+def test_a_closed_pocket_proves_no_path_and_is_everything_the_start_reaches(res) -> None:
+    """Low sphere: the move certificate closes the start in (tests/test_no_path_claims.py)."""
+    low = (Sphere("sphere0", (0.0, 378.0, 0.0), 100.0),)
+    pb, _, fields, start, goal, path, _ = solve(low, res)
+    found = exact_search(pb, start, goal)
+    assert path is None and found.path is None and found.proof == "moves"
+    assert found.stats["rounds"] == 1  # proven without growing the ellipsoid
+    assert np.array_equal(found.region, reachable(pb, fields, start))
