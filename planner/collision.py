@@ -252,7 +252,8 @@ def boxes_segment_distance(
         return _box_distance(np.abs(rel) - halves[boxes]).reshape(n, k)
     seg = (p1 - p0)[rows]
     length = np.linalg.norm(p1 - p0, axis=-1)
-    out = _box_distance(np.abs(rel + 0.5 * seg) - halves[boxes]) - 0.5 * length[rows]
+    mid = p0[rows] + 0.5 * seg - centres[boxes]  # as segment_signed_distance rounds it
+    out = _box_distance(np.abs(mid) - halves[boxes]) - 0.5 * length[rows]
     near = out < REFINE_BELOW_MM
     if near.any():
         out[near] = segment_box_distance(rel[near], seg[near], halves[boxes[near]])
