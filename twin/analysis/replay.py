@@ -434,3 +434,102 @@ def _lost_text(lost: list[dict[str, Any]]) -> str:
     if not lost:
         return "nothing"
     return "; ".join(str(item.get("summary", item)) for item in lost)
+
+
+# A job's boxes must each be placed this close to their targets (issue 12's "within 2 mm").
+PLACEMENT_TOLERANCE_MM = 2.0
+
+
+@dataclass
+class JobFigures:
+    """A job recording's per-box table and its verdict, from the recording alone.
+
+    ``boxes_total`` is None for a recording that does not say (older files); a box that was not
+    placed has no measured position. A killed job's recovered file holds the boxes it completed.
+    """
+
+    label: str
+    job: str | None
+    boxes_total: int | None
+    from_box: int
+    boxes: list[dict[str, Any]]
+    boxes_placed: int
+    max_placement_error_mm: float | None
+    finished: bool
+    complete: bool
+    stopped: str | None
+    resume_from: int
+    requirement_mm: float
+    verdict: str
+    verdict_reason: str
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"log": self.label, **{k: v for k, v in self.__dict__.items() if k != "label"}}
+
+
+def job_figures(path: Any, tolerance_mm: float | None = None) -> JobFigures:
+    """The per-box table of a job recording (``/job/events``) and whether every box is placed
+    within ``tolerance_mm`` (default ``PLACEMENT_TOLERANCE_MM``)."""
+    from twin.job.replay import read_job
+
+    tol = PLACEMENT_TOLERANCE_MM if tolerance_mm is None else float(tolerance_mm)
+    record = read_job(path)
+    started = next((e for e in record.events if e["kind"] == "job_started"), {})
+    ended = next((e for e in record.events if e["kind"] == "job_stopped"), {})
+    placed = [b for b in record.boxes if b.get("placed")]
+    errors = [float(b["error_mm"]) for b in placed if b.get("error_mm") is not None]
+    total = started.get("boxes_total")
+    from_box = int(started.get("from_box", 1))
+    stopped = ended.get("stopped")
+    worst = max(errors) if errors else None
+    verdict, reason = _job_verdict(record, placed, worst, tol, stopped, total, from_box)
+    return JobFigures(
+        label=str(path),
+        job=started.get("job"),
+        boxes_total=None if total is None else int(total),
+        from_box=from_box,
+        boxes=record.boxes,
+        boxes_placed=len(placed),
+        max_placement_error_mm=worst,
+        finished=record.finished,
+        complete=record.complete,
+        stopped=stopped,
+        resume_from=record.resume_from,
+        requirement_mm=tol,
+        verdict=verdict,
+        verdict_reason=reason,
+    )
+
+
+def _job_verdict(
+    record: Any,
+    placed: list[dict[str, Any]],
+    worst_mm: float | None,
+    tolerance_mm: float,
+    stopped: str | None,
+    total: int | None,
+    from_box: int,
+) -> tuple[str, str]:
+    """(verdict, one-line reason): a misplaced box fails the job whatever else happened."""
+    if worst_mm is not None and worst_mm > tolerance_mm:
+        bad = next(b for b in placed if float(b["error_mm"]) == worst_mm)
+        return NOT_MET, (
+            f"box {bad['number']} (layer {bad['layer']}, index {bad['index']}) placed"
+            f" {worst_mm:.2f} mm from its target > {tolerance_mm:g} mm"
+        )
+    if stopped:
+        return STOPPED, f"stopped after {len(placed)} box(es) placed: {stopped}"
+    if not record.finished:
+        return UNJUDGED, (
+            f"the job did not finish (killed?): {len(placed)} box(es) placed, resume from box"
+            f" {record.resume_from}"
+        )
+    expected = None if total is None else total - from_box + 1
+    if expected is not None and len(placed) < expected:
+        return NOT_MET, f"{len(placed)} of {expected} boxes placed"
+    if worst_mm is None:
+        return UNJUDGED, "the job placed no box"
+    return (
+        MET,
+        f"{len(placed)} boxes, worst placement error {worst_mm:.2f} mm ≤ {tolerance_mm:g} mm",
+    )

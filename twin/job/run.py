@@ -153,7 +153,9 @@ def run_job(
             job.robot, ClearanceCheck(checker, "body").violation, armed=True
         )
         if sink is not None:
-            sink.job_event(clock.now_s(), "job_started", job=job.name, from_box=from_box)
+            sink.job_event(
+                clock.now_s(), "job_started", job=job.name, from_box=from_box, boxes_total=len(plan)
+            )
         try:
             driver.configure()
             q = np.degrees(driver.read(clock.now_s(), period).position_rad)

@@ -1,5 +1,8 @@
 """``twin replay LOG.mcap``: the paper's Table 4 figures from a recording alone.
 
+A job recording (``twin job``) prints its per-box table instead, judged on every box placed
+within 2 mm (``--tolerance``) with the same exit codes (7: the job did not finish).
+
 Exit codes: 0 requirement met; 4 the run was stopped for safety; 6 requirement not met;
 7 it cannot be judged (incomplete recording, plan only, no measured sample, interrupted run);
 2 bad input (a missing, damaged or unfinished file).
@@ -29,12 +32,14 @@ EXIT_UNJUDGED = 7
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.epilog = EPILOG
-    parser.add_argument("log", type=Path, help="a .mcap recording from twin run or twin plan")
+    parser.add_argument(
+        "log", type=Path, help="a .mcap recording from twin run, twin plan or twin job"
+    )
     parser.add_argument(
         "--tolerance",
         type=float,
         metavar="MM",
-        help="requirement on the final error (default 3 mm, 6 mm with obstacles)",
+        help="requirement on the final error (default 3 mm, 6 mm with obstacles; 2 mm per job box)",
     )
     parser.add_argument(
         "--resimulate",
@@ -57,6 +62,8 @@ def run(args: argparse.Namespace) -> int:
     if args.speed is not None:
         raise InputError("--speed paces the --live playback; give --live too")
     rec = load(args.log)
+    if rec.kind == "job":
+        return replay_job(args)
     fig = figures(rec, args.tolerance)
     report = fig.as_dict()
     rows = table_rows(fig)
@@ -78,6 +85,39 @@ def run(args: argparse.Namespace) -> int:
         print(f"{args.log}")
         for name, value in rows:
             print(f"  {name:<{width}}  {value}")
+    code = {MET: 0, STOPPED: EXIT_SAFETY_STOP, NOT_MET: EXIT_NOT_MET}.get(
+        fig.verdict, EXIT_UNJUDGED
+    )
+    if code:
+        print(f"twin replay: {fig.verdict}: {fig.verdict_reason}", file=sys.stderr)
+    return code
+
+
+def replay_job(args: argparse.Namespace) -> int:
+    """A job recording: its per-box table, judged on every box's placement error."""
+    from twin.analysis.replay import MET, NOT_MET, STOPPED, job_figures
+    from twin.cli.commands.job import print_boxes
+    from twin.errors import EXIT_SAFETY_STOP, InputError
+
+    if args.resimulate:
+        raise InputError("--resimulate re-drives one run; a job recording is not one")
+    fig = job_figures(args.log, args.tolerance)
+    if args.json:
+        print_json(fig.as_dict())
+    else:
+        total = "?" if fig.boxes_total is None else fig.boxes_total
+        state = "finished" if fig.finished else "not finished"
+        worst = fig.max_placement_error_mm
+        print(f"{args.log}")
+        print(
+            f"  job {fig.job}: {fig.boxes_placed} of {total} boxes placed (from box"
+            f" {fig.from_box}), {state}; worst placement error"
+            f" {'—' if worst is None else f'{worst:.2f} mm'}; resume from box {fig.resume_from}"
+        )
+        if fig.stopped:
+            print(f"  stopped: {fig.stopped}")
+        print_boxes(fig.boxes)
+        print(f"  requirement ≤ {fig.requirement_mm:g} mm per box: {fig.verdict}")
     code = {MET: 0, STOPPED: EXIT_SAFETY_STOP, NOT_MET: EXIT_NOT_MET}.get(
         fig.verdict, EXIT_UNJUDGED
     )
