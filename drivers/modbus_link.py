@@ -254,6 +254,26 @@ class ModbusLink:
             raise self._lost(f"broadcast write 0x{address:04X}", exc) from None
         self.stats["broadcasts"] += 1
 
+    def write_coil(self, station: int, address: int, on: bool) -> None:
+        """FC05; never retried."""
+        self._call(
+            lambda: self._client.write_coil(address, on, device_id=station),
+            f"station {station} write coil 0x{address:04X}",
+            retry=False,
+            station=station,
+        )
+
+    def read_bits(self, station: int, address: int, count: int, *, discrete: bool) -> list[bool]:
+        """FC02 (``discrete`` inputs) or FC01 (coils); retried once like a register read."""
+        read = self._client.read_discrete_inputs if discrete else self._client.read_coils
+        reply = self._call(
+            lambda: read(address, count=count, device_id=station),
+            f"station {station} read {'input' if discrete else 'coil'} 0x{address:04X}",
+            retry=True,
+            station=station,
+        )
+        return [bool(b) for b in reply.bits[:count]]
+
     def echo(self, station: int, value: int) -> int:
         """FC08 sub-code 0000h with two data bytes; returns the echoed value."""
         reply = self._call(

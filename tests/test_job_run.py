@@ -13,8 +13,6 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from twin.cli.app import main
-from twin.cli.commands.replay import EXIT_NOT_MET, EXIT_UNJUDGED
 from twin.errors import RecordingError
 from twin.job.load import parse_job
 from twin.job.plot import plot_pallet
@@ -27,6 +25,13 @@ from twin.recording.recover import recover
 
 EUR = Path(__file__).resolve().parent.parent / "twin" / "jobs" / "eur-4x3.toml"
 THREE = "[[-266.7, 450], [0, 450], [266.7, 450]]"
+EXIT_NOT_MET, EXIT_UNJUDGED = 6, 7  # twin replay's exit codes (README, twin replay --help)
+
+
+def twin(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "twin.cli.app", *args], capture_output=True, text=True, timeout=120
+    )
 
 
 def small_job(tmp_path: Path) -> Job:
@@ -38,9 +43,7 @@ def small_job(tmp_path: Path) -> Job:
 
 
 @pytest.mark.slow
-def test_job_places_every_box_and_resumes_to_the_same_stack(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str]
-) -> None:
+def test_job_places_every_box_and_resumes_to_the_same_stack(tmp_path: Path) -> None:
     job = small_job(tmp_path)
     log = tmp_path / "job.mcap"
     with start_job_recording(log, job, RunOptions(), 1) as rec:
@@ -79,20 +82,19 @@ def test_job_places_every_box_and_resumes_to_the_same_stack(
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
     # twin replay: the per-box table from the recording alone, judged per box
-    assert main(["replay", str(log), "--json"]) == 0
-    table = json.loads(capsys.readouterr().out)
+    out = twin("replay", str(log), "--json")
+    assert out.returncode == 0, out.stderr
+    table = json.loads(out.stdout)
     assert table["verdict"] == "met" and table["boxes_total"] == 3
     assert [b["measured_mm"] for b in table["boxes"]] == [b.measured_mm for b in full.boxes]
     worst = max(b.error_mm for b in full.boxes)
     assert table["max_placement_error_mm"] == pytest.approx(worst)
-    assert main(["replay", str(log), "--tolerance", f"{worst * 0.99}"]) == EXIT_NOT_MET
-    assert "not met: box" in capsys.readouterr().err
+    out = twin("replay", str(log), "--tolerance", f"{worst * 0.99}")
+    assert out.returncode == EXIT_NOT_MET and "not met: box" in out.stderr
 
 
 @pytest.mark.slow
-def test_a_killed_jobs_recording_keeps_its_boxes_and_resumes(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str]
-) -> None:
+def test_a_killed_jobs_recording_keeps_its_boxes_and_resumes(tmp_path: Path) -> None:
     small_job(tmp_path)
     log = tmp_path / "killed.mcap"
     cmd = [sys.executable, "-m", "twin.cli.app", "job", str(tmp_path / "three.toml"), "--log"]
@@ -115,8 +117,9 @@ def test_a_killed_jobs_recording_keeps_its_boxes_and_resumes(
     assert again.complete and [b["number"] for b in again.boxes] == [
         b["number"] for b in record.boxes
     ]
-    assert main(["replay", str(fixed), "--json"]) == EXIT_UNJUDGED
-    table = json.loads(capsys.readouterr().out)
+    out = twin("replay", str(fixed), "--json")
+    assert out.returncode == EXIT_UNJUDGED, out.stderr
+    table = json.loads(out.stdout)
     assert table["boxes"] == record.boxes and not table["finished"]
     assert table["resume_from"] == len(record.boxes) + 1
 

@@ -33,6 +33,7 @@ from drivers.emulator.areas import (
     valid_set_item,
 )
 from drivers.emulator.framing import char_time_s
+from drivers.emulator.gripper import gripper_station
 from drivers.profile import Binding, DriveProfile
 from drivers.servo_model import ServoAxis
 
@@ -170,6 +171,7 @@ class Emulator:
             self.stations[axis.station] = station
         for station in self.stations.values():
             station.stored[self._pa2 + PA2_COMM_TIMEOUT - 1] = round(watchdog_s * 100)
+        self.gripper = gripper_station(binding.commissioning)
 
     def _initial_store(self) -> dict[int, int]:
         stored = {self._imm.status_mcode: IMMEDIATE_STATUS_DEFAULT}
@@ -194,6 +196,12 @@ class Emulator:
             if f.disconnect_after is not None and n > f.disconnect_after:
                 self.disconnected = True
                 return None
+            if self.gripper is not None and station == self.gripper.binding.station:
+                reply = self.gripper.handle(pdu, self.now_s())
+                self.counts["exceptions" if reply[0] & 0x80 else "replies"] += 1
+                if reply[0] == FC_WRITE_COIL:
+                    self._count_write(FC_WRITE_COIL, pdu)
+                return reply
             if station != 0 and station not in self.stations:
                 self.counts["unknown_station"] += 1
                 return None
@@ -553,6 +561,7 @@ class Emulator:
                 "disconnected": self.disconnected,
                 "time_s": now,
                 "stations": stations,
+                "gripper": None if self.gripper is None else self.gripper.state(now),
             }
 
     def _record(self, now: float) -> None:

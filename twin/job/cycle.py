@@ -256,6 +256,15 @@ class CyclePlanner:
             ("return", transfer_problem(job, retreat[-1], self.above_pick_deg, after, False)),
         ]
 
+    def job_cycles(self, boxes: list[Placement], q_start: np.ndarray) -> list[BoxCycle]:
+        """Every box's cycle in build order: the first from q_start, each next from where the
+        one before ends (above the pick)."""
+        out: list[BoxCycle] = []
+        for p in boxes:
+            out.append(self.box_cycle(p, q_start))
+            q_start = out[-1].segments[-1].path_deg[-1]
+        return out
+
     def box_cycle(self, p: Placement, q_start: np.ndarray) -> BoxCycle:
         """Every segment of box p, from q_start (usually above the pick) back to above the pick."""
         job, m = self.job, self.job.motion

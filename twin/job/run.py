@@ -5,6 +5,9 @@ and recorder as ``twin run``; the twin's mirror and the guard's checker are ``Jo
 grow with the stack and carry the gripped box. The job stops at the first motion that stops (the
 reason names the box), or when a box has no path (NoPathError naming the box and what blocks it).
 ``from_box`` N takes boxes 1..N−1 as placed (a partial pallet) and starts from N.
+Every box's cycle is planned and verified before the first motion (the drives' watchdogs would
+not wait for a pick's planning between two boxes); each starts where the previous one ends,
+above the pick, as a box's segments start where the one before ends.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ from typing import Protocol
 
 import numpy as np
 
+from drivers.base import DriverError
 from planner.kinematics import Palletizer
 from planner.obstacles import Obstacle
 from twin.errors import InputError
@@ -31,7 +35,7 @@ from twin.job.layout import (
     stack_before,
     up_mm,
 )
-from twin.job.session import HeldDriver, grip, release, require_gripper
+from twin.job.session import Gripper, HeldDriver, gripper_for
 from twin.job.spec import Job
 from twin.job.world import JobWorld
 from twin.pipeline import RunOptions, make_driver
@@ -67,6 +71,7 @@ class JobReport:
     bound_s: float = 0.0
     stopped: str | None = None
     log: str | None = None
+    gripper_note: str | None = None  # e.g. its addresses are guesses
 
     def summary(self) -> dict[str, object]:
         """The ``twin job --json`` object."""
@@ -95,6 +100,7 @@ class JobReport:
             "time_over_bound": self.job_time_s / self.bound_s if self.bound_s else None,
             "stopped": self.stopped,
             "log": self.log,
+            "gripper_note": self.gripper_note,
             "boxes": [vars(b) for b in self.boxes],
         }
 
@@ -141,7 +147,9 @@ def run_job(
     realtime = options.driver != "sim" or options.gui
     clock = WallClock(period) if realtime else SimClock(period, speed=options.speed)
     driver = HeldDriver(make_driver(options, _Cell(job.robot, start)))  # type: ignore[arg-type]
-    require_gripper(driver.inner)
+    gripper = gripper_for(driver.inner, job)
+    arm = _Arm(driver, gripper, period)
+    report.gripper_note = gripper.note
     standing = stack_before(job, plan, from_box)
     wall0 = time.perf_counter()
     with (
@@ -159,11 +167,11 @@ def run_job(
         try:
             driver.configure()
             q = np.degrees(driver.read(clock.now_s(), period).position_rad)
-            for p in plan[from_box - 1 :]:
+            for cycle in cycles.job_cycles(plan[from_box - 1 :], q):
+                p = cycle.placement
                 for w in worlds:
                     w.sync(stack_before(job, plan, p.number))
-                cycle = cycles.box_cycle(p, q)
-                box = _run_box(job, cycle, driver, worlds, guard, clock, sink, report)
+                box = _run_box(job, cycle, arm, worlds, guard, clock, sink, report)
                 report.boxes.append(box)
                 if progress is not None:
                     progress(box)
@@ -173,7 +181,6 @@ def run_job(
                     w.add_obstacle(box_obstacle(job, p))
                 if sink is not None:
                     sink.obstacles(clock.now_s(), mirror.obstacles)
-                q = np.degrees(driver.read(clock.now_s(), period).position_rad)
         finally:
             driver.end()
     report.job_time_s = clock.now_s()
@@ -189,10 +196,31 @@ def run_job(
     return report
 
 
+@dataclass(frozen=True)
+class _Arm:
+    """The job's driver session and its gripper, and the period to read the drives at."""
+
+    driver: HeldDriver
+    gripper: Gripper
+    period_s: float
+
+    def signal(self, close: bool, clock: SimClock | WallClock) -> str | None:
+        """Close or open the gripper; None, or why it failed (the drives were read meanwhile)."""
+
+        def keep_alive() -> object:
+            return self.driver.read(clock.now_s(), self.period_s)
+
+        try:
+            (self.gripper.grip if close else self.gripper.release)(keep_alive)
+        except DriverError as exc:
+            return f"{'grip' if close else 'release'}: {exc}"
+        return None
+
+
 def _run_box(
     job: Job,
     cycle: BoxCycle,
-    driver: HeldDriver,
+    arm: _Arm,
     worlds: tuple[JobWorld, ...],
     guard: CommandGuard,
     clock: SimClock | WallClock,
@@ -218,20 +246,26 @@ def _run_box(
             else:
                 w.release()
         end_mm = job.robot.forward(seg.trajectory.goal_rad)
-        result = execute(driver, seg.trajectory, worlds[0], guard, clock, end_mm, sink=sink)
+        result = execute(arm.driver, seg.trajectory, worlds[0], guard, clock, end_mm, sink=sink)
         if result.min_clearance_mm is not None:
             clearance = min(clearance, result.min_clearance_mm)
         if result.stopped is not None:
             report.stopped = f"{p.label}, {seg.name}: {result.stopped}"
             break
         if k == cycle.grip_after:
-            grip(driver.inner, job)
+            failed = arm.signal(True, clock)
+            if failed is not None:
+                report.stopped = f"{p.label}, {failed}"
+                break
             if sink is not None:
                 sink.job_event(clock.now_s(), "picked", box=p.number, layer=p.layer, index=p.index)
         if k == cycle.release_after:
             measured = job.robot.forward(np.radians(result.final_joints_deg))
             centre = measured - up_mm(job.hang_mm + job.box_size_mm[2] / 2.0)
-            release(driver.inner)
+            failed = arm.signal(False, clock)
+            if failed is not None:
+                report.stopped = f"{p.label}, {failed}"
+                break
             box.measured_mm = [float(v) for v in centre]
             box.error_mm = float(np.linalg.norm(measured - target))
             box.placed = True

@@ -6,14 +6,18 @@ first configure/activate through and holds the drives between motions; the job e
 itself (``end``) when it finishes or a motion stops (a stop's servo OFF follows at once).
 
 The gripper is a signal: on the sim the box hangs from the tool in PyBullet (its weight on the
-arm); on other drivers there is no gripper output here yet and ``grip`` refuses.
+arm); on the drives it is the valve coil of the commissioned I/O station, and the job waits for
+the vacuum-present input before it lifts (``drivers.modbus_gripper``); other drivers have none
+and are refused before anything moves.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Protocol
 
-from drivers.base import Driver, JointCommand, JointState
+from drivers.base import ConfigurationError, Driver, JointCommand, JointState
 from planner.trajectory import Trajectory
 from twin.errors import DriverFailure
 from twin.job.spec import Job
@@ -71,22 +75,48 @@ class HeldDriver:
             self.inner.cleanup()
 
 
-def require_gripper(driver: Driver) -> None:
-    """Refuse, before anything moves, a driver with no gripper output."""
-    if not hasattr(driver, "attach_payload"):
-        raise DriverFailure(f"the {driver.kind} driver has no gripper output")
+class Gripper(Protocol):
+    """The job's gripper: ``grip`` returns once the box is held, ``release`` once it is let
+    go; ``keep_alive`` is called while they wait (it reads the drives)."""
+
+    note: str | None
+
+    def grip(self, keep_alive: Callable[[], object]) -> float: ...
+
+    def release(self, keep_alive: Callable[[], object]) -> float: ...
 
 
-def grip(driver: Driver, job: Job) -> None:
-    """Close the gripper on the job's box."""
-    require_gripper(driver)
-    attach = driver.attach_payload  # type: ignore[attr-defined]
-    size_m = tuple(v / 1000.0 for v in job.box_size_mm)
-    attach(size_m, job.hang_mm / 1000.0, job.box_mass_kg)
+@dataclass
+class PayloadGripper:
+    """The sim's gripper: the box hangs from the tool in PyBullet (its weight on the arm)."""
+
+    driver: Driver
+    job: Job
+    note: str | None = None
+
+    def grip(self, keep_alive: Callable[[], object]) -> float:
+        size_m = tuple(v / 1000.0 for v in self.job.box_size_mm)
+        attach = self.driver.attach_payload  # type: ignore[attr-defined]
+        attach(size_m, self.job.hang_mm / 1000.0, self.job.box_mass_kg)
+        return 0.0
+
+    def release(self, keep_alive: Callable[[], object]) -> float:
+        self.driver.release_payload()  # type: ignore[attr-defined]
+        return 0.0
 
 
-def release(driver: Driver) -> None:
-    """Open the gripper."""
-    release_payload = getattr(driver, "release_payload", None)
-    if release_payload is not None:
-        release_payload()
+def gripper_for(driver: Driver, job: Job) -> Gripper:
+    """The driver's gripper; refuses, before anything moves, a driver without one (DriverFailure
+    naming what is missing)."""
+    if hasattr(driver, "attach_payload"):
+        return PayloadGripper(driver, job)
+    if driver.kind == "modbus":
+        from drivers.modbus import ModbusDriver
+        from drivers.modbus_gripper import ModbusGripper, load_gripper
+
+        assert isinstance(driver, ModbusDriver)
+        try:
+            return ModbusGripper(driver, load_gripper(driver.binding.commissioning.path))
+        except ConfigurationError as exc:
+            raise DriverFailure(f"the gripper is not bound: {exc}") from None
+    raise DriverFailure(f"the {driver.kind} driver has no gripper output")

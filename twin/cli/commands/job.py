@@ -1,4 +1,5 @@
-"""``twin job FILE``: build a pallet box by box on the simulated arm, recorded to one MCAP.
+"""``twin job FILE``: build a pallet box by box on the simulated arm or the drives, recorded to
+one MCAP (``--driver modbus``: the gripper is the commissioning file's ``[gripper]`` station).
 
 The work is ``twin.job.run.run_job``; this module parses, calls it and prints.
 Exit 2: a job that cannot be built (one line per box); 3: no path; 4: a stop.
@@ -12,7 +13,7 @@ from pathlib import Path
 
 from twin.pipeline import PLANNERS
 
-HELP = "run a palletizing job (pick, carry, place, box by box) on the simulated arm"
+HELP = "run a palletizing job (pick, carry, place, box by box) on the simulated arm or the drives"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -23,7 +24,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "job", nargs="?", help="built-in job name (eur-4x3, fence-detour) or a TOML file"
     )
     parser.add_argument("--planner", choices=PLANNERS, default="hmdp")
+    from twin.cli.commands.run import add_modbus_arguments
+
     parser.add_argument("--driver", choices=("sim", "modbus"), default="sim")
+    add_modbus_arguments(parser)
     parser.add_argument(
         "--from-box",
         type=int,
@@ -77,11 +81,23 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("--plot draws a recording: give it with --replay LOG")
     if args.job is None:
         raise InputError("give a job (built-in name or TOML file), or --replay LOG")
-    if args.driver != "sim":
-        raise InputError("--driver modbus: the gripper coil is not wired to the job yet; use sim")
     live = live_options(args)
     options = RunOptions(
-        planner=args.planner, gui=args.gui, seed=args.seed, rate_hz=args.rate, speed=args.speed
+        planner=args.planner,
+        driver=args.driver,
+        host=args.host,
+        port=args.port,
+        serial=args.serial,
+        baud=args.baud,
+        parity=args.parity,
+        stopbits=args.stopbits,
+        profile=args.profile,
+        commissioning=args.commissioning,
+        arm=args.arm,
+        gui=args.gui,
+        seed=args.seed,
+        rate_hz=args.rate,
+        speed=args.speed,
     )
     if live is not None:
         options = options.watched()  # a simulated job paced at real time, to be watched

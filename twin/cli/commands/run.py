@@ -27,17 +27,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--resolution", type=float, default=1.0, metavar="DEG", help="planning grid step"
     )
     parser.add_argument("--driver", choices=DRIVERS, default="sim", help="mock: no physics")
-    parser.add_argument("--host", help="Modbus TCP host (e.g. 127.0.0.1)")
-    parser.add_argument("--port", type=int, default=5020, help="Modbus TCP port (default 5020)")
-    parser.add_argument("--serial", metavar="DEV", help="Modbus RTU serial device")
-    parser.add_argument("--baud", type=int, default=38400, help="RTU baud rate (default 38400)")
-    parser.add_argument("--parity", choices=("N", "E", "O"), help="RTU parity (profile default)")
-    parser.add_argument(
-        "--stopbits", type=int, choices=(1, 2), help="RTU stop bits (profile default)"
-    )
-    parser.add_argument("--profile", type=Path, help="drive profile TOML (default: built-in)")
-    parser.add_argument("--commissioning", type=Path, help="commissioning TOML for the drives")
-    parser.add_argument("--arm", action="store_true", help="allow writing to the drives")
+    add_modbus_arguments(parser)
     parser.add_argument("--gui", action="store_true", help="show the twin in a PyBullet window")
     parser.add_argument("--seed", type=int, default=0, help="seed for planner and servo noise")
     parser.add_argument(
@@ -78,6 +68,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--force", action="store_true", help="overwrite an existing --log file")
     add_live_arguments(parser)
     add_json_flag(parser)
+
+
+def add_modbus_arguments(parser: argparse.ArgumentParser) -> None:
+    """The drives' flags (``twin run``, ``twin job``)."""
+    parser.add_argument("--host", help="Modbus TCP host (e.g. 127.0.0.1)")
+    parser.add_argument("--port", type=int, default=5020, help="Modbus TCP port (default 5020)")
+    parser.add_argument("--serial", metavar="DEV", help="Modbus RTU serial device")
+    parser.add_argument("--baud", type=int, default=38400, help="RTU baud rate (default 38400)")
+    parser.add_argument("--parity", choices=("N", "E", "O"), help="RTU parity (profile default)")
+    parser.add_argument(
+        "--stopbits", type=int, choices=(1, 2), help="RTU stop bits (profile default)"
+    )
+    parser.add_argument("--profile", type=Path, help="drive profile TOML (default: built-in)")
+    parser.add_argument("--commissioning", type=Path, help="commissioning TOML for the drives")
+    parser.add_argument("--arm", action="store_true", help="allow writing to the drives")
 
 
 def options_from_args(args: argparse.Namespace) -> RunOptions:
