@@ -88,3 +88,28 @@ def test_a_turning_box_needs_more_than_the_bare_arms_bound() -> None:
     bare = math.radians(1.0) * (robot.l2_mm + robot.l3_mm)
     assert bare < change <= math.radians(1.0) * checker.pair_lipschitz_mm_per_rad[-1, 0]
     assert change <= checker.displacement_bound_mm(np.array([1.0, 0.0, 0.0]))
+
+
+def test_a_recurring_straight_move_is_checked_again_against_what_was_placed_since() -> None:
+    from twin.errors import NoPathError
+    from twin.job.checks import Checkers
+    from twin.job.cycle import CyclePlanner
+    from twin.job.layout import grip_point_mm, up_mm
+
+    plan = placements(JOB)
+    cycles = CyclePlanner(JOB, plan)
+    top = grip_point_mm(JOB, np.array(JOB.pick_mm) - up_mm(JOB.box_size_mm[2] / 2.0))
+    up = top + up_mm(JOB.motion.lift_mm)
+
+    def lift(obstacles: tuple) -> object:
+        checks = Checkers.build(JOB, obstacles, True, ("conveyor",))
+        args = ("lift", cycles.grip_deg, up, checks, JOB.motion.speed_mm_s, True, ("conveyor",))
+        return cycles.straight(*args, "box 1")
+
+    before = STACK[:3]
+    first = lift(before)
+    assert lift(before).trajectory is first.trajectory  # verified once, kept
+    centre = tuple(float(v) for v in up + up_mm(-JOB.motion.lift_mm / 2))
+    post = Box("post", centre, (50.0, 50.0, 50.0))  # in the lifted box's way
+    with pytest.raises(NoPathError, match="hits post"):
+        lift((*before, post))

@@ -30,6 +30,19 @@ class Checkers:
         others = tuple(o for o in obstacles if o.name not in rest_on)
         return cls(arm, CollisionChecker(carrier(job), others, job.margin_mm))
 
+    @property
+    def obstacles(self) -> frozenset[Obstacle]:
+        return frozenset(self.arm.obstacles)
+
+    def beyond(self, seen: frozenset[Obstacle]) -> Checkers:
+        """The same checks against only the obstacles not in ``seen`` (a motion already found
+        clear of those is clear of all if it is clear of the rest: clearance is per pair)."""
+        arm = replace(self.arm, obstacles=tuple(o for o in self.arm.obstacles if o not in seen))
+        if self.carried is None:
+            return Checkers(arm, None)
+        rest = tuple(o for o in self.carried.obstacles if o not in seen)
+        return Checkers(arm, replace(self.carried, obstacles=rest))
+
     def clearance(self, q_deg: np.ndarray) -> np.ndarray:
         c = self.arm.clearance(q_deg)
         return c if self.carried is None else np.minimum(c, self.carried.clearance(q_deg))

@@ -42,6 +42,7 @@ from twin.job.spec import Job
 from twin.pipeline import SHORTCUT_BUFFER_MM, ee_path_length, no_path_error
 
 LINE_STEP_MM = 5.0
+Known = tuple[Trajectory, frozenset[Obstacle]]
 CHECK_STEP_DEG = 0.25  # retime's own sampling of a timed motion (planner.trajectory)
 
 
@@ -151,8 +152,9 @@ def trajectory_clear(traj: Trajectory, checks: Checkers, robot: Palletizer) -> b
 class CyclePlanner:
     """Builds each box's cycle against the stack as it is before that box.
 
-    The straight moves at the pick are the same for every box: their timing is kept and only
-    checked again, sampled, against the stack of the day.
+    The straight moves at the pick are the same for every box: their timing is kept, and they
+    are checked again (certified, and sampled as timed) against the obstacles they have not been
+    checked against: the boxes placed since.
     """
 
     def __init__(
@@ -169,7 +171,9 @@ class CyclePlanner:
         from scratch (``twin bench job`` measures both)."""
         self.job, self.plan, self.method, self.seed = job, plan, method, seed
         self.reuse = Reuse(job.margin_mm) if reuse and method == "hmdp" else None
-        self._timed: dict[tuple[str, bytes], Trajectory] = {}  # the pick's moves recur per box
+        # the pick's moves recur per box: each timed move, and the obstacles it was verified
+        # against (the stack only grows: the next box checks it against the new ones only)
+        self._timed: dict[tuple[str, bytes, bool, tuple[str, ...]], Known] = {}
         q = pick_deg(job)
         if q is None:
             raise NoPathError("the pick is out of reach")
@@ -199,14 +203,20 @@ class CyclePlanner:
         path = line_path(robot, q_from, p_to)
         if path is None:
             raise NoPathError(f"{who}: {name}: the straight move leaves the reach at some point")
-        if not checks.moves_clear(path):
-            hit = checks.blocker(path)
-            what = f"the {hit[0]} hits {hit[1]}" if hit else "a move is not certified clear"
-            raise NoPathError(f"{who}: {name}: {what}")
-        key = (name, path.tobytes())
-        traj = self._timed.get(key)
-        if traj is None or not trajectory_clear(traj, checks, robot):
-            traj = self._timed[key] = timed(robot, path, checks, speed_mm_s)
+        key = (name, path.tobytes(), carrying, rest_on)
+        known = self._timed.get(key)
+        if known is not None:  # the same move, verified against part of today's obstacles
+            traj, seen = known
+            new = checks.beyond(seen)
+            if not new.moves_clear(path) or not trajectory_clear(traj, new, robot):
+                known = None
+        if known is None:
+            if not checks.moves_clear(path):
+                hit = checks.blocker(path)
+                what = f"the {hit[0]} hits {hit[1]}" if hit else "a move is not certified clear"
+                raise NoPathError(f"{who}: {name}: {what}")
+            traj = timed(robot, path, checks, speed_mm_s)
+        self._timed[key] = (traj, checks.obstacles)
         return Segment(name, path, traj, carrying, rest_on, bound_s=motion_bound_s(robot, path))
 
     def transfer(

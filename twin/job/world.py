@@ -15,11 +15,12 @@ import numpy as np
 from planner.kinematics import Payload
 from planner.obstacles import Obstacle
 from twin.model.urdf import SHAPE_LINKS
-from twin.model.world import MM, Clearance, CollisionModel, World, pybullet
+from twin.model.world import MM, Clearance, CollisionModel, World, pybullet, shape_of
 
 # Closest-point queries look this far (m); a farther pair reports this distance. Shorter than the
 # plain World's range: the broadphase then skips far pairs, which makes a cycle's check cheap.
 QUERY_RANGE_M = 1.0
+MERGED_LINKS = 64  # obstacles per merged collision body
 
 
 class JobWorld(World):
@@ -29,11 +30,53 @@ class JobWorld(World):
         super().__init__(*args, **kwargs)  # type: ignore[arg-type]
         self._payload: tuple[Payload, int] | None = None
         self.supports: frozenset[str] = frozenset()
+        self._merged: list[int] = []  # collision-only bodies, obstacles as links (see _merge)
+        self._query = self.client.getClosestPoints
+        self._shapes = {self._link_index[link]: shape for shape, link in SHAPE_LINKS.items()}
 
     def add_obstacle(self, obstacle: Obstacle) -> None:
         """One more fixed obstacle (a placed box, a slip sheet)."""
         self.obstacles = (*self.obstacles, obstacle)
         self.obstacle_ids.append(self._add_obstacle(obstacle))
+        self._unmerge()
+
+    def _unmerge(self) -> None:
+        for body in self._merged:
+            self.client.removeBody(body)
+        self._merged = []
+
+    def _merge(self) -> list[int]:
+        """The obstacles as the links of a few static, collision-only bodies (``MERGED_LINKS``
+        links each; link k of body b is obstacle ``b · MERGED_LINKS + k``): one closest-points
+        query then covers them all."""
+        if self._merged or not self.obstacles:
+            return self._merged
+        c = self.client
+        for first in range(0, len(self.obstacles), MERGED_LINKS):
+            chunk = self.obstacles[first : first + MERGED_LINKS]
+            shapes = [_collision_shape(c, o) for o in chunk]
+            n = len(chunk)
+            body = c.createMultiBody(
+                baseMass=0,
+                baseCollisionShapeIndex=-1,
+                baseVisualShapeIndex=-1,
+                basePosition=[0, 0, 0],
+                linkMasses=[0] * n,
+                linkCollisionShapeIndices=shapes,
+                linkVisualShapeIndices=[-1] * n,
+                linkPositions=[[v * MM for v in o.center_mm] for o in chunk],
+                linkOrientations=[[0, 0, 0, 1]] * n,
+                linkInertialFramePositions=[[0, 0, 0]] * n,
+                linkInertialFrameOrientations=[[0, 0, 0, 1]] * n,
+                linkParentIndices=[0] * n,
+                linkJointTypes=[pybullet.JOINT_FIXED] * n,
+                linkJointAxis=[[0, 0, 1]] * n,
+            )
+            c.setCollisionFilterGroupMask(body, -1, 0, 0)
+            for k in range(n):
+                c.setCollisionFilterGroupMask(body, k, 0, 0)
+            self._merged.append(body)
+        return self._merged
 
     def sync(self, obstacles: Sequence[Obstacle]) -> None:
         """Make the obstacles exactly these (by name): drop the others, add the new ones."""
@@ -48,6 +91,7 @@ class JobWorld(World):
                 self.client.removeBody(i)
         self.obstacles = tuple(o for o, _ in keep)
         self.obstacle_ids = [i for _, i in keep]
+        self._unmerge()
         have = {o.name for o in self.obstacles}
         for o in obstacles:
             if o.name not in have:
@@ -90,6 +134,28 @@ class JobWorld(World):
         orn = self.client.getQuaternionFromEuler([0.0, 0.0, float(q_rad[0])])
         self.client.resetBasePositionAndOrientation(body, (centre * MM).tolist(), orn)
 
+    def min_clearance(self, model: CollisionModel = "body") -> Clearance | None:
+        """The closest pair of ``clearances`` (what the monitor and the guard ask every cycle).
+
+        Body model: one closest-points query per merged body (``_merge``) for the arm and one
+        for the carried box, each looking only as far as the closest pair found so far.
+        """
+        if model == "ee" or not self.obstacles:
+            return super().min_clearance(model)
+        links = self._shapes
+        best_m, best = QUERY_RANGE_M, (next(iter(SHAPE_LINKS)), 0)
+        for b, body in enumerate(self._merge()):
+            first = b * MERGED_LINKS
+            for pt in self._query(self.body_id, body, best_m):
+                if pt[8] < best_m and pt[3] in links:
+                    best_m, best = pt[8], (links[pt[3]], first + pt[4])
+            if self._payload is not None:
+                for pt in self._query(self._payload[1], body, best_m):
+                    name = self.obstacles[first + pt[4]].name
+                    if pt[8] < best_m and name not in self.supports:
+                        best_m, best = pt[8], ("payload", first + pt[4])
+        return Clearance(best[0], self.obstacles[best[1]].name, best_m / MM - self.margin_mm)
+
     def clearances(self, model: CollisionModel = "body") -> list[Clearance]:
         """The arm's pairs, then (body model, while carrying) the box's against each obstacle.
 
@@ -116,3 +182,8 @@ class JobWorld(World):
                 d = min((pt[8] for pt in points), default=QUERY_RANGE_M) / MM
                 carried.append(Clearance("payload", obstacle.name, d - self.margin_mm))
         return [c for shape in SHAPE_LINKS for c in arm[shape]] + carried
+
+
+def _collision_shape(client: object, obstacle: Obstacle) -> int:
+    shape, kw = shape_of(obstacle)
+    return client.createCollisionShape(shape, **kw)  # type: ignore[attr-defined]

@@ -12,7 +12,7 @@ from __future__ import annotations
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
@@ -39,6 +39,20 @@ class Clearance:
     obstacle: str
     clearance_mm: float
 
+
+
+def shape_of(obstacle: Obstacle) -> tuple[int, dict[str, Any]]:
+    """The PyBullet geometry of an obstacle and its size arguments (m)."""
+    if isinstance(obstacle, Sphere):
+        return pybullet.GEOM_SPHERE, {"radius": obstacle.radius_mm * MM}
+    if isinstance(obstacle, Box):
+        return pybullet.GEOM_BOX, {"halfExtents": [s * MM / 2 for s in obstacle.size_mm]}
+    if isinstance(obstacle, Cylinder):
+        return pybullet.GEOM_CYLINDER, {
+            "radius": obstacle.radius_mm * MM,
+            "height": obstacle.height_mm * MM,
+        }
+    raise TypeError(f"unknown obstacle type {type(obstacle).__name__}")
 
 class World:
     """A PyBullet world holding the palletizer (fixed base) and static obstacles, in metres."""
@@ -101,22 +115,12 @@ class World:
     def _add_obstacle(self, obstacle: Obstacle) -> int:
         c = self.client
         color = [0.2, 0.5, 0.9, 0.6]
-        if isinstance(obstacle, Sphere):
-            kw = {"radius": obstacle.radius_mm * MM}
-            shape, visual = pybullet.GEOM_SPHERE, pybullet.GEOM_SPHERE
-        elif isinstance(obstacle, Box):
-            kw = {"halfExtents": [s * MM / 2 for s in obstacle.size_mm]}
-            shape, visual = pybullet.GEOM_BOX, pybullet.GEOM_BOX
-        elif isinstance(obstacle, Cylinder):
-            kw = {"radius": obstacle.radius_mm * MM, "height": obstacle.height_mm * MM}
-            shape, visual = pybullet.GEOM_CYLINDER, pybullet.GEOM_CYLINDER
-        else:
-            raise TypeError(f"unknown obstacle type {type(obstacle).__name__}")
+        shape, kw = shape_of(obstacle)
         visual_kw = dict(kw)
         if "height" in visual_kw:
             visual_kw["length"] = visual_kw.pop("height")
         col = c.createCollisionShape(shape, **kw)
-        vis = c.createVisualShape(visual, rgbaColor=color, **visual_kw)
+        vis = c.createVisualShape(shape, rgbaColor=color, **visual_kw)
         center = [v * MM for v in obstacle.center_mm]
         return c.createMultiBody(0, col, vis, center)
 
