@@ -40,7 +40,6 @@ class Clearance:
     clearance_mm: float
 
 
-
 def shape_of(obstacle: Obstacle) -> tuple[int, dict[str, Any]]:
     """The PyBullet geometry of an obstacle and its size arguments (m)."""
     if isinstance(obstacle, Sphere):
@@ -53,6 +52,7 @@ def shape_of(obstacle: Obstacle) -> tuple[int, dict[str, Any]]:
             "height": obstacle.height_mm * MM,
         }
     raise TypeError(f"unknown obstacle type {type(obstacle).__name__}")
+
 
 class World:
     """A PyBullet world holding the palletizer (fixed base) and static obstacles, in metres."""
