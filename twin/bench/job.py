@@ -5,7 +5,8 @@ to above the pick), in build order, against the stack as it is before each box. 
 runs on the same sequence side by side: the HMDP reusing its clearances from pick to pick
 (``twin.job.reuse``), the HMDP from scratch, Dijkstra (the grid optimum) and RRTConnect with
 simplification. A pick's planning time is its two transfers'; path costs are divided by
-Dijkstra's on the same problem.
+Dijkstra's on the same problem. ``--run`` then runs the whole job on the sim and times the
+cycle's collision check both ways side by side.
 """
 
 from __future__ import annotations
@@ -13,17 +14,26 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
+from collections.abc import Callable
 from pathlib import Path
 
 HELP = "per-pick planning time of hmdp (reused / from scratch), dijkstra and rrtconnect on a job"
 RUNS = (("hmdp", True), ("hmdp", False), ("astar", False), ("rrtconnect", False))
 GOAL_HMDP_MS = 25.0
 GOAL_RATIO = 1.05
+GOAL_REAL_TIME = 20.0
+CHECK_SAMPLES = 2000
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("job", nargs="?", default="eur-4x3", help="job name or file")
     parser.add_argument("--boxes", type=int, default=3, help="picks to plan (default 3)")
+    parser.add_argument(
+        "--run",
+        action="store_true",
+        help="also run the whole job on the sim (DIRECT, recorded): real-time factor, and the "
+        "cycle's collision check, merged against pair by pair, side by side",
+    )
     parser.add_argument("--json", metavar="FILE", help="also write the figures as JSON to FILE")
 
 
@@ -75,6 +85,70 @@ def measure(job_name: str, boxes: int) -> dict[str, object]:
     return figures
 
 
+def run_figures(job_name: str, samples: int = CHECK_SAMPLES) -> dict[str, object]:
+    """The whole job on the sim (DIRECT, recorded to a scratch file), then the per-cycle
+    collision check on its final stack: the merged query (``JobWorld.min_clearance``) and the
+    pair-by-pair one it replaced (``World.min_clearance`` over ``JobWorld.clearances``),
+    interleaved in blocks at the same configurations, carrying the box."""
+    import tempfile
+    import time
+
+    import numpy as np
+
+    from twin.job.layout import box_obstacle, refuse_unbuildable, stack_before
+    from twin.job.load import load_job
+    from twin.job.recording import start_job_recording
+    from twin.job.run import run_job
+    from twin.job.world import JobWorld
+    from twin.model.world import World
+    from twin.pipeline import RunOptions
+
+    job = load_job(job_name)
+    options = RunOptions()
+    with tempfile.TemporaryDirectory() as tmp:
+        log = Path(tmp) / "job.mcap"
+        with start_job_recording(log, job, options, 1) as recorder:
+            report = run_job(job, options, sink=recorder)
+            recorder.set_result(report.summary())
+        log_bytes = log.stat().st_size
+    summary = report.summary()
+    plan = refuse_unbuildable(job).placements
+    stack = (*stack_before(job, plan, len(plan)), box_obstacle(job, plan[-1]))  # the last world
+    robot = job.robot
+    rng = np.random.default_rng(0)
+    q = np.radians(rng.uniform(robot.lower_deg, robot.upper_deg, (samples, 3)))
+    spent = {"merged": 0.0, "pairs": 0.0}
+    with JobWorld(robot, stack, job.margin_mm) as world:
+        world.grip(job.payload)
+        for block in np.array_split(np.arange(samples), 20):
+            for name, ask in (("merged", world.min_clearance), ("pairs", _pairwise(world, World))):
+                t0 = time.perf_counter()
+                for k in block:
+                    world.set_joint_positions(q[k])
+                    ask("body")
+                spent[name] += time.perf_counter() - t0
+    keys = (
+        "boxes_placed", "boxes_total", "job_time_s", "wall_time_s", "preparation_wall_s",
+        "real_time_factor", "time_over_bound", "picks_per_hour", "planning_time_ms_median",
+        "planning_time_ms_max", "max_placement_error_mm", "min_clearance_mm", "stopped",
+    )  # fmt: skip
+    return {
+        **{k: summary[k] for k in keys},
+        "recording_bytes": log_bytes,
+        "check_samples": samples,
+        "check_obstacles": len(stack),
+        "check_us_merged": 1e6 * spent["merged"] / samples,
+        "check_us_pairs": 1e6 * spent["pairs"] / samples,
+        "check_speedup": spent["pairs"] / spent["merged"] if spent["merged"] else None,
+        "goal_real_time_factor": GOAL_REAL_TIME,
+    }
+
+
+def _pairwise(world: object, base: type) -> Callable[[str], object]:
+    """The closest pair as the plain World finds it: every pair, then the least."""
+    return lambda model: base.min_clearance(world, model)  # type: ignore[attr-defined]
+
+
 def _ratio(rows: list[dict[str, object]], key: str) -> float | None:
     ratios = [
         r[f"{key}_cost_mm"] / r["astar_cost_mm"]  # type: ignore[operator]
@@ -119,6 +193,22 @@ def run(args: argparse.Namespace) -> int:
         f" {_num(figures['cache_hit_rate'])}); goals: HMDP median ≤ {GOAL_HMDP_MS:g} ms per"
         f" transfer, cost ≤ {GOAL_RATIO}× optimum"
     )
+    if args.run:
+        figures["run"] = run = run_figures(args.job)
+        print()
+        print(
+            f"whole job on the sim (DIRECT, recorded): {run['boxes_placed']}/{run['boxes_total']}"
+            f" boxes, {_num(run['job_time_s'])} s of job in {_num(run['wall_time_s'])} s of wall"
+            f" time ({_num(run['real_time_factor'])}× real time, goal ≥ {GOAL_REAL_TIME:g}×;"
+            f" planning every cycle first: {_num(run['preparation_wall_s'])} s);"
+            f" {_num(run['time_over_bound'])}× the joints' lower bound,"
+            f" {_num(run['picks_per_hour'])} picks/h"
+        )
+        print(
+            f"cycle collision check on the final stack ({run['check_obstacles']} obstacles,"
+            f" carrying): merged {_num(run['check_us_merged'])} µs, pair by pair"
+            f" {_num(run['check_us_pairs'])} µs per call ({_num(run['check_speedup'])}×)"
+        )
     if args.json:
         Path(args.json).write_text(json.dumps(figures, indent=2))
     return 0

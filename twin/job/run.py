@@ -72,6 +72,7 @@ class JobReport:
     stopped: str | None = None
     log: str | None = None
     gripper_note: str | None = None  # e.g. its addresses are guesses
+    preparation_wall_s: float = 0.0  # planning and verifying every cycle, before the motions
 
     def summary(self) -> dict[str, object]:
         """The ``twin job --json`` object."""
@@ -89,6 +90,7 @@ class JobReport:
             "boxes_placed": len(placed),
             "job_time_s": self.job_time_s,
             "wall_time_s": self.wall_time_s,
+            "preparation_wall_s": self.preparation_wall_s,
             "real_time_factor": self.job_time_s / self.wall_time_s if self.wall_time_s else None,
             "cycle_time_s_mean": float(np.mean(cycles)) if cycles else None,
             "cycle_time_s_max": max(cycles) if cycles else None,
@@ -167,7 +169,10 @@ def run_job(
         try:
             driver.configure()
             q = np.degrees(driver.read(clock.now_s(), period).position_rad)
-            for cycle in cycles.job_cycles(plan[from_box - 1 :], q):
+            t_plan = time.perf_counter()
+            planned = cycles.job_cycles(plan[from_box - 1 :], q)
+            report.preparation_wall_s = time.perf_counter() - t_plan
+            for cycle in planned:
                 p = cycle.placement
                 for w in worlds:
                     w.sync(stack_before(job, plan, p.number))
