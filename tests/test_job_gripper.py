@@ -19,7 +19,9 @@ from drivers.modbus_gripper import GripperFailed, ModbusGripper, find_gripper, l
 from drivers.profile import emulator_commissioning_path, load_binding
 from tests.conftest_modbus import driver_kwargs
 from tests.test_job_run import small_job
+from twin.analysis.replay import job_figures
 from twin.bench.bus import servo_sim
+from twin.job.recording import start_job_recording
 from twin.job.run import run_job
 from twin.pipeline import RunOptions
 
@@ -145,7 +147,9 @@ def test_a_job_whose_vacuum_never_builds_stops_naming_the_box(tmp_path: Path) ->
             commissioning=EMULATOR,
             arm=True,
         )
-        report = run_job(job, options)
+        with start_job_recording(tmp_path / "stopped.mcap", job, options, 1) as recorder:
+            report = run_job(job, options, sink=recorder)
+            recorder.set_result(report.summary())
         status = emulator.status()
     finally:
         server.stop()
@@ -153,6 +157,9 @@ def test_a_job_whose_vacuum_never_builds_stops_naming_the_box(tmp_path: Path) ->
     assert report.stopped.startswith("box 1 (layer 1, index 1), grip: gripper station 4: vacuum")
     assert not any(b.placed for b in report.boxes)
     assert not any(s["servo_on"] for s in status["stations"].values())  # stopped safely
+    replayed = job_figures(tmp_path / "stopped.mcap")  # the stop, from the recording alone
+    assert replayed.verdict == "stopped" and replayed.stopped == report.stopped
+    assert replayed.boxes_placed == 0 and replayed.resume_from == 1
 
 
 @pytest.mark.slow
