@@ -255,22 +255,22 @@ class ModbusLink:
         self.stats["broadcasts"] += 1
 
     def write_coil(self, station: int, address: int, on: bool) -> None:
-        """FC05; never retried."""
+        """FC05 to an I/O station (its silences are not watched: it has no drive watchdog);
+        never retried."""
         self._call(
             lambda: self._client.write_coil(address, on, device_id=station),
             f"station {station} write coil 0x{address:04X}",
             retry=False,
-            station=station,
         )
 
     def read_bits(self, station: int, address: int, count: int, *, discrete: bool) -> list[bool]:
-        """FC02 (``discrete`` inputs) or FC01 (coils); retried once like a register read."""
+        """FC02 (``discrete`` inputs) or FC01 (coils) of an I/O station (not watched, as
+        ``write_coil``); retried once like a register read."""
         read = self._client.read_discrete_inputs if discrete else self._client.read_coils
         reply = self._call(
             lambda: read(address, count=count, device_id=station),
             f"station {station} read {'input' if discrete else 'coil'} 0x{address:04X}",
             retry=True,
-            station=station,
         )
         return [bool(b) for b in reply.bits[:count]]
 

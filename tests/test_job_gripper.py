@@ -118,7 +118,11 @@ def test_the_gripper_over_tcp_waits_for_the_vacuum_and_refuses_unarmed(tmp_path:
         armed.configure()
         gripper = ModbusGripper(armed, load_gripper(path))
         polls: list[int] = []
+        assert armed.link is not None
+        armed.link.reset_gaps(1e-9)  # every station is now "late" at its next query
         waited = gripper.grip(lambda: polls.append(1))
+        silent = armed.link.silence_over_limit()  # the I/O station is no drive: not watched
+        assert silent is None or silent[0] in (1, 2, 3)
         assert gripper.vacuum() and emulator.status()["gripper"]["valve"]
         assert waited >= emulator.gripper.binding.vacuum_delay_s and polls  # it waited, reading
         gripper.release(lambda: None)
