@@ -25,3 +25,6 @@ def test_the_run_figures_come_from_a_real_run_and_both_checks(tmp_path: Path) ->
     assert figures["check_speedup"] == pytest.approx(
         figures["check_us_pairs"] / figures["check_us_merged"]
     )
+    assert figures["check_cpu_speedup"] == pytest.approx(
+        figures["check_cpu_us_pairs"] / figures["check_cpu_us_merged"]
+    )

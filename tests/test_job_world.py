@@ -78,3 +78,30 @@ def test_a_grown_world_answers_as_one_built_at_once(
         answers.append(w.min_clearance("body"))
     assert {o.name for o in grown.obstacles} == {o.name for o in world.obstacles}
     assert answers[0].clearance_mm == pytest.approx(answers[1].clearance_mm, abs=1e-9)
+
+
+@settings(max_examples=15, deadline=None)
+@given(
+    a=st.tuples(st.floats(-170, 170), st.floats(0, 170), st.floats(20, 340)),
+    b=st.tuples(st.floats(-170, 170), st.floats(0, 170), st.floats(20, 340)),
+    carrying=st.booleans(),
+)
+def test_walking_in_small_steps_the_closest_pair_stays_exact(
+    world: JobWorld,
+    a: tuple[float, float, float],
+    b: tuple[float, float, float],
+    carrying: bool,
+) -> None:
+    """Consecutive close poses: the first, short-range query answers (or falls back)."""
+    lo, hi = JOB.robot.lower_deg, JOB.robot.upper_deg
+    qa, qb = np.clip(np.asarray(a), lo, hi), np.clip(np.asarray(b), lo, hi)
+    if carrying:
+        world.grip(JOB.payload, ("conveyor",))
+    else:
+        world.release()
+    for s in np.linspace(0.0, 1.0, 25):
+        world.set_joint_positions(np.radians(qa + s * (qb - qa)))
+        closest = world.min_clearance("body")
+        assert closest is not None
+        least = min(c.clearance_mm for c in world.clearances("body"))
+        assert closest.clearance_mm == pytest.approx(least, abs=1e-9)

@@ -23,6 +23,7 @@ GOAL_HMDP_MS = 25.0
 GOAL_RATIO = 1.05
 GOAL_REAL_TIME = 20.0
 CHECK_SAMPLES = 2000
+WALKS = 20  # the check's poses: straight joint walks between random poses, in small steps
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -89,7 +90,9 @@ def run_figures(job_name: str, samples: int = CHECK_SAMPLES) -> dict[str, object
     """The whole job on the sim (DIRECT, recorded to a scratch file), then the per-cycle
     collision check on its final stack: the merged query (``JobWorld.min_clearance``) and the
     pair-by-pair one it replaced (``World.min_clearance`` over ``JobWorld.clearances``),
-    interleaved in blocks at the same configurations, carrying the box."""
+    interleaved walk by walk at the same poses (joint walks in small steps, as a run asks),
+    carrying the box."""
+    import itertools
     import tempfile
     import time
 
@@ -116,17 +119,23 @@ def run_figures(job_name: str, samples: int = CHECK_SAMPLES) -> dict[str, object
     stack = (*stack_before(job, plan, len(plan)), box_obstacle(job, plan[-1]))  # the last world
     robot = job.robot
     rng = np.random.default_rng(0)
-    q = np.radians(rng.uniform(robot.lower_deg, robot.upper_deg, (samples, 3)))
+    ends = rng.uniform(robot.lower_deg, robot.upper_deg, (WALKS + 1, 3))
+    steps = np.linspace(0.0, 1.0, max(samples // WALKS, 2))[:, None]
+    walks = [a + steps * (b - a) for a, b in itertools.pairwise(ends)]
+    q = np.radians(np.concatenate(walks))  # poses in a row, as the monitor asks them
+    samples = len(q)
     spent = {"merged": 0.0, "pairs": 0.0}
+    cpu = dict(spent)  # process time: less shaken by the machine's other work than wall time
     with JobWorld(robot, stack, job.margin_mm) as world:
         world.grip(job.payload)
-        for block in np.array_split(np.arange(samples), 20):
+        for block in np.array_split(np.arange(samples), WALKS):
             for name, ask in (("merged", world.min_clearance), ("pairs", _pairwise(world, World))):
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 for k in block:
                     world.set_joint_positions(q[k])
                     ask("body")
                 spent[name] += time.perf_counter() - t0
+                cpu[name] += time.process_time() - c0
     keys = (
         "boxes_placed", "boxes_total", "job_time_s", "wall_time_s", "preparation_wall_s",
         "real_time_factor", "time_over_bound", "picks_per_hour", "planning_time_ms_median",
@@ -140,6 +149,9 @@ def run_figures(job_name: str, samples: int = CHECK_SAMPLES) -> dict[str, object
         "check_us_merged": 1e6 * spent["merged"] / samples,
         "check_us_pairs": 1e6 * spent["pairs"] / samples,
         "check_speedup": spent["pairs"] / spent["merged"] if spent["merged"] else None,
+        "check_cpu_us_merged": 1e6 * cpu["merged"] / samples,
+        "check_cpu_us_pairs": 1e6 * cpu["pairs"] / samples,
+        "check_cpu_speedup": cpu["pairs"] / cpu["merged"] if cpu["merged"] else None,
         "goal_real_time_factor": GOAL_REAL_TIME,
     }
 
@@ -207,7 +219,9 @@ def run(args: argparse.Namespace) -> int:
         print(
             f"cycle collision check on the final stack ({run['check_obstacles']} obstacles,"
             f" carrying): merged {_num(run['check_us_merged'])} µs, pair by pair"
-            f" {_num(run['check_us_pairs'])} µs per call ({_num(run['check_speedup'])}×)"
+            f" {_num(run['check_us_pairs'])} µs per call ({_num(run['check_speedup'])}×); CPU"
+            f" {_num(run['check_cpu_us_merged'])} against {_num(run['check_cpu_us_pairs'])} µs"
+            f" ({_num(run['check_cpu_speedup'])}×), the pose's mirroring included"
         )
     if args.json:
         Path(args.json).write_text(json.dumps(figures, indent=2))

@@ -21,6 +21,7 @@ from twin.model.world import MM, Clearance, CollisionModel, World, pybullet, sha
 # plain World's range: the broadphase then skips far pairs, which makes a cycle's check cheap.
 QUERY_RANGE_M = 1.0
 MERGED_LINKS = 64  # obstacles per merged collision body
+HINT_PAD_M = 0.05  # the first query looks this much farther than the last closest pair
 
 
 class JobWorld(World):
@@ -33,6 +34,7 @@ class JobWorld(World):
         self._merged: list[int] = []  # collision-only bodies, obstacles as links (see _merge)
         self._query = self.client.getClosestPoints
         self._shapes = {self._link_index[link]: shape for shape, link in SHAPE_LINKS.items()}
+        self._hint_m = QUERY_RANGE_M  # the last closest distance (m)
 
     def add_obstacle(self, obstacle: Obstacle) -> None:
         """One more fixed obstacle (a placed box, a slip sheet)."""
@@ -138,12 +140,23 @@ class JobWorld(World):
         """The closest pair of ``clearances`` (what the monitor and the guard ask every cycle).
 
         Body model: one closest-points query per merged body (``_merge``) for the arm and one
-        for the carried box, each looking only as far as the closest pair found so far.
+        for the carried box, each looking only as far as the closest pair found so far, and
+        first only a little farther than the last answer (consecutive poses are close): a pair
+        found within that range makes the least of them the closest pair, as every pair closer
+        than the range is reported; if none is, the full range is asked.
         """
         if model == "ee" or not self.obstacles:
             return super().min_clearance(model)
-        links = self._shapes
-        best_m, best = QUERY_RANGE_M, (next(iter(SHAPE_LINKS)), 0)
+        found = self._closest(min(self._hint_m + HINT_PAD_M, QUERY_RANGE_M))
+        if found is None:
+            found = self._closest(QUERY_RANGE_M)
+        best_m, link, index = found or (QUERY_RANGE_M, next(iter(SHAPE_LINKS)), 0)
+        self._hint_m = best_m
+        return Clearance(link, self.obstacles[index].name, best_m / MM - self.margin_mm)
+
+    def _closest(self, range_m: float) -> tuple[float, str, int] | None:
+        """(distance m, link, obstacle index) of the closest pair nearer than range_m, or None."""
+        links, best_m, best = self._shapes, range_m, None
         for b, body in enumerate(self._merge()):
             first = b * MERGED_LINKS
             for pt in self._query(self.body_id, body, best_m):
@@ -154,7 +167,7 @@ class JobWorld(World):
                     name = self.obstacles[first + pt[4]].name
                     if pt[8] < best_m and name not in self.supports:
                         best_m, best = pt[8], ("payload", first + pt[4])
-        return Clearance(best[0], self.obstacles[best[1]].name, best_m / MM - self.margin_mm)
+        return None if best is None else (best_m, *best)
 
     def clearances(self, model: CollisionModel = "body") -> list[Clearance]:
         """The arm's pairs, then (body model, while carrying) the box's against each obstacle.
