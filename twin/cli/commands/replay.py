@@ -106,7 +106,7 @@ def replay_job(args: argparse.Namespace) -> int:
         print_json(fig.as_dict())
     else:
         total = "?" if fig.boxes_total is None else fig.boxes_total
-        state = "finished" if fig.finished else "not finished"
+        state = "finished" if fig.finished else "stopped" if fig.stopped else "not finished"
         worst = fig.max_placement_error_mm
         print(f"{args.log}")
         print(
