@@ -104,8 +104,8 @@ class ModbusGripper:
         if not self.driver.armed:
             raise NotArmed("modbus driver not armed: the gripper valve was not written")
         link, b = self._link(), self.binding
-        link.write_coil(b.station, b.valve_coil, on)
-        if link.read_bits(b.station, b.valve_coil, 1, discrete=False) != [on]:
+        link.write_io_coil(b.station, b.valve_coil, on)
+        if link.read_io_bits(b.station, b.valve_coil, 1, discrete=False) != [on]:
             raise CommandRejected(
                 f"gripper station {b.station}: valve coil {b.valve_coil:04X}h reads back "
                 f"{'OFF' if on else 'ON'} after writing {'ON' if on else 'OFF'}"
@@ -134,7 +134,7 @@ class ModbusGripper:
     def vacuum(self) -> bool:
         """The vacuum-present input."""
         b = self.binding
-        return self._link().read_bits(b.station, b.vacuum_input, 1, discrete=True) == [True]
+        return self._link().read_io_bits(b.station, b.vacuum_input, 1, discrete=True) == [True]
 
     def _link(self) -> ModbusLink:
         if self.driver.link is None:

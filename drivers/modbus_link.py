@@ -254,7 +254,7 @@ class ModbusLink:
             raise self._lost(f"broadcast write 0x{address:04X}", exc) from None
         self.stats["broadcasts"] += 1
 
-    def write_coil(self, station: int, address: int, on: bool) -> None:
+    def write_io_coil(self, station: int, address: int, on: bool) -> None:
         """FC05 to an I/O station (its silences are not watched: it has no drive watchdog);
         never retried."""
         self._call(
@@ -263,9 +263,9 @@ class ModbusLink:
             retry=False,
         )
 
-    def read_bits(self, station: int, address: int, count: int, *, discrete: bool) -> list[bool]:
+    def read_io_bits(self, station: int, address: int, count: int, *, discrete: bool) -> list[bool]:
         """FC02 (``discrete`` inputs) or FC01 (coils) of an I/O station (not watched, as
-        ``write_coil``); retried once like a register read."""
+        ``write_io_coil``); retried once like a register read."""
         read = self._client.read_discrete_inputs if discrete else self._client.read_coils
         reply = self._call(
             lambda: read(address, count=count, device_id=station),
