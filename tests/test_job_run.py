@@ -25,6 +25,13 @@ from twin.recording.recover import recover
 
 EUR = Path(__file__).resolve().parent.parent / "twin" / "jobs" / "eur-4x3.toml"
 THREE = "[[-266.7, 450], [0, 450], [266.7, 450]]"
+EXIT_NOT_MET, EXIT_UNJUDGED = 6, 7  # twin replay's exit codes (README, twin replay --help)
+
+
+def twin(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "twin.cli.app", *args], capture_output=True, text=True, timeout=120
+    )
 
 
 def small_job(tmp_path: Path) -> Job:
@@ -74,6 +81,17 @@ def test_job_places_every_box_and_resumes_to_the_same_stack(tmp_path: Path) -> N
     png = plot_pallet(log, tmp_path / "pallet.png")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
+    # twin replay: the per-box table from the recording alone, judged per box
+    out = twin("replay", str(log), "--json")
+    assert out.returncode == 0, out.stderr
+    table = json.loads(out.stdout)
+    assert table["verdict"] == "met" and table["boxes_total"] == 3
+    assert [b["measured_mm"] for b in table["boxes"]] == [b.measured_mm for b in full.boxes]
+    worst = max(b.error_mm for b in full.boxes)
+    assert table["max_placement_error_mm"] == pytest.approx(worst)
+    out = twin("replay", str(log), "--tolerance", f"{worst * 0.99}")
+    assert out.returncode == EXIT_NOT_MET and "not met: box" in out.stderr
+
 
 @pytest.mark.slow
 def test_a_killed_jobs_recording_keeps_its_boxes_and_resumes(tmp_path: Path) -> None:
@@ -99,6 +117,11 @@ def test_a_killed_jobs_recording_keeps_its_boxes_and_resumes(tmp_path: Path) -> 
     assert again.complete and [b["number"] for b in again.boxes] == [
         b["number"] for b in record.boxes
     ]
+    out = twin("replay", str(fixed), "--json")
+    assert out.returncode == EXIT_UNJUDGED, out.stderr
+    table = json.loads(out.stdout)
+    assert table["boxes"] == record.boxes and not table["finished"]
+    assert table["resume_from"] == len(record.boxes) + 1
 
 
 def _boxes(log: Path) -> int:
