@@ -34,7 +34,9 @@ towards the goal's child, which is solving the sub-MDPs from the last to the fir
 successor's values as their terminal values (``planner.mdp.solve_sparse``: label-setting order
 for the deterministic model, Jacobi sweeps for the stochastic one). At level 0 the states are grid
 nodes with exact clearances and certified moves. Only those corridor states are ever
-collision-checked. If a corridor has no path (an optimistic coarse level was wrong), it is
+collision-checked, lazily (planner.lazymap: the collision map's values, evaluated only for the
+pairs a state's block leaves open; the coarse levels' classification comes from the same
+blocks). If a corridor has no path (an optimistic coarse level was wrong), it is
 refined where it failed (``refine_at_cut``): at level 0, the blocks where the start's and the
 goal's sides of the corridor touch obstacle states join it, dilated further each round, so the
 work follows the narrow passage instead of the grid. If that stays without a path past a budget,
@@ -53,9 +55,9 @@ from scipy import ndimage
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from planner.cmap import collision_map
 from planner.collision import CollisionChecker
 from planner.grid import JointGrid, action_moves, path_cost_mm
+from planner.lazymap import LazyMap
 from planner.mdp import (
     REACHED_ABOVE,
     Shaping,
@@ -73,7 +75,6 @@ CORRIDOR_BUDGET = 2500  # states: a corridor is widened by one cluster while it 
 CUT_LEVEL = 2  # blocks of 4 states per joint: the unit a failed corridor grows by
 REFINE_ROUNDS = 5  # cut dilations of 1, 2, 4, 8, 16 blocks
 REFINE_BUDGET = 0.04  # of the grid's states: beyond this the exact search is cheaper
-MAP_ABOVE = 0.01  # of the grid's states: larger corridors read the scene's collision map
 NEIGHBOURS = np.array([m for m in itertools.product((-1, 0, 1), repeat=3) if any(m)])
 
 
@@ -105,35 +106,12 @@ class Hierarchy:
         self.move_bound_mm = float(checker.displacement_bound_mm(moves * grid.step_deg).max())
         self.level_models = {0: TransitionModel.for_problem(problem)}
         self.shaping = Shaping.for_problem(problem)
-        self._clearance: np.ndarray | None = None
-        self._from_map = False
-
-    def uses_map(self) -> bool:
-        return self._clearance is not None and self._from_map
-
-    def use_map(self, start: np.ndarray, goal: np.ndarray) -> bool:
-        """Switch level 0 to the scene's cached collision maps (planner.cmap), which the exact
-        search reuses; False (and no switch) if the free-state map already proves no path."""
-        labels = collision_map(self.problem, self.checker, kind="states").labels()
-        s, g = labels[tuple(start)], labels[tuple(goal)]
-        if s == 0 or s != g:
-            return False
-        self._clearance = collision_map(self.problem, self.checker, kind="moves").v
-        self._from_map = True
-        return True
+        self.lazy = LazyMap(grid, checker, self.move_bound_mm, self.top)
 
     def state_clearance(self, states: np.ndarray) -> np.ndarray:
-        """Clearance (mm) of grid states (S, 3), each computed once per problem (refinement
-        rounds and the straightening solve revisit the same states)."""
-        if self._clearance is None:
-            self._clearance = np.full(self.grid.shape, np.nan)
-        idx = tuple(states.T)
-        known = self._clearance[idx]
-        todo = np.isnan(known)
-        if todo.any() and not self._from_map:
-            known[todo] = self.checker.clearance(self.grid.to_deg(states[todo]))
-            self._clearance[tuple(states[todo].T)] = known[todo]
-        return known
+        """The collision map's values (mm) at grid states (S, 3), each evaluated once per
+        problem, and only for the pairs their block leaves open (planner.lazymap)."""
+        return self.lazy.values(states)
 
     def extent(self, level: int) -> np.ndarray:
         """Number of blocks per joint at a level."""
@@ -161,13 +139,8 @@ class Hierarchy:
     def classify(self, level: int, blocks: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(centre_deg, blocked, mixed) for blocks (B, 3) at a level ≥ 1."""
         lo, hi = self.block_range(level, blocks)
-        centre = self.grid.to_deg((lo + hi) / 2.0)
-        half = (hi - lo) / 2.0 * self.grid.step_deg
-        reach = self.checker.displacement_bound_mm(half)
-        clearance = self.checker.clearance(centre)
-        blocked = clearance + reach < 0
-        free = clearance - reach >= self.move_bound_mm / 2.0
-        return centre, blocked, ~blocked & ~free
+        blocked, free = self.lazy.classify(level, blocks)
+        return self.grid.to_deg((lo + hi) / 2.0), blocked, ~blocked & ~free
 
     def children(self, level: int, blocks: np.ndarray) -> np.ndarray:
         """The level−1 blocks inside distinct blocks (B, 3) of a level that lie in the grid."""
@@ -241,17 +214,13 @@ def refine_at_cut(
     corridor (if no side touches an obstacle, the blocks of side states on the corridor's edge
     do). The work follows the passage. Gives up (None: the caller runs the exact search) past
     REFINE_BUDGET of the grid or REFINE_ROUNDS rounds; a found path is straightened once in a
-    corridor one block around it. Past MAP_ABOVE of the grid the corridor's clearances come from
-    the scene's collision maps (built once, reused by the exact search), after their free-state
-    components are checked: start and goal apart end the refinement at once.
+    corridor one block around it.
     """
     grid_size = h.grid.size
     for rho in (1 << k for k in range(REFINE_ROUNDS)):
         states = np.argwhere(corridor)
         if len(states) > REFINE_BUDGET * grid_size:
             return None
-        if len(states) > MAP_ABOVE * grid_size and not h.uses_map() and not h.use_map(start, goal):
-            return None  # start and goal lie in different free components: no path at all
         result.refined += 1
         sides: dict[str, np.ndarray] = {}
         path, _ = _solve_level(h, 0, states, start, goal, result, sides)

@@ -1,0 +1,147 @@
+"""The collision map on demand: the same per-state values, only where a planner asks for them.
+
+``planner.cmap`` builds the whole grid's map top-down over blocks of 2^ℓ states per joint, one
+(link, obstacle) pair at a time. ``LazyMap`` applies the same rules, but only to the blocks that
+hold states someone asked about, and remembers every block it decided: the HMDP's corridors
+visit a small part of the grid, and a state is only evaluated exactly for the pairs still
+undecided in its 2×2×2 block. At a block's centre the pair's clearance c and the Lipschitz
+bound r over the block's half-extent decide it for the whole block:
+- *hit*: c + r < −TOL, every member collides (the block is blocked, nothing below is evaluated);
+- *far*: c − r ≥ mb + TOL, the pair cannot matter inside the block (it contributes c − r);
+- otherwise the pair stays *open* and is decided again on the block's children; at ℓ = 0 the
+  open pairs are evaluated exactly.
+A state's value is the least contribution of its pairs: negative where it collides, its exact
+clearance where that is below the largest grid-move bound mb, and some value ≥ mb elsewhere, so
+``planner.collision.edge_ok`` decides every move on it as on the exact clearances.
+
+Blocks double as the HMDP's clusters: ``classify`` says which blocks of a level are *blocked*
+(a pair hits) and which are *free* (every pair's lower bound over the block ≥ mb / 2: every
+member state and every move between members is certified).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from planner.cmap import TOL_MM
+from planner.collision import CollisionChecker
+from planner.grid import JointGrid
+
+
+class LazyMap:
+    """On-demand collision-map values for one grid and checker (module docstring)."""
+
+    def __init__(
+        self, grid: JointGrid, checker: CollisionChecker, move_bound_mm: float, top: int
+    ) -> None:
+        self.grid = grid
+        self.checker = checker
+        self.move_bound_mm = move_bound_mm
+        self.top = top
+        self.shape = np.array(grid.shape)
+        self.n_pairs = len(checker.pairs)
+        self.exact_states = 0
+        self.evaluations = 0
+        self._lipschitz = checker.pair_lipschitz_mm_per_rad
+        self._v = np.full(grid.size, np.nan)
+        self._levels = {
+            level: _Level(self._extent(level), self.n_pairs) for level in range(1, top + 1)
+        }
+
+    def _extent(self, level: int) -> np.ndarray:
+        return -(-self.shape // (1 << level))
+
+    def values(self, states: np.ndarray) -> np.ndarray:
+        """The map's value (mm) at grid states (S, 3), evaluated on first request."""
+        flat = np.ravel_multi_index(tuple(np.asarray(states).T), self.grid.shape)
+        todo = np.unique(flat[np.isnan(self._v[flat])])
+        if len(todo):
+            self._evaluate_states(todo)
+        return self._v[flat]
+
+    def classify(self, level: int, blocks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(blocked, free) for blocks (B, 3) of a level ≥ 1 (module docstring)."""
+        keys = np.ravel_multi_index(tuple(np.asarray(blocks).T), tuple(self._extent(level)))
+        self._visit(level, np.unique(keys))
+        lv = self._levels[level]
+        blocked = lv.blocked[keys]
+        return blocked, ~blocked & (lv.low[keys] >= self.move_bound_mm / 2.0)
+
+    def _visit(self, level: int, keys: np.ndarray) -> None:
+        """Decide the pairs of the not yet seen blocks ``keys`` (unique flat keys) of a level."""
+        lv = self._levels[level]
+        new = keys[~lv.seen[keys]]
+        if len(new) == 0:
+            return
+        blocks = np.stack(np.unravel_index(new, tuple(lv.extent)), axis=-1)
+        if level < self.top:
+            parent = self._levels[level + 1]
+            up = np.ravel_multi_index(tuple((blocks >> 1).T), tuple(parent.extent))
+            self._visit(level + 1, np.unique(up))
+            lv.open[new] = parent.open[up] & ~parent.blocked[up, None]
+            lv.closed[new] = parent.closed[up]
+            lv.blocked[new] = parent.blocked[up]
+        size = 1 << level
+        lo = blocks * size
+        hi = np.minimum(lo + size, self.shape) - 1
+        half_rad = np.radians((hi - lo) / 2.0 * self.grid.step_deg)
+        low = lv.closed[new].copy()
+        live = np.flatnonzero(lv.open[new].any(axis=1))
+        if len(live):
+            cores = self.checker.cores(self.grid.to_deg((lo[live] + hi[live]) / 2.0))
+            reach = half_rad[live] @ self._lipschitz.T
+            rows_open = lv.open[new[live]]
+            for p in range(self.n_pairs):
+                rows = np.flatnonzero(rows_open[:, p])
+                if len(rows) == 0:
+                    continue
+                self.evaluations += len(rows)
+                c = self.checker.core_clearance(cores, p, rows)
+                r = reach[rows, p]
+                hit = c + r < -TOL_MM
+                far = c - r >= self.move_bound_mm + TOL_MM
+                at = new[live[rows]]
+                lv.blocked[at[hit]] = True
+                done = hit | far
+                closed_value = np.where(hit, c + r, c - r)
+                lv.closed[at[done]] = np.minimum(lv.closed[at[done]], closed_value[done])
+                lv.open[at[done], p] = False
+                low[live[rows]] = np.minimum(low[live[rows]], c - r)
+        lv.low[new] = low
+        lv.seen[new] = True
+
+    def _evaluate_states(self, flat: np.ndarray) -> None:
+        states = np.stack(np.unravel_index(flat, self.grid.shape), axis=-1)
+        if self.top == 0:
+            value = np.full(len(flat), np.inf)
+            open_ = np.ones((len(flat), self.n_pairs), dtype=bool)
+        else:
+            lv = self._levels[1]
+            up = np.ravel_multi_index(tuple((states >> 1).T), tuple(lv.extent))
+            self._visit(1, np.unique(up))
+            value = lv.closed[up].copy()
+            open_ = lv.open[up] & ~lv.blocked[up, None]
+        live = np.flatnonzero(open_.any(axis=1))
+        if len(live):
+            self.exact_states += len(live)
+            cores = self.checker.cores(self.grid.to_deg(states[live]))
+            for p in range(self.n_pairs):
+                rows = np.flatnonzero(open_[live, p])
+                if len(rows):
+                    self.evaluations += len(rows)
+                    c = self.checker.core_clearance(cores, p, rows)
+                    value[live[rows]] = np.minimum(value[live[rows]], c)
+        self._v[flat] = value
+
+
+class _Level:
+    """What is known about the blocks of one level, flat by block key."""
+
+    def __init__(self, extent: np.ndarray, n_pairs: int) -> None:
+        n = int(np.prod(extent))
+        self.extent = extent
+        self.seen = np.zeros(n, dtype=bool)
+        self.blocked = np.zeros(n, dtype=bool)
+        self.open = np.ones((n, n_pairs), dtype=bool)
+        self.closed = np.full(n, np.inf)  # least contribution of the decided pairs
+        self.low = np.full(n, np.inf)  # least lower bound of all pairs over the block
