@@ -51,10 +51,10 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy import ndimage
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
+from planner.cells import CellGraph
 from planner.collision import CollisionChecker
 from planner.grid import JointGrid, action_moves, path_cost_mm
 from planner.lazymap import LazyMap
@@ -72,9 +72,12 @@ from planner.problem import PlanningProblem
 TOP_BLOCKS = 8
 MIXED_ENTRY_FACTOR = 2.0  # chord multiplier for entering a mixed cluster on a coarse level
 CORRIDOR_BUDGET = 2500  # states: a corridor is widened by one cluster while it stays below this
-CUT_LEVEL = 2  # blocks of 4 states per joint: the unit a failed corridor grows by
-REFINE_ROUNDS = 5  # cut dilations of 1, 2, 4, 8, 16 blocks
-REFINE_BUDGET = 0.04  # of the grid's states: beyond this the exact search is cheaper
+TUBE_STATES = 2  # a found path is straightened in the states this close to it
+STRAIGHTEN_ROUNDS = 4
+STRAIGHTEN_GAIN = 0.002
+REROUTE_CELLS = 40_000  # blocks: past this many the exact search is cheaper
+REROUTE_ROUNDS = 400
+ROUTE_ENTRY_FACTOR = 1.5  # chord multiplier for entering a mixed block while rerouting
 NEIGHBOURS = np.array([m for m in itertools.product((-1, 0, 1), repeat=3) if any(m)])
 
 
@@ -195,86 +198,50 @@ def solve_hmdp(
             corridor = h.neighbours(level, path)
         sub, sub_mixed = _solve_level(h, below, kids, start, goal, result)
         if sub is None:
-            result.path = refine_at_cut(h, _states_of(h, below, kids), start, goal, result)
+            result.path = reroute(h, start, goal, result)
             return result
         path, mixed = sub, sub_mixed
         level = below
-    result.path = path
+    result.path = _straighten(h, path, start, goal, result)
     return result
 
 
-def refine_at_cut(
-    h: Hierarchy, corridor: np.ndarray, start: np.ndarray, goal: np.ndarray, result: HierarchyResult
+def reroute(
+    h: Hierarchy, start: np.ndarray, goal: np.ndarray, result: HierarchyResult
 ) -> np.ndarray | None:
-    """Grow a failed level-0 corridor (bool grid) where it failed, until it holds a path.
-
-    The cut is where the start's and the goal's sides of the corridor meet obstacle states
-    (the faces of the wall that closed the corridor): the CUT_LEVEL blocks holding states of
-    either side next to a colliding corridor state, dilated by 1, 2, 4, … blocks, join the
-    corridor (if no side touches an obstacle, the blocks of side states on the corridor's edge
-    do). The work follows the passage. Gives up (None: the caller runs the exact search) past
-    REFINE_BUDGET of the grid or REFINE_ROUNDS rounds; a found path is straightened once in a
-    corridor one block around it.
-    """
-    grid_size = h.grid.size
-    for rho in (1 << k for k in range(REFINE_ROUNDS)):
-        states = np.argwhere(corridor)
-        if len(states) > REFINE_BUDGET * grid_size:
-            return None
-        result.refined += 1
-        sides: dict[str, np.ndarray] = {}
-        path, _ = _solve_level(h, 0, states, start, goal, result, sides)
-        if path is not None:
-            return _straighten(h, path, start, goal, result)
-        if "free" not in sides:
-            return None
-        reached = sides["from_start"] | sides["to_goal"]
-        blocked = np.zeros(h.grid.shape, dtype=bool)
-        blocked[tuple(states[~sides["free"]].T)] = True
-        touching = _next_to(blocked)[tuple(states.T)] & reached
-        if not touching.any():
-            touching = _next_to(~corridor)[tuple(states.T)] & reached
-        cut = np.zeros(tuple(h.extent(CUT_LEVEL)), dtype=bool)
-        cut[tuple((states[touching] >> CUT_LEVEL).T)] = True
-        cut = ndimage.binary_dilation(cut, structure=np.ones((3, 3, 3)), iterations=rho)
-        grown = corridor | _upsample(cut, CUT_LEVEL, h.grid.shape)
-        if grown.sum() == corridor.sum():
-            return None
-        corridor = grown
-    return None
+    """A path through blocks refined along the route (planner.cells), or None past the budget."""
+    moves = action_moves(h.problem.actions, h.problem.joint2_sense)
+    graph = CellGraph(h.grid, h.problem.robot, h.lazy, moves, ROUTE_ENTRY_FACTOR)
+    route = graph.route(start, goal, REROUTE_CELLS, REROUTE_ROUNDS)
+    result.refined = route.rounds
+    result.stats.update(reroute_rounds=route.rounds, reroute_cells=route.cells)
+    if route.states is None:
+        return None
+    path, _ = _solve_level(h, 0, route.states, start, goal, result)
+    return None if path is None else _straighten(h, path, start, goal, result)
 
 
 def _straighten(
     h: Hierarchy, path: np.ndarray, start: np.ndarray, goal: np.ndarray, result: HierarchyResult
 ) -> np.ndarray:
-    """The better of a path and the best path in a corridor one CUT_LEVEL block around it."""
-    tube = np.zeros(tuple(h.extent(CUT_LEVEL)), dtype=bool)
-    tube[tuple((path >> CUT_LEVEL).T)] = True
-    tube = ndimage.binary_dilation(tube, structure=np.ones((3, 3, 3)))
-    states = np.argwhere(_upsample(tube, CUT_LEVEL, h.grid.shape))
-    better, _ = _solve_level(h, 0, states, start, goal, result)
-    if better is None:
-        return path
-    cost = path_cost_mm(h.problem.robot, h.grid.to_deg(better))
-    return better if cost < path_cost_mm(h.problem.robot, h.grid.to_deg(path)) else path
-
-
-def _states_of(h: Hierarchy, level: int, blocks: np.ndarray) -> np.ndarray:
-    """The grid states (bool grid) inside blocks (B, 3) of a level."""
-    mask = np.zeros(tuple(h.extent(level)), dtype=bool)
-    mask[tuple(blocks.T)] = True
-    return _upsample(mask, level, h.grid.shape)
-
-
-def _upsample(mask: np.ndarray, level: int, shape: tuple[int, ...]) -> np.ndarray:
-    size = 1 << level
-    fine = mask.repeat(size, 0).repeat(size, 1).repeat(size, 2)
-    return fine[: shape[0], : shape[1], : shape[2]]
-
-
-def _next_to(mask: np.ndarray) -> np.ndarray:
-    """States with a 26-neighbour in mask."""
-    return ndimage.binary_dilation(mask, structure=np.ones((3, 3, 3)))
+    """Shorten a path by re-solving in a tube of TUBE_STATES states around it, while that gains
+    more than STRAIGHTEN_GAIN (at most STRAIGHTEN_ROUNDS times): a local optimum of the grid."""
+    span = np.arange(-TUBE_STATES, TUBE_STATES + 1)
+    ball = np.stack(np.meshgrid(span, span, span, indexing="ij"), -1).reshape(-1, 3)
+    cost = path_cost_mm(h.problem.robot, h.grid.to_deg(path))
+    for _ in range(STRAIGHTEN_ROUNDS):
+        tube = _unique_rows((path[:, None, :] + ball).reshape(-1, 3))
+        tube = tube[np.all((tube >= 0) & (tube < h.shape), axis=1)]
+        better, _ = _solve_level(h, 0, tube, start, goal, result)
+        if better is None:
+            break
+        better_cost = path_cost_mm(h.problem.robot, h.grid.to_deg(better))
+        if better_cost >= cost:
+            break
+        path, gain, cost = better, 1.0 - better_cost / cost, better_cost
+        if gain < STRAIGHTEN_GAIN:
+            break
+    return path
 
 
 def _solve_level(

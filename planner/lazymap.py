@@ -43,7 +43,8 @@ class LazyMap:
         self.exact_states = 0
         self.evaluations = 0
         self._lipschitz = checker.pair_lipschitz_mm_per_rad
-        self._v = np.full(grid.size, np.nan)
+        self._v = np.empty(grid.size)
+        self._known = np.zeros(grid.size, dtype=bool)
         self._levels = {
             level: _Level(self._extent(level), self.n_pairs) for level in range(1, top + 1)
         }
@@ -54,7 +55,7 @@ class LazyMap:
     def values(self, states: np.ndarray) -> np.ndarray:
         """The map's value (mm) at grid states (S, 3), evaluated on first request."""
         flat = np.ravel_multi_index(tuple(np.asarray(states).T), self.grid.shape)
-        todo = np.unique(flat[np.isnan(self._v[flat])])
+        todo = np.unique(flat[~self._known[flat]])
         if len(todo):
             self._evaluate_states(todo)
         return self._v[flat]
@@ -81,6 +82,9 @@ class LazyMap:
             lv.open[new] = parent.open[up] & ~parent.blocked[up, None]
             lv.closed[new] = parent.closed[up]
             lv.blocked[new] = parent.blocked[up]
+        else:
+            lv.open[new] = True
+            lv.closed[new] = np.inf
         size = 1 << level
         lo = blocks * size
         hi = np.minimum(lo + size, self.shape) - 1
@@ -132,6 +136,7 @@ class LazyMap:
                     c = self.checker.core_clearance(cores, p, rows)
                     value[live[rows]] = np.minimum(value[live[rows]], c)
         self._v[flat] = value
+        self._known[flat] = True
 
 
 class _Level:
@@ -142,6 +147,6 @@ class _Level:
         self.extent = extent
         self.seen = np.zeros(n, dtype=bool)
         self.blocked = np.zeros(n, dtype=bool)
-        self.open = np.ones((n, n_pairs), dtype=bool)
-        self.closed = np.full(n, np.inf)  # least contribution of the decided pairs
-        self.low = np.full(n, np.inf)  # least lower bound of all pairs over the block
+        self.open = np.zeros((n, n_pairs), dtype=bool)  # pairs still undecided, once seen
+        self.closed = np.empty(n)  # least contribution of the decided pairs, once seen
+        self.low = np.empty(n)  # least lower bound of all pairs over the block, once seen
