@@ -33,15 +33,20 @@ neighbours of the mixed ones (room to get round obstacles). It is solved by valu
 towards the goal's child, which is solving the sub-MDPs from the last to the first with the
 successor's values as their terminal values (``planner.mdp.solve_sparse``: label-setting order
 for the deterministic model, Jacobi sweeps for the stochastic one). At level 0 the states are grid
-nodes with exact clearances and certified moves. Only those corridor states are ever
-collision-checked, lazily (planner.lazymap: the collision map's values, evaluated only for the
-pairs a state's block leaves open; the coarse levels' classification comes from the same
-blocks). If a corridor has no path (an optimistic coarse level was wrong), it is
-refined where it failed (``refine_at_cut``): at level 0, the blocks where the start's and the
-goal's sides of the corridor touch obstacle states join it, dilated further each round, so the
-work follows the narrow passage instead of the grid. If that stays without a path past a budget,
-the planner falls back to the exact search (planner.search), so the HMDP never misses a path
-that exists (``stats["fallback"]`` reports it).
+nodes with the collision map's values and certified moves. Only those corridor states are ever
+collision-checked, lazily (planner.lazymap: the map's values, evaluated only for the pairs a
+state's block leaves open; the coarse levels' classification comes from the same blocks). A
+found path is straightened: re-solved in a tube of ``TUBE_STATES`` states around it while that
+shortens it.
+
+If a corridor has no path (an optimistic coarse level went the wrong way round an obstacle, or a
+passage is narrower than its clusters), the route is searched again on clusters of mixed sizes,
+split only where the route runs (``reroute``, planner.cells): the work follows the passages the
+route tries, not the grid. Its route's states are solved at level 0 and straightened. Past a
+budget (clusters: ``REROUTE_CELLS`` of the grid's states; ``REROUTE_ROUNDS`` rounds), or when
+the clusters leave no route, the planner falls back to the exact search (planner.search), which
+finds the path or proves and explains that there is none (``stats["fallback"]``): the HMDP's
+answers about feasibility are the exact search's, and its extra work is bounded.
 """
 
 from __future__ import annotations
@@ -51,17 +56,13 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import dijkstra
 
 from planner.cells import CellGraph
 from planner.collision import CollisionChecker
 from planner.grid import JointGrid, action_moves, path_cost_mm
 from planner.lazymap import LazyMap
 from planner.mdp import (
-    REACHED_ABOVE,
     Shaping,
-    SparseMDP,
     TransitionModel,
     build_sparse,
     greedy_sparse,
@@ -75,8 +76,8 @@ CORRIDOR_BUDGET = 2500  # states: a corridor is widened by one cluster while it 
 TUBE_STATES = 2  # a found path is straightened in the states this close to it
 STRAIGHTEN_ROUNDS = 4
 STRAIGHTEN_GAIN = 0.002
-REROUTE_CELLS = 40_000  # blocks: past this many the exact search is cheaper
-REROUTE_ROUNDS = 400
+REROUTE_CELLS = 0.02  # of the grid's states: past this many clusters the exact search is cheaper
+REROUTE_ROUNDS = 150
 ROUTE_ENTRY_FACTOR = 1.5  # chord multiplier for entering a mixed block while rerouting
 NEIGHBOURS = np.array([m for m in itertools.product((-1, 0, 1), repeat=3) if any(m)])
 
@@ -170,8 +171,8 @@ def solve_hmdp(
 ) -> HierarchyResult:
     """Plan from grid node start to grid node goal through the hierarchy (module docstring).
 
-    ``result.path`` is None when the top level or the refinement at the cut finds no path; the
-    caller then runs the exact search.
+    ``result.path`` is None when the top level or the rerouting finds no path; the caller then
+    runs the exact search.
     """
     h = Hierarchy(problem, grid, checker)
     level = h.top
@@ -194,8 +195,6 @@ def solve_hmdp(
         if len(kids) > CORRIDOR_BUDGET:
             corridor = _unique_rows(np.vstack([path, h.neighbours(level, path[mixed])]))
             kids = h.children(level, corridor)
-        else:
-            corridor = h.neighbours(level, path)
         sub, sub_mixed = _solve_level(h, below, kids, start, goal, result)
         if sub is None:
             result.path = reroute(h, start, goal, result)
@@ -212,7 +211,7 @@ def reroute(
     """A path through blocks refined along the route (planner.cells), or None past the budget."""
     moves = action_moves(h.problem.actions, h.problem.joint2_sense)
     graph = CellGraph(h.grid, h.problem.robot, h.lazy, moves, ROUTE_ENTRY_FACTOR)
-    route = graph.route(start, goal, REROUTE_CELLS, REROUTE_ROUNDS)
+    route = graph.route(start, goal, int(REROUTE_CELLS * h.grid.size), REROUTE_ROUNDS)
     result.refined = route.rounds
     result.stats.update(reroute_rounds=route.rounds, reroute_cells=route.cells)
     if route.states is None:
@@ -251,13 +250,11 @@ def _solve_level(
     start: np.ndarray,
     goal: np.ndarray,
     result: HierarchyResult,
-    sides: dict[str, np.ndarray] | None = None,
 ) -> tuple[np.ndarray | None, np.ndarray]:
     """Value iteration over the given blocks of one level (blocked ones dropped).
 
     Returns the greedy block path from the start's block to the goal's (or None) and, per
-    path block, whether it is mixed. At level 0 ``sides`` (if given) receives, per state,
-    ``free``, ``to_goal`` (can reach the goal) and ``from_start`` (reachable from the start).
+    path block, whether it is mixed.
     """
     lo, hi = h.block_range(level, blocks)
     centre = h.grid.to_deg((lo + hi) / 2.0)
@@ -284,23 +281,13 @@ def _solve_level(
         mdp = build_sparse(
             blocks, centre, free, g, model, h.problem, h.shaping, entry_factor=factor
         )
-    v, sweeps, q = solve_sparse(mdp, h.problem.epsilon, order="label")
+    _, sweeps, q = solve_sparse(mdp, h.problem.epsilon, order="label")
     result.sweeps.append(sweeps)
-    if sides is not None and level == 0:
-        sides.update(free=free, to_goal=v > REACHED_ABOVE, from_start=_reached_from(mdp, s))
     order = greedy_sparse(mdp, q, s, max_steps=len(blocks))
     if order is None:
         return None, mixed[:0]
     order_arr = np.array(order)
     return blocks[order_arr], mixed[order_arr]
-
-
-def _reached_from(mdp: SparseMDP, s: int) -> np.ndarray:
-    """States reachable from state s by the MDP's available moves."""
-    n = len(mdp.const)
-    src, act = np.nonzero(mdp.const > REACHED_ABOVE)
-    graph = csr_matrix((np.ones(len(src)), (src, mdp.dst[src, act, 0])), shape=(n, n))
-    return np.isfinite(dijkstra(graph, indices=s, unweighted=True))
 
 
 def _unique_rows(rows: np.ndarray) -> np.ndarray:

@@ -1,17 +1,22 @@
-"""The HMDP against Dijkstra on coarse grids, and the structure of its hierarchy."""
+"""The HMDP against Dijkstra on coarse grids, the structure of its hierarchy, its on-demand
+collision map and its rerouting on clusters refined along the route."""
 
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from planner import PlanningProblem, plan
+from planner.cells import CellGraph
 from planner.collision import CollisionChecker
-from planner.grid import JointGrid
-from planner.hmdp import Hierarchy, solve_hmdp
+from planner.grid import JointGrid, action_moves
+from planner.hmdp import ROUTE_ENTRY_FACTOR, Hierarchy, solve_hmdp
 from planner.kinematics import Palletizer
 from planner.obstacles import Box, Sphere
+from planner.scenes import random_cell, wall_scene
+from planner.search import exact_search
 from planner.verify import verify_path
 
 ROBOT = Palletizer()
@@ -107,3 +112,50 @@ def test_hmdp_and_flat_mdp_share_the_stochastic_model() -> None:
     hier, flat = plan(pb, "hmdp"), plan(pb, "mdp")
     assert hier.feasible and flat.feasible
     assert verify_path(pb, hier.path_deg).ok and verify_path(pb, flat.path_deg).ok
+
+
+@settings(max_examples=6, deadline=None, derandomize=True)
+@given(st.sampled_from([random_cell, wall_scene]), st.integers(0, 1000))
+def test_lazy_map_values_decide_every_state_and_move_like_the_exact_clearance(make, seed) -> None:
+    pb = make(seed).problem(1.0)
+    grid = JointGrid.for_robot(ROBOT, 1.0)
+    checker = CollisionChecker(ROBOT, pb.obstacles, pb.margin_mm)
+    h = Hierarchy(pb, grid, checker)
+    states = np.random.default_rng(seed).integers(0, grid.shape, (1500, 3))
+    v = h.state_clearance(states)
+    c = checker.clearance(grid.to_deg(states))
+    mb = h.move_bound_mm
+    assert np.array_equal(v < 0, c < 0)
+    near = (c >= 0) & (c < mb)
+    np.testing.assert_allclose(v[near], c[near], rtol=0, atol=1e-9)
+    assert np.all(v[c >= mb] >= mb)
+    assert np.array_equal(h.state_clearance(states), v)  # remembered, not re-evaluated
+
+
+@pytest.mark.slow
+@settings(max_examples=6, deadline=None, derandomize=True)
+@given(st.sampled_from([random_cell, wall_scene]), st.integers(0, 20))
+def test_clusters_refined_along_the_route_leave_no_route_only_when_there_is_no_path(
+    make, seed
+) -> None:
+    pb = make(seed).problem(3.0)
+    grid = JointGrid.for_robot(ROBOT, 3.0)
+    checker = CollisionChecker(ROBOT, pb.obstacles, pb.margin_mm)
+    start, goal = grid.nearest(pb.start_deg), grid.nearest(pb.goal_deg)
+    h = Hierarchy(pb, grid, checker)
+    graph = CellGraph(grid, ROBOT, h.lazy, action_moves(), ROUTE_ENTRY_FACTOR)
+    route = graph.route(start, goal, grid.size, grid.size)  # no budget: it ends on its own
+    exact = exact_search(pb, start, goal, checker)
+    if route.states is None:
+        assert exact.path is None
+    else:
+        inside = {tuple(s) for s in route.states}
+        assert tuple(start) in inside and tuple(goal) in inside
+
+
+def test_a_closed_corridor_is_rerouted_through_the_door_without_the_exact_search() -> None:
+    pb = wall_scene(3).problem(2.0)
+    hier, exact = plan(pb, "hmdp"), plan(pb, "astar")
+    assert hier.feasible and hier.stats["reroute_rounds"] > 0 and "fallback" not in hier.stats
+    assert verify_path(pb, hier.path_deg).ok
+    assert exact.path_cost_mm - 1e-6 <= hier.path_cost_mm <= 1.05 * exact.path_cost_mm
