@@ -77,7 +77,7 @@ TUBE_STATES = 2  # a found path is straightened in the states this close to it
 STRAIGHTEN_ROUNDS = 4
 STRAIGHTEN_GAIN = 0.002
 REROUTE_CELLS = 0.02  # of the grid's states: past this many clusters the exact search is cheaper
-REROUTE_ROUNDS = 150
+REROUTE_ROUNDS = 200
 ROUTE_ENTRY_FACTOR = 1.5  # chord multiplier for entering a mixed block while rerouting
 NEIGHBOURS = np.array([m for m in itertools.product((-1, 0, 1), repeat=3) if any(m)])
 

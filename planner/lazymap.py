@@ -43,8 +43,7 @@ class LazyMap:
         self.exact_states = 0
         self.evaluations = 0
         self._lipschitz = checker.pair_lipschitz_mm_per_rad
-        self._v = np.empty(grid.size)
-        self._known = np.zeros(grid.size, dtype=bool)
+        self._v = np.full(grid.size, np.nan)  # written in full now: cheaper than page faults later
         self._levels = {
             level: _Level(self._extent(level), self.n_pairs) for level in range(1, top + 1)
         }
@@ -55,7 +54,7 @@ class LazyMap:
     def values(self, states: np.ndarray) -> np.ndarray:
         """The map's value (mm) at grid states (S, 3), evaluated on first request."""
         flat = np.ravel_multi_index(tuple(np.asarray(states).T), self.grid.shape)
-        todo = np.unique(flat[~self._known[flat]])
+        todo = np.unique(flat[np.isnan(self._v[flat])])
         if len(todo):
             self._evaluate_states(todo)
         return self._v[flat]
@@ -136,7 +135,6 @@ class LazyMap:
                     c = self.checker.core_clearance(cores, p, rows)
                     value[live[rows]] = np.minimum(value[live[rows]], c)
         self._v[flat] = value
-        self._known[flat] = True
 
 
 class _Level:
