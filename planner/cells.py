@@ -81,18 +81,24 @@ class CellGraph:
         self._join(first, first)
 
     def route(
-        self, start: np.ndarray, goal: np.ndarray, max_cells: int, max_rounds: int
+        self, start: np.ndarray, goal: np.ndarray, max_cells: int, max_work: int
     ) -> CellRoute:
-        """Refine until the route holds no mixed block; None past the budgets or without one."""
-        for rounds in range(1, max_rounds + 1):
+        """Refine until the route holds no mixed block; None without a route or past the
+        budgets: ``max_cells`` blocks at once, ``max_work`` blocks searched over all rounds
+        (each round's Dijkstra and split cost about as much as the blocks it holds)."""
+        work, rounds = 0, 0
+        while work <= max_work:
+            rounds += 1
+            cells = int(self.alive.sum())
+            work += cells
             path = self._shortest(start, goal)
-            if path is None or self.alive.sum() > max_cells:
-                return CellRoute(None, rounds, int(self.alive.sum()))
+            if path is None or cells > max_cells:
+                return CellRoute(None, rounds, cells)
             split = path[self.mixed[path]]
             if len(split) == 0:
-                return CellRoute(self._states(path), rounds, int(self.alive.sum()))
+                return CellRoute(self._states(path), rounds, cells)
             self._split(split)
-        return CellRoute(None, max_rounds, int(self.alive.sum()))
+        return CellRoute(None, rounds, int(self.alive.sum()))
 
     def _add(self, level: int, blocks: np.ndarray) -> np.ndarray:
         """Add the non-blocked blocks (B, 3) of a level; returns their cell ids."""

@@ -43,7 +43,7 @@ If a corridor has no path (an optimistic coarse level went the wrong way round a
 passage is narrower than its clusters), the route is searched again on clusters of mixed sizes,
 split only where the route runs (``reroute``, planner.cells): the work follows the passages the
 route tries, not the grid. Its route's states are solved at level 0 and straightened. Past a
-budget (clusters: ``REROUTE_CELLS`` of the grid's states; ``REROUTE_ROUNDS`` rounds), or when
+budget (``REROUTE_CELLS`` and ``REROUTE_WORK``, fractions of the grid's states), or when
 the clusters leave no route, the planner falls back to the exact search (planner.search), which
 finds the path or proves and explains that there is none (``stats["fallback"]``): the HMDP's
 answers about feasibility are the exact search's, and its extra work is bounded.
@@ -77,7 +77,7 @@ TUBE_STATES = 2  # a found path is straightened in the states this close to it
 STRAIGHTEN_ROUNDS = 4
 STRAIGHTEN_GAIN = 0.002
 REROUTE_CELLS = 0.02  # of the grid's states: past this many clusters the exact search is cheaper
-REROUTE_ROUNDS = 200
+REROUTE_WORK = 0.25  # of the grid's states: clusters searched, summed over the rounds
 ROUTE_ENTRY_FACTOR = 1.5  # chord multiplier for entering a mixed block while rerouting
 NEIGHBOURS = np.array([m for m in itertools.product((-1, 0, 1), repeat=3) if any(m)])
 
@@ -211,7 +211,8 @@ def reroute(
     """A path through blocks refined along the route (planner.cells), or None past the budget."""
     moves = action_moves(h.problem.actions, h.problem.joint2_sense)
     graph = CellGraph(h.grid, h.problem.robot, h.lazy, moves, ROUTE_ENTRY_FACTOR)
-    route = graph.route(start, goal, int(REROUTE_CELLS * h.grid.size), REROUTE_ROUNDS)
+    size = h.grid.size
+    route = graph.route(start, goal, int(REROUTE_CELLS * size), int(REROUTE_WORK * size))
     result.refined = route.rounds
     result.stats.update(reroute_rounds=route.rounds, reroute_cells=route.cells)
     if route.states is None:

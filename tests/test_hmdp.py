@@ -144,7 +144,7 @@ def test_clusters_refined_along_the_route_leave_no_route_only_when_there_is_no_p
     start, goal = grid.nearest(pb.start_deg), grid.nearest(pb.goal_deg)
     h = Hierarchy(pb, grid, checker)
     graph = CellGraph(grid, ROBOT, h.lazy, action_moves(), ROUTE_ENTRY_FACTOR)
-    route = graph.route(start, goal, grid.size, grid.size)  # no budget: it ends on its own
+    route = graph.route(start, goal, grid.size, 10**12)  # no budget: it ends on its own
     exact = exact_search(pb, start, goal, checker)
     if route.states is None:
         assert exact.path is None
