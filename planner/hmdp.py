@@ -33,13 +33,20 @@ neighbours of the mixed ones (room to get round obstacles). It is solved by valu
 towards the goal's child, which is solving the sub-MDPs from the last to the first with the
 successor's values as their terminal values (``planner.mdp.solve_sparse``: label-setting order
 for the deterministic model, Jacobi sweeps for the stochastic one). At level 0 the states are grid
-nodes with exact clearances and certified moves. Only those corridor states are ever
-collision-checked. If a corridor has no path (an optimistic coarse level was wrong), it is
-refined where it failed (``refine_at_cut``): at level 0, the blocks where the start's and the
-goal's sides of the corridor touch obstacle states join it, dilated further each round, so the
-work follows the narrow passage instead of the grid. If that stays without a path past a budget,
-the planner falls back to the exact search (planner.search), so the HMDP never misses a path
-that exists (``stats["fallback"]`` reports it).
+nodes with the collision map's values and certified moves. Only those corridor states are ever
+collision-checked, lazily (planner.lazymap: the map's values, evaluated only for the pairs a
+state's block leaves open; the coarse levels' classification comes from the same blocks). A
+found path is straightened: re-solved in a tube of ``TUBE_STATES`` states around it while that
+shortens it.
+
+If a corridor has no path (an optimistic coarse level went the wrong way round an obstacle, or a
+passage is narrower than its clusters), the route is searched again on clusters of mixed sizes,
+split only where the route runs (``reroute``, planner.cells): the work follows the passages the
+route tries, not the grid. Its route's states are solved at level 0 and straightened. Past a
+budget (``REROUTE_CELLS`` and ``REROUTE_WORK``, fractions of the grid's states), or when
+the clusters leave no route, the planner falls back to the exact search (planner.search), which
+finds the path or proves and explains that there is none (``stats["fallback"]``): the HMDP's
+answers about feasibility are the exact search's, and its extra work is bounded.
 """
 
 from __future__ import annotations
@@ -49,17 +56,13 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy import ndimage
-from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import dijkstra
 
-from planner.cmap import collision_map
+from planner.cells import CellGraph
 from planner.collision import CollisionChecker
 from planner.grid import JointGrid, action_moves, path_cost_mm
+from planner.lazymap import LazyMap
 from planner.mdp import (
-    REACHED_ABOVE,
     Shaping,
-    SparseMDP,
     TransitionModel,
     build_sparse,
     greedy_sparse,
@@ -70,10 +73,12 @@ from planner.problem import PlanningProblem
 TOP_BLOCKS = 8
 MIXED_ENTRY_FACTOR = 2.0  # chord multiplier for entering a mixed cluster on a coarse level
 CORRIDOR_BUDGET = 2500  # states: a corridor is widened by one cluster while it stays below this
-CUT_LEVEL = 2  # blocks of 4 states per joint: the unit a failed corridor grows by
-REFINE_ROUNDS = 5  # cut dilations of 1, 2, 4, 8, 16 blocks
-REFINE_BUDGET = 0.04  # of the grid's states: beyond this the exact search is cheaper
-MAP_ABOVE = 0.01  # of the grid's states: larger corridors read the scene's collision map
+TUBE_STATES = 2  # a found path is straightened in the states this close to it
+STRAIGHTEN_ROUNDS = 4
+STRAIGHTEN_GAIN = 0.002
+REROUTE_CELLS = 0.02  # of the grid's states: past this many clusters the exact search is cheaper
+REROUTE_WORK = 0.25  # of the grid's states: clusters searched, summed over the rounds
+ROUTE_ENTRY_FACTOR = 1.5  # chord multiplier for entering a mixed block while rerouting
 NEIGHBOURS = np.array([m for m in itertools.product((-1, 0, 1), repeat=3) if any(m)])
 
 
@@ -105,35 +110,12 @@ class Hierarchy:
         self.move_bound_mm = float(checker.displacement_bound_mm(moves * grid.step_deg).max())
         self.level_models = {0: TransitionModel.for_problem(problem)}
         self.shaping = Shaping.for_problem(problem)
-        self._clearance: np.ndarray | None = None
-        self._from_map = False
-
-    def uses_map(self) -> bool:
-        return self._clearance is not None and self._from_map
-
-    def use_map(self, start: np.ndarray, goal: np.ndarray) -> bool:
-        """Switch level 0 to the scene's cached collision maps (planner.cmap), which the exact
-        search reuses; False (and no switch) if the free-state map already proves no path."""
-        labels = collision_map(self.problem, self.checker, kind="states").labels()
-        s, g = labels[tuple(start)], labels[tuple(goal)]
-        if s == 0 or s != g:
-            return False
-        self._clearance = collision_map(self.problem, self.checker, kind="moves").v
-        self._from_map = True
-        return True
+        self.lazy = LazyMap(grid, checker, self.move_bound_mm, self.top)
 
     def state_clearance(self, states: np.ndarray) -> np.ndarray:
-        """Clearance (mm) of grid states (S, 3), each computed once per problem (refinement
-        rounds and the straightening solve revisit the same states)."""
-        if self._clearance is None:
-            self._clearance = np.full(self.grid.shape, np.nan)
-        idx = tuple(states.T)
-        known = self._clearance[idx]
-        todo = np.isnan(known)
-        if todo.any() and not self._from_map:
-            known[todo] = self.checker.clearance(self.grid.to_deg(states[todo]))
-            self._clearance[tuple(states[todo].T)] = known[todo]
-        return known
+        """The collision map's values (mm) at grid states (S, 3), each evaluated once per
+        problem, and only for the pairs their block leaves open (planner.lazymap)."""
+        return self.lazy.values(states)
 
     def extent(self, level: int) -> np.ndarray:
         """Number of blocks per joint at a level."""
@@ -161,13 +143,8 @@ class Hierarchy:
     def classify(self, level: int, blocks: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(centre_deg, blocked, mixed) for blocks (B, 3) at a level ≥ 1."""
         lo, hi = self.block_range(level, blocks)
-        centre = self.grid.to_deg((lo + hi) / 2.0)
-        half = (hi - lo) / 2.0 * self.grid.step_deg
-        reach = self.checker.displacement_bound_mm(half)
-        clearance = self.checker.clearance(centre)
-        blocked = clearance + reach < 0
-        free = clearance - reach >= self.move_bound_mm / 2.0
-        return centre, blocked, ~blocked & ~free
+        blocked, free = self.lazy.classify(level, blocks)
+        return self.grid.to_deg((lo + hi) / 2.0), blocked, ~blocked & ~free
 
     def children(self, level: int, blocks: np.ndarray) -> np.ndarray:
         """The level−1 blocks inside distinct blocks (B, 3) of a level that lie in the grid."""
@@ -194,8 +171,8 @@ def solve_hmdp(
 ) -> HierarchyResult:
     """Plan from grid node start to grid node goal through the hierarchy (module docstring).
 
-    ``result.path`` is None when the top level or the refinement at the cut finds no path; the
-    caller then runs the exact search.
+    ``result.path`` is None when the top level or the rerouting finds no path; the caller then
+    runs the exact search.
     """
     h = Hierarchy(problem, grid, checker)
     level = h.top
@@ -218,94 +195,53 @@ def solve_hmdp(
         if len(kids) > CORRIDOR_BUDGET:
             corridor = _unique_rows(np.vstack([path, h.neighbours(level, path[mixed])]))
             kids = h.children(level, corridor)
-        else:
-            corridor = h.neighbours(level, path)
         sub, sub_mixed = _solve_level(h, below, kids, start, goal, result)
         if sub is None:
-            result.path = refine_at_cut(h, _states_of(h, below, kids), start, goal, result)
+            result.path = reroute(h, start, goal, result)
             return result
         path, mixed = sub, sub_mixed
         level = below
-    result.path = path
+    result.path = _straighten(h, path, start, goal, result)
     return result
 
 
-def refine_at_cut(
-    h: Hierarchy, corridor: np.ndarray, start: np.ndarray, goal: np.ndarray, result: HierarchyResult
+def reroute(
+    h: Hierarchy, start: np.ndarray, goal: np.ndarray, result: HierarchyResult
 ) -> np.ndarray | None:
-    """Grow a failed level-0 corridor (bool grid) where it failed, until it holds a path.
-
-    The cut is where the start's and the goal's sides of the corridor meet obstacle states
-    (the faces of the wall that closed the corridor): the CUT_LEVEL blocks holding states of
-    either side next to a colliding corridor state, dilated by 1, 2, 4, … blocks, join the
-    corridor (if no side touches an obstacle, the blocks of side states on the corridor's edge
-    do). The work follows the passage. Gives up (None: the caller runs the exact search) past
-    REFINE_BUDGET of the grid or REFINE_ROUNDS rounds; a found path is straightened once in a
-    corridor one block around it. Past MAP_ABOVE of the grid the corridor's clearances come from
-    the scene's collision maps (built once, reused by the exact search), after their free-state
-    components are checked: start and goal apart end the refinement at once.
-    """
-    grid_size = h.grid.size
-    for rho in (1 << k for k in range(REFINE_ROUNDS)):
-        states = np.argwhere(corridor)
-        if len(states) > REFINE_BUDGET * grid_size:
-            return None
-        if len(states) > MAP_ABOVE * grid_size and not h.uses_map() and not h.use_map(start, goal):
-            return None  # start and goal lie in different free components: no path at all
-        result.refined += 1
-        sides: dict[str, np.ndarray] = {}
-        path, _ = _solve_level(h, 0, states, start, goal, result, sides)
-        if path is not None:
-            return _straighten(h, path, start, goal, result)
-        if "free" not in sides:
-            return None
-        reached = sides["from_start"] | sides["to_goal"]
-        blocked = np.zeros(h.grid.shape, dtype=bool)
-        blocked[tuple(states[~sides["free"]].T)] = True
-        touching = _next_to(blocked)[tuple(states.T)] & reached
-        if not touching.any():
-            touching = _next_to(~corridor)[tuple(states.T)] & reached
-        cut = np.zeros(tuple(h.extent(CUT_LEVEL)), dtype=bool)
-        cut[tuple((states[touching] >> CUT_LEVEL).T)] = True
-        cut = ndimage.binary_dilation(cut, structure=np.ones((3, 3, 3)), iterations=rho)
-        grown = corridor | _upsample(cut, CUT_LEVEL, h.grid.shape)
-        if grown.sum() == corridor.sum():
-            return None
-        corridor = grown
-    return None
+    """A path through blocks refined along the route (planner.cells), or None past the budget."""
+    moves = action_moves(h.problem.actions, h.problem.joint2_sense)
+    graph = CellGraph(h.grid, h.problem.robot, h.lazy, moves, ROUTE_ENTRY_FACTOR)
+    size = h.grid.size
+    route = graph.route(start, goal, int(REROUTE_CELLS * size), int(REROUTE_WORK * size))
+    result.refined = route.rounds
+    result.stats.update(reroute_rounds=route.rounds, reroute_cells=route.cells)
+    if route.states is None:
+        return None
+    path, _ = _solve_level(h, 0, route.states, start, goal, result)
+    return None if path is None else _straighten(h, path, start, goal, result)
 
 
 def _straighten(
     h: Hierarchy, path: np.ndarray, start: np.ndarray, goal: np.ndarray, result: HierarchyResult
 ) -> np.ndarray:
-    """The better of a path and the best path in a corridor one CUT_LEVEL block around it."""
-    tube = np.zeros(tuple(h.extent(CUT_LEVEL)), dtype=bool)
-    tube[tuple((path >> CUT_LEVEL).T)] = True
-    tube = ndimage.binary_dilation(tube, structure=np.ones((3, 3, 3)))
-    states = np.argwhere(_upsample(tube, CUT_LEVEL, h.grid.shape))
-    better, _ = _solve_level(h, 0, states, start, goal, result)
-    if better is None:
-        return path
-    cost = path_cost_mm(h.problem.robot, h.grid.to_deg(better))
-    return better if cost < path_cost_mm(h.problem.robot, h.grid.to_deg(path)) else path
-
-
-def _states_of(h: Hierarchy, level: int, blocks: np.ndarray) -> np.ndarray:
-    """The grid states (bool grid) inside blocks (B, 3) of a level."""
-    mask = np.zeros(tuple(h.extent(level)), dtype=bool)
-    mask[tuple(blocks.T)] = True
-    return _upsample(mask, level, h.grid.shape)
-
-
-def _upsample(mask: np.ndarray, level: int, shape: tuple[int, ...]) -> np.ndarray:
-    size = 1 << level
-    fine = mask.repeat(size, 0).repeat(size, 1).repeat(size, 2)
-    return fine[: shape[0], : shape[1], : shape[2]]
-
-
-def _next_to(mask: np.ndarray) -> np.ndarray:
-    """States with a 26-neighbour in mask."""
-    return ndimage.binary_dilation(mask, structure=np.ones((3, 3, 3)))
+    """Shorten a path by re-solving in a tube of TUBE_STATES states around it, while that gains
+    more than STRAIGHTEN_GAIN (at most STRAIGHTEN_ROUNDS times): a local optimum of the grid."""
+    span = np.arange(-TUBE_STATES, TUBE_STATES + 1)
+    ball = np.stack(np.meshgrid(span, span, span, indexing="ij"), -1).reshape(-1, 3)
+    cost = path_cost_mm(h.problem.robot, h.grid.to_deg(path))
+    for _ in range(STRAIGHTEN_ROUNDS):
+        tube = _unique_rows((path[:, None, :] + ball).reshape(-1, 3))
+        tube = tube[np.all((tube >= 0) & (tube < h.shape), axis=1)]
+        better, _ = _solve_level(h, 0, tube, start, goal, result)
+        if better is None:
+            break
+        better_cost = path_cost_mm(h.problem.robot, h.grid.to_deg(better))
+        if better_cost >= cost:
+            break
+        path, gain, cost = better, 1.0 - better_cost / cost, better_cost
+        if gain < STRAIGHTEN_GAIN:
+            break
+    return path
 
 
 def _solve_level(
@@ -315,13 +251,11 @@ def _solve_level(
     start: np.ndarray,
     goal: np.ndarray,
     result: HierarchyResult,
-    sides: dict[str, np.ndarray] | None = None,
 ) -> tuple[np.ndarray | None, np.ndarray]:
     """Value iteration over the given blocks of one level (blocked ones dropped).
 
     Returns the greedy block path from the start's block to the goal's (or None) and, per
-    path block, whether it is mixed. At level 0 ``sides`` (if given) receives, per state,
-    ``free``, ``to_goal`` (can reach the goal) and ``from_start`` (reachable from the start).
+    path block, whether it is mixed.
     """
     lo, hi = h.block_range(level, blocks)
     centre = h.grid.to_deg((lo + hi) / 2.0)
@@ -348,23 +282,13 @@ def _solve_level(
         mdp = build_sparse(
             blocks, centre, free, g, model, h.problem, h.shaping, entry_factor=factor
         )
-    v, sweeps, q = solve_sparse(mdp, h.problem.epsilon, order="label")
+    _, sweeps, q = solve_sparse(mdp, h.problem.epsilon, order="label")
     result.sweeps.append(sweeps)
-    if sides is not None and level == 0:
-        sides.update(free=free, to_goal=v > REACHED_ABOVE, from_start=_reached_from(mdp, s))
     order = greedy_sparse(mdp, q, s, max_steps=len(blocks))
     if order is None:
         return None, mixed[:0]
     order_arr = np.array(order)
     return blocks[order_arr], mixed[order_arr]
-
-
-def _reached_from(mdp: SparseMDP, s: int) -> np.ndarray:
-    """States reachable from state s by the MDP's available moves."""
-    n = len(mdp.const)
-    src, act = np.nonzero(mdp.const > REACHED_ABOVE)
-    graph = csr_matrix((np.ones(len(src)), (src, mdp.dst[src, act, 0])), shape=(n, n))
-    return np.isfinite(dijkstra(graph, indices=s, unweighted=True))
 
 
 def _unique_rows(rows: np.ndarray) -> np.ndarray:
