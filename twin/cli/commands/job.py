@@ -81,22 +81,12 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("--plot draws a recording: give it with --replay LOG")
     if args.job is None:
         raise InputError("give a job (built-in name or TOML file), or --replay LOG")
+    from twin.cli.commands.run import driver_fields
+
     live = live_options(args)
     options = RunOptions(
         planner=args.planner,
-        driver=args.driver,
-        host=args.host,
-        port=args.port,
-        serial=args.serial,
-        baud=args.baud,
-        parity=args.parity,
-        stopbits=args.stopbits,
-        profile=args.profile,
-        commissioning=args.commissioning,
-        arm=args.arm,
-        gui=args.gui,
-        seed=args.seed,
-        rate_hz=args.rate,
+        **driver_fields(args),
         speed=args.speed,
     )
     if live is not None:

@@ -51,8 +51,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from twin.analysis.replay import MET, NOT_MET, STOPPED, figures, resimulate, table_rows
-    from twin.errors import EXIT_SAFETY_STOP, InputError
+    from twin.analysis.replay import figures, resimulate, table_rows
+    from twin.errors import InputError
     from twin.recording.reader import load
 
     if args.tolerance is not None and not 0.0 < args.tolerance <= 10_000.0:
@@ -85,19 +85,26 @@ def run(args: argparse.Namespace) -> int:
         print(f"{args.log}")
         for name, value in rows:
             print(f"  {name:<{width}}  {value}")
-    code = {MET: 0, STOPPED: EXIT_SAFETY_STOP, NOT_MET: EXIT_NOT_MET}.get(
-        fig.verdict, EXIT_UNJUDGED
-    )
+    return exit_code(fig.verdict, fig.verdict_reason)
+
+
+def exit_code(verdict: str, reason: str | None) -> int:
+    """The replay's exit code for a verdict (README: 0 met, 4 stopped, 6 not met, 7 cannot be
+    judged); any but met is said on stderr with its reason."""
+    from twin.analysis.replay import MET, NOT_MET, STOPPED
+    from twin.errors import EXIT_SAFETY_STOP
+
+    code = {MET: 0, STOPPED: EXIT_SAFETY_STOP, NOT_MET: EXIT_NOT_MET}.get(verdict, EXIT_UNJUDGED)
     if code:
-        print(f"twin replay: {fig.verdict}: {fig.verdict_reason}", file=sys.stderr)
+        print(f"twin replay: {verdict}: {reason}", file=sys.stderr)
     return code
 
 
 def replay_job(args: argparse.Namespace) -> int:
     """A job recording: its per-box table, judged on every box's placement error."""
-    from twin.analysis.replay import MET, NOT_MET, STOPPED, job_figures
+    from twin.analysis.replay import job_figures
     from twin.cli.commands.job import print_boxes
-    from twin.errors import EXIT_SAFETY_STOP, InputError
+    from twin.errors import InputError
 
     if args.resimulate:
         raise InputError("--resimulate re-drives one run; a job recording is not one")
@@ -118,12 +125,7 @@ def replay_job(args: argparse.Namespace) -> int:
             print(f"  stopped: {fig.stopped}")
         print_boxes(fig.boxes)
         print(f"  requirement ≤ {fig.requirement_mm:g} mm per box: {fig.verdict}")
-    code = {MET: 0, STOPPED: EXIT_SAFETY_STOP, NOT_MET: EXIT_NOT_MET}.get(
-        fig.verdict, EXIT_UNJUDGED
-    )
-    if code:
-        print(f"twin replay: {fig.verdict}: {fig.verdict_reason}", file=sys.stderr)
-    return code
+    return exit_code(fig.verdict, fig.verdict_reason)
 
 
 def play_live(args: argparse.Namespace) -> int:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import Any
 
 from twin.pipeline import DRIVERS, MODES, PLANNERS, RunOptions, RunReport
 
@@ -85,25 +86,33 @@ def add_modbus_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--arm", action="store_true", help="allow writing to the drives")
 
 
+def driver_fields(args: argparse.Namespace) -> dict[str, Any]:
+    """The driver's flags (``add_modbus_arguments`` and the common ones) as RunOptions fields;
+    ``twin run`` and ``twin job`` share them."""
+    return {
+        "driver": args.driver,
+        "host": args.host,
+        "port": args.port,
+        "serial": args.serial,
+        "baud": args.baud,
+        "parity": args.parity,
+        "stopbits": args.stopbits,
+        "profile": args.profile,
+        "commissioning": args.commissioning,
+        "arm": args.arm,
+        "gui": args.gui,
+        "seed": args.seed,
+        "rate_hz": args.rate,
+    }
+
+
 def options_from_args(args: argparse.Namespace) -> RunOptions:
     """The flags as RunOptions (which checks their ranges)."""
     return RunOptions(
         planner=args.planner,
         collision=args.collision,
         resolution_deg=args.resolution,
-        driver=args.driver,
-        host=args.host,
-        port=args.port,
-        serial=args.serial,
-        baud=args.baud,
-        parity=args.parity,
-        stopbits=args.stopbits,
-        profile=args.profile,
-        commissioning=args.commissioning,
-        arm=args.arm,
-        gui=args.gui,
-        seed=args.seed,
-        rate_hz=args.rate,
+        **driver_fields(args),
         mode=args.mode,
         servo_noise_deg=args.servo_noise_deg,
         servo_lag_ms=args.servo_lag_ms,
