@@ -131,6 +131,10 @@ class ModbusGripper:
         """Close the valve and wait until the vacuum is gone (the box is let go)."""
         return self.set_valve(False, keep_alive)
 
+    def holding(self) -> bool:
+        """The box is held while the vacuum-present input says so."""
+        return self.vacuum()
+
     def vacuum(self) -> bool:
         """The vacuum-present input."""
         b = self.binding

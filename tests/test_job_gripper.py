@@ -166,6 +166,52 @@ def test_a_job_whose_vacuum_never_builds_stops_naming_the_box(tmp_path: Path) ->
     assert replayed.boxes_placed == 0 and replayed.resume_from == 1
 
 
+def test_a_box_dropped_in_transfer_by_a_second_client_stops_the_job(tmp_path: Path) -> None:
+    """A hostile second Modbus client closes the valve while the box is carried: the vacuum
+    goes, the job stops after that motion naming the box, and the box is not called placed."""
+    import threading
+    import time
+
+    from pymodbus.client import ModbusTcpClient
+
+    job = small_job(tmp_path)
+    emulator = Emulator(load_binding(None, EMULATOR), initial_units={1: 0, 2: 150_000, 3: 210_000})
+    gripper = emulator.gripper
+    assert gripper is not None
+    server = TcpServer(emulator, "127.0.0.1", 0).start()
+    done = threading.Event()
+
+    def drop_the_box() -> None:
+        while not done.is_set() and not gripper.valve:  # wait for the grip
+            time.sleep(0.01)
+        time.sleep(0.3)  # the job has lifted and is on its way
+        other = ModbusTcpClient("127.0.0.1", port=server.port)
+        other.connect()
+        other.write_coil(gripper.binding.valve_coil, False, device_id=gripper.binding.station)
+        other.close()
+
+    hostile = threading.Thread(target=drop_the_box, daemon=True)
+    hostile.start()
+    try:
+        options = RunOptions(
+            driver="modbus",
+            host="127.0.0.1",
+            port=server.port,
+            commissioning=EMULATOR,
+            arm=True,
+        )
+        report = run_job(job, options)
+        status = emulator.status()
+    finally:
+        done.set()
+        hostile.join(timeout=5)
+        server.stop()
+    assert report.stopped is not None and report.stopped.startswith("box 1 (layer 1, index 1)")
+    assert "box lost" in report.stopped
+    assert not any(b.placed for b in report.boxes)
+    assert not any(s["servo_on"] for s in status["stations"].values())  # stopped safely
+
+
 @pytest.mark.slow
 def test_twin_job_through_the_modbus_driver_places_every_box(tmp_path: Path) -> None:
     """Three boxes (the built-in eur-4x3's cell, one short layer) to keep the run short; at

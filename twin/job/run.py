@@ -221,6 +221,16 @@ class _Arm:
             return f"{'grip' if close else 'release'}: {exc}"
         return None
 
+    def lost_box(self) -> str | None:
+        """After a motion with the box: None while the gripper still holds it (measured), else
+        why the job must stop (the box fell somewhere on the motion just made)."""
+        try:
+            if self.gripper.holding():
+                return None
+        except DriverError as exc:
+            return f"gripper not read after the motion: {exc}"
+        return "box lost: the gripper no longer holds it (vacuum gone during the motion)"
+
 
 def _run_box(
     job: Job,
@@ -256,6 +266,10 @@ def _run_box(
             clearance = min(clearance, result.min_clearance_mm)
         if result.stopped is not None:
             report.stopped = f"{p.label}, {seg.name}: {result.stopped}"
+            break
+        lost = seg.carrying and k > cycle.grip_after and arm.lost_box()
+        if lost:
+            report.stopped = f"{p.label}, {seg.name}: {lost}"
             break
         if k == cycle.grip_after:
             failed = arm.signal(True, clock)

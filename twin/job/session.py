@@ -83,13 +83,16 @@ class HeldDriver:
 
 class Gripper(Protocol):
     """The job's gripper: ``grip`` returns once the box is held, ``release`` once it is let
-    go; ``keep_alive`` is called while they wait (it reads the drives)."""
+    go; ``keep_alive`` is called while they wait (it reads the drives); ``holding`` says
+    whether the box is still held, as measured (a vacuum lost in transfer drops the box)."""
 
     note: str | None
 
     def grip(self, keep_alive: Callable[[], object]) -> float: ...
 
     def release(self, keep_alive: Callable[[], object]) -> float: ...
+
+    def holding(self) -> bool: ...
 
 
 @dataclass
@@ -109,6 +112,10 @@ class PayloadGripper:
     def release(self, keep_alive: Callable[[], object]) -> float:
         self.driver.release_payload()  # type: ignore[attr-defined]
         return 0.0
+
+    def holding(self) -> bool:
+        """Always: the sim's box is a fixed attachment to the tool, it cannot slip off."""
+        return True
 
 
 def gripper_for(driver: Driver, job: Job) -> Gripper:
