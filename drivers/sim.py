@@ -20,6 +20,7 @@ follows it, until ``release_payload`` leaves it where it is. Boxes are visual on
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -85,20 +86,36 @@ class SimDriver(Driver):
             self._follow_payload()
             self._payload = None
 
-    def _follow_payload(self) -> None:
-        """Put the carried box below the tool (level, yawed with joint 1); apply its weight."""
+    def _follow_payload(self, *, weigh: bool = True) -> None:
+        """Put the carried box below the tool (level, yawed with joint 1); with ``weigh``,
+        apply its weight for the next physics step."""
         if self._payload is None:
             return
         client = self._require_client()
-        body, drop_m, mass_kg = self._payload
+        body, drop_m, _ = self._payload
         tool = client.getLinkState(self._body, self._tool, computeForwardKinematics=True)[4]
         yaw = client.getJointState(self._body, self._joints[0])[0]
         centre = [tool[0], tool[1], tool[2] - drop_m]
         client.resetBasePositionAndOrientation(
             body, centre, client.getQuaternionFromEuler([0.0, 0.0, yaw])
         )
+        if weigh:
+            self._weigh_payload(tool)
+
+    def _weigh_payload(self, tool: Sequence[float] | None = None) -> None:
+        """The carried box's weight at the tool point, for the next physics step (PyBullet
+        clears external forces after each)."""
+        if self._payload is None:
+            return
+        client = self._require_client()
+        if tool is None:
+            tool = client.getLinkState(self._body, self._tool, computeForwardKinematics=True)[4]
         client.applyExternalForce(
-            self._body, self._tool, [0.0, 0.0, -9.81 * mass_kg], list(tool), pybullet.WORLD_FRAME
+            self._body,
+            self._tool,
+            [0.0, 0.0, -9.81 * self._payload[2]],
+            list(tool),
+            pybullet.WORLD_FRAME,
         )
 
     # ---------------------------------------------------------------- lifecycle hooks
@@ -216,10 +233,12 @@ class SimDriver(Driver):
             self._release_due()
             if self._target is not None:
                 self._apply(self._target, self.sim_time_s)
-            self._follow_payload()
+            self._weigh_payload()
             client.stepSimulation()
             self.steps += 1
             self.sim_time_s = self.steps * self.physics_step_s
+        if n > 0:  # the visual box where the tool is now (it has no contacts)
+            self._follow_payload(weigh=False)
 
     def _release_due(self) -> None:
         """Take every delayed command whose time has come (the servo's lag)."""
@@ -242,10 +261,10 @@ class SimDriver(Driver):
 
     def _apply(self, command: JointCommand, at_s: float) -> None:
         """Motor targets for the physics step starting at ``at_s``."""
-        client = self._require_client()
+        motor = self._require_client().setJointMotorControl2
         position, velocity = self._aim(command, at_s)
         for k, j in enumerate(self._joints):
-            client.setJointMotorControl2(
+            motor(
                 self._body,
                 j,
                 pybullet.POSITION_CONTROL,

@@ -337,7 +337,7 @@ def _observe(
             time_lag_mm=figures.time_lag_mm,
         )
 
-    monitor.observe(state.position_rad, t_s, tau_s, record, read_s)
+    monitor.observe(state.position_rad, t_s, tau_s, record, read_s, plan_rad=desired_rad)
 
 
 def _in_position(state: JointState, goal_rad: np.ndarray, settings: LoopSettings) -> bool:

@@ -359,9 +359,12 @@ class MotionMonitor:
         tau_s: float,
         report: Callable[[CycleFigures], None] | None = None,
         read_s: float = 0.0,
+        *,
+        plan_rad: np.ndarray | None = None,
     ) -> CycleFigures:
         """Check one measurement taken over ``read_s`` from ``t_s`` (axes are read one after
-        the other); ``report`` gets the figures before any breach is raised."""
+        the other); ``report`` gets the figures before any breach is raised. ``plan_rad``: the
+        trajectory at ``tau_s`` if the caller has sampled it already."""
         q = np.asarray(q_rad, dtype=float)
         if q.shape != self.robot.lower_rad.shape or not np.all(np.isfinite(q)):
             raise SafetyStop("measurement_invalid", f"measured joints {q!r} are not 3 angles")
@@ -372,16 +375,15 @@ class MotionMonitor:
         step = np.abs(q - previous.q_rad)
         swept = previous.q_rad if np.max(step) <= math.radians(self.limits.sweep_cap_deg) else q
         clearance, closest = self._swept_clearance(swept, q)
-        plan = self.trajectory.sample(tau_s)
+        plan = self.trajectory.sample(tau_s) if plan_rad is None else plan_rad
         following = np.abs(q - plan)
         skew_rad = self.v_max_rad_s * read_s + self.axis_lead_rad()
         nearest, deviation_rad = self._path_deviation(q, skew_rad)
-        nearest_ee = self.robot.forward(nearest)
-        ee = self.robot.forward(q)
-        time_lag_mm = float(np.linalg.norm(ee - self.robot.forward(plan)))
-        off_path_mm = float(
-            np.linalg.norm(self.robot.forward(nearest + deviation_rad) - nearest_ee)
+        ee, plan_ee, nearest_ee, off_ee = self.robot.forward(
+            np.stack((q, plan, nearest, nearest + deviation_rad))
         )
+        time_lag_mm = float(np.linalg.norm(ee - plan_ee))
+        off_path_mm = float(np.linalg.norm(off_ee - nearest_ee))
         figures = CycleFigures(
             clearance_mm=clearance,
             following_deg=np.degrees(following),

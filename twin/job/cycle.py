@@ -59,6 +59,7 @@ class Segment:
     planning_time_s: float = 0.0
     path_cost_mm: float | None = None
     bound_s: float = 0.0  # the physical lower bound of its duration
+    speed_scale: float = 1.0  # on the joints' speed limits: the job's speed at A (straight moves)
 
 
 @dataclass(frozen=True)
@@ -117,17 +118,24 @@ def line_path(robot: Palletizer, q_from_deg: np.ndarray, p_to_mm: np.ndarray) ->
     return np.array(path)
 
 
+def speed_scale(robot: Palletizer, path_deg: np.ndarray, speed_mm_s: float | None) -> float:
+    """The factor on the joints' speed limits that keeps point A within ``speed_mm_s`` along
+    the path (1 without a speed)."""
+    if speed_mm_s is None or len(path_deg) < 2:
+        return 1.0
+    v = np.radians(robot.max_velocity_deg_s)
+    chords = np.linalg.norm(np.diff(robot.forward_deg(path_deg), axis=0), axis=1)
+    joint_s = np.max(np.radians(np.abs(np.diff(path_deg, axis=0))) / v, axis=1)
+    peak = float(np.max(chords / np.maximum(joint_s, 1e-12)))
+    return min(1.0, speed_mm_s / max(peak, 1e-9))
+
+
 def timed(
     robot: Palletizer, path_deg: np.ndarray, checks: Checkers, speed_mm_s: float | None
 ) -> Trajectory:
     """Retime a verified path (shortcuts and blends checked; speed-limited at A if asked)."""
-    v = np.radians(robot.max_velocity_deg_s)
+    v = np.radians(robot.max_velocity_deg_s) * speed_scale(robot, path_deg, speed_mm_s)
     a = np.radians(robot.max_acceleration_deg_s2)
-    if speed_mm_s is not None and len(path_deg) > 1:
-        chords = np.linalg.norm(np.diff(robot.forward_deg(path_deg), axis=0), axis=1)
-        joint_s = np.max(np.radians(np.abs(np.diff(path_deg, axis=0))) / v, axis=1)
-        peak = float(np.max(chords / np.maximum(joint_s, 1e-12)))
-        v = v * min(1.0, speed_mm_s / max(peak, 1e-9))
     reason = ""
     for buffer_mm in (SHORTCUT_BUFFER_MM, 0.0):
 
@@ -217,7 +225,15 @@ class CyclePlanner:
                 raise NoPathError(f"{who}: {name}: {what}")
             traj = timed(robot, path, checks, speed_mm_s)
         self._timed[key] = (traj, checks.obstacles)
-        return Segment(name, path, traj, carrying, rest_on, bound_s=motion_bound_s(robot, path))
+        return Segment(
+            name,
+            path,
+            traj,
+            carrying,
+            rest_on,
+            bound_s=motion_bound_s(robot, path),
+            speed_scale=speed_scale(robot, path, speed_mm_s),
+        )
 
     def transfer(
         self,

@@ -5,16 +5,17 @@ and recorder as ``twin run``; the twin's mirror and the guard's checker are ``Jo
 grow with the stack and carry the gripped box. The job stops at the first motion that stops (the
 reason names the box), or when a box has no path (NoPathError naming the box and what blocks it).
 ``from_box`` N takes boxes 1..N−1 as placed (a partial pallet) and starts from N.
-Every box's cycle is planned and verified before the first motion (the drives' watchdogs would
-not wait for a pick's planning between two boxes); each starts where the previous one ends,
-above the pick, as a box's segments start where the one before ends.
+On the drives every box's cycle is planned and verified before the first motion (their
+watchdogs would not wait for a pick's planning between two boxes); on the sim box k+1's is
+planned in a worker while box k runs (``twin.job.ahead``). Each starts where the previous one
+ends, above the pick, as a box's segments start where the one before ends.
 """
 
 from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -23,12 +24,16 @@ import numpy as np
 from drivers.base import DriverError
 from planner.kinematics import Palletizer
 from planner.obstacles import Obstacle
-from twin.errors import InputError
+from planner.trajectory import Trajectory
+from twin.errors import DriverFailure, InputError
 from twin.execution.loop import RunSink, SimClock, WallClock, execute
 from twin.execution.safety import ClearanceCheck, CommandGuard
-from twin.job.cycle import BoxCycle, CyclePlanner
+from twin.execution.segment_mode import segment_trajectory
+from twin.job.ahead import PlannedAhead
+from twin.job.cycle import BoxCycle, CyclePlanner, Segment
 from twin.job.layout import (
     JobCheck,
+    Placement,
     box_obstacle,
     grip_point_mm,
     refuse_unbuildable,
@@ -38,7 +43,7 @@ from twin.job.layout import (
 from twin.job.session import Gripper, HeldDriver, gripper_for
 from twin.job.spec import Job
 from twin.job.world import JobWorld
-from twin.pipeline import RunOptions, make_driver
+from twin.pipeline import RunOptions, make_driver, read_only_check
 
 
 @dataclass
@@ -72,7 +77,11 @@ class JobReport:
     stopped: str | None = None
     log: str | None = None
     gripper_note: str | None = None  # e.g. its addresses are guesses
-    preparation_wall_s: float = 0.0  # planning and verifying every cycle, before the motions
+    mode: str = "stream"  # segment or stream, chosen as twin run chooses it
+    rate_hz: float = 0.0  # the loop's rate: --rate, or less if the bus holds less
+    link: str | None = None  # the driver's note on its link (bus time, rate, mode)
+    preparation_wall_s: float = 0.0  # planning and verifying, before the first motion
+    waited_for_planner_s: float = 0.0  # between motions, for cycles planned meanwhile (sim)
 
     def summary(self) -> dict[str, object]:
         """The ``twin job --json`` object."""
@@ -91,6 +100,7 @@ class JobReport:
             "job_time_s": self.job_time_s,
             "wall_time_s": self.wall_time_s,
             "preparation_wall_s": self.preparation_wall_s,
+            "waited_for_planner_s": self.waited_for_planner_s,
             "real_time_factor": self.job_time_s / self.wall_time_s if self.wall_time_s else None,
             "cycle_time_s_mean": float(np.mean(cycles)) if cycles else None,
             "cycle_time_s_max": max(cycles) if cycles else None,
@@ -103,6 +113,9 @@ class JobReport:
             "stopped": self.stopped,
             "log": self.log,
             "gripper_note": self.gripper_note,
+            "mode": self.mode,
+            "rate_hz": self.rate_hz,
+            "link": self.link,
             "boxes": [vars(b) for b in self.boxes],
         }
 
@@ -145,12 +158,20 @@ def run_job(
     cycles = CyclePlanner(job, plan, options.planner, options.seed)
     start = np.array(job.home_deg) if job.home_deg is not None else cycles.above_pick_deg
     report = JobReport(job.name, options.planner, options.driver, len(plan), from_box)
-    period = 1.0 / options.rate_hz
+    cell = _Cell(job.robot, start)
+    try:  # the execution mode as twin run chooses it: from the link, in a read-only session
+        report.mode = read_only_check(options, cell)[1]  # type: ignore[arg-type]
+    except DriverError as exc:
+        raise DriverFailure(f"{options.driver} driver: {exc}") from None
+    inner = make_driver(options, cell, report.mode)  # type: ignore[arg-type]
+    report.rate_hz = min(options.rate_hz, inner.preferred_rate_hz() or options.rate_hz)
+    report.link = inner.link_note()
+    period = 1.0 / report.rate_hz
     realtime = options.driver != "sim" or options.gui
     clock = WallClock(period) if realtime else SimClock(period, speed=options.speed)
-    driver = HeldDriver(make_driver(options, _Cell(job.robot, start)))  # type: ignore[arg-type]
-    gripper = gripper_for(driver.inner, job)
-    arm = _Arm(driver, gripper, period)
+    driver = HeldDriver(inner)
+    gripper = gripper_for(inner, job)
+    arm = _Arm(driver, gripper, period, report.mode == "segment")
     report.gripper_note = gripper.note
     standing = stack_before(job, plan, from_box)
     wall0 = time.perf_counter()
@@ -166,26 +187,19 @@ def run_job(
             sink.job_event(
                 clock.now_s(), "job_started", job=job.name, from_box=from_box, boxes_total=len(plan)
             )
+            if report.link is not None:
+                note = report.link
+                sink.event(0.0, "link", message=note, mode=report.mode, rate_hz=report.rate_hz)
         try:
             driver.configure()
             q = np.degrees(driver.read(clock.now_s(), period).position_rad)
             t_plan = time.perf_counter()
-            planned = cycles.job_cycles(plan[from_box - 1 :], q)
-            report.preparation_wall_s = time.perf_counter() - t_plan
-            for cycle in planned:
-                p = cycle.placement
-                for w in worlds:
-                    w.sync(stack_before(job, plan, p.number))
-                box = _run_box(job, cycle, arm, worlds, guard, clock, sink, report)
-                report.boxes.append(box)
-                if progress is not None:
-                    progress(box)
-                if report.stopped is not None:
-                    break
-                for w in worlds:
-                    w.add_obstacle(box_obstacle(job, p))
-                if sink is not None:
-                    sink.obstacles(clock.now_s(), mirror.obstacles)
+            boxes = plan[from_box - 1 :]
+            # the drives' watchdogs must not wait on the planner: there, every cycle first
+            with PlannedAhead(cycles, boxes, q, worker=not realtime) as ahead:
+                report.preparation_wall_s = time.perf_counter() - t_plan
+                _run_boxes(job, plan, ahead, arm, worlds, guard, clock, sink, report, progress)
+                report.waited_for_planner_s = ahead.waited_s
         finally:
             driver.end()
     report.job_time_s = clock.now_s()
@@ -201,6 +215,35 @@ def run_job(
     return report
 
 
+def _run_boxes(
+    job: Job,
+    plan: list[Placement],
+    cycles: Iterable[BoxCycle],
+    arm: _Arm,
+    worlds: tuple[JobWorld, ...],
+    guard: CommandGuard,
+    clock: SimClock | WallClock,
+    sink: JobSink | None,
+    report: JobReport,
+    progress: Progress | None,
+) -> None:
+    """Each box's cycle in turn, the stack grown after each; up to the first stop."""
+    for cycle in cycles:
+        p = cycle.placement
+        for w in worlds:
+            w.sync(stack_before(job, plan, p.number))
+        box = _run_box(job, cycle, arm, worlds, guard, clock, sink, report)
+        report.boxes.append(box)
+        if progress is not None:
+            progress(box)
+        if report.stopped is not None:
+            return
+        for w in worlds:
+            w.add_obstacle(box_obstacle(job, p))
+        if sink is not None:
+            sink.obstacles(clock.now_s(), worlds[0].obstacles)
+
+
 @dataclass(frozen=True)
 class _Arm:
     """The job's driver session and its gripper, and the period to read the drives at."""
@@ -208,6 +251,20 @@ class _Arm:
     driver: HeldDriver
     gripper: Gripper
     period_s: float
+    segment_mode: bool = False
+
+    def motion(self, segment: Segment, robot: Palletizer) -> Trajectory:
+        """The trajectory to execute: in segment mode the one the drives run (at rest at each
+        waypoint, a period's dwell at corners: ``twin.execution.segment_mode``), as twin run,
+        at the segment's speed."""
+        if not self.segment_mode:
+            return segment.trajectory
+        return segment_trajectory(
+            segment.trajectory,
+            np.radians(robot.max_velocity_deg_s) * segment.speed_scale,
+            np.radians(robot.max_acceleration_deg_s2),
+            self.period_s,
+        )
 
     def signal(self, close: bool, clock: SimClock | WallClock) -> str | None:
         """Close or open the gripper; None, or why it failed (the drives were read meanwhile)."""
@@ -261,7 +318,8 @@ def _run_box(
             else:
                 w.release()
         end_mm = job.robot.forward(seg.trajectory.goal_rad)
-        result = execute(arm.driver, seg.trajectory, worlds[0], guard, clock, end_mm, sink=sink)
+        motion = arm.motion(seg, job.robot)
+        result = execute(arm.driver, motion, worlds[0], guard, clock, end_mm, sink=sink)
         if result.min_clearance_mm is not None:
             clearance = min(clearance, result.min_clearance_mm)
         if result.stopped is not None:

@@ -33,6 +33,8 @@ class JobWorld(World):
         self.supports: frozenset[str] = frozenset()
         self._merged: list[int] = []  # collision-only bodies, obstacles as links (see _merge)
         self._query = self.client.getClosestPoints
+        self._tool_state = self.client.getLinkState
+        self._tool = self._link_index["tool0"]
         self._shapes = {self._link_index[link]: shape for shape, link in SHAPE_LINKS.items()}
         self._hint_m = QUERY_RANGE_M  # the last closest distance (m)
 
@@ -128,13 +130,15 @@ class JobWorld(World):
         self._follow(np.asarray(q_rad, dtype=float))
 
     def _follow(self, q_rad: np.ndarray) -> None:
+        """The carried box below point A as the mirrored arm puts it (PyBullet's own forward
+        kinematics of the URDF, the D-H model's to 1e-4 mm), level, yawed with θ1."""
         if self._payload is None:
             return
         payload, body = self._payload
-        tip = self.robot.forward(q_rad)
-        centre = tip - np.array([0.0, 0.0, payload.hang_mm + payload.size_mm[2] / 2.0])
+        x, y, z = self._tool_state(self.body_id, self._tool, computeForwardKinematics=True)[4]
+        drop_m = (payload.hang_mm + payload.size_mm[2] / 2.0) * MM
         orn = self.client.getQuaternionFromEuler([0.0, 0.0, float(q_rad[0])])
-        self.client.resetBasePositionAndOrientation(body, (centre * MM).tolist(), orn)
+        self.client.resetBasePositionAndOrientation(body, (x, y, z - drop_m), orn)
 
     def min_clearance(self, model: CollisionModel = "body") -> Clearance | None:
         """The closest pair of ``clearances`` (what the monitor and the guard ask every cycle).

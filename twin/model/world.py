@@ -135,8 +135,10 @@ class World:
     # ---------------------------------------------------------------- mirroring
     def set_joint_positions(self, q_rad: Sequence[float]) -> None:
         """Mirror a configuration (kinematically, no dynamics) into the world."""
-        for index, value in zip(self.joint_indices, q_rad, strict=True):
-            self.client.resetJointState(self.body_id, index, float(value))
+        values = [[float(v)] for v in q_rad]
+        if len(values) != len(self.joint_indices):
+            raise ValueError(f"{len(values)} joint values for {len(self.joint_indices)} joints")
+        self.client.resetJointStatesMultiDof(self.body_id, self.joint_indices, values)
 
     def set_joint_positions_deg(self, q_deg: Sequence[float]) -> None:
         self.set_joint_positions(np.radians(np.asarray(q_deg, dtype=float)))

@@ -24,10 +24,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "job", nargs="?", help="built-in job name (eur-4x3, fence-detour) or a TOML file"
     )
     parser.add_argument("--planner", choices=PLANNERS, default="hmdp")
-    from twin.cli.commands.run import add_modbus_arguments
+    from twin.cli.commands.run import add_modbus_arguments, add_mode_argument
 
     parser.add_argument("--driver", choices=("sim", "modbus"), default="sim")
     add_modbus_arguments(parser)
+    add_mode_argument(parser)
     parser.add_argument(
         "--from-box",
         type=int,
@@ -50,7 +51,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--check", action="store_true", help="check the job only, run nothing")
     parser.add_argument("--gui", action="store_true", help="show the twin in a PyBullet window")
     parser.add_argument("--seed", type=int, default=0, help="seed for the planner")
-    parser.add_argument("--rate", type=float, default=60.0, help="control rate in Hz (default 60)")
+    parser.add_argument(
+        "--rate",
+        type=float,
+        default=60.0,
+        help="control rate in Hz, at most (default 60; an RTU bus may hold less, as in twin run)",
+    )
     parser.add_argument("--log", type=Path, metavar="PATH", help="recording to write")
     parser.add_argument("--force", action="store_true", help="overwrite an existing --log file")
     add_live_arguments(parser)
@@ -87,6 +93,7 @@ def run(args: argparse.Namespace) -> int:
     options = RunOptions(
         planner=args.planner,
         **driver_fields(args),
+        mode=args.mode,
         speed=args.speed,
     )
     if live is not None:

@@ -38,14 +38,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="control rate in Hz, at most (default 60; an RTU bus may hold less: the driver "
         "picks the rate its bus holds and says it)",
     )
-    parser.add_argument(
-        "--mode",
-        choices=MODES,
-        default="auto",
-        help="modbus: segment (each straight segment as one synchronised move of the drives) "
-        "or stream (set-points every cycle); auto: segment on RTU or a slow link, stream on "
-        "fast TCP",
-    )
+    add_mode_argument(parser)
     parser.add_argument(
         "--servo-noise-deg",
         type=float,
@@ -69,6 +62,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--force", action="store_true", help="overwrite an existing --log file")
     add_live_arguments(parser)
     add_json_flag(parser)
+
+
+def add_mode_argument(parser: argparse.ArgumentParser) -> None:
+    """The execution mode's flag (``twin run``, ``twin job``)."""
+    parser.add_argument(
+        "--mode",
+        choices=MODES,
+        default="auto",
+        help="modbus: segment (each straight segment as one synchronised move of the drives) "
+        "or stream (set-points every cycle); auto: segment on RTU or a slow link, stream on "
+        "fast TCP",
+    )
 
 
 def add_modbus_arguments(parser: argparse.ArgumentParser) -> None:

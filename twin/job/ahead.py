@@ -1,0 +1,134 @@
+"""Box cycles planned while the boxes before them run, on the sim.
+
+On the drives every cycle is planned and verified before anything moves
+(``CyclePlanner.job_cycles``: their watchdogs never wait on the planner). ``PlannedAhead`` plans
+the first box here and the others, in build order, in a worker process while the boxes
+before them run (nothing waits on it but the simulated loop, and the planner's work takes the
+machine's other core). Each cycle starts where the one before ends, and the cycles are the ones
+``job_cycles`` makes (``CyclePlanner`` is deterministic): the worker's first start is the first
+cycle's end, sent to it once planned.
+
+A box without a path raises its ``NoPathError`` when the job reaches it, the boxes before it
+placed.
+"""
+
+from __future__ import annotations
+
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from multiprocessing.connection import Connection
+from types import TracebackType
+
+import numpy as np
+
+from twin.job.cycle import BoxCycle, CyclePlanner
+from twin.job.layout import Placement
+
+
+@dataclass
+class PlannedAhead:
+    """The cycles of ``boxes`` as the job reaches them; a context manager that plans the first
+    (``worker``, the sim) or every one (the drives) on entry, and ends the worker on exit.
+    ``waited_s``: how long the job waited, between two boxes, for the worker's next cycle."""
+
+    cycles: CyclePlanner
+    boxes: list[Placement]
+    q_start: np.ndarray
+    worker: bool
+    waited_s: float = 0.0
+    _ready: list[BoxCycle] = field(default_factory=list, init=False)
+    _link: Connection | None = field(default=None, init=False)
+    _process: subprocess.Popen[bytes] | None = field(default=None, init=False)
+
+    def __enter__(self) -> PlannedAhead:
+        if not self.worker:
+            self._ready = self.cycles.job_cycles(self.boxes, self.q_start)
+            return self
+        if len(self.boxes) > 1:  # started first: its imports overlap the first box's planning
+            self._link, self._process = _start_worker()
+            c = self.cycles
+            self._link.send((c.job, c.plan, c.method, c.seed, [p.number for p in self.boxes[1:]]))
+        try:
+            self._ready = [self.cycles.box_cycle(self.boxes[0], self.q_start)]
+            if self._link is not None:
+                self._link.send(self._ready[0].segments[-1].path_deg[-1])
+        except BaseException:
+            self.__exit__(None, None, None)
+            raise
+        return self
+
+    def __exit__(
+        self,
+        kind: type[BaseException] | None,
+        error: BaseException | None,
+        trace: TracebackType | None,
+    ) -> None:
+        if self._link is not None:
+            self._link.close()
+        if self._process is not None:
+            self._process.kill()  # a stopped job leaves the rest unplanned
+            self._process.wait()
+
+    def __iter__(self) -> Iterator[BoxCycle]:
+        yield from self._ready
+        if self._link is None:
+            return
+        for _ in self.boxes[1:]:
+            t0 = time.perf_counter()
+            try:
+                item = self._link.recv()
+            except EOFError:
+                raise RuntimeError("the job's planner worker ended early") from None
+            self.waited_s += time.perf_counter() - t0
+            if isinstance(item, BaseException):
+                raise item
+            yield item
+
+
+def _start_worker() -> tuple[Connection, subprocess.Popen[bytes]]:
+    """A fresh interpreter running this module, and a connection to it (a socket pair): not
+    ``multiprocessing``'s spawn, which imports the caller's main script again in the worker."""
+    ours, theirs = socket.socketpair()
+    with theirs:
+        process = subprocess.Popen(
+            [sys.executable, "-m", __name__, str(theirs.fileno())],
+            pass_fds=(theirs.fileno(),),
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+        )
+    return Connection(ours.detach()), process
+
+
+def _work(link: Connection) -> None:
+    """The worker: the job, then the start; plan box after box and send each cycle (or the
+    error that stops the job, and no more)."""
+    try:
+        job, plan, method, seed, numbers = link.recv()
+        cycles = CyclePlanner(job, plan, method, seed)
+        by_number = {p.number: p for p in plan}
+        q = link.recv()
+        for n in numbers:
+            try:
+                cycle = cycles.box_cycle(by_number[n], q)
+            except Exception as exc:  # the job stops there and raises it
+                _send_error(link, exc)
+                return
+            link.send(cycle)
+            q = cycle.segments[-1].path_deg[-1]
+    except (EOFError, OSError):  # the job ended first
+        return
+
+
+def _send_error(link: Connection, exc: Exception) -> None:
+    try:
+        link.send(exc)
+    except Exception:  # an error that does not pickle: its type and message
+        link.send(RuntimeError(f"{type(exc).__name__}: {exc}"))
+
+
+if __name__ == "__main__":
+    _work(Connection(int(sys.argv[1])))
