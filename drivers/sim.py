@@ -257,7 +257,8 @@ class SimDriver(Driver):
             np.zeros(n) if command.velocity_rad_s is None else np.asarray(command.velocity_rad_s)
         )
         position = np.asarray(command.position_rad) + velocity * (at_s - self._target_time_s)
-        return np.clip(position, self.limits.lower_rad, self.limits.upper_rad), velocity
+        inside = np.minimum(np.maximum(position, self.limits.lower_rad), self.limits.upper_rad)
+        return inside, velocity
 
     def _apply(self, command: JointCommand, at_s: float) -> None:
         """Motor targets for the physics step starting at ``at_s``."""

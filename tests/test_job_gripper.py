@@ -1,11 +1,10 @@
 """The gripper on Modbus: the commissioning binding, the emulator's I/O station over real TCP,
-and a job through the Modbus driver against the emulator (in-process and ``twin servo-sim``)."""
+and jobs through the Modbus driver against the in-process emulator (against ``twin servo-sim``:
+test_job_modbus.py)."""
 
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -20,7 +19,6 @@ from drivers.profile import emulator_commissioning_path, load_binding
 from tests.conftest_modbus import driver_kwargs
 from tests.test_job_run import small_job
 from twin.analysis.replay import job_figures
-from twin.bench.bus import servo_sim
 from twin.job.recording import start_job_recording
 from twin.job.run import run_job
 from twin.pipeline import RunOptions
@@ -210,32 +208,3 @@ def test_a_box_dropped_in_transfer_by_a_second_client_stops_the_job(tmp_path: Pa
     assert "box lost" in report.stopped
     assert not any(b.placed for b in report.boxes)
     assert not any(s["servo_on"] for s in status["stations"].values())  # stopped safely
-
-
-@pytest.mark.slow
-def test_twin_job_through_the_modbus_driver_places_every_box(tmp_path: Path) -> None:
-    """Three boxes (the built-in eur-4x3's cell, one short layer) to keep the run short; at
-    30 Hz, as the shared test machine's load stalls a 60 Hz loop past its overrun bound."""
-    small_job(tmp_path)
-    log = tmp_path / "job.mcap"
-    with servo_sim(tmp_path) as sim:
-        out = subprocess.run(
-            [
-                sys.executable, "-m", "twin.cli.app", "job", str(tmp_path / "three.toml"),
-                "--driver", "modbus", "--host", "127.0.0.1", "--port", str(sim.port),
-                "--commissioning", "emulator", "--arm", "--rate", "30", "--json", "--log", str(log),
-            ],
-            capture_output=True,
-            text=True,
-            timeout=300,
-        )  # fmt: skip
-        status = sim.stop()
-    assert out.returncode == 0, out.stderr
-    report = json.loads(out.stdout)
-    assert report["driver"] == "modbus" and report["stopped"] is None
-    assert report["boxes_placed"] == report["boxes_total"] == 3
-    assert report["max_placement_error_mm"] <= 2.0 and report["min_clearance_mm"] >= 0.0
-    assert "are guesses" in report["gripper_note"]
-    assert status["writes_by_address"]["coil:0x0000"] == 6  # the valve: on and off per box
-    assert status["gripper"]["valve"] is False
-    assert not any(s["servo_on"] for s in status["stations"].values())

@@ -5,8 +5,9 @@ to above the pick), in build order, against the stack as it is before each box. 
 runs on the same sequence side by side: the HMDP reusing its clearances from pick to pick
 (``twin.job.reuse``), the HMDP from scratch, Dijkstra (the grid optimum) and RRTConnect with
 simplification. A pick's planning time is its two transfers'; path costs are divided by
-Dijkstra's on the same problem. ``--run`` then runs the whole job on the sim and times the
-cycle's collision check both ways side by side.
+Dijkstra's on the same problem. ``--run`` then runs the whole job on the sim twice, one after
+the other (each box's cycle planned in a worker while the one before runs, then every cycle
+planned first), and times the cycle's collision check both ways side by side.
 """
 
 from __future__ import annotations
@@ -32,8 +33,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--run",
         action="store_true",
-        help="also run the whole job on the sim (DIRECT, recorded): real-time factor, and the "
-        "cycle's collision check, merged against pair by pair, side by side",
+        help="also run the whole job on the sim (DIRECT, recorded), planned ahead and planned "
+        "first: real-time factors; and the cycle's collision check, merged against pair by "
+        "pair, side by side",
     )
     parser.add_argument("--json", metavar="FILE", help="also write the figures as JSON to FILE")
 
@@ -108,13 +110,16 @@ def run_figures(job_name: str, samples: int = CHECK_SAMPLES) -> dict[str, object
 
     job = load_job(job_name)
     options = RunOptions()
+    runs = {}
     with tempfile.TemporaryDirectory() as tmp:
-        log = Path(tmp) / "job.mcap"
-        with start_job_recording(log, job, options, 1) as recorder:
-            report = run_job(job, options, sink=recorder)
-            recorder.set_result(report.summary())
+        for ahead in (True, False):  # side by side: planned ahead in a worker, and all first
+            log = Path(tmp) / f"job-{ahead}.mcap"
+            with start_job_recording(log, job, options, 1) as recorder:
+                runs[ahead] = run_job(job, options, sink=recorder, plan_ahead=ahead)
+                recorder.set_result(runs[ahead].summary())
         log_bytes = log.stat().st_size
-    summary = report.summary()
+    summary = runs[True].summary()
+    first = runs[False].summary()
     plan = refuse_unbuildable(job).placements
     stack = (*stack_before(job, plan, len(plan)), box_obstacle(job, plan[-1]))  # the last world
     robot = job.robot
@@ -138,11 +143,15 @@ def run_figures(job_name: str, samples: int = CHECK_SAMPLES) -> dict[str, object
                 cpu[name] += time.process_time() - c0
     keys = (
         "boxes_placed", "boxes_total", "job_time_s", "wall_time_s", "preparation_wall_s",
-        "real_time_factor", "time_over_bound", "picks_per_hour", "planning_time_ms_median",
-        "planning_time_ms_max", "max_placement_error_mm", "min_clearance_mm", "stopped",
+        "waited_for_planner_s", "real_time_factor", "time_over_bound", "picks_per_hour",
+        "planning_time_ms_median", "planning_time_ms_max", "max_placement_error_mm",
+        "min_clearance_mm", "stopped",
     )  # fmt: skip
     return {
         **{k: summary[k] for k in keys},
+        "planned_first_wall_time_s": first["wall_time_s"],
+        "planned_first_real_time_factor": first["real_time_factor"],
+        "plan_ahead_speedup": first["wall_time_s"] / summary["wall_time_s"],  # type: ignore[operator]
         "recording_bytes": log_bytes,
         "check_samples": samples,
         "check_obstacles": len(stack),
@@ -212,7 +221,11 @@ def run(args: argparse.Namespace) -> int:
             f"whole job on the sim (DIRECT, recorded): {run['boxes_placed']}/{run['boxes_total']}"
             f" boxes, {_num(run['job_time_s'])} s of job in {_num(run['wall_time_s'])} s of wall"
             f" time ({_num(run['real_time_factor'])}× real time, goal ≥ {GOAL_REAL_TIME:g}×;"
-            f" planning every cycle first: {_num(run['preparation_wall_s'])} s);"
+            f" planning before the first motion {_num(run['preparation_wall_s'])} s, then"
+            f" ahead of the motions in a worker, waited for"
+            f" {_num(run['waited_for_planner_s'])} s; every cycle planned first:"
+            f" {_num(run['planned_first_real_time_factor'])}×, so"
+            f" {_num(run['plan_ahead_speedup'])}× faster);"
             f" {_num(run['time_over_bound'])}× the joints' lower bound,"
             f" {_num(run['picks_per_hour'])} picks/h"
         )

@@ -287,6 +287,9 @@ class MotionMonitor:
         self.v_max_rad_s = np.radians(self.robot.max_velocity_deg_s)
         self._path_rad = checked_path(trajectory, self.limits.resolution_deg, self.v_max_rad_s)
         self._path_ee_mm = self.robot.forward(self._path_rad)
+        ab = np.diff(self._path_rad, axis=0)  # the polyline's segments: start, step, |step|²
+        length2 = np.einsum("ij,ij->i", ab, ab)
+        self._path_segments = (self._path_rad[:-1], ab, np.where(length2 > 0, length2, 1.0))
         self.bounds = self._derive_bounds(response_s, max_unwatched_s)
         self._previous: _Sample | None = None
         self._last_command_rad: np.ndarray | None = None
@@ -441,10 +444,9 @@ class MotionMonitor:
     def _path_deviation(self, q: np.ndarray, skew_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The nearest point of the checked polyline, and q's offset from it (rad) beyond what
         the read's skew and the drives' axis-by-axis motion explain (``skew_rad`` per joint)."""
-        a, b = self._path_rad[:-1], self._path_rad[1:]
-        ab = b - a
-        length2 = np.einsum("ij,ij->i", ab, ab)
-        s = np.clip(np.einsum("ij,ij->i", q - a, ab) / np.where(length2 > 0, length2, 1.0), 0, 1)
+        a, ab, length2 = self._path_segments
+        along = np.einsum("ij,ij->i", q - a, ab) / length2
+        s = np.minimum(np.maximum(along, 0.0), 1.0)  # np.clip's result, at a fraction of its cost
         points = a + ab * s[:, None]
         k = int(np.argmin(np.linalg.norm(q - points, axis=1)))
         offset = q - points[k]

@@ -71,8 +71,8 @@ class JobReport:
     boxes_total: int
     from_box: int
     boxes: list[BoxResult] = field(default_factory=list)
-    job_time_s: float = 0.0
-    wall_time_s: float = 0.0
+    job_time_s: float = 0.0  # from the first motion (the drives: wall time; the sim: simulated)
+    wall_time_s: float = 0.0  # the whole call, planning before the first motion included
     bound_s: float = 0.0
     stopped: str | None = None
     log: str | None = None
@@ -147,10 +147,14 @@ def run_job(
     sink: JobSink | None = None,
     progress: Progress | None = None,
     check: JobCheck | None = None,
+    plan_ahead: bool | None = None,
 ) -> JobReport:
     """Build the pallet from box ``from_box`` on (raises NoPathError, DriverFailure...).
 
     ``check``: the job's check if the caller has run it already (else it is run here).
+    ``plan_ahead=False``: every cycle before the first motion, on the sim too (on the drives
+    always: their watchdogs must not wait on the planner; the sim at simulated time plans box
+    k+1 in a worker while box k runs).
     """
     plan = refuse_unbuildable(job, check).placements
     if not 1 <= from_box <= len(plan):
@@ -190,19 +194,22 @@ def run_job(
             if report.link is not None:
                 note = report.link
                 sink.event(0.0, "link", message=note, mode=report.mode, rate_hz=report.rate_hz)
+        t_first_s = clock.now_s()
         try:
             driver.configure()
             q = np.degrees(driver.read(clock.now_s(), period).position_rad)
             t_plan = time.perf_counter()
             boxes = plan[from_box - 1 :]
             # the drives' watchdogs must not wait on the planner: there, every cycle first
-            with PlannedAhead(cycles, boxes, q, worker=not realtime) as ahead:
+            worker = not realtime and plan_ahead is not False
+            with PlannedAhead(cycles, boxes, q, worker=worker) as ahead:
                 report.preparation_wall_s = time.perf_counter() - t_plan
+                t_first_s = clock.now_s()  # the job's time counts from its first motion
                 _run_boxes(job, plan, ahead, arm, worlds, guard, clock, sink, report, progress)
                 report.waited_for_planner_s = ahead.waited_s
         finally:
             driver.end()
-    report.job_time_s = clock.now_s()
+    report.job_time_s = clock.now_s() - t_first_s
     report.wall_time_s = time.perf_counter() - wall0
     report.bound_s = sum(b.bound_s for b in report.boxes)
     if sink is not None:
