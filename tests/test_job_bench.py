@@ -21,6 +21,10 @@ def test_the_run_figures_come_from_a_real_run_and_both_checks(tmp_path: Path) ->
     assert figures["real_time_factor"] == pytest.approx(
         figures["job_time_s"] / figures["wall_time_s"]
     )
+    ahead, first = figures["wall_times_s_planned_ahead"], figures["wall_times_s_planned_first"]
+    assert len(ahead) == len(first) == 2  # ahead, first, first, ahead
+    assert figures["plan_ahead_speedup"] == pytest.approx(sum(first) / sum(ahead))
+    assert figures["wall_time_s"] == ahead[-1]  # the figures are the last run planned ahead
     assert figures["check_us_merged"] > 0 and figures["check_us_pairs"] > 0
     assert figures["check_speedup"] == pytest.approx(
         figures["check_us_pairs"] / figures["check_us_merged"]

@@ -5,9 +5,10 @@ to above the pick), in build order, against the stack as it is before each box. 
 runs on the same sequence side by side: the HMDP reusing its clearances from pick to pick
 (``twin.job.reuse``), the HMDP from scratch, Dijkstra (the grid optimum) and RRTConnect with
 simplification. A pick's planning time is its two transfers'; path costs are divided by
-Dijkstra's on the same problem. ``--run`` then runs the whole job on the sim twice, one after
-the other (each box's cycle planned in a worker while the one before runs, then every cycle
-planned first), and times the cycle's collision check both ways side by side.
+Dijkstra's on the same problem. ``--run`` then runs the whole job on the sim four times, each
+box's cycle planned in a worker while the one before runs or every cycle planned first, in the
+order ahead, first, first, ahead (the machine's drift cancels), and times the cycle's collision
+check both ways side by side.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ GOAL_HMDP_MS = 25.0
 GOAL_RATIO = 1.05
 GOAL_REAL_TIME = 20.0
 CHECK_SAMPLES = 2000
+PLAN_ORDER = (True, False, False, True)  # --run: ahead, first, first, ahead (drift cancels)
 WALKS = 20  # the check's poses: straight joint walks between random poses, in small steps
 
 
@@ -110,16 +112,18 @@ def run_figures(job_name: str, samples: int = CHECK_SAMPLES) -> dict[str, object
 
     job = load_job(job_name)
     options = RunOptions()
-    runs = {}
+    walls: dict[bool, list[float]] = {True: [], False: []}
     with tempfile.TemporaryDirectory() as tmp:
-        for ahead in (True, False):  # side by side: planned ahead in a worker, and all first
-            log = Path(tmp) / f"job-{ahead}.mcap"
+        for k, ahead in enumerate(PLAN_ORDER):  # planned ahead in a worker, or all first
+            log = Path(tmp) / f"job-{k}.mcap"
             with start_job_recording(log, job, options, 1) as recorder:
-                runs[ahead] = run_job(job, options, sink=recorder, plan_ahead=ahead)
-                recorder.set_result(runs[ahead].summary())
+                report = run_job(job, options, sink=recorder, plan_ahead=ahead)
+                recorder.set_result(report.summary())
+            walls[ahead].append(report.wall_time_s)
+            if ahead:
+                summary = report.summary()
         log_bytes = log.stat().st_size
-    summary = runs[True].summary()
-    first = runs[False].summary()
+    ahead_s, first_s = statistics.mean(walls[True]), statistics.mean(walls[False])
     plan = refuse_unbuildable(job).placements
     stack = (*stack_before(job, plan, len(plan)), box_obstacle(job, plan[-1]))  # the last world
     robot = job.robot
@@ -149,9 +153,11 @@ def run_figures(job_name: str, samples: int = CHECK_SAMPLES) -> dict[str, object
     )  # fmt: skip
     return {
         **{k: summary[k] for k in keys},
-        "planned_first_wall_time_s": first["wall_time_s"],
-        "planned_first_real_time_factor": first["real_time_factor"],
-        "plan_ahead_speedup": first["wall_time_s"] / summary["wall_time_s"],  # type: ignore[operator]
+        "wall_times_s_planned_ahead": walls[True],
+        "wall_times_s_planned_first": walls[False],
+        "planned_ahead_real_time_factor": summary["job_time_s"] / ahead_s,  # type: ignore[operator]
+        "planned_first_real_time_factor": summary["job_time_s"] / first_s,  # type: ignore[operator]
+        "plan_ahead_speedup": first_s / ahead_s,
         "recording_bytes": log_bytes,
         "check_samples": samples,
         "check_obstacles": len(stack),
@@ -223,9 +229,11 @@ def run(args: argparse.Namespace) -> int:
             f" time ({_num(run['real_time_factor'])}× real time, goal ≥ {GOAL_REAL_TIME:g}×;"
             f" planning before the first motion {_num(run['preparation_wall_s'])} s, then"
             f" ahead of the motions in a worker, waited for"
-            f" {_num(run['waited_for_planner_s'])} s; every cycle planned first:"
-            f" {_num(run['planned_first_real_time_factor'])}×, so"
-            f" {_num(run['plan_ahead_speedup'])}× faster);"
+            f" {_num(run['waited_for_planner_s'])} s); over 4 runs in the order"
+            f" ahead, first, first, ahead: planned ahead"
+            f" {_num(run['planned_ahead_real_time_factor'])}×,"
+            f" every cycle planned first {_num(run['planned_first_real_time_factor'])}×"
+            f" (ahead {_num(run['plan_ahead_speedup'])}× faster);"
             f" {_num(run['time_over_bound'])}× the joints' lower bound,"
             f" {_num(run['picks_per_hour'])} picks/h"
         )

@@ -189,6 +189,8 @@ def print_table(s: dict[str, object]) -> None:
     lines = [
         f"job {s['job']}  planner {s['planner']}  driver {s['driver']}",
         f"boxes placed        {s['boxes_placed']} of {s['boxes_total']} (from box {s['from_box']})",
+        f"execution           {s['mode']} mode at {_f(s['rate_hz'], '.0f')} Hz"
+        + ("" if s["link"] is None else f" ({s['link']})"),
         f"job time            {_f(s['job_time_s'], '.1f')} s (wall {_f(s['wall_time_s'], '.1f')} s,"
         f" {_f(s['real_time_factor'], '.1f')}× real time)",
         f"cycle time          mean {_f(s['cycle_time_s_mean'], '.2f')} s,"
