@@ -14,6 +14,8 @@ placed.
 
 from __future__ import annotations
 
+import os
+import signal
 import socket
 import subprocess
 import sys
@@ -27,6 +29,10 @@ import numpy as np
 
 from twin.job.cycle import BoxCycle, CyclePlanner
 from twin.job.layout import Placement
+
+# One BLAS/OpenMP thread in the worker: OpenBLAS's own threads (one per core, spinning after
+# each call) would take the core the run loop needs.
+ONE_THREAD = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 
 @dataclass
@@ -99,6 +105,7 @@ def _start_worker() -> tuple[Connection, subprocess.Popen[bytes]]:
             pass_fds=(theirs.fileno(),),
             stdin=subprocess.DEVNULL,
             stdout=subprocess.DEVNULL,
+            env={**os.environ, **ONE_THREAD},
         )
     return Connection(ours.detach()), process
 
@@ -131,4 +138,5 @@ def _send_error(link: Connection, exc: Exception) -> None:
 
 
 if __name__ == "__main__":
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the job's: it ends the worker
     _work(Connection(int(sys.argv[1])))
