@@ -25,6 +25,12 @@ def test_the_run_figures_come_from_a_real_run_and_both_checks(tmp_path: Path) ->
     assert len(ahead) == len(first) == 2  # ahead, first, first, ahead
     assert figures["plan_ahead_speedup"] == pytest.approx(sum(first) / sum(ahead))
     assert figures["wall_time_s"] == ahead[-1]  # the figures are the last run planned ahead
+    cpu = figures["process_cpu_s_planned_ahead"]
+    assert len(cpu) == 2 and all(c > 0 for c in cpu) and len(figures["worker_cpu_s"]) == 2
+    assert all(c > 0 for c in figures["worker_cpu_s"])  # boxes 2 and 3 were planned there
+    assert figures["cpu_real_time_factor_planned_ahead"] == pytest.approx(
+        figures["job_time_s"] / (sum(cpu) / 2)
+    )
     assert figures["check_us_merged"] > 0 and figures["check_us_pairs"] > 0
     assert figures["check_speedup"] == pytest.approx(
         figures["check_us_pairs"] / figures["check_us_merged"]

@@ -113,13 +113,19 @@ def run_figures(job_name: str, samples: int = CHECK_SAMPLES) -> dict[str, object
     job = load_job(job_name)
     options = RunOptions()
     walls: dict[bool, list[float]] = {True: [], False: []}
+    loop_cpu: dict[bool, list[float]] = {True: [], False: []}  # this process: the run loop
+    worker_cpu: list[float] = []  # the planning worker's (a child process, waited for)
     with tempfile.TemporaryDirectory() as tmp:
         for k, ahead in enumerate(PLAN_ORDER):  # planned ahead in a worker, or all first
             log = Path(tmp) / f"job-{k}.mcap"
+            c0, w0 = time.process_time(), _children_cpu_s()
             with start_job_recording(log, job, options, 1) as recorder:
                 report = run_job(job, options, sink=recorder, plan_ahead=ahead)
                 recorder.set_result(report.summary())
             walls[ahead].append(report.wall_time_s)
+            loop_cpu[ahead].append(time.process_time() - c0)
+            if ahead:
+                worker_cpu.append(_children_cpu_s() - w0)
             if ahead:
                 summary = report.summary()
         log_bytes = log.stat().st_size
@@ -158,6 +164,15 @@ def run_figures(job_name: str, samples: int = CHECK_SAMPLES) -> dict[str, object
         "planned_ahead_real_time_factor": summary["job_time_s"] / ahead_s,  # type: ignore[operator]
         "planned_first_real_time_factor": summary["job_time_s"] / first_s,  # type: ignore[operator]
         "plan_ahead_speedup": first_s / ahead_s,
+        "process_cpu_s_planned_ahead": loop_cpu[True],
+        "process_cpu_s_planned_first": loop_cpu[False],
+        "worker_cpu_s": worker_cpu,
+        # simulated time per CPU second of the job's process: the real-time factor it would
+        # have on a core of its own (the worker on the other), however loaded the machine is
+        "cpu_real_time_factor_planned_ahead": summary["job_time_s"]  # type: ignore[operator]
+        / statistics.mean(loop_cpu[True]),
+        "cpu_real_time_factor_planned_first": summary["job_time_s"]  # type: ignore[operator]
+        / statistics.mean(loop_cpu[False]),
         "recording_bytes": log_bytes,
         "check_samples": samples,
         "check_obstacles": len(stack),
@@ -169,6 +184,14 @@ def run_figures(job_name: str, samples: int = CHECK_SAMPLES) -> dict[str, object
         "check_cpu_speedup": cpu["pairs"] / cpu["merged"] if cpu["merged"] else None,
         "goal_real_time_factor": GOAL_REAL_TIME,
     }
+
+
+def _children_cpu_s() -> float:
+    """CPU seconds of this process's finished children (the planning workers)."""
+    import resource
+
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
 
 
 def _pairwise(world: object, base: type) -> Callable[[str], object]:
@@ -233,7 +256,10 @@ def run(args: argparse.Namespace) -> int:
             f" ahead, first, first, ahead: planned ahead"
             f" {_num(run['planned_ahead_real_time_factor'])}×,"
             f" every cycle planned first {_num(run['planned_first_real_time_factor'])}×"
-            f" (ahead {_num(run['plan_ahead_speedup'])}× faster);"
+            f" (ahead {_num(run['plan_ahead_speedup'])}× faster); per CPU second of this"
+            f" process {_num(run['cpu_real_time_factor_planned_ahead'])}× against"
+            f" {_num(run['cpu_real_time_factor_planned_first'])}× (the worker's CPU"
+            f" {', '.join(_num(c) for c in run['worker_cpu_s'])} s);"
             f" {_num(run['time_over_bound'])}× the joints' lower bound,"
             f" {_num(run['picks_per_hour'])} picks/h"
         )
