@@ -118,12 +118,12 @@ def run_figures(job_name: str, samples: int = CHECK_SAMPLES) -> dict[str, object
     with tempfile.TemporaryDirectory() as tmp:
         for k, ahead in enumerate(PLAN_ORDER):  # planned ahead in a worker, or all first
             log = Path(tmp) / f"job-{k}.mcap"
-            c0, w0 = time.process_time(), _children_cpu_s()
+            w0 = _children_cpu_s()
             with start_job_recording(log, job, options, 1) as recorder:
                 report = run_job(job, options, sink=recorder, plan_ahead=ahead)
                 recorder.set_result(report.summary())
             walls[ahead].append(report.wall_time_s)
-            loop_cpu[ahead].append(time.process_time() - c0)
+            loop_cpu[ahead].append(report.process_cpu_s)
             if ahead:
                 worker_cpu.append(_children_cpu_s() - w0)
             if ahead:
@@ -256,8 +256,8 @@ def run(args: argparse.Namespace) -> int:
             f" ahead, first, first, ahead: planned ahead"
             f" {_num(run['planned_ahead_real_time_factor'])}×,"
             f" every cycle planned first {_num(run['planned_first_real_time_factor'])}×"
-            f" (ahead {_num(run['plan_ahead_speedup'])}× faster); per CPU second of this"
-            f" process {_num(run['cpu_real_time_factor_planned_ahead'])}× against"
+            f" (speed-up of planning ahead {_num(run['plan_ahead_speedup'])}×); per CPU second"
+            f" of this process {_num(run['cpu_real_time_factor_planned_ahead'])}× against"
             f" {_num(run['cpu_real_time_factor_planned_first'])}× (the worker's CPU"
             f" {', '.join(_num(c) for c in run['worker_cpu_s'])} s);"
             f" {_num(run['time_over_bound'])}× the joints' lower bound,"

@@ -73,6 +73,7 @@ class JobReport:
     boxes: list[BoxResult] = field(default_factory=list)
     job_time_s: float = 0.0  # from the first motion (the drives: wall time; the sim: simulated)
     wall_time_s: float = 0.0  # the whole call, planning before the first motion included
+    process_cpu_s: float = 0.0  # CPU time of this process meanwhile (not the planning worker's)
     bound_s: float = 0.0
     stopped: str | None = None
     log: str | None = None
@@ -102,6 +103,14 @@ class JobReport:
             "preparation_wall_s": self.preparation_wall_s,
             "waited_for_planner_s": self.waited_for_planner_s,
             "real_time_factor": self.job_time_s / self.wall_time_s if self.wall_time_s else None,
+            "process_cpu_s": self.process_cpu_s,
+            # simulated time per CPU second of this process: the real-time factor on a core of
+            # its own (the sim; the planning worker on another), however loaded the machine is
+            "cpu_real_time_factor": (
+                self.job_time_s / self.process_cpu_s
+                if self.driver == "sim" and self.process_cpu_s
+                else None
+            ),
             "cycle_time_s_mean": float(np.mean(cycles)) if cycles else None,
             "cycle_time_s_max": max(cycles) if cycles else None,
             "picks_per_hour": 3600.0 * len(placed) / self.job_time_s if placed else None,
@@ -178,7 +187,7 @@ def run_job(
     arm = _Arm(driver, gripper, period, report.mode == "segment")
     report.gripper_note = gripper.note
     standing = stack_before(job, plan, from_box)
-    wall0 = time.perf_counter()
+    wall0, cpu0 = time.perf_counter(), time.process_time()
     with (
         JobWorld(job.robot, standing, job.margin_mm, gui=options.gui) as mirror,
         JobWorld(job.robot, standing, job.margin_mm) as checker,
@@ -211,6 +220,7 @@ def run_job(
             driver.end()
     report.job_time_s = clock.now_s() - t_first_s
     report.wall_time_s = time.perf_counter() - wall0
+    report.process_cpu_s = time.process_time() - cpu0
     report.bound_s = sum(b.bound_s for b in report.boxes)
     if sink is not None:
         sink.job_event(
