@@ -474,6 +474,7 @@ def run(
     scenario: Scenario | str | Path,
     options: RunOptions | None = None,
     *,
+    result: PlanResult | None = None,
     sink: RunSink | None = None,
     log: Path | str | bool = False,
     force: bool = False,
@@ -484,39 +485,34 @@ def run(
 ) -> RunReport:
     """Plan the scenario and execute it on a driver (default: the PyBullet sim); a RunReport.
 
-    Options as a ``RunOptions`` and/or its fields as keywords (``driver="mock"``). ``log``:
-    False records nothing, True records to the default file in ``twin.paths.logs_dir()``, a
-    path records there (an existing file is refused unless ``force``); ``sink`` is your own
-    ``RunSink`` instead. ``handle_signals``: SIGINT/SIGTERM while recording are logged and stop
-    the run safely (the command line opts in; a library call leaves the process's handlers
-    alone). ``on_note`` hears one line on the link (bus time, loop rate, execution mode)
-    before the motion, and where the live view serves. ``live``: serve the recording's
-    messages to Foxglove while the run goes (needs ``log``; a simulated run is paced at
-    ``speed``, real time unless given). Raises NoPathError, DriverFailure, InputError; a safety
-    stop is reported in ``stopped`` (the arm was halted)."""
+    Options as a ``RunOptions`` and/or its fields as keywords (``driver="mock"``). ``result``:
+    execute that plan, made earlier by ``plan(...)``, instead of planning (its planner is the
+    run's). ``log``: False records nothing, True records to the default file in
+    ``twin.paths.logs_dir()``, a path records there (an existing file is refused unless
+    ``force``); ``sink`` is your own ``RunSink`` instead. ``handle_signals``: SIGINT/SIGTERM
+    while recording are logged and stop the run safely (the command line opts in; a library
+    call leaves the process's handlers alone). ``on_note`` hears one line on the link (bus
+    time, loop rate, execution mode) before the motion, and where the live view serves.
+    ``live``: serve the recording's messages to Foxglove while the run goes (needs ``log``; a
+    simulated run is paced at ``speed``, real time unless given). Raises NoPathError,
+    DriverFailure, InputError; a safety stop is reported in ``stopped`` (the arm was halted)."""
+    if result is not None:
+        if not result.feasible:
+            raise no_path_error(result)
+        overrides = {**overrides, "planner": result.planner}
     opts = _options(RunOptions, options, overrides)
-    return _run(_scenario(scenario), None, opts, sink, log, force, handle_signals, on_note, live)
+    return _run(_scenario(scenario), result, opts, sink, log, force, handle_signals, on_note, live)
 
 
 def run_plan(
     scenario: Scenario | str | Path,
     result: PlanResult,
     options: RunOptions | None = None,
-    *,
-    sink: RunSink | None = None,
-    log: Path | str | bool = False,
-    force: bool = False,
-    handle_signals: bool = False,
-    on_note: Callable[[str], None] | None = None,
-    live: LiveOptions | None = None,
-    **overrides: Any,
+    **keywords: Any,
 ) -> RunReport:
-    """Execute a plan made earlier (``plan(...)``) on a driver: the same path on the sim and
-    on the drives. Arguments as ``run``; ``options.planner`` is ignored for the plan's own."""
-    if not result.feasible:
-        raise no_path_error(result)
-    opts = _options(RunOptions, options, {**overrides, "planner": result.planner})
-    return _run(_scenario(scenario), result, opts, sink, log, force, handle_signals, on_note, live)
+    """Execute a plan made earlier (``plan(...)``) on a driver, the same path on the sim and on
+    the drives: ``run(scenario, options, result=result, **keywords)``."""
+    return run(scenario, options, result=result, **keywords)
 
 
 def _run(
