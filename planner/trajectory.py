@@ -193,22 +193,36 @@ def _phases_to_trajectory(
     return Trajectory(waypoints_rad, stops, knots, q0, v0, accel)
 
 
-def _stop_segment_phases(
-    delta_rad: np.ndarray, v_max: np.ndarray, a_max: np.ndarray, t0_s: float
-) -> tuple[float, list[list[tuple[float, float]]]]:
-    """A straight segment from rest to rest: the synchronised trapezoid, as per-joint phases."""
+def _stop_segment_timing(
+    delta_rad: np.ndarray, v_max: np.ndarray, a_max: np.ndarray
+) -> tuple[float, float, float]:
+    """The synchronised rest-to-rest trapezoid of a straight segment: its normalised
+    acceleration (of the fraction covered, 1/s²), ramp time and duration."""
     span = np.abs(delta_rad)
     moving = span > 0.0
     if not np.any(moving):
-        return 0.0, [[] for _ in delta_rad]
+        return 0.0, 0.0, 0.0
     v_s = float(np.min(v_max[moving] / span[moving]))
     a_s = float(np.min(a_max[moving] / span[moving]))
     if v_s * v_s / a_s >= 1.0:
         ramp = math.sqrt(1.0 / a_s)
-        duration = 2.0 * ramp
-    else:
-        ramp = v_s / a_s
-        duration = 2.0 * ramp + (1.0 - v_s * ramp) / v_s
+        return a_s, ramp, 2.0 * ramp
+    ramp = v_s / a_s
+    return a_s, ramp, 2.0 * ramp + (1.0 - v_s * ramp) / v_s
+
+
+def stop_segment_duration_s(delta_rad: np.ndarray, v_max: np.ndarray, a_max: np.ndarray) -> float:
+    """How long the straight segment ``delta_rad`` takes from rest to rest within the limits."""
+    return _stop_segment_timing(delta_rad, v_max, a_max)[2]
+
+
+def _stop_segment_phases(
+    delta_rad: np.ndarray, v_max: np.ndarray, a_max: np.ndarray, t0_s: float
+) -> tuple[float, list[list[tuple[float, float]]]]:
+    """A straight segment from rest to rest: the synchronised trapezoid, as per-joint phases."""
+    a_s, ramp, duration = _stop_segment_timing(delta_rad, v_max, a_max)
+    if duration == 0.0:
+        return 0.0, [[] for _ in delta_rad]
     phases = []
     for d in delta_rad:
         acc = a_s * d

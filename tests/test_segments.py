@@ -52,11 +52,10 @@ def test_segments_are_the_straight_moves_between_waypoints_with_dwells_between()
         assert np.allclose(np.degrees(segment.target_rad), b)
         for t in np.linspace(0.0, segment.duration_s, 9):
             assert np.allclose(segment.position_rad(t), traj.sample(segment.start_s + t))
-    # segment mode's trajectory keeps the waypoints of the blended one
+    # without collision checks segment mode's trajectory keeps the waypoints of the blended one
     blended = build(np.radians(WAYPOINTS_DEG), np.array([True, False, True]), V_MAX, A_MAX)
-    assert np.allclose(
-        segment_trajectory(blended, V_MAX, A_MAX, 0.1).waypoints_rad, blended.waypoints_rad
-    )
+    unchecked = segment_trajectory(blended, WAYPOINTS_DEG, V_MAX, A_MAX, 0.1)
+    assert np.allclose(unchecked.waypoints_rad, blended.waypoints_rad)
 
 
 @settings(max_examples=40, deadline=None)

@@ -623,11 +623,12 @@ def _execute(
     on_note: Callable[[str], None] | None = None,
 ) -> RunReport:
     from drivers.base import DriverError
+    from planner.collision import CollisionChecker
     from twin.analysis.replay import requirement_mm
     from twin.errors import DriverFailure
     from twin.execution.loop import SimClock, WallClock, execute
     from twin.execution.safety import ClearanceCheck, CommandGuard
-    from twin.execution.segment_mode import segment_trajectory
+    from twin.execution.segment_mode import SegmentChecks, segment_trajectory
     from twin.model.world import World
 
     robot = scenario.robot
@@ -669,11 +670,17 @@ def _execute(
         rate_hz = min(options.rate_hz, driver.preferred_rate_hz() or options.rate_hz)
         period = 1.0 / rate_hz
         if mode == "segment":
+            checks = SegmentChecks(
+                CollisionChecker(robot, tuple(obstacles), margin, collision),
+                ClearanceCheck(checker, collision, SHORTCUT_BUFFER_MM),
+            )
             trajectory = segment_trajectory(
                 trajectory,
+                result.path_deg,
                 np.radians(robot.max_velocity_deg_s),
                 np.radians(robot.max_acceleration_deg_s2),
                 period,
+                checks,
             )
         note = driver.link_note()
         if note is not None:

@@ -1,29 +1,70 @@
-"""The trajectory of segment mode: the same waypoints, at rest at each, with a dwell at corners.
+"""The trajectory of segment mode: the fewest-stop certified segments, at rest at each waypoint.
 
 Segment mode gives the drives whole moves (``drivers.modbus_segments``): one synchronised
 rest-to-rest trapezoid per straight joint-space segment, the segments the collision check
-covered. The loop samples this trajectory, so what it commands, checks and records is what the
-drives do. The dwell (one loop period by default) at each interior waypoint absorbs the START's
-timing: a START comes up to one cycle after its time, and the next one must not come before
-the drives have arrived.
+covered. The drives cannot blend one move into the next (what the positioning data's
+"continuation" does between sets is not confirmed), so the arm stops at every waypoint; to
+keep stops rare the planner's grid path is merged into the quickest chain of straight
+segments (``planner.segments.fewest_stops``) that the planner's continuous certificate clears
+with the problem's margin and that the twin's whole-arm model confirms at the swept check's
+resolution (0.25°) with the shortcut buffer kept. The loop samples this trajectory, so what it
+commands, checks and records is what the drives do. The dwell (one loop period by default) at
+each interior waypoint absorbs the START's timing: a START comes up to one cycle after its
+time, and the next one must not come before the drives have arrived.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
-from planner.trajectory import Trajectory, build
+from planner.collision import CollisionChecker
+from planner.segments import fewest_stops
+from planner.trajectory import Trajectory, build, segment_samples
+from twin.execution.safety import ClearanceCheck
 
 REST_RAD_S = 1e-9
+CHECK_STEP_DEG = 0.25  # the swept check's resolution (``MotionMonitor``)
+
+
+@dataclass(frozen=True)
+class SegmentChecks:
+    """What certifies a merged segment: the planner's continuous certificate (the problem's
+    margin) and the twin's whole-arm model at ``CHECK_STEP_DEG`` (its buffer beyond it)."""
+
+    planner: CollisionChecker
+    twin: ClearanceCheck
+
+    def move_clear(self, a_deg: np.ndarray, b_deg: np.ndarray) -> np.ndarray:
+        return self.planner.move_is_clear(a_deg, b_deg)
+
+    def confirm(self, a_deg: np.ndarray, b_deg: np.ndarray) -> bool:
+        return self.twin.segment_free(segment_samples(a_deg, b_deg, CHECK_STEP_DEG))
 
 
 def segment_trajectory(
-    trajectory: Trajectory, v_max_rad_s: np.ndarray, a_max_rad_s2: np.ndarray, dwell_s: float
+    trajectory: Trajectory,
+    path_deg: np.ndarray,
+    v_max_rad_s: np.ndarray,
+    a_max_rad_s2: np.ndarray,
+    dwell_s: float,
+    checks: SegmentChecks | None = None,
 ) -> Trajectory:
-    """Stop at every waypoint of ``trajectory`` and rest ``dwell_s`` at each interior one."""
-    waypoints = trajectory.waypoints_rad
-    stops = np.ones(len(waypoints), dtype=bool)
-    return with_dwells(build(waypoints, stops, v_max_rad_s, a_max_rad_s2), dwell_s)
+    """From ``trajectory``'s start along the grid path ``path_deg``, merged into the fewest
+    stops ``checks`` certify (without checks: ``trajectory``'s own waypoints), at rest at
+    every waypoint and ``dwell_s`` at each interior one."""
+    waypoints_deg = np.degrees(trajectory.waypoints_rad)
+    if checks is not None:
+        path = np.asarray(path_deg, dtype=float)
+        if not np.allclose(path[0], waypoints_deg[0]):
+            path = np.vstack((waypoints_deg[:1], path))  # the approach from the measured pose
+        waypoints_deg = fewest_stops(
+            path, v_max_rad_s, a_max_rad_s2, checks.move_clear, checks.confirm, dwell_s
+        )
+    stops = np.ones(len(waypoints_deg), dtype=bool)
+    moves = build(np.radians(waypoints_deg), stops, v_max_rad_s, a_max_rad_s2)
+    return with_dwells(moves, dwell_s)
 
 
 def with_dwells(trajectory: Trajectory, dwell_s: float) -> Trajectory:
