@@ -16,10 +16,14 @@ never before the current move has ended.
 
 Path bound (joint j, per segment, in degrees), what the drives' rounding leaves:
 
-    |q_j(t) - line_j(t)| <= |D_j| * |v_j,sent - v_j| / v_j + u_j + v_j * skew_s
+    |q_j(t) - line_j(t)| <= |D_j| * |v_j,sent - v_j| / v_j + n_j * u_j + v_j * skew_s
 
 with D_j the segment's displacement, v_j the exact speed and v_j,sent the speed rounded to the
-drive's 0.01 r/min, u_j one drive unit (position rounding), and ``skew_s`` the time between the
+drive's 0.01 r/min, u_j one drive unit, n_j the arrival tolerance in units (a drive's reported
+command position may sit that far off a target it reached, by its own rounding behind the
+electronic gear: ``Commissioning.arrival_tolerance_units``, 1 unit at 3600 units and 2^20
+pulses per motor revolution; the next START may come that far before the target, so the next
+segment starts that far off its line), and ``skew_s`` the time between the
 first and the last axis's START (0 with a broadcast). A speed off by a relative ε scales that
 axis's whole trapezoid (speed and acceleration, same time) by 1 + ε, so its progress leads or
 trails the others by at most ε of the displacement. The common ramp time is rounded to 0.1 ms
@@ -220,22 +224,28 @@ def axis_moves(segment: Segment, axes: tuple[AxisScale, ...], max_rpm: float) ->
 
 
 def path_bound_deg(
-    segment: Segment, axes: tuple[AxisScale, ...], moves: list[AxisMove], skew_s: float
+    segment: Segment,
+    axes: tuple[AxisScale, ...],
+    moves: list[AxisMove],
+    skew_s: float,
+    tolerance_units: tuple[int, ...] | None = None,
 ) -> np.ndarray:
-    """Per joint, the bound of the module docstring for this segment."""
+    """Per joint, the bound of the module docstring for this segment (``tolerance_units``:
+    the arrival tolerance per axis, one unit each by default)."""
     bound = []
-    for axis, move, a, b, peak in zip(
+    for axis, move, a, b, peak, tolerance in zip(
         axes,
         moves,
         segment.start_rad,
         segment.target_rad,
         segment.peak_velocity_rad_s,
+        tolerance_units or (1,) * len(axes),
         strict=True,
     ):
         displacement_deg = abs(math.degrees(float(b - a)))
         sent_rpm = move.speed_raw / SPEED_RAW_PER_RPM
         relative = abs(sent_rpm - move.speed_rpm) / move.speed_rpm if move.speed_rpm > 0 else 0.0
-        unit_deg = 1.0 / axis.units_per_deg
+        unit_deg = tolerance / axis.units_per_deg
         bound.append(displacement_deg * relative + unit_deg + math.degrees(float(peak)) * skew_s)
     return np.asarray(bound)
 
@@ -247,13 +257,16 @@ class SegmentRunner:
     ``write_move`` writes one axis's immediate-value move; ``start`` gives every axis its
     START edge (broadcast or station by station) and returns when (on ``clock``) the drives
     took it. ``on_write`` is called once a cycle with the
-    trajectory time the cycle's command is for; it does at most one bus action."""
+    trajectory time the cycle's command is for; it does at most one bus action.
+    ``tolerance_units``: per axis, how far a reported command position may sit from a target
+    it reached (``Commissioning.arrival_tolerance_units``)."""
 
     segments: list[Segment]
     moves: list[list[AxisMove]]
     write_move: Callable[[AxisMove], None]
     start: Callable[[], float]
     clock: Callable[[], float] = time.monotonic
+    tolerance_units: tuple[int, ...] = ()
     started: int = field(default=-1, init=False)
     started_at_s: float = field(default=-math.inf, init=False)
     _pending: list[AxisMove] = field(default_factory=list, init=False)
@@ -273,11 +286,16 @@ class SegmentRunner:
 
     def arrived(self, command_units: list[int]) -> bool:
         """Do the drives' own command positions (the last reading) say that the running move
-        has ended on its targets? True before the first START."""
+        has ended on its targets, each within its ``tolerance_units`` (none given: exactly)?
+        True before the first START."""
         if self.started < 0:
             return True
         moves = self.moves[self.started]
-        return all(c == m.target_units for c, m in zip(command_units, moves, strict=True))
+        tolerance = self.tolerance_units or (0,) * len(moves)
+        return all(
+            abs(c - m.target_units) <= n
+            for c, m, n in zip(command_units, moves, tolerance, strict=True)
+        )
 
     def on_write(self, now_tau_s: float, period_s: float, arrived: bool) -> None:
         """START the next segment when it is due (half a period early at most), and never
@@ -374,9 +392,13 @@ def make_runner(
 ) -> tuple[SegmentRunner, np.ndarray]:
     """The runner for a trajectory and the worst per-joint path bound (degrees) over it;
     ``skew_s`` is the time between the first and the last axis's START."""
-    axes = binding.commissioning.axes
+    c = binding.commissioning
+    axes = c.axes
+    tolerance = tuple(c.arrival_tolerance_units(axis) for axis in axes)
     segments = segments_of(trajectory)
-    moves = [axis_moves(s, axes, binding.commissioning.max_motor_speed_rpm) for s in segments]
-    bounds = [path_bound_deg(s, axes, m, skew_s) for s, m in zip(segments, moves, strict=True)]
+    moves = [axis_moves(s, axes, c.max_motor_speed_rpm) for s in segments]
+    bounds = [
+        path_bound_deg(s, axes, m, skew_s, tolerance) for s, m in zip(segments, moves, strict=True)
+    ]
     worst = np.max(bounds, axis=0) if bounds else np.zeros(len(axes))
-    return SegmentRunner(segments, moves, write_move, start), worst
+    return SegmentRunner(segments, moves, write_move, start, tolerance_units=tolerance), worst

@@ -29,6 +29,11 @@ CONT_LAST = 24
 OUT_FIRST = 6
 OUT_LAST = 21
 
+# the drive's encoder resolution for the arrival tolerance: the profile's "believed 20 bits"
+# (fuji-alpha5-smart.md, homing and absolute encoder: not confirmed); commissioning
+# [motion] encoder_pulses_per_rev sets it
+DRIVE_PULSES_PER_REV_GUESS = 1 << 20
+COMMAND_READOUTS = ("nearest", "truncated")
 MOTION_ROLES = ("servo_on", "start", "alarm_reset", "ready", "in_position", "alarm")
 CONT_ROLES = ("servo_on", "start", "alarm_reset")
 IMMEDIATE_FIELDS = ("status_mcode", "position", "speed", "accel_time", "decel_time")
@@ -209,6 +214,10 @@ class ServoModelParams:
     lag_time_constant_s: float = 0.01
     encoder_pulses_per_rev: int = 1 << 20
     in_position_width_units: int = 20
+    # how the emulated drive reports its command position: "nearest" (the target's units
+    # exactly), or "truncated" (the target held in whole encoder pulses, reported in units
+    # truncated toward zero: a drive that rounds otherwise, off its target by a unit)
+    command_readout: str = "nearest"
 
 
 @dataclass(frozen=True)
@@ -227,6 +236,15 @@ class Commissioning:
     watchdog_address: int | None
     servo_model: ServoModelParams
     data_select: tuple[int, ...] | None = None
+    encoder_pulses_per_rev: int = DRIVE_PULSES_PER_REV_GUESS  # the drive's (a guess)
+
+    def arrival_tolerance_units(self, axis: AxisScale) -> int:
+        """How far a drive's reported command position may sit from a target it has reached,
+        in units: the drive holds its command in whole encoder pulses behind the electronic
+        gear and reports it in units, so a rounding rule other than the driver's (truncation
+        instead of rounding, at either conversion) leaves it off by the pulses one unit spans
+        (whole ones) plus one unit."""
+        return 1 + axis.units_per_motor_rev // self.encoder_pulses_per_rev
 
 
 @dataclass(frozen=True)
@@ -541,6 +559,12 @@ def load_commissioning(path: Path | str | None, profile: DriveProfile) -> Commis
             in_position_width_units=model.int(
                 "in_position_width_units", 0, 1_000_000, defaults.in_position_width_units
             ),
+            command_readout=model.str(
+                "command_readout", COMMAND_READOUTS, defaults.command_readout
+            ),
+        ),
+        encoder_pulses_per_rev=motion.int(
+            "encoder_pulses_per_rev", 1, 1 << 30, DRIVE_PULSES_PER_REV_GUESS
         ),
     )
 

@@ -122,7 +122,12 @@ class ServoAxis:
 
     @property
     def command_position_units(self) -> int:
-        return round(self.command_units)
+        """The command position as the drive reports it (``params.command_readout``)."""
+        if self.params.command_readout == "nearest":
+            return round(self.command_units)
+        units_per_pulse = self.units_per_motor_rev / self.params.encoder_pulses_per_rev
+        pulses = round(self.command_units / units_per_pulse)
+        return math.trunc(pulses * units_per_pulse)
 
     @property
     def deviation_units(self) -> int:

@@ -562,3 +562,42 @@ def test_servo_sim_exits_non_zero_when_its_serial_port_dies(tmp_path: Path) -> N
     _, err = sim.communicate(timeout=10)
     assert sim.returncode == 5, err
     assert f"serial port {a}" in err and "Traceback" not in err
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    target=st.integers(-100_000_000, 100_000_000),
+    units_per_rev=st.integers(1, 10_000_000),
+    pulses_per_rev=st.integers(1, 1 << 24),
+)
+def test_a_drive_that_truncates_its_command_readout_stays_within_the_arrival_tolerance(
+    target: int, units_per_rev: int, pulses_per_rev: int
+) -> None:
+    """The emulated drive holding its command in whole pulses and truncating the readout to
+    units: off its target by up to the commissioning's arrival tolerance, never more."""
+    from dataclasses import replace
+
+    from conftest_modbus import emulator_binding
+
+    commissioning = replace(emulator_binding().commissioning, encoder_pulses_per_rev=pulses_per_rev)
+    axis = replace(commissioning.axes[0], units_per_motor_rev=units_per_rev)
+    params = ServoModelParams(encoder_pulses_per_rev=pulses_per_rev, command_readout="truncated")
+    servo = ServoAxis(params, units_per_rev)
+    servo.place(target)
+    off = abs(servo.command_position_units - target)
+    assert off <= commissioning.arrival_tolerance_units(axis)
+    nearest = ServoAxis(replace(params, command_readout="nearest"), units_per_rev)
+    nearest.place(target)
+    assert nearest.command_position_units == target
+
+
+def test_the_truncating_readout_is_off_its_target_after_a_real_move() -> None:
+    """A move of the emulated axis to 1000 units ends with the command at the target inside
+    but read out as 999 (3600 units, 2^20 pulses a revolution): the tolerance is needed."""
+    params = ServoModelParams(command_readout="truncated")
+    servo = ServoAxis(params, 3600)
+    servo.set_servo(True)
+    servo.start(1000)
+    servo.advance(1.0)
+    assert servo.command_units == 1000.0 and servo.in_position
+    assert servo.command_position_units == 999

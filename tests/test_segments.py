@@ -154,7 +154,10 @@ def test_runner_uploads_ahead_and_starts_on_time_but_never_early() -> None:
         targets = [m.target_units for m in runner.moves[max(runner.started, 0)]]
         runner.on_write(tau, period, runner.arrived(targets))
     targets = [m.target_units for m in runner.moves[runner.started]]
-    assert runner.arrived(targets) and not runner.arrived([targets[0] + 1, *targets[1:]])
+    n = runner.tolerance_units[0]
+    assert n == BINDING.commissioning.arrival_tolerance_units(AXES[0]) == 1
+    assert runner.arrived(targets) and runner.arrived([targets[0] - n, *targets[1:]])
+    assert not runner.arrived([targets[0] + n + 1, *targets[1:]])
     assert calls[3] == "START" and calls[4:7] == ["up1", "up2", "up3"] and calls[7] == "START"
     assert calls.count("START") == 2 and runner.done
     assert runner.started_at_s >= first.duration_s  # the second only after the first ended
@@ -245,6 +248,35 @@ def test_segment_mode_keeps_the_path_over_paced_rtu_and_tcp(
     sim_run = twin_cli("run", scenario, "--mode", "segment", "--json")
     assert sim_run.returncode == 0, sim_run.stderr
     assert figures["motion_time_s"] <= 1.10 * json.loads(sim_run.stdout)["duration_s"]
+
+
+@pytest.mark.slow
+def test_drives_that_round_their_command_otherwise_still_chain_segments(
+    tmp_path: Path, twin_cli
+) -> None:
+    """Emulated drives that truncate their command readout (off a reached target by a unit)
+    and a scene that keeps a corner: the next START goes out within the arrival tolerance, the
+    run ends on the goal, not on the settle timeout, and keeps the issue's figures."""
+    import json
+
+    from twin.bench.bus import paced_commissioning
+    from twin.bench.segments import CORNER_SCENARIO, figures_of
+
+    trace, log = tmp_path / "trace.csv", tmp_path / "run.mcap"
+    commissioning = paced_commissioning(tmp_path, command_readout="truncated")
+    start = ("--start-deg", "0,150,210", "--trace", str(trace))
+    with servo_sim(tmp_path, *start, "--commissioning", str(commissioning)) as sim:
+        args = ("--driver", "modbus", "--host", "127.0.0.1", "--port", str(sim.port))
+        common = ("--commissioning", str(commissioning), "--arm", "--log", str(log))
+        run = twin_cli("run", str(CORNER_SCENARIO), *args, *common, "--mode", "segment", "--json")
+        sim.stop()
+    assert run.returncode == 0, run.stderr
+    report = json.loads(run.stdout)
+    assert len(report["waypoints_deg"]) >= 3  # a corner: the second START needed the tolerance
+    figures = figures_of(report, trace)
+    assert figures["stopped"] is None and figures["final_error_mm"] <= 1.0
+    assert figures["motion_time_s"] <= 1.10 * report["trajectory_duration_s"]
+    assert figures["true_path_deviation_mm"] <= 2.0 and figures["swept_collisions"] == 0
 
 
 def test_the_runner_says_where_on_the_trajectory_the_drives_are() -> None:

@@ -174,16 +174,25 @@ def _percentiles(samples_s: list[float]) -> dict[str, float]:
     return {"median_ms": median * 1e3, "p95_ms": p95 * 1e3, "rate_hz": 1.0 / median}
 
 
-def paced_commissioning(folder: Path, watchdog_s: float = PACED_WATCHDOG_S) -> Path:
+def paced_commissioning(
+    folder: Path, watchdog_s: float = PACED_WATCHDOG_S, command_readout: str = "nearest"
+) -> Path:
     """The emulator's commissioning record with a longer PA2_95 time-over: on a paced 38400
     bus activation sets up one axis after the other (~0.15 s each, the PA2_95 write alone
-    takes T1 = 30 ms), and 0.5 s can expire on the first while the others are set up."""
+    takes T1 = 30 ms), and 0.5 s can expire on the first while the others are set up.
+    ``command_readout``: how the emulated drives report their command position
+    (``ServoModelParams.command_readout``; "truncated": off a reached target by a unit)."""
     from drivers.profile import emulator_commissioning_path
 
+    def line_of(line: str) -> str:
+        if line.startswith("timeout_s"):
+            return f"timeout_s = {watchdog_s}"
+        if line == "[servo_model]":
+            return f'{line}\ncommand_readout = "{command_readout}"'
+        return line
+
     lines = emulator_commissioning_path().read_text().splitlines()
-    text = "\n".join(
-        f"timeout_s = {watchdog_s}" if line.startswith("timeout_s") else line for line in lines
-    )
+    text = "\n".join(line_of(line) for line in lines)
     path = folder / "commissioning-paced.toml"
     path.write_text(text + "\n")
     return path

@@ -40,7 +40,9 @@ from planner.kinematics import Palletizer
 
 HELP = "segment mode over RTU (paced pty) and TCP: path deviation, final error, motion time"
 
-SCENARIOS = ("paper-free", "detour-sphere")
+# a sphere across the straight joint-space line from start to goal: segment mode keeps a corner
+CORNER_SCENARIO = Path(__file__).with_name("corner-sphere.toml")
+SCENARIOS = ("paper-free", "detour-sphere", str(CORNER_SCENARIO))
 BAUDS = (38400, 115200)
 POLYLINE_STEP_DEG = 0.02
 
