@@ -49,8 +49,8 @@ REST_RAD_S = 1e-9
 END_SLACK_S = 0.002  # a move counts as ended this long after its nominal duration
 SPEED_RAW_PER_RPM = 100  # immediate-value speed in 0.01 r/min
 TIME_RAW_PER_S = 10_000  # accel/decel time in 0.1 ms
-MIN_DATING_SPAN_RAD = math.radians(1.0)
-DATING_EDGE = 0.002  # progress this close to 0 or 1: the profile is too flat to date a sample
+DEFAULT_UNIT_RAD = math.radians(0.001)  # one drive unit, where the runner is given none
+WINDOW_UNITS = 1.5  # an undated command (within a unit of an end, rounded) is within this
 MIN_DATING_SPEED_RAD_S = math.radians(1.0)
 MAX_MOTOR_LAG_S = 0.1
 LAG_SPEED_FRACTION = 0.5
@@ -137,15 +137,36 @@ class Segment:
         rate = speed * min(1.0, t_s / ramp, (total - t_s) / ramp) if ramp > 0 else speed
         return (self.target_rad - self.start_rad) * rate
 
-    def time_at(self, joint: int, command_rad: float) -> float | None:
-        """When (after START) joint ``joint``'s profile passes ``command_rad``; None where
-        that is ill-defined (a joint that barely moves, or the profile's flat ends)."""
+    def time_at(self, joint: int, command_rad: float, unit_rad: float) -> float | None:
+        """When (after START) joint ``joint``'s profile passes ``command_rad`` (a reading in
+        whole drive units of ``unit_rad``); None where the command is less than a unit from
+        either end (not yet left the start, or arrived: the time is not in the reading) or
+        the joint moves no more than a unit. Anywhere else a reading off by half a unit is
+        dated off by the time the profile takes for half a unit: the reading moved along the
+        profile by that error moves half a unit, whatever the speed."""
         span = float(self.target_rad[joint] - self.start_rad[joint])
-        if abs(span) < MIN_DATING_SPAN_RAD:
+        if abs(span) <= unit_rad:
             return None
         s = (command_rad - float(self.start_rad[joint])) / span
-        if not DATING_EDGE < s < 1.0 - DATING_EDGE:
+        edge = unit_rad / abs(span)
+        if not edge <= s <= 1.0 - edge:
             return None
+        return self.time_of_progress(s)
+
+    def time_window(self, joint: int, command_rad: float, unit_rad: float) -> tuple[float, float]:
+        """Where ``time_at`` dates nothing, when (after START) the command can have read so:
+        near the start from START until the profile is ``WINDOW_UNITS`` on, near the target
+        from that far before it on (a joint that does not move: any time)."""
+        span = float(self.target_rad[joint] - self.start_rad[joint])
+        edge = WINDOW_UNITS * unit_rad / abs(span) if span else 1.0
+        if edge >= 0.5:
+            return 0.0, math.inf
+        if (command_rad - float(self.start_rad[joint])) / span < 0.5:
+            return 0.0, self.time_of_progress(edge)
+        return self.time_of_progress(1.0 - edge), math.inf
+
+    def time_of_progress(self, s: float) -> float:
+        """When (after START) the common trapezoid has covered the fraction ``s``."""
         ramp, total = self.ramp_s, self.duration_s
         speed = 1.0 / (total - ramp)
         accel = speed / ramp if ramp > 0 else math.inf
@@ -267,6 +288,7 @@ class SegmentRunner:
     start: Callable[[], float]
     clock: Callable[[], float] = time.monotonic
     tolerance_units: tuple[int, ...] = ()
+    unit_rad: tuple[float, ...] = ()  # one drive unit per axis, in joint radians
     started: int = field(default=-1, init=False)
     started_at_s: float = field(default=-math.inf, init=False)
     _pending: list[AxisMove] = field(default_factory=list, init=False)
@@ -351,13 +373,17 @@ class SegmentRunner:
         and that instant (on ``clock``), or None before the first START (nothing moved).
 
         Each axis's sample is dated by its command position, a point on the drive's profile
-        (``Segment.time_at``), where that is well defined (the axis moves, off the profile's
-        flat ends). An axis that cannot be dated so is dated from one that can (the one with
-        the longest move) plus the time between their samples on the bus (``sample_s``, on
-        ``clock``): the samples of one cycle are dated on one clock, so that none is moved
-        along the profile by the other clock's error. With no axis dated by its command, all
-        are dated by ``sample_s``. The instant is the middle sample's (no reading is moved
-        farther than one gap between samples, where a model of the motion may be wrong); the
+        (``Segment.time_at``), wherever the command is a unit or more from both ends of its
+        move: the bus's dating (over TCP only the middle of a transaction, on a loaded
+        machine tens of milliseconds wide) is not used for a moving axis. An axis that cannot
+        be dated so (its command at an end) is dated from one that can (the one with the
+        longest move) plus the time between their samples on the bus (``sample_s``, on
+        ``clock``), kept inside the times its command can have read so
+        (``Segment.time_window``): the samples of one cycle are dated on one clock, so that
+        none is moved along the profile by the other clock's error. With no axis dated by its
+        command, all are dated by ``sample_s`` (inside their windows). The instant is the
+        middle sample's (no reading is moved farther than one gap between samples, where a
+        model of the motion may be wrong); the
         motor trails the command through a first-order lag (``_motor_lag_s``), so each other
         reading is moved along the lagged profile (``Segment.lagged_progress``) to it."""
         q = np.asarray(q_rad, dtype=float)
@@ -365,7 +391,8 @@ class SegmentRunner:
             return q, None
         segment = self.segments[self.started]
         command = np.asarray(command_rad, dtype=float)
-        dated = [segment.time_at(j, float(c)) for j, c in enumerate(command)]
+        units = self.unit_rad or (DEFAULT_UNIT_RAD,) * len(command)
+        dated = [segment.time_at(j, float(command[j]), units[j]) for j in range(len(command))]
         starts = [t - self.started_at_s for t in sample_s]
         span = segment.target_rad - segment.start_rad
         reference = max(
@@ -374,7 +401,12 @@ class SegmentRunner:
             default=None,
         )
         offset_s = 0.0 if reference is None else dated[reference] - starts[reference]
-        times = [s + offset_s if d is None else d for s, d in zip(starts, dated, strict=True)]
+        times = [
+            float(np.clip(s + offset_s, *segment.time_window(j, float(command[j]), units[j])))
+            if d is None
+            else d
+            for j, (s, d) in enumerate(zip(starts, dated, strict=True))
+        ]
         at = sorted(times)[len(times) // 2]
         out = q.copy()
         for j, t in enumerate(times):
@@ -401,4 +433,8 @@ def make_runner(
         path_bound_deg(s, axes, m, skew_s, tolerance) for s, m in zip(segments, moves, strict=True)
     ]
     worst = np.max(bounds, axis=0) if bounds else np.zeros(len(axes))
-    return SegmentRunner(segments, moves, write_move, start, tolerance_units=tolerance), worst
+    unit_rad = tuple(math.radians(1.0 / axis.units_per_deg) for axis in axes)
+    runner = SegmentRunner(
+        segments, moves, write_move, start, tolerance_units=tolerance, unit_rad=unit_rad
+    )
+    return runner, worst

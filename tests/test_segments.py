@@ -17,7 +17,6 @@ from hypothesis import strategies as st
 
 from drivers.emulator import Emulator
 from drivers.modbus_segments import (
-    DATING_EDGE,
     SegmentRunner,
     axis_moves,
     make_runner,
@@ -66,14 +65,29 @@ def test_segments_are_the_straight_moves_between_waypoints_with_dwells_between()
     fraction=st.floats(0.01, 0.99),
 )
 def test_time_at_inverts_the_profile(delta: list[float], fraction: float) -> None:
+    """Every joint's command dates its sample, to the time the profile takes for half a unit
+    (the readout's rounding) wherever it is a unit or more from both ends; at the ends the
+    window holds the true time."""
     (segment,) = segments_of(stop_and_go(np.array([[0.0, 0.0, 0.0], delta])))
-    j = int(np.argmax(np.abs(delta)))
+    unit = math.radians(0.001)
     t = fraction * segment.duration_s
-    dated = segment.time_at(j, float(segment.position_rad(t)[j]))
-    if not DATING_EDGE < segment.progress(t) < 1 - DATING_EDGE:
-        assert dated is None  # the profile's flat ends date nothing
-    else:
-        assert dated is not None and dated == pytest.approx(t, abs=1e-6)
+    for j in range(3):
+        span = float(segment.target_rad[j] - segment.start_rad[j])
+        exact = float(segment.position_rad(t)[j])
+        read = float(segment.start_rad[j]) + round((exact - segment.start_rad[j]) / unit) * unit
+        dated = segment.time_at(j, read, unit)
+        covered = abs(read - float(segment.start_rad[j]))
+        if abs(span) <= unit or covered < unit or abs(span) - covered < unit:
+            assert dated is None
+            lo, hi = segment.time_window(j, read, unit)
+            assert lo - 1e-9 <= t <= hi + 1e-9
+        else:
+            assert dated is not None
+            # the dated instant's position is within half a unit (and rounding) of the truth
+            moved = float(segment.position_rad(dated)[j])
+            assert abs(moved - exact) <= 0.5 * unit + 1e-12
+            if abs(j - int(np.argmax(np.abs(delta)))) == 0 and 0.05 < segment.progress(t) < 0.95:
+                assert dated == pytest.approx(t, abs=1e-3)
 
 
 def test_axis_moves_share_the_ramp_and_scale_speed_by_displacement() -> None:
@@ -199,7 +213,35 @@ def test_align_moves_readings_taken_at_different_times_to_one_instant() -> None:
         expected = lagged_motor(segment, times[1])
         assert np.allclose(aligned, expected, atol=math.radians(0.003)), times
         assert not np.allclose(measured, expected, atol=math.radians(0.1))
-    assert segment.time_at(2, float(command[2])) is None  # the last one was dated by the bus
+    unit = math.radians(0.001)
+    assert segment.time_at(2, float(command[2]), unit) is None  # arrived: dated by the bus
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    first_s=st.floats(0.0, 1.3),
+    bus_errors_s=st.lists(st.floats(-0.03, 0.03), min_size=3, max_size=3),
+)
+def test_a_moving_axis_is_dated_by_its_command_whatever_the_bus_says(
+    first_s: float, bus_errors_s: list[float]
+) -> None:
+    """Samples 20 ms apart with the bus's dating off by up to 30 ms each (TCP on a loaded
+    machine: only a transaction's middle), on the ramps and near the ends: the aligned pose
+    is on the lagged profile at its instant, within a few units, off the line by less."""
+    (_, segment) = segments_of(stop_and_go(WAYPOINTS_DEG))
+    runner = SegmentRunner([segment], [[]], lambda m: None, lambda: 0.0)
+    runner.started, runner.started_at_s = 0, 10.0
+    runner._lag_s = dict.fromkeys(range(3), 0.01)  # as learnt at cruise
+    unit = math.radians(0.001)
+    times = [min(first_s + 0.02 * k, segment.duration_s) for k in range(3)]
+    exact = np.array([segment.position_rad(t)[j] for j, t in enumerate(times)])
+    command = segment.start_rad + np.round((exact - segment.start_rad) / unit) * unit
+    measured = np.array([lagged_motor(segment, t)[j] for j, t in enumerate(times)])
+    samples = [10.0 + t + e for t, e in zip(times, bus_errors_s, strict=True)]
+    aligned, at_s = runner.align_rad(measured, command, samples)
+    assert at_s is not None
+    truth = lagged_motor(segment, at_s - 10.0)
+    assert np.all(np.abs(aligned - truth) <= 6 * unit)
 
 
 @pytest.mark.slow
