@@ -26,6 +26,7 @@ from typing import Any, TypeVar
 from pymodbus.client import ModbusSerialClient, ModbusTcpClient
 from pymodbus.exceptions import ConnectionException, ModbusException, ModbusIOException
 
+from drivers import timer_slack
 from drivers.base import DriverError, LinkLost
 
 T = TypeVar("T")
@@ -200,12 +201,14 @@ class ModbusLink:
 
     def _prepare_transport(self) -> None:
         """TCP: no Nagle delay (a broadcast gets no reply to flush it). Serial: drop bytes
-        left on the line, so that a late reply cannot answer the next query."""
+        left on the line, so that a late reply cannot answer the next query, and wait the
+        T2 gaps without the kernel's timer slack (``drivers.timer_slack``: this thread)."""
         transport = getattr(self._client, "socket", None)
         if transport is None:
             return
         if isinstance(self.endpoint, SerialEndpoint):
             transport.reset_input_buffer()
+            timer_slack.tighten()
         else:
             transport.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
 

@@ -167,3 +167,39 @@ def test_a_reply_arriving_in_pieces_is_taken_whole_as_soon_as_it_is_complete() -
         link.close()
         os.close(master)
         os.close(slave)
+
+
+def test_tightened_timer_slack_is_the_threads_own_and_inherited() -> None:
+    """``drivers.timer_slack.tighten`` sets the calling thread's slack (read back with
+    PR_GET_TIMERSLACK), and a thread started after it inherits it; other threads keep theirs."""
+    import ctypes
+    import sys
+    import threading
+
+    import pytest
+
+    from drivers import timer_slack
+
+    if not sys.platform.startswith("linux"):
+        pytest.skip("timer slack is a Linux setting")
+    libc = ctypes.CDLL(None)
+    pr_get_timerslack = 30
+    seen: dict[str, int] = {}
+
+    def worker() -> None:
+        seen["before"] = libc.prctl(pr_get_timerslack, 0, 0, 0, 0)
+        assert timer_slack.tighten()
+        seen["after"] = libc.prctl(pr_get_timerslack, 0, 0, 0, 0)
+        child = threading.Thread(
+            target=lambda: seen.__setitem__("child", libc.prctl(pr_get_timerslack, 0, 0, 0, 0))
+        )
+        child.start()
+        child.join()
+
+    main_before = libc.prctl(pr_get_timerslack, 0, 0, 0, 0)
+    thread = threading.Thread(target=worker)
+    thread.start()
+    thread.join()
+    assert seen["before"] == main_before  # a new thread starts with its creator's slack
+    assert seen["after"] == seen["child"] == timer_slack.SLACK_NS
+    assert libc.prctl(pr_get_timerslack, 0, 0, 0, 0) == main_before  # the caller's alone

@@ -35,6 +35,7 @@ import threading
 import time
 from collections.abc import Callable
 
+from drivers import timer_slack
 from drivers.emulator.drive import Emulator
 from drivers.emulator.framing import (
     MBAP_HEADER,
@@ -170,6 +171,7 @@ class RtuServer:
         return not buf and not select.select([self._fd], [], [], 0.0)[0]
 
     def _loop(self) -> None:
+        timer_slack.tighten()  # the 3.5-character gaps and T1 waited to the microsecond
         try:
             self._receive()
         except OSError as exc:
