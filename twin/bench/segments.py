@@ -1,11 +1,13 @@
 """``twin bench segments``: path-exact execution over the bus, figures from real runs.
 
-For each scenario (paper-free and detour-sphere by default) and each link (RTU at 38400 and
-115200 baud on a socat pty pair paced by ``twin servo-sim`` at 11 bits a byte, and TCP on
-loopback), ``twin run --driver modbus`` is run as its own process against ``twin servo-sim``
-in segment mode (and, for comparison, in stream mode), with a real recording. Beside them the
-sim runs the same scenario (its default, streaming the blended trajectory, and segment mode's
-stop-at-every-waypoint trajectory). Figures, all at the end effector:
+For each scenario (paper-free, detour-sphere, and ``corner-sphere.toml`` beside this module,
+whose sphere across the straight joint-space line keeps a corner, by default) and each link
+(RTU at 38400 and 115200 baud on a socat pty pair paced by ``twin servo-sim`` at 11 bits a
+byte, and TCP on loopback), ``twin run --driver modbus`` is run as its own process against
+``twin servo-sim`` in segment mode (and, for comparison, in stream mode), with a real
+recording. Beside them the sim runs the same scenario (its default, streaming the blended
+trajectory, and segment mode's trajectory: the fewest certified straight segments, at rest at
+each waypoint). Figures, all at the end effector:
 
 - ``path_deviation_mm``: distance of each recorded pose from the trajectory's joint-space
   polyline (its waypoints), mapped through the kinematics: the largest over the run;
@@ -19,6 +21,9 @@ stop-at-every-waypoint trajectory). Figures, all at the end effector:
   like; beside it ``motion_time_vs_blended_sim``, the ratio to the sim's default run of the
   blended plan, which does not stop at the waypoints (nothing hidden: that is what the stops
   cost);
+- ``waypoints`` and ``ee_path_length_mm``: the trajectory's waypoints and the end effector's
+  path length along its straight joint-space segments (segment mode's fewest-stop chain is
+  quicker but need not be as short for the end effector as the plan: the figure says);
 - the loop's rate and the driver's computed bus plan (the line it printed at start).
 """
 
@@ -88,8 +93,11 @@ def figures_of(report: dict[str, Any], trace: Path | None) -> dict[str, Any]:
     waypoints = np.asarray(report["waypoints_deg"], dtype=float)
     deviation = path_deviation_mm(recording.robot, waypoints, np.degrees(recording.measured_rad))
     clearance = np.asarray(recording.clearance_mm, dtype=float)
+    ee_path_mm = recording.robot.forward_deg(polyline_deg(waypoints))
     out: dict[str, Any] = {
         "path_deviation_mm": float(np.max(deviation)),
+        "waypoints": len(waypoints),
+        "ee_path_length_mm": float(np.sum(np.linalg.norm(np.diff(ee_path_mm, axis=0), axis=1))),
         "final_error_mm": report["final_error_mm"],
         "swept_collisions": int(np.sum(clearance < 0.0)),
         "swept_min_clearance_mm": report["min_clearance_mm"],
@@ -179,7 +187,7 @@ def run(args: argparse.Namespace) -> int:
                 "blended_plan_s": sims["sim_stream"]["trajectory_duration_s"],
                 "segment_plan_s": sims["sim_segment"]["trajectory_duration_s"],
             }
-            figures["scenarios"][scenario] = {**plans, **sims, **links}
+            figures["scenarios"][Path(scenario).stem] = {**plans, **sims, **links}
     text = json.dumps(figures, indent=2)
     print(text)
     if args.json:
