@@ -248,7 +248,7 @@ def test_a_moving_axis_is_dated_by_its_command_whatever_the_bus_says(
 @pytest.mark.parametrize(
     ("scenario", "link"),
     [("paper-free", "38400"), ("detour-sphere", "38400"), ("detour-sphere", "115200"),
-     ("detour-sphere", "tcp")],
+     ("detour-sphere", "tcp"), ("corner-sphere", "38400")],
 )  # fmt: skip
 def test_segment_mode_keeps_the_path_over_paced_rtu_and_tcp(
     tmp_path: Path, twin_cli, scenario: str, link: str
@@ -260,8 +260,10 @@ def test_segment_mode_keeps_the_path_over_paced_rtu_and_tcp(
     import json
 
     from twin.bench.bus import paced_commissioning
-    from twin.bench.segments import figures_of
+    from twin.bench.segments import CORNER_SCENARIO, figures_of
 
+    if scenario == CORNER_SCENARIO.stem:  # a sphere keeps a corner: two moves, two STARTs
+        scenario = str(CORNER_SCENARIO)
     trace, log = tmp_path / "trace.csv", tmp_path / "run.mcap"
     start = ("--start-deg", "0,150,210", "--trace", str(trace))
     common = ("--commissioning", str(paced_commissioning(tmp_path)), "--arm", "--log", str(log))
