@@ -123,11 +123,12 @@ def run_links(scenario: str, folder: Path, modes: tuple[str, ...]) -> dict[str, 
 
     start = "0,150,210"
     commissioning = str(paced_commissioning(folder))
+    name = Path(scenario).stem  # a built-in's name, or a scenario file's
     out: dict[str, Any] = {}
     for mode in modes:
         for baud in BAUDS:
-            trace = folder / f"{scenario}-{mode}-{baud}.csv"
-            log = folder / f"{scenario}-{mode}-{baud}.mcap"
+            trace = folder / f"{name}-{mode}-{baud}.csv"
+            log = folder / f"{name}-{mode}-{baud}.mcap"
             with socat_pair(folder) as (server_end, client_end):
                 sim_args = ["--serial", server_end, "--baud", str(baud), "--parity", "N"]
                 sim_args += ["--stopbits", "2", "--start-deg", start, "--trace", str(trace)]
@@ -140,8 +141,8 @@ def run_links(scenario: str, folder: Path, modes: tuple[str, ...]) -> dict[str, 
                     )
                     sim.stop()
             out[f"rtu_{baud}_{mode}"] = figures_of(report, trace)
-        trace = folder / f"{scenario}-{mode}-tcp.csv"
-        log = folder / f"{scenario}-{mode}-tcp.mcap"
+        trace = folder / f"{name}-{mode}-tcp.csv"
+        log = folder / f"{name}-{mode}-tcp.mcap"
         with servo_sim(folder, "--start-deg", start, "--trace", str(trace)) as sim:
             report, _ = twin_run(
                 scenario,
@@ -173,7 +174,7 @@ def run(args: argparse.Namespace) -> int:
         for scenario in args.scenario or SCENARIOS:
             sims = {}
             for mode in ("stream", "segment"):
-                log = folder / f"{scenario}-sim-{mode}.mcap"
+                log = folder / f"{Path(scenario).stem}-sim-{mode}.mcap"
                 report, _ = twin_run(scenario, "--mode", mode, "--log", str(log))
                 sims[f"sim_{mode}"] = figures_of(report, None)
             links = run_links(scenario, folder, modes)
