@@ -17,7 +17,6 @@ from hypothesis import strategies as st
 
 from drivers.emulator import Emulator
 from drivers.modbus_segments import (
-    DATING_EDGE,
     SegmentRunner,
     axis_moves,
     make_runner,
@@ -52,11 +51,10 @@ def test_segments_are_the_straight_moves_between_waypoints_with_dwells_between()
         assert np.allclose(np.degrees(segment.target_rad), b)
         for t in np.linspace(0.0, segment.duration_s, 9):
             assert np.allclose(segment.position_rad(t), traj.sample(segment.start_s + t))
-    # segment mode's trajectory keeps the waypoints of the blended one
+    # without collision checks segment mode's trajectory keeps the waypoints of the blended one
     blended = build(np.radians(WAYPOINTS_DEG), np.array([True, False, True]), V_MAX, A_MAX)
-    assert np.allclose(
-        segment_trajectory(blended, V_MAX, A_MAX, 0.1).waypoints_rad, blended.waypoints_rad
-    )
+    unchecked = segment_trajectory(blended, WAYPOINTS_DEG, V_MAX, A_MAX, 0.1)
+    assert np.allclose(unchecked.waypoints_rad, blended.waypoints_rad)
 
 
 @settings(max_examples=40, deadline=None)
@@ -67,14 +65,29 @@ def test_segments_are_the_straight_moves_between_waypoints_with_dwells_between()
     fraction=st.floats(0.01, 0.99),
 )
 def test_time_at_inverts_the_profile(delta: list[float], fraction: float) -> None:
+    """Every joint's command dates its sample, to the time the profile takes for half a unit
+    (the readout's rounding) wherever it is a unit or more from both ends; at the ends the
+    window holds the true time."""
     (segment,) = segments_of(stop_and_go(np.array([[0.0, 0.0, 0.0], delta])))
-    j = int(np.argmax(np.abs(delta)))
+    unit = math.radians(0.001)
     t = fraction * segment.duration_s
-    dated = segment.time_at(j, float(segment.position_rad(t)[j]))
-    if not DATING_EDGE < segment.progress(t) < 1 - DATING_EDGE:
-        assert dated is None  # the profile's flat ends date nothing
-    else:
-        assert dated is not None and dated == pytest.approx(t, abs=1e-6)
+    for j in range(3):
+        span = float(segment.target_rad[j] - segment.start_rad[j])
+        exact = float(segment.position_rad(t)[j])
+        read = float(segment.start_rad[j]) + round((exact - segment.start_rad[j]) / unit) * unit
+        dated = segment.time_at(j, read, unit)
+        covered = abs(read - float(segment.start_rad[j]))
+        if abs(span) <= unit or covered < unit or abs(span) - covered < unit:
+            assert dated is None
+            lo, hi = segment.time_window(j, read, unit)
+            assert lo - 1e-9 <= t <= hi + 1e-9
+        else:
+            assert dated is not None
+            # the dated instant's position is within half a unit (and rounding) of the truth
+            moved = float(segment.position_rad(dated)[j])
+            assert abs(moved - exact) <= 0.5 * unit + 1e-12
+            if abs(j - int(np.argmax(np.abs(delta)))) == 0 and 0.05 < segment.progress(t) < 0.95:
+                assert dated == pytest.approx(t, abs=1e-3)
 
 
 def test_axis_moves_share_the_ramp_and_scale_speed_by_displacement() -> None:
@@ -155,7 +168,10 @@ def test_runner_uploads_ahead_and_starts_on_time_but_never_early() -> None:
         targets = [m.target_units for m in runner.moves[max(runner.started, 0)]]
         runner.on_write(tau, period, runner.arrived(targets))
     targets = [m.target_units for m in runner.moves[runner.started]]
-    assert runner.arrived(targets) and not runner.arrived([targets[0] + 1, *targets[1:]])
+    n = runner.tolerance_units[0]
+    assert n == BINDING.commissioning.arrival_tolerance_units(AXES[0]) == 1
+    assert runner.arrived(targets) and runner.arrived([targets[0] - n, *targets[1:]])
+    assert not runner.arrived([targets[0] + n + 1, *targets[1:]])
     assert calls[3] == "START" and calls[4:7] == ["up1", "up2", "up3"] and calls[7] == "START"
     assert calls.count("START") == 2 and runner.done
     assert runner.started_at_s >= first.duration_s  # the second only after the first ended
@@ -197,14 +213,42 @@ def test_align_moves_readings_taken_at_different_times_to_one_instant() -> None:
         expected = lagged_motor(segment, times[1])
         assert np.allclose(aligned, expected, atol=math.radians(0.003)), times
         assert not np.allclose(measured, expected, atol=math.radians(0.1))
-    assert segment.time_at(2, float(command[2])) is None  # the last one was dated by the bus
+    unit = math.radians(0.001)
+    assert segment.time_at(2, float(command[2]), unit) is None  # arrived: dated by the bus
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    first_s=st.floats(0.0, 1.3),
+    bus_errors_s=st.lists(st.floats(-0.03, 0.03), min_size=3, max_size=3),
+)
+def test_a_moving_axis_is_dated_by_its_command_whatever_the_bus_says(
+    first_s: float, bus_errors_s: list[float]
+) -> None:
+    """Samples 20 ms apart with the bus's dating off by up to 30 ms each (TCP on a loaded
+    machine: only a transaction's middle), on the ramps and near the ends: the aligned pose
+    is on the lagged profile at its instant, within a few units, off the line by less."""
+    (_, segment) = segments_of(stop_and_go(WAYPOINTS_DEG))
+    runner = SegmentRunner([segment], [[]], lambda m: None, lambda: 0.0)
+    runner.started, runner.started_at_s = 0, 10.0
+    runner._lag_s = dict.fromkeys(range(3), 0.01)  # as learnt at cruise
+    unit = math.radians(0.001)
+    times = [min(first_s + 0.02 * k, segment.duration_s) for k in range(3)]
+    exact = np.array([segment.position_rad(t)[j] for j, t in enumerate(times)])
+    command = segment.start_rad + np.round((exact - segment.start_rad) / unit) * unit
+    measured = np.array([lagged_motor(segment, t)[j] for j, t in enumerate(times)])
+    samples = [10.0 + t + e for t, e in zip(times, bus_errors_s, strict=True)]
+    aligned, at_s = runner.align_rad(measured, command, samples)
+    assert at_s is not None
+    truth = lagged_motor(segment, at_s - 10.0)
+    assert np.all(np.abs(aligned - truth) <= 6 * unit)
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize(
     ("scenario", "link"),
     [("paper-free", "38400"), ("detour-sphere", "38400"), ("detour-sphere", "115200"),
-     ("detour-sphere", "tcp")],
+     ("detour-sphere", "tcp"), ("corner-sphere", "38400")],
 )  # fmt: skip
 def test_segment_mode_keeps_the_path_over_paced_rtu_and_tcp(
     tmp_path: Path, twin_cli, scenario: str, link: str
@@ -216,8 +260,10 @@ def test_segment_mode_keeps_the_path_over_paced_rtu_and_tcp(
     import json
 
     from twin.bench.bus import paced_commissioning
-    from twin.bench.segments import figures_of
+    from twin.bench.segments import CORNER_SCENARIO, figures_of
 
+    if scenario == CORNER_SCENARIO.stem:  # a sphere keeps a corner: two moves, two STARTs
+        scenario = str(CORNER_SCENARIO)
     trace, log = tmp_path / "trace.csv", tmp_path / "run.mcap"
     start = ("--start-deg", "0,150,210", "--trace", str(trace))
     common = ("--commissioning", str(paced_commissioning(tmp_path)), "--arm", "--log", str(log))
@@ -246,6 +292,35 @@ def test_segment_mode_keeps_the_path_over_paced_rtu_and_tcp(
     sim_run = twin_cli("run", scenario, "--mode", "segment", "--json")
     assert sim_run.returncode == 0, sim_run.stderr
     assert figures["motion_time_s"] <= 1.10 * json.loads(sim_run.stdout)["duration_s"]
+
+
+@pytest.mark.slow
+def test_drives_that_round_their_command_otherwise_still_chain_segments(
+    tmp_path: Path, twin_cli
+) -> None:
+    """Emulated drives that truncate their command readout (off a reached target by a unit)
+    and a scene that keeps a corner: the next START goes out within the arrival tolerance, the
+    run ends on the goal, not on the settle timeout, and keeps the issue's figures."""
+    import json
+
+    from twin.bench.bus import paced_commissioning
+    from twin.bench.segments import CORNER_SCENARIO, figures_of
+
+    trace, log = tmp_path / "trace.csv", tmp_path / "run.mcap"
+    commissioning = paced_commissioning(tmp_path, command_readout="truncated")
+    start = ("--start-deg", "0,150,210", "--trace", str(trace))
+    with servo_sim(tmp_path, *start, "--commissioning", str(commissioning)) as sim:
+        args = ("--driver", "modbus", "--host", "127.0.0.1", "--port", str(sim.port))
+        common = ("--commissioning", str(commissioning), "--arm", "--log", str(log))
+        run = twin_cli("run", str(CORNER_SCENARIO), *args, *common, "--mode", "segment", "--json")
+        sim.stop()
+    assert run.returncode == 0, run.stderr
+    report = json.loads(run.stdout)
+    assert len(report["waypoints_deg"]) >= 3  # a corner: the second START needed the tolerance
+    figures = figures_of(report, trace)
+    assert figures["stopped"] is None and figures["final_error_mm"] <= 1.0
+    assert figures["motion_time_s"] <= 1.10 * report["trajectory_duration_s"]
+    assert figures["true_path_deviation_mm"] <= 2.0 and figures["swept_collisions"] == 0
 
 
 def test_the_runner_says_where_on_the_trajectory_the_drives_are() -> None:
