@@ -272,12 +272,13 @@ class _Arm:
 
     def motion(self, segment: Segment, robot: Palletizer) -> Trajectory:
         """The trajectory to execute: in segment mode the one the drives run (at rest at each
-        waypoint, a period's dwell at corners: ``twin.execution.segment_mode``), as twin run,
-        at the segment's speed."""
+        of the segment's own verified waypoints, a period's dwell at corners:
+        ``twin.execution.segment_mode``), at the segment's speed."""
         if not self.segment_mode:
             return segment.trajectory
         return segment_trajectory(
             segment.trajectory,
+            segment.path_deg,
             np.radians(robot.max_velocity_deg_s) * segment.speed_scale,
             np.radians(robot.max_acceleration_deg_s2),
             self.period_s,
