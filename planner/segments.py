@@ -8,7 +8,11 @@ segments the collision model certifies (``move_clear``: e.g. the planner's
 once a chain is chosen, that a second check confirms (``confirm``: e.g. the twin's whole-arm
 model at the collision model's resolution with a clearance buffer); a merged segment that
 fails the confirmation is dropped and the chain chosen again. The path's own moves between
-consecutive corners are always allowed: they are the path that was planned and verified.
+consecutive corners are always allowed: they are the path that was planned and verified. With
+``path_length`` (the planner's cost, the end-effector path length) a merged segment is allowed
+only if it is at most ``max_lengthening`` longer than the part of the path it replaces, the
+rule of the blended trajectory's shortcuts (``planner.trajectory.shortcut``): both modes run
+the plan's path, not a quicker but longer one.
 
 The chain is the cheapest path through the corners in index order (a DAG: each corner may
 jump to any later one), each segment costing its rest-to-rest duration plus ``dwell_s``.
@@ -21,7 +25,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from planner.trajectory import corners, stop_segment_duration_s
+from planner.trajectory import PathLength, corners, segment_samples, stop_segment_duration_s
 
 # For (M, 3) degree arrays of segment starts and ends: which straight moves are certified.
 MoveClear = Callable[[np.ndarray, np.ndarray], np.ndarray]
@@ -36,8 +40,12 @@ def fewest_stops(
     move_clear: MoveClear,
     confirm: Confirm | None = None,
     dwell_s: float = 0.0,
+    path_length: PathLength | None = None,
+    max_lengthening: float = 0.01,
+    step_deg: float = 0.25,
 ) -> np.ndarray:
-    """The waypoints (degrees) of the quickest stop-and-go chain of certified segments."""
+    """The waypoints (degrees) of the quickest stop-and-go chain of certified segments, each
+    merge at most ``max_lengthening`` longer by ``path_length`` (sampled at ``step_deg``)."""
     points = corners(np.asarray(path_deg, dtype=float))
     n = len(points)
     if n <= 2:
@@ -45,6 +53,15 @@ def fewest_stops(
     i, j = np.triu_indices(n, k=1)
     allowed = np.zeros((n, n), dtype=bool)
     allowed[i, j] = np.asarray(move_clear(points[i], points[j]), dtype=bool)
+    if path_length is not None and np.isfinite(max_lengthening):
+        pieces = [
+            path_length(segment_samples(a, b, step_deg)) for a, b in itertools.pairwise(points)
+        ]
+        along = np.concatenate(([0.0], np.cumsum(pieces)))
+        for a, b in zip(*np.nonzero(allowed), strict=True):
+            budget = (1.0 + max_lengthening) * (along[b] - along[a]) + 1e-9
+            line = segment_samples(points[a], points[b], step_deg)
+            allowed[a, b] = path_length(line) <= budget
     allowed[np.arange(n - 1), np.arange(1, n)] = True
     v_max = np.asarray(max_velocity_rad_s, dtype=float)
     a_max = np.asarray(max_acceleration_rad_s2, dtype=float)

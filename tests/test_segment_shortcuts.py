@@ -4,6 +4,7 @@ segments, against the planner's real collision checker and the twin's PyBullet m
 from __future__ import annotations
 
 import itertools
+import math
 
 import numpy as np
 from hypothesis import given, settings
@@ -17,6 +18,7 @@ from planner.trajectory import build, corners, segment_samples, stop_segment_dur
 from twin.execution.safety import ClearanceCheck
 from twin.execution.segment_mode import SegmentChecks, segment_trajectory
 from twin.model.world import World
+from twin.pipeline import ee_path_length
 
 V_MAX = np.radians([60.0, 60.0, 60.0])
 A_MAX = np.radians([120.0, 120.0, 120.0])
@@ -123,7 +125,10 @@ def test_segment_trajectory_with_the_checks_stays_clear_in_the_twin() -> None:
     staircase = build(np.radians(corners(path)), np.ones(len(corners(path)), bool), V_MAX, A_MAX)
     with World(ROBOT, (sphere,), 20.0) as world:
         checks = SegmentChecks(
-            CollisionChecker(ROBOT, (sphere,), 20.0), ClearanceCheck(world, "body", 10.0)
+            CollisionChecker(ROBOT, (sphere,), 20.0),
+            ClearanceCheck(world, "body", 10.0),
+            ee_path_length(ROBOT),
+            0.01,
         )
         traj = segment_trajectory(staircase, path, V_MAX, A_MAX, 0.05, checks)
         way = np.degrees(traj.waypoints_rad)
@@ -133,3 +138,45 @@ def test_segment_trajectory_with_the_checks_stays_clear_in_the_twin() -> None:
             assert checks.twin.segment_free(segment_samples(a, b, 0.25))
         samples = np.degrees(traj.sample(np.linspace(0.0, traj.duration_s, 400)))
         assert ClearanceCheck(world, "body").segment_free(samples)
+
+
+def test_a_merge_is_at_most_one_percent_longer_at_the_end_effector_than_the_plan() -> None:
+    """paper-free's planned path curves at the end effector; its straight joint move is
+    certified clear but much longer there: capped, the chain keeps the plan's length."""
+    import twin
+
+    scenario = twin.load_scenario("paper-free")
+    path = twin.plan(scenario).path_deg
+    checker = CollisionChecker(ROBOT, (), 0.0)
+    length = ee_path_length(ROBOT)
+
+    def chain_length_mm(waypoints_deg: np.ndarray) -> float:
+        return sum(
+            length(segment_samples(a, b, 0.25)) for a, b in itertools.pairwise(waypoints_deg)
+        )
+
+    planned_mm = chain_length_mm(corners(path))
+    free = fewest_stops(path, V_MAX, A_MAX, checker.move_is_clear)
+    capped = fewest_stops(path, V_MAX, A_MAX, checker.move_is_clear, path_length=length)
+    assert chain_length_mm(free) > 1.01 * planned_mm
+    assert chain_length_mm(capped) <= 1.01 * planned_mm + 1e-6
+
+
+def test_max_lengthening_chooses_between_the_plans_path_and_the_quickest_one() -> None:
+    """The same run option rules both modes: by default the plan's path (its corners kept),
+    with inf the quickest certified chain (paper-free: one straight joint move)."""
+    import twin
+
+    result = twin.plan("paper-free")
+    runs = {
+        (mode, ml): twin.run_plan(
+            "paper-free", result, driver="mock", mode=mode, max_lengthening=ml
+        )
+        for mode in ("segment", "stream")
+        for ml in (0.01, math.inf)
+    }
+    assert len(runs["segment", 0.01].waypoints_deg) == len(corners(result.path_deg))
+    for mode in ("segment", "stream"):
+        quick, planned = runs[mode, math.inf], runs[mode, 0.01]
+        assert len(quick.waypoints_deg) == 2
+        assert quick.trajectory_duration_s < planned.trajectory_duration_s

@@ -72,6 +72,7 @@ RUN_RANGES: dict[str, tuple[float, float, str, str]] = {
     "servo_lag_ms": (0.0, 500.0, "servo-lag-ms", "ms"),
     "port": (0, 65535, "port", ""),
     "speed": (0.01, 100.0, "speed", "x real time"),  # None: a simulated run as fast as it goes
+    "max_lengthening": (0.0, math.inf, "max-lengthening", ""),
 }
 SPEED_RANGE = RUN_RANGES["speed"][:2]
 LINGER_RANGE_S = (0.0, 3600.0)
@@ -142,6 +143,9 @@ class RunOptions:
     servo_lag_ms: float = 0.0
     resolution_deg: float = 1.0  # the planning grid
     speed: float | None = None  # a simulated run paced at this multiple of real time
+    # a shortcut may make the end-effector path this fraction longer than the part of the plan
+    # it replaces (both modes); inf: the quickest certified path, whatever its length
+    max_lengthening: float = 0.01
 
     def __post_init__(self) -> None:
         from twin.model.planning import RESOLUTION_RANGE_DEG
@@ -656,7 +660,9 @@ def _execute(
         World(robot, obstacles, margin, gui=options.gui) as mirror,
         World(robot, obstacles, margin) as checker,
     ):
-        trajectory = build_trajectory(result.path_deg, measured_rad, robot, checker, collision)
+        trajectory = build_trajectory(
+            result.path_deg, measured_rad, robot, checker, collision, options.max_lengthening
+        )
         guard = CommandGuard.for_robot(
             robot,
             ClearanceCheck(checker, "body").violation,
@@ -669,6 +675,8 @@ def _execute(
             checks = SegmentChecks(
                 CollisionChecker(robot, tuple(obstacles), margin, collision),
                 ClearanceCheck(checker, collision, SHORTCUT_BUFFER_MM),
+                ee_path_length(robot),
+                options.max_lengthening,
             )
             trajectory = segment_trajectory(
                 trajectory,
@@ -762,11 +770,14 @@ def build_trajectory(
     robot: Palletizer,
     checker: World,
     collision: CollisionModel,
+    max_lengthening: float = 0.01,
 ) -> Trajectory:
     """Retime the plan, starting from the measured pose (approaching the start if need be).
 
-    Shortcuts and blends are checked under the plan's collision model, first with a clearance
-    buffer and, if the plan itself runs closer than that, without. No trajectory: NoPathError.
+    Shortcuts lengthen the end-effector path by at most ``max_lengthening`` over the part of
+    the plan they replace. Shortcuts and blends are checked under the plan's collision model,
+    first with a clearance buffer and, if the plan itself runs closer than that, without. No
+    trajectory: NoPathError.
     """
     from planner.trajectory import TrajectoryError, retime
     from twin.errors import NoPathError
@@ -788,6 +799,7 @@ def build_trajectory(
                 a_max,
                 check.segment_free,
                 path_length=ee_path_length(robot),
+                max_lengthening=max_lengthening,
                 rest_at=rest_at,
             )
         except TrajectoryError as exc:

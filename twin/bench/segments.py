@@ -118,7 +118,9 @@ def figures_of(report: dict[str, Any], trace: Path | None) -> dict[str, Any]:
     return out
 
 
-def run_links(scenario: str, folder: Path, modes: tuple[str, ...]) -> dict[str, Any]:
+def run_links(
+    scenario: str, folder: Path, modes: tuple[str, ...], extra: tuple[str, ...] = ()
+) -> dict[str, Any]:
     from twin.bench.bus import paced_commissioning, servo_sim, socat_pair
 
     start = "0,150,210"
@@ -138,6 +140,7 @@ def run_links(scenario: str, folder: Path, modes: tuple[str, ...]) -> dict[str, 
                         *("--driver", "modbus", "--serial", client_end, "--baud", str(baud)),
                         *("--parity", "N", "--stopbits", "2", "--commissioning", commissioning),
                         *("--arm", "--mode", mode, "--log", str(log)),
+                        *extra,
                     )
                     sim.stop()
             out[f"rtu_{baud}_{mode}"] = figures_of(report, trace)
@@ -148,6 +151,7 @@ def run_links(scenario: str, folder: Path, modes: tuple[str, ...]) -> dict[str, 
                 scenario,
                 *("--driver", "modbus", "--host", "127.0.0.1", "--port", str(sim.port)),
                 *("--commissioning", commissioning, "--arm", "--mode", mode, "--log", str(log)),
+                *extra,
             )
             sim.stop()
         out[f"tcp_{mode}"] = figures_of(report, trace)
@@ -159,6 +163,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--with-stream", action="store_true", help="also run stream mode on each link"
     )
+    parser.add_argument(
+        "--max-lengthening",
+        metavar="FRACTION",
+        help="passed to every twin run (default: twin run's, 0.01; inf: the quickest path)",
+    )
     parser.add_argument("--json", type=Path, metavar="FILE", help="also write the figures here")
 
 
@@ -168,16 +177,21 @@ def run(args: argparse.Namespace) -> int:
     if shutil.which("socat") is None:
         raise InputError("twin bench segments needs socat (apt-get install socat)")
     modes = ("segment", "stream") if args.with_stream else ("segment",)
-    figures: dict[str, Any] = {"bench": "segments", "scenarios": {}}
+    extra = () if args.max_lengthening is None else ("--max-lengthening", args.max_lengthening)
+    figures: dict[str, Any] = {
+        "bench": "segments",
+        "max_lengthening": args.max_lengthening or "0.01 (default)",
+        "scenarios": {},
+    }
     with tempfile.TemporaryDirectory(prefix="bench-segments-") as tmp:
         folder = Path(tmp)
         for scenario in args.scenario or SCENARIOS:
             sims = {}
             for mode in ("stream", "segment"):
                 log = folder / f"{Path(scenario).stem}-sim-{mode}.mcap"
-                report, _ = twin_run(scenario, "--mode", mode, "--log", str(log))
+                report, _ = twin_run(scenario, "--mode", mode, "--log", str(log), *extra)
                 sims[f"sim_{mode}"] = figures_of(report, None)
-            links = run_links(scenario, folder, modes)
+            links = run_links(scenario, folder, modes, extra)
             for result in links.values():
                 motion_s = result["motion_time_s"]
                 result["motion_time_vs_sim"] = motion_s / sims["sim_segment"]["motion_time_s"]

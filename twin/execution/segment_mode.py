@@ -7,10 +7,13 @@ covered. The drives cannot blend one move into the next (what the positioning da
 keep stops rare the planner's grid path is merged into the quickest chain of straight
 segments (``planner.segments.fewest_stops``) that the planner's continuous certificate clears
 with the problem's margin and that the twin's whole-arm model confirms at the swept check's
-resolution (0.25°) with the shortcut buffer kept. The loop samples this trajectory, so what it
-commands, checks and records is what the drives do. The dwell (one loop period by default) at
-each interior waypoint absorbs the START's timing: a START comes up to one cycle after its
-time, and the next one must not come before the drives have arrived.
+resolution (0.25°) with the shortcut buffer kept, each merge at most ``max_lengthening`` (1 %
+by default) longer at the end effector than the part of the path it replaces (the blended
+trajectory's rule; inf: the quickest certified chain, whatever its length). The loop
+samples this trajectory, so what it commands, checks and records is what the drives do. The
+dwell (one loop period by default) at each interior waypoint absorbs the START's timing: a
+START comes up to one cycle after its time, and the next one must not come before the drives
+have arrived.
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ import numpy as np
 
 from planner.collision import CollisionChecker
 from planner.segments import fewest_stops
-from planner.trajectory import Trajectory, build, segment_samples
+from planner.trajectory import PathLength, Trajectory, build, segment_samples
 from twin.execution.safety import ClearanceCheck
 
 REST_RAD_S = 1e-9
@@ -31,10 +34,14 @@ CHECK_STEP_DEG = 0.25  # the swept check's resolution (``MotionMonitor``)
 @dataclass(frozen=True)
 class SegmentChecks:
     """What certifies a merged segment: the planner's continuous certificate (the problem's
-    margin) and the twin's whole-arm model at ``CHECK_STEP_DEG`` (its buffer beyond it)."""
+    margin) and the twin's whole-arm model at ``CHECK_STEP_DEG`` (its buffer beyond it); and
+    what keeps it the plan's path: ``path_length``, the planner's cost (mm of a polyline), at
+    most ``max_lengthening`` longer than the part of the path a merge replaces."""
 
     planner: CollisionChecker
     twin: ClearanceCheck
+    path_length: PathLength
+    max_lengthening: float
 
     def move_clear(self, a_deg: np.ndarray, b_deg: np.ndarray) -> np.ndarray:
         return self.planner.move_is_clear(a_deg, b_deg)
@@ -60,7 +67,15 @@ def segment_trajectory(
         if not np.allclose(path[0], waypoints_deg[0]):
             path = np.vstack((waypoints_deg[:1], path))  # the approach from the measured pose
         waypoints_deg = fewest_stops(
-            path, v_max_rad_s, a_max_rad_s2, checks.move_clear, checks.confirm, dwell_s
+            path,
+            v_max_rad_s,
+            a_max_rad_s2,
+            checks.move_clear,
+            checks.confirm,
+            dwell_s,
+            checks.path_length,
+            checks.max_lengthening,
+            CHECK_STEP_DEG,
         )
     stops = np.ones(len(waypoints_deg), dtype=bool)
     moves = build(np.radians(waypoints_deg), stops, v_max_rad_s, a_max_rad_s2)

@@ -47,6 +47,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "fast TCP",
     )
     parser.add_argument(
+        "--max-lengthening",
+        type=float,
+        default=0.01,
+        metavar="FRACTION",
+        help="a shortcut may make the end-effector path this much longer than the part of the "
+        "plan it replaces (default 0.01; inf: the quickest certified path, e.g. for segment "
+        "mode, which stops at every waypoint)",
+    )
+    parser.add_argument(
         "--servo-noise-deg",
         type=float,
         default=0.0,
@@ -114,6 +123,7 @@ def options_from_args(args: argparse.Namespace) -> RunOptions:
         resolution_deg=args.resolution,
         **driver_fields(args),
         mode=args.mode,
+        max_lengthening=args.max_lengthening,
         servo_noise_deg=args.servo_noise_deg,
         servo_lag_ms=args.servo_lag_ms,
         speed=args.speed,
