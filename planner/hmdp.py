@@ -35,18 +35,30 @@ successor's values as their terminal values (``planner.mdp.solve_sparse``: label
 for the deterministic model, Jacobi sweeps for the stochastic one). At level 0 the states are grid
 nodes with the collision map's values and certified moves. Only those corridor states are ever
 collision-checked, lazily (planner.lazymap: the map's values, evaluated only for the pairs a
-state's block leaves open; the coarse levels' classification comes from the same blocks). A
-found path is straightened: re-solved in a tube of ``TUBE_STATES`` states around it while that
-shortens it.
+state's block leaves open; the coarse levels' classification comes from the same blocks).
 
-If a corridor has no path (an optimistic coarse level went the wrong way round an obstacle, or a
-passage is narrower than its clusters), the route is searched again on clusters of mixed sizes,
-split only where the route runs (``reroute``, planner.cells): the work follows the passages the
-route tries, not the grid. Its route's states are solved at level 0 and straightened. Past a
-budget (``REROUTE_CELLS`` and ``REROUTE_WORK``, fractions of the grid's states), or when
-the clusters leave no route, the planner falls back to the exact search (planner.search), which
-finds the path or proves and explains that there is none (``stats["fallback"]``): the HMDP's
-answers about feasibility are the exact search's, and its extra work is bounded.
+Second descent. If a corridor has no path (an optimistic coarse level went the wrong way round
+an obstacle, or through a passage narrower than its clusters), the descent is run once more from
+the top, pricing the entry into a mixed cluster whose centre configuration collides at
+``DEEP_ENTRY_FACTOR`` times its chord (such a cluster is mostly obstacle, as far as its one
+clearance evaluation tells): the coarse route keeps off the obstacles' cores. Most closed
+corridors are passed this way at the cost of one more descent (the clusters already classified
+are remembered by the lazy map). The price is the path's cost: kept off the cores, the second
+descent may go round an obstacle on its longer side, which straightening cannot undo.
+
+Straightening. A found path is re-solved in the tube of states within ``TUBE_STATES`` (1) of it
+per joint while a round shortens it by more than ``STRAIGHTEN_GAIN`` (at most
+``STRAIGHTEN_ROUNDS`` rounds): a thin tube re-solved more often costs less than a wide one for
+the same gain (about 10 states per path node instead of 30 at radius 2).
+
+Rerouting. If the second descent fails too, the route is searched again on clusters of mixed
+sizes, split only where the route runs (``reroute``, planner.cells): the work follows the
+passages the route tries, not the grid. Its route's states are solved at level 0 and
+straightened. Past a budget (``REROUTE_CELLS`` and ``REROUTE_WORK``, fractions of the grid's
+states), or when the clusters leave no route, the planner falls back to the exact search
+(planner.search), which finds the path or proves and explains that there is none
+(``stats["fallback"]``): the HMDP's answers about feasibility are the exact search's, and its
+extra work is bounded.
 """
 
 from __future__ import annotations
@@ -72,10 +84,11 @@ from planner.problem import PlanningProblem
 
 TOP_BLOCKS = 8
 MIXED_ENTRY_FACTOR = 2.0  # chord multiplier for entering a mixed cluster on a coarse level
+DEEP_ENTRY_FACTOR = 8.0  # the second pass's price for a mixed cluster whose centre collides
 CORRIDOR_BUDGET = 2500  # states: a corridor is widened by one cluster while it stays below this
-TUBE_STATES = 2  # a found path is straightened in the states this close to it
-STRAIGHTEN_ROUNDS = 4
-STRAIGHTEN_GAIN = 0.002
+TUBE_STATES = 1  # a found path is straightened in the states this close to it
+STRAIGHTEN_ROUNDS = 16
+STRAIGHTEN_GAIN = 0.001
 REROUTE_CELLS = 0.02  # of the grid's states: past this many clusters the exact search is cheaper
 REROUTE_WORK = 0.25  # of the grid's states: clusters searched, summed over the rounds
 ROUTE_ENTRY_FACTOR = 1.5  # chord multiplier for entering a mixed block while rerouting
@@ -175,34 +188,57 @@ def solve_hmdp(
     runs the exact search.
     """
     h = Hierarchy(problem, grid, checker)
+    result = HierarchyResult(None, 0, [], 0, h.top + 1)
+    for attempt, deep_factor in enumerate((MIXED_ENTRY_FACTOR, DEEP_ENTRY_FACTOR)):
+        path = _descend(h, start, goal, result, deep_factor)
+        if path is not None:
+            result.stats["descents"] = attempt + 1.0
+            result.path = _straighten(h, path, start, goal, result)
+            return result
+        if result.top_failed:
+            return result
+    result.path = reroute(h, start, goal, result)
+    return result
+
+
+def _descend(
+    h: Hierarchy,
+    start: np.ndarray,
+    goal: np.ndarray,
+    result: HierarchyResult,
+    deep_factor: float,
+) -> np.ndarray | None:
+    """The level-0 path of one top-down pass (§2.3 steps 3–5), None if a corridor closes.
+
+    ``deep_factor`` prices the entry into mixed clusters whose centre collides."""
     level = h.top
     ext = h.extent(level)
     blocks = np.stack(np.meshgrid(*(np.arange(n) for n in ext), indexing="ij"), -1).reshape(-1, 3)
-    result = HierarchyResult(None, 0, [], 0, h.top + 1)
-    path, mixed = _solve_level(h, level, blocks, start, goal, result)
-    result.top_clusters = result.states
+    first = not result.cluster_sequence
+    before = result.states
+    path, mixed = _solve_level(h, level, blocks, start, goal, result, deep_factor)
+    if first:
+        result.top_clusters = result.states - before
     if path is None:
         result.top_failed = True
-        return result
-    lo, hi = h.block_range(level, path)
-    result.cluster_sequence = [
-        (tuple(grid.to_deg(a).round(6).tolist()), tuple(grid.to_deg(b).round(6).tolist()))
-        for a, b in zip(lo, hi, strict=True)
-    ]
+        return None
+    if first:
+        lo, hi = h.block_range(level, path)
+        result.cluster_sequence = [
+            (tuple(h.grid.to_deg(a).round(6).tolist()), tuple(h.grid.to_deg(b).round(6).tolist()))
+            for a, b in zip(lo, hi, strict=True)
+        ]
     while level > 0:
         below = level - 1
         kids = h.neighbours(below, h.children(level, path))
         if len(kids) > CORRIDOR_BUDGET:
             corridor = _unique_rows(np.vstack([path, h.neighbours(level, path[mixed])]))
             kids = h.children(level, corridor)
-        sub, sub_mixed = _solve_level(h, below, kids, start, goal, result)
-        if sub is None:
-            result.path = reroute(h, start, goal, result)
-            return result
-        path, mixed = sub, sub_mixed
+        path, mixed = _solve_level(h, below, kids, start, goal, result, deep_factor)
+        if path is None:
+            return None
         level = below
-    result.path = _straighten(h, path, start, goal, result)
-    return result
+    return path
 
 
 def reroute(
@@ -224,12 +260,16 @@ def reroute(
 def _straighten(
     h: Hierarchy, path: np.ndarray, start: np.ndarray, goal: np.ndarray, result: HierarchyResult
 ) -> np.ndarray:
-    """Shorten a path by re-solving in a tube of TUBE_STATES states around it, while that gains
-    more than STRAIGHTEN_GAIN (at most STRAIGHTEN_ROUNDS times): a local optimum of the grid."""
+    """Shorten a path by re-solving in the tube of states within TUBE_STATES of it (per joint),
+    while a round gains more than STRAIGHTEN_GAIN (at most STRAIGHTEN_ROUNDS rounds): a local
+    optimum of the grid. A thin tube re-solved more often costs less than a wide one for the
+    same gain (the tube's size grows with the cube of its radius, the gain per round does not)."""
     span = np.arange(-TUBE_STATES, TUBE_STATES + 1)
     ball = np.stack(np.meshgrid(span, span, span, indexing="ij"), -1).reshape(-1, 3)
     cost = path_cost_mm(h.problem.robot, h.grid.to_deg(path))
-    for _ in range(STRAIGHTEN_ROUNDS):
+    rounds = 0
+    while rounds < STRAIGHTEN_ROUNDS:
+        rounds += 1
         tube = _unique_rows((path[:, None, :] + ball).reshape(-1, 3))
         tube = tube[np.all((tube >= 0) & (tube < h.shape), axis=1)]
         better, _ = _solve_level(h, 0, tube, start, goal, result)
@@ -241,6 +281,7 @@ def _straighten(
         path, gain, cost = better, 1.0 - better_cost / cost, better_cost
         if gain < STRAIGHTEN_GAIN:
             break
+    result.stats["straighten_rounds"] = result.stats.get("straighten_rounds", 0.0) + rounds
     return path
 
 
@@ -251,6 +292,7 @@ def _solve_level(
     start: np.ndarray,
     goal: np.ndarray,
     result: HierarchyResult,
+    deep_factor: float = MIXED_ENTRY_FACTOR,
 ) -> tuple[np.ndarray | None, np.ndarray]:
     """Value iteration over the given blocks of one level (blocked ones dropped).
 
@@ -278,7 +320,8 @@ def _solve_level(
             blocks, centre, free, g, model, h.problem, h.shaping, clearance, h.checker
         )
     else:
-        factor = np.where(mixed, MIXED_ENTRY_FACTOR, 1.0)
+        deep = h.lazy.centre_hit(level, blocks)
+        factor = np.where(mixed, np.where(deep, deep_factor, MIXED_ENTRY_FACTOR), 1.0)
         mdp = build_sparse(
             blocks, centre, free, g, model, h.problem, h.shaping, entry_factor=factor
         )

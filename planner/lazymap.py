@@ -16,7 +16,9 @@ clearance where that is below the largest grid-move bound mb, and some value ≥
 
 Blocks double as the HMDP's clusters: ``classify`` says which blocks of a level are *blocked*
 (a pair hits) and which are *free* (every pair's lower bound over the block ≥ mb / 2: every
-member state and every move between members is certified).
+member state and every move between members is certified), and ``centre_hit`` which blocks'
+centre configuration collides for a pair evaluated there (the HMDP's second descent keeps off
+such mixed blocks).
 """
 
 from __future__ import annotations
@@ -67,6 +69,12 @@ class LazyMap:
         blocked = lv.blocked[keys]
         return blocked, ~blocked & (lv.low[keys] >= self.move_bound_mm / 2.0)
 
+    def centre_hit(self, level: int, blocks: np.ndarray) -> np.ndarray:
+        """Whether the centre configuration of blocks (B, 3) of a level ≥ 1 collides (after
+        ``classify``): a mixed block that is mostly obstacle, as far as one point tells."""
+        keys = np.ravel_multi_index(tuple(np.asarray(blocks).T), tuple(self._extent(level)))
+        return self._levels[level].centre_hit[keys]
+
     def _visit(self, level: int, keys: np.ndarray) -> None:
         """Decide the pairs of the not yet seen blocks ``keys`` (unique flat keys) of a level."""
         lv = self._levels[level]
@@ -89,6 +97,7 @@ class LazyMap:
         hi = np.minimum(lo + size, self.shape) - 1
         half_rad = np.radians((hi - lo) / 2.0 * self.grid.step_deg)
         low = lv.closed[new].copy()
+        centre = np.full(len(new), np.inf)
         live = np.flatnonzero(lv.open[new].any(axis=1))
         if len(live):
             cores = self.checker.cores(self.grid.to_deg((lo[live] + hi[live]) / 2.0))
@@ -110,7 +119,9 @@ class LazyMap:
                 lv.closed[at[done]] = np.minimum(lv.closed[at[done]], closed_value[done])
                 lv.open[at[done], p] = False
                 low[live[rows]] = np.minimum(low[live[rows]], c - r)
+                centre[live[rows]] = np.minimum(centre[live[rows]], c)
         lv.low[new] = low
+        lv.centre_hit[new] = centre < 0
         lv.seen[new] = True
 
     def _evaluate_states(self, flat: np.ndarray) -> None:
@@ -148,3 +159,4 @@ class _Level:
         self.open = np.zeros((n, n_pairs), dtype=bool)  # pairs still undecided, once seen
         self.closed = np.empty(n)  # least contribution of the decided pairs, once seen
         self.low = np.empty(n)  # least lower bound of all pairs over the block, once seen
+        self.centre_hit = np.zeros(n, dtype=bool)  # an open pair collides at the centre

@@ -12,7 +12,7 @@ from planner import PlanningProblem, plan
 from planner.cells import CellGraph
 from planner.collision import CollisionChecker
 from planner.grid import JointGrid, action_moves
-from planner.hmdp import ROUTE_ENTRY_FACTOR, Hierarchy, solve_hmdp
+from planner.hmdp import ROUTE_ENTRY_FACTOR, Hierarchy, HierarchyResult, reroute, solve_hmdp
 from planner.kinematics import Palletizer
 from planner.obstacles import Box, Sphere
 from planner.scenes import random_cell, wall_scene
@@ -153,9 +153,22 @@ def test_clusters_refined_along_the_route_leave_no_route_only_when_there_is_no_p
         assert tuple(start) in inside and tuple(goal) in inside
 
 
-def test_a_closed_corridor_is_rerouted_through_the_door_without_the_exact_search() -> None:
+def test_a_closed_corridor_is_passed_by_the_second_descent_without_the_exact_search() -> None:
     pb = wall_scene(3).problem(2.0)
     hier, exact = plan(pb, "hmdp"), plan(pb, "astar")
-    assert hier.feasible and hier.stats["reroute_rounds"] > 0 and "fallback" not in hier.stats
+    assert hier.feasible and hier.stats["descents"] == 2 and "fallback" not in hier.stats
     assert verify_path(pb, hier.path_deg).ok
     assert exact.path_cost_mm - 1e-6 <= hier.path_cost_mm <= 1.05 * exact.path_cost_mm
+
+
+def test_the_reroute_alone_finds_the_door_of_a_wall() -> None:
+    pb = wall_scene(3).problem(2.0)
+    grid = JointGrid.for_robot(ROBOT, 2.0)
+    checker = CollisionChecker(ROBOT, pb.obstacles, pb.margin_mm)
+    start, goal = grid.nearest(pb.start_deg), grid.nearest(pb.goal_deg)
+    h = Hierarchy(pb, grid, checker)
+    result = HierarchyResult(None, 0, [], 0, h.top + 1)
+    path = reroute(h, start, goal, result)
+    assert path is not None and result.stats["reroute_rounds"] > 0
+    assert np.array_equal(path[0], start) and np.array_equal(path[-1], goal)
+    assert verify_path(pb, grid.to_deg(path)).ok
