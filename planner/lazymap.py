@@ -29,6 +29,8 @@ from planner.cmap import TOL_MM
 from planner.collision import CollisionChecker
 from planner.grid import JointGrid
 
+CHUNK = 8  # the values are stored per aligned chunk of 8³ states, allocated when first asked
+
 
 class LazyMap:
     """On-demand collision-map values for one grid and checker (module docstring)."""
@@ -45,7 +47,10 @@ class LazyMap:
         self.exact_states = 0
         self.evaluations = 0
         self._lipschitz = checker.pair_lipschitz_mm_per_rad
-        self._v = np.full(grid.size, np.nan)  # written in full now: cheaper than page faults later
+        self._chunks = -(-self.shape // CHUNK)
+        self._slot = np.full(int(np.prod(self._chunks)), -1, dtype=np.int64)  # chunk → row
+        self._store = np.empty((0, CHUNK**3))  # one row of values per chunk used, NaN: unknown
+        self._used = 0
         self._levels = {
             level: _Level(self._extent(level), self.n_pairs) for level in range(1, top + 1)
         }
@@ -55,11 +60,32 @@ class LazyMap:
 
     def values(self, states: np.ndarray) -> np.ndarray:
         """The map's value (mm) at grid states (S, 3), evaluated on first request."""
-        flat = np.ravel_multi_index(tuple(np.asarray(states).T), self.grid.shape)
-        todo = np.unique(flat[np.isnan(self._v[flat])])
-        if len(todo):
-            self._evaluate_states(todo)
-        return self._v[flat]
+        states = np.asarray(states, dtype=np.int64)
+        row, col = self._cells(states)
+        v = self._store[row, col]
+        todo = np.isnan(v)
+        if todo.any():
+            flat = np.ravel_multi_index(tuple(states[todo].T), self.grid.shape)
+            flat, first = np.unique(flat, return_index=True)
+            at = np.flatnonzero(todo)[first]
+            self._store[row[at], col[at]] = self._evaluate_states(flat)
+            v = self._store[row, col]
+        return v
+
+    def _cells(self, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(row, column) of states (S, 3) in the chunk store; rows are added for new chunks."""
+        chunk = np.ravel_multi_index(tuple((states // CHUNK).T), tuple(self._chunks))
+        new = np.unique(chunk[self._slot[chunk] < 0])
+        if len(new):
+            used = self._used
+            self._slot[new] = used + np.arange(len(new))
+            self._used += len(new)
+            if self._used > len(self._store):
+                grown = np.full((max(2 * used, self._used), CHUNK**3), np.nan)
+                grown[:used] = self._store[:used]
+                self._store = grown
+        col = np.ravel_multi_index(tuple((states % CHUNK).T), (CHUNK,) * 3)
+        return self._slot[chunk], col
 
     def classify(self, level: int, blocks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(blocked, free) for blocks (B, 3) of a level ≥ 1 (module docstring)."""
@@ -124,7 +150,7 @@ class LazyMap:
         lv.centre_hit[new] = centre < 0
         lv.seen[new] = True
 
-    def _evaluate_states(self, flat: np.ndarray) -> None:
+    def _evaluate_states(self, flat: np.ndarray) -> np.ndarray:
         states = np.stack(np.unravel_index(flat, self.grid.shape), axis=-1)
         if self.top == 0:
             value = np.full(len(flat), np.inf)
@@ -145,7 +171,7 @@ class LazyMap:
                     self.evaluations += len(rows)
                     c = self.checker.core_clearance(cores, p, rows)
                     value[live[rows]] = np.minimum(value[live[rows]], c)
-        self._v[flat] = value
+        return value
 
 
 class _Level:
