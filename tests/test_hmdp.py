@@ -97,6 +97,22 @@ def test_free_clusters_are_certified_and_blocked_clusters_collide_everywhere() -
         assert checker.clearance(grid.to_deg(_members(lo[k], hi[k]))).max() < 0
 
 
+@settings(max_examples=4, deadline=None, derandomize=True)
+@given(st.sampled_from([random_cell, wall_scene]), st.integers(0, 1000), st.sampled_from([1, 2]))
+def test_a_cluster_is_marked_centre_hit_exactly_when_its_centre_collides(make, seed, level) -> None:
+    pb = make(seed).problem(2.0)
+    grid = JointGrid.for_robot(ROBOT, 2.0)
+    checker = CollisionChecker(ROBOT, pb.obstacles, pb.margin_mm)
+    h = Hierarchy(pb, grid, checker)
+    ext = h.extent(level)
+    blocks = np.stack(np.meshgrid(*(np.arange(n) for n in ext), indexing="ij"), -1).reshape(-1, 3)
+    centre, blocked, _ = h.classify(level, blocks)
+    hit = h.lazy.centre_hit(level, blocks)
+    collides = checker.clearance(centre) < 0
+    assert collides[~blocked].any()  # the scenes have mixed clusters around their obstacles
+    assert np.array_equal(hit[~blocked], collides[~blocked])
+
+
 def test_hmdp_and_flat_mdp_share_the_stochastic_model() -> None:
     obstacle = Sphere("sphere", (901.0, 631.0, 750.0), 200.0)
     pb = PlanningProblem(
