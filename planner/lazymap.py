@@ -12,7 +12,9 @@ bound r over the block's half-extent decide it for the whole block:
   open pairs are evaluated exactly.
 A state's value is the least contribution of its pairs: negative where it collides, its exact
 clearance where that is below the largest grid-move bound mb, and some value ≥ mb elsewhere, so
-``planner.collision.edge_ok`` decides every move on it as on the exact clearances.
+``planner.collision.edge_ok`` decides every move on it as on the exact clearances. The values
+are stored per aligned chunk of ``CHUNK``³ states, allocated when a state of the chunk is first
+asked about: a plan pays for the part of the grid it touches, not for a full-grid array.
 
 Blocks double as the HMDP's clusters: ``classify`` says which blocks of a level are *blocked*
 (a pair hits) and which are *free* (every pair's lower bound over the block ≥ mb / 2: every
