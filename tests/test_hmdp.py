@@ -12,7 +12,7 @@ from planner import PlanningProblem, plan
 from planner.cells import CellGraph
 from planner.collision import CollisionChecker
 from planner.grid import JointGrid, action_moves
-from planner.hmdp import ROUTE_ENTRY_FACTOR, Hierarchy, solve_hmdp
+from planner.hmdp import ROUTE_ENTRY_FACTOR, Hierarchy, HierarchyResult, reroute, solve_hmdp
 from planner.kinematics import Palletizer
 from planner.obstacles import Box, Sphere
 from planner.scenes import random_cell, wall_scene
@@ -97,6 +97,22 @@ def test_free_clusters_are_certified_and_blocked_clusters_collide_everywhere() -
         assert checker.clearance(grid.to_deg(_members(lo[k], hi[k]))).max() < 0
 
 
+@settings(max_examples=4, deadline=None, derandomize=True)
+@given(st.sampled_from([random_cell, wall_scene]), st.integers(0, 1000), st.sampled_from([1, 2]))
+def test_a_cluster_is_marked_centre_hit_exactly_when_its_centre_collides(make, seed, level) -> None:
+    pb = make(seed).problem(2.0)
+    grid = JointGrid.for_robot(ROBOT, 2.0)
+    checker = CollisionChecker(ROBOT, pb.obstacles, pb.margin_mm)
+    h = Hierarchy(pb, grid, checker)
+    ext = h.extent(level)
+    blocks = np.stack(np.meshgrid(*(np.arange(n) for n in ext), indexing="ij"), -1).reshape(-1, 3)
+    centre, blocked, _ = h.classify(level, blocks)
+    hit = h.lazy.centre_hit(level, blocks)
+    collides = checker.clearance(centre) < 0
+    assert collides[~blocked].any()  # the scenes have mixed clusters around their obstacles
+    assert np.array_equal(hit[~blocked], collides[~blocked])
+
+
 def test_hmdp_and_flat_mdp_share_the_stochastic_model() -> None:
     obstacle = Sphere("sphere", (901.0, 631.0, 750.0), 200.0)
     pb = PlanningProblem(
@@ -153,9 +169,22 @@ def test_clusters_refined_along_the_route_leave_no_route_only_when_there_is_no_p
         assert tuple(start) in inside and tuple(goal) in inside
 
 
-def test_a_closed_corridor_is_rerouted_through_the_door_without_the_exact_search() -> None:
+def test_a_closed_corridor_is_passed_by_the_second_descent_without_the_exact_search() -> None:
     pb = wall_scene(3).problem(2.0)
     hier, exact = plan(pb, "hmdp"), plan(pb, "astar")
-    assert hier.feasible and hier.stats["reroute_rounds"] > 0 and "fallback" not in hier.stats
+    assert hier.feasible and hier.stats["descents"] == 2 and "fallback" not in hier.stats
     assert verify_path(pb, hier.path_deg).ok
     assert exact.path_cost_mm - 1e-6 <= hier.path_cost_mm <= 1.05 * exact.path_cost_mm
+
+
+def test_the_reroute_alone_finds_the_door_of_a_wall() -> None:
+    pb = wall_scene(3).problem(2.0)
+    grid = JointGrid.for_robot(ROBOT, 2.0)
+    checker = CollisionChecker(ROBOT, pb.obstacles, pb.margin_mm)
+    start, goal = grid.nearest(pb.start_deg), grid.nearest(pb.goal_deg)
+    h = Hierarchy(pb, grid, checker)
+    result = HierarchyResult(None, 0, [], 0, h.top + 1)
+    path = reroute(h, start, goal, result)
+    assert path is not None and result.stats["reroute_rounds"] > 0
+    assert np.array_equal(path[0], start) and np.array_equal(path[-1], goal)
+    assert verify_path(pb, grid.to_deg(path)).ok
