@@ -282,7 +282,7 @@ def test_pool_workers_start_warm_with_one_thread_and_leave_this_process_alone() 
     import os
 
     from twin.sweep.engine import LocalEngine
-    from twin.sweep.worker import THREAD_ENV
+    from twin.threads import THREAD_ENV
 
     before = {k: os.environ.get(k) for k in THREAD_ENV}
     engine = LocalEngine(2, THREAD_ENV)

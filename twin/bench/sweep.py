@@ -98,7 +98,7 @@ def machine_ceiling(loops: int = CEILING_LOOPS, repeats: int = CEILING_REPEATS) 
 
 def sweep_figures(spec: Any, out: Path, engine: str, workers: int, env: dict | None) -> dict:
     from twin.sweep import run_sweep
-    from twin.sweep.worker import THREAD_ENV
+    from twin.threads import THREAD_ENV
 
     done = run_sweep(
         spec, out, engine=engine, workers=workers, worker_env=THREAD_ENV if env is None else env

@@ -29,10 +29,7 @@ import numpy as np
 
 from twin.job.cycle import BoxCycle, CyclePlanner
 from twin.job.layout import Placement
-
-# One BLAS/OpenMP thread in the worker: OpenBLAS's own threads (one per core, spinning after
-# each call) would take the core the run loop needs.
-ONE_THREAD = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+from twin.threads import THREAD_ENV
 
 
 @dataclass
@@ -105,7 +102,7 @@ def _start_worker() -> tuple[Connection, subprocess.Popen[bytes]]:
             pass_fds=(theirs.fileno(),),
             stdin=subprocess.DEVNULL,
             stdout=subprocess.DEVNULL,
-            env={**os.environ, **ONE_THREAD},
+            env={**os.environ, **THREAD_ENV},
         )
     return Connection(ours.detach()), process
 

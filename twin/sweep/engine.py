@@ -27,7 +27,8 @@ from typing import Any, Protocol
 from twin.errors import InputError
 from twin.sweep.spec import RunJob, SweepSpec, expand
 from twin.sweep.table import ResultsTable, columns
-from twin.sweep.worker import RESULT_COLUMNS, THREAD_ENV, WarmWorker, blank_row, run_one, warm_up
+from twin.sweep.worker import RESULT_COLUMNS, WarmWorker, blank_row, run_one, warm_up
+from twin.threads import THREAD_ENV
 
 ENGINES = ("ray", "local")
 RAY_HINT = "pip install 'palletizer-twin[sweep]' (or pip install ray), or use --engine local"

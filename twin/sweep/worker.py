@@ -6,7 +6,8 @@ loopback port at the scenario's start pose (in real time: such runs take seconds
 ``run_one`` is what an engine ships to a worker process; it never raises for a run that
 fails (no path, a safety stop, a bad parameter): the row says what happened. A worker process
 serves many runs: ``warm_up`` (once, when it starts) imports what a run uses, so no run pays
-for it, and ``THREAD_ENV`` (set before the process imports numpy) keeps it to one thread.
+for it, and ``twin.threads.THREAD_ENV`` (set before the process imports numpy) keeps it to one
+thread.
 """
 
 from __future__ import annotations
@@ -41,9 +42,6 @@ RESULT_COLUMNS = (
     "run_wall_s",
     "log",
 )
-# One BLAS/OpenMP thread per worker: an engine already runs a process per CPU, and OpenBLAS's
-# own threads (one per core, spinning after each call) would take CPU from the other runs.
-THREAD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 # What a run imports lazily (~1 s the first time in a process; the rest follows from these).
 RUN_MODULES = (
     "pybullet",
