@@ -86,3 +86,19 @@ def test_a_job_over_rtu_runs_in_segment_mode_as_twin_run_chooses(tmp_path: Path)
     assert report["max_placement_error_mm"] <= 2.0 and report["min_clearance_mm"] >= 0.0
     assert status["crc_errors"] == 0
     assert not any(s["servo_on"] for s in status["stations"].values())
+
+
+def test_an_unarmed_job_on_the_drives_refuses_before_any_write(tmp_path: Path) -> None:
+    """As twin run: the read-only check runs, then one line, exit 2, nothing written."""
+    job = job_file(tmp_path, THREE, 1)
+    with servo_sim(tmp_path) as sim:
+        out = twin_job(
+            str(job), "--driver", "modbus", "--host", "127.0.0.1", "--port", str(sim.port),
+            "--commissioning", "emulator", "--log", str(tmp_path / "job.mcap"),
+        )  # fmt: skip
+        status = sim.stop()
+    assert out.returncode == 2, out.stderr
+    last = out.stderr.strip().splitlines()[-1]  # after the progress bar's 0 of 3
+    assert last.startswith("twin job: not armed") and "--arm" in last
+    assert "Traceback" not in out.stderr
+    assert status["writes"] == 0 and status["requests"] > 0

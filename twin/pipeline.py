@@ -636,12 +636,7 @@ def _execute(
         measured_rad, mode = read_only_check(options, scenario)
     except DriverError as exc:
         raise DriverFailure(f"{options.driver} driver: {exc}") from None
-    if options.driver not in SIMULATED_DRIVERS and not options.arm:
-        deg = ", ".join(f"{d:.3f}" for d in np.degrees(measured_rad))
-        raise InputError(
-            f"not armed: read-only check passed (measured joints {deg}°); "
-            "refusing to move without --arm"
-        )
+    refuse_unarmed(options, measured_rad)
     if result is None:
         result = plan(scenario, options.plan_options())
         if not result.feasible:
@@ -666,7 +661,7 @@ def _execute(
         guard = CommandGuard.for_robot(
             robot,
             ClearanceCheck(checker, "body").violation,
-            armed=options.driver in SIMULATED_DRIVERS or options.arm,
+            armed=armed(options),
         )
         driver = make_driver(options, scenario, mode)
         rate_hz = min(options.rate_hz, driver.preferred_rate_hz() or options.rate_hz)
@@ -935,6 +930,21 @@ def read_only_check(options: RunOptions, scenario: Scenario) -> tuple[np.ndarray
             f"[{robot.lower_deg[j]}, {robot.upper_deg[j]}]°; bring the arm into range first"
         )
     return np.clip(q, robot.lower_rad, robot.upper_rad), mode
+
+
+def armed(options: RunOptions) -> bool:
+    """May commands be sent: on a simulated driver always, on real drives only with ``arm``."""
+    return options.driver in SIMULATED_DRIVERS or options.arm
+
+
+def refuse_unarmed(options: RunOptions, measured_rad: np.ndarray) -> None:
+    """InputError, after the read-only check, where real drives were not armed (``--arm``)."""
+    if not armed(options):
+        deg = ", ".join(f"{d:.3f}" for d in np.degrees(measured_rad))
+        raise InputError(
+            f"not armed: read-only check passed (measured joints {deg}°); "
+            "refusing to move without --arm"
+        )
 
 
 def _suggested_mode(driver: Driver) -> str:

@@ -43,7 +43,7 @@ from twin.job.layout import (
 from twin.job.session import Gripper, HeldDriver, gripper_for
 from twin.job.spec import Job
 from twin.job.world import JobWorld
-from twin.pipeline import RunOptions, make_driver, read_only_check
+from twin.pipeline import RunOptions, armed, make_driver, read_only_check, refuse_unarmed
 
 
 @dataclass
@@ -173,9 +173,10 @@ def run_job(
     report = JobReport(job.name, options.planner, options.driver, len(plan), from_box)
     cell = _Cell(job.robot, start)
     try:  # the execution mode as twin run chooses it: from the link, in a read-only session
-        report.mode = read_only_check(options, cell)[1]  # type: ignore[arg-type]
+        measured_rad, report.mode = read_only_check(options, cell)  # type: ignore[assignment]
     except DriverError as exc:
         raise DriverFailure(f"{options.driver} driver: {exc}") from None
+    refuse_unarmed(options, measured_rad)
     inner = make_driver(options, cell, report.mode)  # type: ignore[arg-type]
     report.rate_hz = min(options.rate_hz, inner.preferred_rate_hz() or options.rate_hz)
     report.link = inner.link_note()
@@ -194,7 +195,7 @@ def run_job(
     ):
         worlds = (mirror, checker)
         guard = CommandGuard.for_robot(
-            job.robot, ClearanceCheck(checker, "body").violation, armed=True
+            job.robot, ClearanceCheck(checker, "body").violation, armed=armed(options)
         )
         if sink is not None:
             sink.job_event(
