@@ -217,12 +217,12 @@ def _explain(
     if found.proof == "states":
         _explain_wall(problem, grid, checker, free, start, goal)
     elif problem.move_check == "conservative" and found.region is not None:
-        passed = dense_cut_moves(problem, found.region)
-        if passed:
+        cut = dense_cut_moves(problem, found.region)
+        if cut.passed:
             raise _NoPath(
                 f"no path on the {res} grid under the conservative move check; a dense check"
-                f" passes {passed} of the moves it rejected out of the start's region (try"
-                " --move-check dense)",
+                f" passes {cut.passed} of the first {cut.checked} of the {cut.total} moves it"
+                " rejected out of the start's region (try --move-check dense)",
                 None,
                 proven=False,
             )

@@ -35,8 +35,9 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import breadth_first_order, dijkstra
+from scipy import ndimage
+from scipy.sparse import coo_matrix, csr_matrix
+from scipy.sparse.csgraph import breadth_first_order, connected_components, dijkstra
 
 from planner.cmap import CollisionMap, collision_map
 from planner.collision import CollisionChecker, edge_ok
@@ -47,6 +48,7 @@ from planner.problem import PlanningProblem
 FIRST_BUDGET = 1.2  # first cost bound C as a multiple of the straight-line distance
 BUDGET_GROWTH = 1.2
 MOVE_CHECKS = ("conservative", "dense")
+DENSE_BATCH = 2048  # moves per dense check of a cut (dense_cut_moves)
 
 
 @dataclass
@@ -86,13 +88,23 @@ def exact_search(
     component = labels == labels[s_t]
     cmap = collision_map(problem, checker, kind="moves")
     stats["moves_map_s"] = cmap.build_s
+    moves = action_moves(problem.actions, problem.joint2_sense)
+    symmetric, _ = kept_moves(moves)
+    connected = symmetric and move_check == "conservative"
+    if connected:
+        t1 = time.perf_counter()
+        certified = certified_components(cmap, moves)
+        stats["move_components_s"] = time.perf_counter() - t1
+        component = certified == certified[s_t]
+        if certified[g_t] != certified[s_t]:
+            stats.update(rounds=0.0, search_s=time.perf_counter() - t0)
+            return SearchResult(None, float("inf"), "moves", component, stats)
     grid = cmap.grid
     ee = grid_ee_mm(problem.robot, grid)
     d_start = _distance_to(ee, ee[s_t])
     through = d_start + _distance_to(ee, ee[g_t])
     widest = float(through[component].max())
     budget = max(FIRST_BUDGET * float(d_start[g_t]), 1.0)
-    moves = action_moves(problem.actions, problem.joint2_sense)
     rounds = 0
     while True:
         rounds += 1
@@ -120,11 +132,79 @@ def exact_search(
             reached.ravel()[np.flatnonzero(region.ravel())[np.isfinite(dist)]] = True
             stats["search_s"] = time.perf_counter() - t0
             return SearchResult(None, float("inf"), "moves", reached, stats)
-        pocket = _reached(graph, s, symmetric, region)
-        if not _escapes(cmap, pocket, moves, move_check):
-            stats["search_s"] = time.perf_counter() - t0
-            return SearchResult(None, float("inf"), "moves", pocket, stats)
+        if not connected:
+            pocket = _reached(graph, s, symmetric, region)
+            if not _escapes(cmap, pocket, moves, move_check):
+                stats["search_s"] = time.perf_counter() - t0
+                return SearchResult(None, float("inf"), "moves", pocket, stats)
         budget *= BUDGET_GROWTH
+
+
+def kept_moves(moves: np.ndarray) -> tuple[bool, list[tuple[int, ...]]]:
+    """Whether a move set is symmetric (every move's reverse is in it), and the moves a graph
+    stores: the positive half of a symmetric set (each undirected edge once), else all."""
+    move_set = {tuple(int(v) for v in m) for m in moves}
+    symmetric = all(tuple(-v for v in m) in move_set for m in move_set)
+    return symmetric, sorted(m for m in move_set if not symmetric or m > (0, 0, 0))
+
+
+def _move_slices(
+    off: np.ndarray, shape: tuple[int, ...]
+) -> tuple[tuple[slice, ...], tuple[slice, ...]]:
+    """Slices (from, to) of grid arrays that pair every state s with s + off, both on the grid."""
+    src = tuple(slice(max(0, -int(o)), n - max(0, int(o))) for o, n in zip(off, shape, strict=True))
+    dst = tuple(slice(a.start + int(o), a.stop + int(o)) for a, o in zip(src, off, strict=True))
+    return src, dst
+
+
+def _certified(
+    cmap: CollisionMap, off: np.ndarray
+) -> tuple[tuple[slice, ...], tuple[slice, ...], np.ndarray]:
+    """The move s → s + off at every state that has it: (from, to) slices and, over them,
+    whether ``edge_ok`` certifies it."""
+    src, dst = _move_slices(off, cmap.grid.shape)
+    bound = cmap.checker.displacement_bound_mm(off * cmap.grid.step_deg)
+    return src, dst, edge_ok(cmap.v[src], cmap.v[dst], bound)
+
+
+def _coords(mask: np.ndarray, src: tuple[slice, ...]) -> np.ndarray:
+    """Grid indices (N, 3) of the True cells of ``mask``, a bool array over the slices ``src``."""
+    return np.argwhere(mask) + np.array([s.start for s in src])
+
+
+def certified_components(cmap: CollisionMap, moves: np.ndarray) -> np.ndarray:
+    """Per state, its connected component of the certified-move graph (−1: not free).
+
+    Needs a symmetric move set (the graph is then undirected). Two free states with v ≥ mb/2
+    (``move_bound_mm``) certify every move between them, so those states are labelled by
+    components first (``ndimage.label``, in C, with the move set as neighbourhood); only the
+    moves that touch one of the other free states (a thin layer along the obstacles) are
+    checked one by one, on a graph whose nodes are those labels and states.
+    """
+    symmetric, kept = kept_moves(moves)
+    if not symmetric:
+        raise ValueError("certified_components needs a symmetric move set")
+    free = cmap.free
+    core = cmap.v >= cmap.move_bound_mm / 2.0
+    structure = np.zeros((3, 3, 3), dtype=bool)
+    structure[1, 1, 1] = True
+    structure[tuple((np.asarray(moves) + 1).T)] = True
+    labels, n_core = ndimage.label(core, structure=structure)
+    thin = free & ~core
+    n_thin = int(thin.sum())
+    node = labels.astype(np.int64) - 1
+    node[thin] = n_core + np.arange(n_thin)
+    rows, cols = [], []
+    for off in kept:
+        src, dst, ok = _certified(cmap, np.asarray(off))
+        ok &= thin[src] | thin[dst]
+        rows.append(node[src][ok])
+        cols.append(node[dst][ok])
+    n = n_core + n_thin
+    a, b = np.concatenate(rows), np.concatenate(cols)
+    graph = coo_matrix((np.ones(len(a)), (a, b)), shape=(n, n)).tocsr()
+    _, component = connected_components(graph, directed=False)
+    return np.where(free, component[np.maximum(node, 0)], -1)
 
 
 def _reached(graph: csr_matrix, s: int, symmetric: bool, region: np.ndarray) -> np.ndarray:
@@ -139,21 +219,16 @@ def _escapes(cmap: CollisionMap, pocket: np.ndarray, moves: np.ndarray, move_che
     """Whether any move the search would take (certified, or dense-passed under the dense
     check) leads from a state of ``pocket`` to a state outside it. None: the pocket holds every
     state the start can reach, so a pocket without the goal proves "no path"."""
-    grid = cmap.grid
-    shape = np.array(grid.shape)
-    inside = np.argwhere(pocket)
+    free = cmap.free
     for off in moves:
-        to = inside + off
-        keep = np.all((to >= 0) & (to < shape), axis=1)
-        a, b = inside[keep], to[keep]
-        out = ~pocket[tuple(b.T)]
-        a, b = a[out], b[out]
-        bound = cmap.checker.displacement_bound_mm(off * grid.step_deg)
-        va, vb = cmap.v[tuple(a.T)], cmap.v[tuple(b.T)]
-        if edge_ok(va, vb, bound).any():
+        src, dst, ok = _certified(cmap, np.asarray(off))
+        leaving = pocket[src] & ~pocket[dst]
+        if (leaving & ok).any():
             return True
-        if move_check == "dense" and _dense_pass(cmap, a[(va >= 0) & (vb >= 0)], off).any():
-            return True
+        if move_check == "dense":
+            maybe = leaving & ~ok & free[src] & free[dst]
+            if _dense_pass(cmap, _coords(maybe, src), np.asarray(off)).any():
+                return True
     return False
 
 
@@ -167,52 +242,38 @@ def move_graph(
     """The move graph on the states of ``region`` (bool grid), CSR over their region ids.
 
     Returns (graph, ids, symmetric): ``ids`` maps grid states to graph nodes (−1 outside the
-    region); a symmetric move set gives an undirected graph (each edge stored once). The work
-    is per region state and move, not per grid state.
+    region); a symmetric move set gives an undirected graph (each edge stored once). Each move
+    is decided over the whole grid at once (array slices), then kept where both ends are in
+    the region.
     """
     grid = cmap.grid
-    shape = np.array(grid.shape)
-    move_set = {tuple(int(v) for v in m) for m in moves}
-    symmetric = all(tuple(-v for v in m) in move_set for m in move_set)
-    kept = sorted(m for m in move_set if not symmetric or m > (0, 0, 0))
+    shape = grid.shape
+    symmetric, kept = kept_moves(moves)
     flat = np.flatnonzero(region.ravel())
-    coords = grid.unravel(flat)
-    room = {
-        (j, o): (coords[:, j] < shape[j] - 1) if o > 0 else (coords[:, j] > 0)
-        for j in range(3)
-        for o in (-1, 1)
-    }
-    plane = flat % (shape[1] * shape[2])  # (θ2, θ3) index: a move's chord depends on it alone
-    ids = np.full(grid.size, -1, dtype=np.int64)
-    ids[flat] = np.arange(len(flat))
-    v = cmap.v.ravel()
-    v_here = v[flat]
-    ee = ee_mm.reshape(-1, 3)
-    strides = np.array([shape[1] * shape[2], shape[2], 1])
     n = len(flat)
+    ids = np.full(grid.size, -1, dtype=np.int64)
+    ids[flat] = np.arange(n)
+    ids = ids.reshape(shape)
+    free = cmap.free
+    ee = ee_mm.reshape(-1, 3)
     cols = np.full((n, len(kept)), -1, dtype=np.int64)
     data = np.zeros((n, len(kept)))
     for k, off in enumerate(kept):
         o = np.asarray(off)
-        inside = np.ones(n, dtype=bool)
-        for j in np.flatnonzero(o):
-            inside &= room[(int(j), int(o[j]))]
-        src = np.flatnonzero(inside)
-        nb = flat[src] + int(o @ strides)
-        dst = ids[nb]
-        src, nb, dst = src[dst >= 0], nb[dst >= 0], dst[dst >= 0]
-        bound = cmap.checker.displacement_bound_mm(o * grid.step_deg)
-        ok = edge_ok(v_here[src], v[nb], bound)
+        src, dst, ok = _certified(cmap, o)
+        both = region[src] & region[dst]
+        ok &= both
         if move_check == "dense":
-            maybe = ~ok & (v_here[src] >= 0) & (v[nb] >= 0)
-            ok[maybe] = _dense_pass(cmap, coords[src[maybe]], o)
-        src, dst = src[ok], dst[ok]
-        cols[src, k] = dst
-        data[src, k] = _chord_table(ee, shape, o)[plane[src]]
+            maybe = both & ~ok & free[src] & free[dst]
+            ok[maybe] = _dense_pass(cmap, _coords(maybe, src), o)
+        chord = _chord_table(ee, np.array(shape), o).reshape(shape[1], shape[2])
+        a = ids[src][ok]
+        cols[a, k] = ids[dst][ok]
+        data[a, k] = np.broadcast_to(chord, shape)[src][ok]
     valid = cols >= 0
     indptr = np.concatenate([[0], np.cumsum(valid.sum(axis=1))])
     graph = csr_matrix((data[valid], cols[valid], indptr), shape=(n, n))
-    return graph, ids.reshape(grid.shape), symmetric
+    return graph, ids, symmetric
 
 
 def _chord_table(ee: np.ndarray, shape: np.ndarray, off: np.ndarray) -> np.ndarray:
@@ -233,24 +294,39 @@ def _chord_table(ee: np.ndarray, shape: np.ndarray, off: np.ndarray) -> np.ndarr
     return np.linalg.norm(moved - here, axis=-1).ravel()
 
 
-def dense_cut_moves(problem: PlanningProblem, region: np.ndarray) -> int:
-    """How many moves out of ``region`` (bool grid, closed under the certified moves) into a
-    free state ``CollisionChecker.move_is_clear`` passes: 0 means the region is closed under
-    the dense move check too (every path out must take one of these moves).
+@dataclass(frozen=True)
+class CutCheck:
+    """The dense check of the free moves out of a region: ``passed`` of the ``checked`` ones
+    pass (checking stops after the batch that finds the first), of ``total`` in all."""
+
+    passed: int
+    checked: int
+    total: int
+
+
+def dense_cut_moves(problem: PlanningProblem, region: np.ndarray) -> CutCheck:
+    """The moves out of ``region`` (bool grid, closed under the certified moves) into a free
+    state, checked by ``CollisionChecker.move_is_clear`` in batches of ``DENSE_BATCH`` until
+    one passes: none passed of all means the region is closed under the dense move check too
+    (every path out must take one of these moves).
     """
     cmap = collision_map(problem, kind="moves")
-    grid = cmap.grid
-    shape = np.array(grid.shape)
-    inside = np.argwhere(region)
     free = cmap.free
-    passed = 0
+    starts, offsets = [], []
     for off in action_moves(problem.actions, problem.joint2_sense):
-        to = inside + off
-        ok = np.all((to >= 0) & (to < shape), axis=1)
-        a, b = inside[ok], to[ok]
-        out = free[tuple(b.T)] & ~region[tuple(b.T)]
-        passed += int(np.sum(_dense_pass(cmap, a[out], np.asarray(off))))
-    return passed
+        src, dst = _move_slices(off, cmap.grid.shape)
+        out = _coords(region[src] & free[dst] & ~region[dst], src)
+        starts.append(out)
+        offsets.append(np.broadcast_to(off, out.shape))
+    a, off = np.concatenate(starts), np.concatenate(offsets)
+    grid = cmap.grid
+    passed = checked = 0
+    while checked < len(a) and not passed:
+        batch = slice(checked, checked + DENSE_BATCH)
+        ends = grid.to_deg(a[batch]), grid.to_deg(a[batch] + off[batch])
+        passed += int(np.sum(cmap.checker.move_is_clear(*ends)))
+        checked = min(len(a), checked + DENSE_BATCH)
+    return CutCheck(passed, checked, len(a))
 
 
 def _dense_pass(cmap: CollisionMap, a: np.ndarray, off: np.ndarray) -> np.ndarray:
@@ -295,9 +371,7 @@ def _distance_to(points: np.ndarray, p: np.ndarray) -> np.ndarray:
 def grid_graph(fields: GridFields, moves: np.ndarray) -> tuple[csr_matrix, bool]:
     """The certified-move graph as CSR, and whether it is undirected (symmetric move set)."""
     grid = fields.grid
-    move_set = {tuple(int(v) for v in m) for m in moves}
-    symmetric = all(tuple(-v for v in m) in move_set for m in move_set)
-    kept = sorted(m for m in move_set if not symmetric or m > (0, 0, 0))
+    symmetric, kept = kept_moves(moves)
     flat = np.arange(grid.size).reshape(grid.shape)
     cols = np.full((grid.size, len(kept)), -1, dtype=np.int64)
     data = np.zeros((grid.size, len(kept)))

@@ -170,5 +170,5 @@ def test_a_closed_pocket_proves_no_path_and_is_everything_the_start_reaches(res)
     pb, _, fields, start, goal, path, _ = solve(low, res)
     found = exact_search(pb, start, goal)
     assert path is None and found.path is None and found.proof == "moves"
-    assert found.stats["rounds"] == 1  # proven without growing the ellipsoid
+    assert found.stats["rounds"] == 0  # proven by the certified moves' components, no search
     assert np.array_equal(found.region, reachable(pb, fields, start))
