@@ -35,7 +35,7 @@ import numpy as np
 from scipy import ndimage
 
 from planner import cmap_store
-from planner.collision import GOLDEN_ITERATIONS, CollisionChecker, golden_slack, is_exact
+from planner.collision import CYLINDER_TOL_MM, CollisionChecker, is_exact
 from planner.grid import JointGrid, action_moves
 from planner.obstacles import Obstacle
 from planner.problem import PlanningProblem
@@ -191,7 +191,6 @@ def build_map(
     if n_pairs == 0:
         return CollisionMap(grid, checker, v, move_bound_mm, time.perf_counter() - t0, 0, 0)
     top = min(TOP_LEVEL, max(0, math.ceil(math.log2(max(grid.shape)))))
-    max_core_mm = checker.robot.l2_mm + checker.robot.l3_mm
     ext = -(-shape // (1 << top))
     blocks = np.stack(np.meshgrid(*(np.arange(n) for n in ext), indexing="ij"), -1).reshape(-1, 3)
     near = np.ones((len(blocks), n_pairs), dtype=bool)
@@ -219,12 +218,12 @@ def build_map(
                 value[rows] = np.minimum(value[rows], c)
                 continue
             r = reach[rows, p]
-            # Coarse blocks need bounds, not exact values: a searched distance (cylinders) gets
-            # a shorter golden-section search, whose lower bound c is within `slack` of the
+            # Coarse blocks need bounds, not exact values: a searched distance (cylinders) is
+            # computed to a tenth of the least reach, a lower bound c within `slack` of the
             # true clearance; closed forms are exact.
-            iterations = _iterations_for(float(np.min(r)), max_core_mm)
-            c = checker.core_clearance(cores, p, rows, iterations, far_mm + TOL_MM + r)
-            slack = max_core_mm * golden_slack(iterations) if searched[p] else 0.0
+            tolerance = max(0.1 * float(np.min(r)), CYLINDER_TOL_MM)
+            c = checker.core_clearance(cores, p, rows, tolerance, far_mm + TOL_MM + r)
+            slack = tolerance if searched[p] else 0.0
             hit = c + slack + r < -TOL_MM
             far = c - r >= far_mm + TOL_MM
             blocked[rows[hit]] = True
@@ -245,14 +244,6 @@ def build_map(
     return CollisionMap(
         grid, checker, v, move_bound_mm, time.perf_counter() - t0, exact_states, evaluations
     )
-
-
-def _iterations_for(reach_mm: float, length_mm: float) -> int:
-    """Golden-section iterations that leave at most a tenth of a block's reach as slack."""
-    for iterations in range(6, GOLDEN_ITERATIONS):
-        if length_mm * golden_slack(iterations) <= 0.1 * reach_mm:
-            return iterations
-    return GOLDEN_ITERATIONS
 
 
 def _write_blocks(v: np.ndarray, blocks: np.ndarray, size: int, value: np.ndarray) -> None:

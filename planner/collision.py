@@ -13,9 +13,10 @@ between) against each obstacle, with the exact signed distance between two axis-
 The clearance of a (link, obstacle) pair is the signed distance between the link's core (segment or
 point) and the obstacle, minus the link radius and the margin: negative means collision. Spheres
 and axis-aligned boxes use closed forms (``segment_box_distance``: exact to rounding); vertical
-cylinders minimise their exact signed distance along the segment by golden-section search (it is
-convex along a segment, since the shapes are convex) and subtract the search's error bound, so
-the value is conservative (never larger than the truth) by at most ~1e-5 of the link length.
+cylinders minimise their exact signed distance along the segment (convex along a segment, since
+the shapes are convex) by a bracketing search on its slope whose tangents give a certified
+lower bound (``segment_cylinder_distance``): never larger than the truth, and within 1e-6 mm
+of it (``CYLINDER_TOL_MM``).
 
 Moves between configurations are certified with a Lipschitz bound: while the joints move by
 Δθ (rad) no point of the arm moves more than ``Σ_j |Δθ_j|·R_j`` mm, with R_1 = R_2 = l2 + l3 (the
@@ -29,7 +30,6 @@ c(a) ≥ 0, c(b) ≥ 0 and c(a) + c(b) ≥ bound (the clearance along it is at l
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -37,8 +37,9 @@ import numpy as np
 from planner.kinematics import Palletizer
 from planner.obstacles import Box, Cylinder, Obstacle, Sphere
 
-GOLDEN = (np.sqrt(5.0) - 1.0) / 2.0
-GOLDEN_ITERATIONS = 24
+CYLINDER_TOL_MM = 1e-6  # a cylinder's segment distance is within this below the true one
+BISECT_EVERY = 3  # the cylinder search bisects every third step (guaranteed convergence)
+CYLINDER_STEPS = 120  # ... so its bracket is at most 2^-40 of the segment after these
 REFINE_BELOW_MM = 600.0  # segment distances above this are kept as a (valid) lower bound
 CHUNK = 262_144
 # Up to this many configurations per call, the boxes are measured all at once per link: the
@@ -92,16 +93,16 @@ def segment_signed_distance(
     obstacle: Obstacle,
     p0: np.ndarray,
     p1: np.ndarray,
-    iterations: int = GOLDEN_ITERATIONS,
+    tolerance_mm: float = CYLINDER_TOL_MM,
     refine_below_mm: float | np.ndarray = REFINE_BELOW_MM,
 ) -> np.ndarray:
     """Signed distance (mm) from segments p0→p1 (..., 3) to an obstacle; never over-estimated.
 
     Far from the obstacle (lower bound ≥ ``refine_below_mm``, per segment or one for all) the
     cheap midpoint bound is returned: clearances that large never decide a collision or a move
-    certificate (the collision map passes the least value its decisions need). Fewer
-    ``iterations`` give a looser lower bound for a cylinder, by at most the segment's length ×
-    ``golden_slack(iterations)``.
+    certificate (the collision map passes the least value its decisions need). Spheres and
+    boxes are closed forms; a cylinder's value lies within ``tolerance_mm`` below the true one
+    (``segment_cylinder_distance``).
     """
     p0 = np.asarray(p0, dtype=float)
     p1 = np.asarray(p1, dtype=float)
@@ -121,13 +122,13 @@ def segment_signed_distance(
     if near.any() and isinstance(obstacle, Box):
         centre, half = np.asarray(obstacle.center_mm), np.asarray(obstacle.size_mm) / 2.0
         out[near] = segment_box_distance(p0[near] - centre, seg[near], half)
-    elif near.any():
-        out[near] = _golden_min(obstacle, p0[near], seg[near], length[near], iterations)
+    elif near.any() and isinstance(obstacle, Cylinder):
+        out[near] = segment_cylinder_distance(obstacle, p0[near], seg[near], tolerance_mm)
     return out.reshape(lead)
 
 
 def is_exact(obstacle: Obstacle) -> bool:
-    """Whether segment distances to this obstacle are closed-form (no search slack)."""
+    """Whether segment distances to this obstacle are closed-form (no search tolerance)."""
     return not isinstance(obstacle, Cylinder)
 
 
@@ -200,43 +201,75 @@ def _box_penetration(a: np.ndarray, b: np.ndarray, half: np.ndarray) -> np.ndarr
     return np.maximum(u, w).max(axis=(-2, -1))
 
 
-def golden_slack(iterations: int) -> float:
-    """The bracket left by golden-section search after ``iterations``, as a fraction of the
-    segment: a computed segment clearance lies within length × this of the true one."""
-    return float(GOLDEN**iterations)
-
-
-def _golden_min(
-    obstacle: Obstacle,
-    p0: np.ndarray,
-    seg: np.ndarray,
-    length: np.ndarray,
-    iterations: int = GOLDEN_ITERATIONS,
+def segment_cylinder_distance(
+    cylinder: Cylinder, p0: np.ndarray, seg: np.ndarray, tolerance_mm: float = CYLINDER_TOL_MM
 ) -> np.ndarray:
-    """Minimum of the convex signed distance along p0 + t·seg, t in [0, 1], less its error."""
-    return _golden_search(
-        lambda t: point_signed_distance(obstacle, p0 + t[..., None] * seg), length, iterations
-    )
+    """Signed distance (mm) from segments p0 + t·seg, t in [0, 1] (N, 3), to a vertical
+    cylinder: a certified lower bound within ``tolerance_mm`` of the true minimum.
+
+    The signed distance f(t) of a convex body is convex along a segment, and its slope g
+    (``_cylinder_distance_and_slope``, a subgradient where f has a kink) bounds it from below
+    on both sides of a bracket [a, b] with g(a) < 0 < g(b) holding the minimiser: the two
+    tangents cross above no value of f, so their crossing L is a lower bound, and the least f
+    evaluated, U, an upper one. Each step evaluates f at the crossing (every ``BISECT_EVERY``-th
+    at the midpoint, so the bracket halves at least that often) and keeps the side whose slope
+    changes sign, until U − L ≤ ``tolerance_mm``; as |g| ≤ |seg|, U − L ≤ |seg|·(b − a), which
+    ``CYLINDER_STEPS`` steps bring below 2^-40 |seg|. Returns L.
+    """
+    fa, ga = _cylinder_distance_and_slope(cylinder, p0, seg)
+    fb, gb = _cylinder_distance_and_slope(cylinder, p0 + seg, seg)
+    out = np.where(ga >= 0.0, fa, fb)  # a slope that does not change sign: an end is lowest
+    rows = np.flatnonzero((ga < 0.0) & (gb > 0.0))
+    a, b = np.zeros(len(rows)), np.ones(len(rows))
+    fa, ga, fb, gb = fa[rows], ga[rows], fb[rows], gb[rows]
+    upper = np.minimum(fa, fb)
+    for step in range(CYLINDER_STEPS):
+        t = (fb - fa + ga * a - gb * b) / (ga - gb)
+        lower = fa + ga * (t - a)
+        done = upper - lower <= tolerance_mm
+        out[rows[done]] = lower[done]
+        keep = ~done
+        if not keep.any():
+            return out
+        rows, a, b, t = rows[keep], a[keep], b[keep], t[keep]
+        fa, ga, fb, gb, upper = fa[keep], ga[keep], fb[keep], gb[keep], upper[keep]
+        if step % BISECT_EVERY == BISECT_EVERY - 1:
+            t = 0.5 * (a + b)
+        fm, gm = _cylinder_distance_and_slope(
+            cylinder, p0[rows] + t[:, None] * seg[rows], seg[rows]
+        )
+        upper = np.minimum(upper, fm)
+        right = gm > 0.0
+        b, fb, gb = np.where(right, t, b), np.where(right, fm, fb), np.where(right, gm, gb)
+        a, fa, ga = np.where(right, a, t), np.where(right, fa, fm), np.where(right, ga, gm)
+    # only for segments longer than 2^40 × tolerance_mm: the bound above, still a lower one
+    out[rows] = np.minimum(fa, fb) - np.linalg.norm(seg[rows], axis=-1) * (b - a)
+    return out
 
 
-def _golden_search(
-    f: Callable[[np.ndarray], np.ndarray], length: np.ndarray, iterations: int
-) -> np.ndarray:
-    """Golden-section minimum of convex f(t), t in [0, 1] (one per row), less its error bound."""
-    a = np.zeros(length.shape)
-    b = np.ones(length.shape)
-    x1, x2 = b - GOLDEN * (b - a), a + GOLDEN * (b - a)
-    f1, f2 = f(x1), f(x2)
-    for _ in range(iterations):
-        left = f1 < f2
-        a = np.where(left, a, x1)
-        b = np.where(left, x2, b)
-        x_new = np.where(left, b - GOLDEN * (b - a), a + GOLDEN * (b - a))
-        f_new = f(x_new)
-        x1, x2 = np.where(left, x_new, x2), np.where(left, x1, x_new)
-        f1, f2 = np.where(left, f_new, f2), np.where(left, f1, f_new)
-    best = np.minimum(np.minimum(f1, f2), np.minimum(f(np.zeros_like(a)), f(np.ones_like(a))))
-    return best - length * (b - a)
+def _cylinder_distance_and_slope(
+    cylinder: Cylinder, p_mm: np.ndarray, direction: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The cylinder's signed distance at points p (N, 3) and its slope along ``direction``
+    (N, 3): the gradient's projection where f is smooth, one active piece's at a kink (a
+    subgradient: the tangent never rises above the convex f)."""
+    d = p_mm - np.asarray(cylinder.center_mm, dtype=float)
+    r = np.hypot(d[:, 0], d[:, 1])
+    qr = r - cylinder.radius_mm
+    qz = np.abs(d[:, 2]) - cylinder.height_mm / 2.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        slope_r = np.where(
+            r > 0.0, (d[:, 0] * direction[:, 0] + d[:, 1] * direction[:, 1]) / r, 0.0
+        )
+    slope_z = np.sign(d[:, 2]) * direction[:, 2]
+    mr, mz = np.maximum(qr, 0.0), np.maximum(qz, 0.0)
+    outside = (qr > 0.0) | (qz > 0.0)
+    f_out = np.hypot(mr, mz)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        g_out = (mr * slope_r + mz * slope_z) / f_out
+    f = np.where(outside, f_out, np.maximum(qr, qz))
+    g = np.where(outside, g_out, np.where(qr >= qz, slope_r, slope_z))
+    return f, g
 
 
 def boxes_segment_distance(
@@ -395,13 +428,13 @@ class CollisionChecker:
         cores: list[Core],
         pair: int,
         rows: np.ndarray | slice = slice(None),
-        iterations: int = GOLDEN_ITERATIONS,
+        tolerance_mm: float = CYLINDER_TOL_MM,
         refine_below_mm: float | np.ndarray | None = None,
     ) -> np.ndarray:
         """One pair's clearance (mm) from precomputed ``cores`` (optionally some rows only);
-        with fewer golden-section ``iterations`` a looser lower bound (``golden_slack``); where
-        a cheap lower bound of the clearance is ≥ ``refine_below_mm`` (or its distance is ≥
-        REFINE_BELOW_MM), that bound."""
+        a cylinder's within ``tolerance_mm`` below the truth (a larger one: a looser lower
+        bound, sooner); where a cheap lower bound of the clearance is ≥ ``refine_below_mm`` (or
+        its distance is ≥ REFINE_BELOW_MM), that bound."""
         n_obs = len(self.obstacles)
         core, obs = cores[pair // n_obs], self.obstacles[pair % n_obs]
         if isinstance(core, Bounds):
@@ -414,7 +447,7 @@ class CollisionChecker:
             below = REFINE_BELOW_MM
             if refine_below_mm is not None:
                 below = np.minimum(below, np.asarray(refine_below_mm) + radius + self.margin_mm)
-            d = segment_signed_distance(obs, p0[rows], p1[rows], iterations, below)
+            d = segment_signed_distance(obs, p0[rows], p1[rows], tolerance_mm, below)
         return d - radius - self.margin_mm
 
     def clearance(self, q_deg: np.ndarray) -> np.ndarray:

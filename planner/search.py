@@ -256,7 +256,7 @@ def move_graph(
     ids = ids.reshape(shape)
     free = cmap.free
     ee = ee_mm.reshape(-1, 3)
-    cols = np.full((n, len(kept)), -1, dtype=np.int64)
+    cols = np.full((n, len(kept)), -1, dtype=np.int32)
     data = np.zeros((n, len(kept)))
     for k, off in enumerate(kept):
         o = np.asarray(off)

@@ -12,10 +12,12 @@ from hypothesis import strategies as st
 from planner import cmap_store
 from planner.cmap import add_obstacle, cache_key, clear_cache, collision_map
 from planner.collision import (
+    CYLINDER_TOL_MM,
     CollisionChecker,
     edge_ok,
     point_signed_distance,
     segment_box_distance,
+    segment_cylinder_distance,
     segment_signed_distance,
 )
 from planner.grid import action_moves
@@ -63,7 +65,7 @@ def test_box_and_cylinder_distances_by_hand() -> None:
     seg = segment_signed_distance(
         box, np.array([600.0, -900.0, 0.0]), np.array([600.0, 900.0, 0.0])
     )
-    assert 500.0 - 0.05 <= seg <= 500.0
+    assert 500.0 - 1e-9 <= seg <= 500.0 + 1e-9
     cyl = Cylinder("c", (1000.0, 0.0, 0.0), 100.0, 400.0)
     assert np.isclose(point_signed_distance(cyl, np.array([1400.0, 0.0, 0.0])), 300.0)
     assert np.isclose(
@@ -136,6 +138,37 @@ def test_closed_form_box_distance_matches_a_dense_reference(centre, size, ends) 
     # one box per segment, (N, 3) half extents, gives the same values
     halves = np.broadcast_to(np.array(size) / 2.0, p0.shape)
     assert np.allclose(segment_box_distance(p0 - np.array(centre), p1 - p0, halves), got)
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    st.tuples(*[st.floats(-2000, 2000)] * 3),
+    st.floats(1, 800),
+    st.floats(1, 2000),
+    st.lists(segment_ends, min_size=1, max_size=8),
+)
+def test_cylinder_distance_matches_a_dense_reference(centre, radius, height, ends) -> None:
+    cylinder = Cylinder("c", centre, radius, height)
+    p0 = np.array([e[0] for e in ends], dtype=float)
+    p1 = np.array([e[1] for e in ends], dtype=float)
+    got = segment_cylinder_distance(cylinder, p0, p1 - p0)
+    sampled, spacing = dense_segment_distance(cylinder, p0, p1)
+    assert np.all(got <= sampled + 1e-9)  # a lower bound: never above any point of the segment
+    assert np.all(got >= sampled - spacing - CYLINDER_TOL_MM - 1e-9)  # and within tolerance
+
+
+def test_cylinder_distance_by_hand_through_along_the_axis_and_past_the_rim() -> None:
+    cyl = Cylinder("c", (0.0, 0.0, 0.0), 100.0, 400.0)
+    cases = {  # segment ends: true signed distance
+        ((300.0, -500.0, 0.0), (300.0, 500.0, 0.0)): 200.0,  # parallel to the side, beside it
+        ((-500.0, 0.0, 0.0), (500.0, 0.0, 0.0)): -100.0,  # through the axis, mid-height
+        ((0.0, 0.0, -900.0), (0.0, 0.0, 900.0)): -100.0,  # along the axis
+        ((0.0, 0.0, 500.0), (0.0, 0.0, 900.0)): 300.0,  # above the top, on the axis
+        ((400.0, 0.0, 600.0), (400.0, 0.0, 900.0)): float(np.hypot(300.0, 400.0)),  # past the rim
+    }
+    for (a, b), want in cases.items():
+        got = float(segment_cylinder_distance(cyl, np.array([a]), np.array([b]) - np.array([a]))[0])
+        assert want - CYLINDER_TOL_MM - 1e-9 <= got <= want + 1e-9, (a, b, got)
 
 
 def test_box_distance_by_hand_inside_parallel_and_through() -> None:

@@ -8,14 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from planner.cmap import collision_map
-from planner.collision import (
-    GOLDEN_ITERATIONS,
-    REFINE_BELOW_MM,
-    CollisionChecker,
-    _golden_min,
-    edge_ok,
-    golden_slack,
-)
+from planner.collision import CollisionChecker, edge_ok
 from planner.grid import GridFields, JointGrid, action_moves, path_cost_mm
 from planner.kinematics import Palletizer
 from planner.obstacles import Box, Cylinder, Sphere
@@ -95,45 +88,6 @@ def test_octree_map_decides_every_move_as_the_state_checked_map(obstacles) -> No
         bound = checker.displacement_bound_mm(off * grid.step_deg)
         exact = edge_ok(plain.clearance[src], plain.clearance[dst], bound)
         assert np.array_equal(edge_ok(cmap.v[src], cmap.v[dst], bound), exact)
-
-
-def golden_section_clearance(checker: CollisionChecker, q_deg: np.ndarray) -> np.ndarray:
-    """The smallest clearance as main computed it before the closed-form box distance: box
-    pairs by golden-section search along the link (lower by up to length × golden_slack)."""
-    cores, n_obs = checker.cores(q_deg), len(checker.obstacles)
-    out = checker.pair_clearances(q_deg)
-    for pair in range(len(checker.pairs)):
-        (p0, p1, radius), box = cores[pair // n_obs], checker.obstacles[pair % n_obs]
-        if p1 is None or not isinstance(box, Box):
-            continue
-        length = np.linalg.norm(p1 - p0, axis=-1)
-        near = out[:, pair] + radius + checker.margin_mm < REFINE_BELOW_MM
-        d = _golden_min(box, p0[near], (p1 - p0)[near], length[near])
-        out[near, pair] = d - radius - checker.margin_mm
-    return out.min(axis=-1)
-
-
-@pytest.mark.parametrize("scene", [random_cell(0), random_cell(3), wall_scene(0), wall_scene(1)])
-def test_closed_form_map_decides_as_the_golden_section_one_but_within_its_slack(scene) -> None:
-    """Old (golden-section) and new (closed-form) maps decide every state and move alike,
-    except where the old value was lower than the truth by its search slack."""
-    pb = scene.problem(3.0)
-    grid = JointGrid.for_robot(ROBOT, 3.0)
-    checker = CollisionChecker(ROBOT, pb.obstacles, pb.margin_mm)
-    idx = np.stack(np.meshgrid(*(np.arange(n) for n in grid.shape), indexing="ij"), -1)
-    old = golden_section_clearance(checker, grid.to_deg(idx.reshape(-1, 3))).reshape(grid.shape)
-    new = collision_map(pb, checker).v
-    slack = (ROBOT.l2_mm + ROBOT.l3_mm) * golden_slack(GOLDEN_ITERATIONS)
-    changed = (old >= 0) != (new >= 0)
-    assert np.all((old[changed] < 0) & (new[changed] >= 0) & (new[changed] - old[changed] <= slack))
-    for off in action_moves():
-        src = tuple(slice(max(0, -o), n - max(0, o)) for o, n in zip(off, grid.shape, strict=True))
-        dst = tuple(slice(max(0, o), n - max(0, -o)) for o, n in zip(off, grid.shape, strict=True))
-        bound = checker.displacement_bound_mm(off * grid.step_deg)
-        was, now = edge_ok(old[src], old[dst], bound), edge_ok(new[src], new[dst], bound)
-        near = np.minimum(np.abs(old[src]), np.abs(old[src] + old[dst] - bound)) <= 2 * slack
-        near |= np.abs(old[dst]) <= slack
-        assert np.all(~was | now) and np.all(near[now & ~was])
 
 
 @pytest.mark.slow
