@@ -121,7 +121,9 @@ def collision_map(
             "disk",
         )
     else:
-        cmap = build_map(grid, checker, bound, bound if kind == "moves" else 0.0)
+        states = _CACHE.get(cache_key(problem, "states")) if kind == "moves" else None
+        prior = None if states is None else states.v
+        cmap = build_map(grid, checker, bound, bound if kind == "moves" else 0.0, prior)
         cmap_store.save(key, cmap.v, _figures(cmap))
     _remember(key, cmap)
     return cmap
@@ -181,9 +183,19 @@ def clear_cache() -> None:
 
 
 def build_map(
-    grid: JointGrid, checker: CollisionChecker, move_bound_mm: float, far_mm: float
+    grid: JointGrid,
+    checker: CollisionChecker,
+    move_bound_mm: float,
+    far_mm: float,
+    prior: np.ndarray | None = None,
 ) -> CollisionMap:
-    """Build the map by octree refinement per pair, dropping pairs ≥ far_mm (module docstring)."""
+    """Build the map by octree refinement per pair, dropping pairs ≥ far_mm (module docstring).
+
+    ``prior``: the values of a map of the same scene built for a lower far_mm (the states map):
+    each is < 0 exactly where the state collides and else a lower bound of its clearance, so
+    states where it is < 0 or ≥ far_mm + TOL are decided by it, and blocks of such states are
+    not refined at all (only the shell 0 ≤ prior < far_mm + TOL is).
+    """
     t0 = time.perf_counter()
     shape = np.array(grid.shape)
     n_pairs = len(checker.pairs)
@@ -196,10 +208,16 @@ def build_map(
     near = np.ones((len(blocks), n_pairs), dtype=bool)
     n_obs = len(checker.obstacles)
     searched = [not is_exact(checker.obstacles[p % n_obs]) for p in range(n_pairs)]
+    decided = None if prior is None else (prior < 0) | (prior >= far_mm + TOL_MM)
     evaluations = 0
     exact_states = 0
     for level in range(top, -1, -1):
         size = 1 << level
+        if decided is not None:
+            undecided = ~_all_per_block(decided, size)[tuple(blocks.T)]
+            blocks, near = blocks[undecided], near[undecided]
+            if len(blocks) == 0:
+                break
         lo = blocks * size
         hi = np.minimum(lo + size, shape) - 1
         centre = grid.to_deg((lo + hi) / 2.0)
@@ -241,9 +259,19 @@ def build_map(
         child_near = np.repeat(near[go_on], 8, axis=0)
         inside = np.all(child * (size // 2) < shape, axis=1)
         blocks, near = child[inside], child_near[inside]
+    if decided is not None:
+        v = np.where(decided, prior, v)
     return CollisionMap(
         grid, checker, v, move_bound_mm, time.perf_counter() - t0, exact_states, evaluations
     )
+
+
+def _all_per_block(mask: np.ndarray, size: int) -> np.ndarray:
+    """Per aligned block of ``size`` states per axis: whether ``mask`` holds on all its states."""
+    ext = -(-np.array(mask.shape) // size)
+    pad = [(0, int(e * size - n)) for e, n in zip(ext, mask.shape, strict=True)]
+    full = np.pad(mask, pad, constant_values=True)
+    return full.reshape(ext[0], size, ext[1], size, ext[2], size).all(axis=(1, 3, 5))
 
 
 def _write_blocks(v: np.ndarray, blocks: np.ndarray, size: int, value: np.ndarray) -> None:

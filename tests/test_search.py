@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from planner.cmap import collision_map
+from planner.cmap import build_map, clear_cache, collision_map
 from planner.collision import CollisionChecker, edge_ok
 from planner.grid import GridFields, JointGrid, action_moves, path_cost_mm
 from planner.kinematics import Palletizer
@@ -71,17 +71,24 @@ CLUTTER = (
 )
 
 
+@pytest.mark.parametrize("states_first", [False, True])
 @pytest.mark.parametrize("obstacles", [PAPER_SPHERE, CLUTTER, wall_scene(3).obstacles])
-def test_octree_map_decides_every_move_as_the_state_checked_map(obstacles) -> None:
-    """Exact while the largest move bound is below REFINE_BELOW_MM (grids finer than ~3.3°)."""
+def test_octree_map_decides_every_move_as_the_state_checked_map(obstacles, states_first) -> None:
+    """Exact while the largest move bound is below REFINE_BELOW_MM (grids finer than ~3.3°),
+    built alone or refining only the shell the states map leaves undecided."""
+    clear_cache()
     pb = PlanningProblem(ROBOT, obstacles, 50.0, (0, 150, 210), (120, 30, 330), resolution_deg=3)
     grid = JointGrid.for_robot(ROBOT, 3.0)
     checker = CollisionChecker(ROBOT, obstacles, 50.0)
     plain = GridFields(grid, ROBOT, checker)
+    states = collision_map(pb, checker, kind="states") if states_first else None
     cmap = collision_map(pb, checker)
     assert cmap.pair_evaluations < grid.size * len(checker.pairs)
     assert np.array_equal(cmap.free, plain.clearance >= 0)
     assert np.array_equal(collision_map(pb, checker, kind="states").free, cmap.free)
+    if states is not None:
+        cold = build_map(grid, checker, cmap.move_bound_mm, cmap.move_bound_mm)
+        assert cmap.pair_evaluations < cold.pair_evaluations
     for off in action_moves():
         src = tuple(slice(max(0, -o), n - max(0, o)) for o, n in zip(off, grid.shape, strict=True))
         dst = tuple(slice(max(0, o), n - max(0, -o)) for o, n in zip(off, grid.shape, strict=True))
