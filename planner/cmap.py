@@ -17,6 +17,10 @@ bound, so "blocked" and "far" hold for the values the plain per-state check comp
 map decides every move as the plain check does while ``mb`` < ``REFINE_BELOW_MM`` (grids finer
 than ~3.3°); on coarser grids it can be the less conservative of two sound lower bounds.
 
+A moves map built while the scene's states map is cached refines only the shell that map leaves
+undecided (``build_map``'s ``prior``): its values are < 0 exactly at colliding states and lower
+bounds elsewhere, so where they are < 0 or ≥ mb + TOL they are the moves map's values too.
+
 ``collision_map(problem)`` caches maps in memory per robot, obstacle set, margin, model and
 resolution (``clear_cache()`` empties it, e.g. for cold benchmarks), and on disk when
 ``PALLETIZER_MAP_CACHE`` enables it (planner.cmap_store). ``add_obstacle(problem, obstacle)``

@@ -9,21 +9,25 @@ path cost is divided by.
 collision maps (planner.cmap), in this order:
 1. *States proof*: on the free-state map, start and goal in different 26-connected components
    of free states means no path (every certified move joins two 26-neighbours that are free).
-2. *Ellipse-bounded Dijkstra* (A* with the end effector's straight-line distance as heuristic,
+2. *Moves proof* (conservative check, symmetric move set): on the moves map, start and goal in
+   different components of the certified-move graph (``certified_components``: the free states
+   with v ≥ mb/2 certify every move among themselves and are labelled in C; only the moves of
+   the thin layer between them and the obstacles are checked) means no path: no search at all.
+3. *Ellipse-bounded Dijkstra* (A* with the end effector's straight-line distance as heuristic,
    in C): a path of cost ≤ C only visits states s with |A(s) − A(start)| + |A(s) − A(goal)| ≤ C,
    so the certified-move graph is built on those states of the start's component only, and
    scipy's Dijkstra runs with ``limit=C``. A goal reached within C is the grid optimum; else C
-   grows ×1.2 until the ellipsoid holds the whole component: then the search was exhaustive and
-   "no path" is proven under the move check. After each failed round, the states the start
-   reaches inside the ellipsoid (breadth-first, in C) are checked for a move out of them: if
-   there is none, they are all the start can reach, and "no path" is proven without growing C
-   (a pocket behind a wall that the move check closes).
+   grows ×1.2 (after step 2 the goal is known reachable: the rounds end with the optimum).
+   Under the dense check or a directed move set, the rounds end too when the ellipsoid holds
+   the whole component (exhaustive: "no path" is proven under the move check), or when the
+   states the start reaches inside it (breadth-first, in C) have no move out of them (a pocket
+   behind a wall that the move check closes).
 ``move_check="dense"`` adds the moves the certificate rejects between free states when
 ``CollisionChecker.move_is_clear`` (bisection of the move until every piece is certified, the
 collision model's own resolution) passes them.
 
 ``dense_cut_moves`` tells a conservative "no path" from a proven one: it checks densely only the
-moves out of the region the start reaches.
+moves out of the region the start reaches, in batches, until one passes.
 
 ``shortest_path``/``reachable`` are the plain reference: the full-grid state-checked map
 (``GridFields``) and one Dijkstra over the whole graph (``twin bench plan`` times both).
