@@ -134,12 +134,20 @@ def test_bench_plan_on_generated_scenes_reports_per_class(twin_cli, tmp_path) ->
     out = tmp_path / "scenes.json"
     res = twin_cli(
         "bench", "plan", "--random", "1", "--walls", "1", "--resolution", "10",
-        "--planner", "hmdp", "--json", str(out),
+        "--planner", "hmdp", "--plain", "--first-seed", "2", "--json", str(out),
     )  # fmt: skip
     assert res.returncode == 0, res.stderr
     report = json.loads(out.read_text())
+    assert {r["scene"] for r in report["rows"]} == {"random-2", "wall-2"}
     summary = {(r["class"], r["planner"]): r for r in report["summary"]}
-    assert set(summary) == {(k, p) for k in ("random", "wall") for p in ("hmdp", "astar")}
+    planners = ("hmdp", "astar", "mdp-label")
+    assert set(summary) == {(k, p) for k in ("random", "wall") for p in planners}
     for row in summary.values():
         assert row["scenes"] == 1 and row["agree"] == 1 and row["worst_s"] >= row["median_s"]
-    assert "random" in res.stdout and "wall" in res.stdout
+        assert row["median_cpu_s"] > 0 and row["median_over_plain"] > 0
+    for row in report["rows"]:  # each planner's time over the plain Dijkstra's, same scene
+        plain = next(
+            r for r in report["rows"] if r["scene"] == row["scene"] and r["planner"] == "mdp-label"
+        )
+        assert row["over_plain"] == pytest.approx(row["time_s"] / plain["time_s"])
+    assert "random" in res.stdout and "wall" in res.stdout and "/plain" in res.stdout

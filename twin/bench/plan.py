@@ -11,7 +11,11 @@ each planner, its cost ratio to the exact search's optimum and whether its feasi
 with the exact search's, how often the HMDP rerouted a closed corridor (planner.cells) or fell
 back to the exact search, and on how many scenes a planner was slower than the exact search
 (``--plain`` adds the plain state-checked full-grid Dijkstra, "mdp-label",
-the reference the exact search's speed is measured against).
+the reference the exact search's speed is measured against: "/plain" is each planner's time
+over its time on the same scene, median and worst per class). Per class it also prints the
+median process CPU time of a plan ("cpu med": less sensitive to other load than the wall time)
+and the worst time of an answer without a path ("no-path max"). ``--first-seed K`` starts the
+seeds at K (e.g. to benchmark further cells than the first N).
 
 Planning times are medians over ``--repeat`` runs in this process (the flat MDP and Dijkstra,
 which take seconds, run ``--repeat-slow`` times); the planners run round robin, so load from
@@ -61,6 +65,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--plain", action="store_true", help="scenes: also the plain state-checked Dijkstra"
     )
     parser.add_argument(
+        "--first-seed", type=int, default=0, metavar="K", help="scenes: seeds K, K+1, ..."
+    )
+    parser.add_argument(
         "--time-limit", type=float, default=2.0, metavar="S", help="rrtconnect's time limit"
     )
 
@@ -75,8 +82,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.repeat < 1 or args.repeat_slow < 1:
         raise InputError("--repeat and --repeat-slow must be at least 1")
-    if args.random < 0 or args.walls < 0 or args.time_limit <= 0:
-        raise InputError("--random and --walls must be ≥ 0 and --time-limit > 0")
+    if args.random < 0 or args.walls < 0 or args.first_seed < 0 or args.time_limit <= 0:
+        raise InputError("--random, --walls and --first-seed must be ≥ 0 and --time-limit > 0")
     if args.random or args.walls:
         return _run_scenes(args)
     scenarios = args.scenario or list(SCENARIOS)
@@ -219,20 +226,23 @@ def _run_scenes(args: argparse.Namespace) -> int:
         planners.append("astar")
     if args.plain and "mdp-label" not in planners:
         planners.append("mdp-label")
-    scenes = [random_cell(k) for k in range(args.random)] + [
-        wall_scene(k) for k in range(args.walls)
+    seeds = args.first_seed
+    scenes = [random_cell(k) for k in range(seeds, seeds + args.random)] + [
+        wall_scene(k) for k in range(seeds, seeds + args.walls)
     ]
     rows = []
     with tqdm(total=len(scenes) * len(planners), file=sys.stderr, desc="bench scenes") as bar:
         for scene in scenes:
             problem = replace(scene.problem(args.resolution), rrt_time_limit_s=args.time_limit)
-            results = {}
+            results, cpu_s = {}, {}
             for planner in planners:
                 bar.set_postfix_str(f"{scene.name} {planner}")
                 clear_cache()
+                cpu0 = time.process_time()
                 results[planner] = plan(problem, planner)
+                cpu_s[planner] = time.process_time() - cpu0
                 bar.update()
-            exact = results["astar"]
+            exact, plain = results["astar"], results.get("mdp-label")
             bar.write(
                 f"{scene.name} ({len(scene.obstacles)} obstacles): "
                 + "  ".join(
@@ -253,6 +263,10 @@ def _run_scenes(args: argparse.Namespace) -> int:
                         "proven": r.proven,
                         "agrees": r.feasible == exact.feasible,
                         "time_s": r.planning_time_s,
+                        "cpu_s": cpu_s[planner],
+                        "over_plain": (
+                            r.planning_time_s / plain.planning_time_s if plain is not None else None
+                        ),
                         "path_cost_mm": r.path_cost_mm,
                         "ratio": ratio,
                         "fallback": bool(r.stats.get("fallback")),
@@ -284,6 +298,8 @@ def _scene_summary(rows: list[dict[str, object]]) -> list[dict[str, object]]:
         mine = [r for r in rows if r["class"] == kind and r["planner"] == planner]
         times = [float(r["time_s"]) for r in mine]  # type: ignore[arg-type]
         ratios = [float(r["ratio"]) for r in mine if r["ratio"] is not None]  # type: ignore[arg-type]
+        over = [float(r["over_plain"]) for r in mine if r["over_plain"] is not None]  # type: ignore[arg-type]
+        no_path = [float(r["time_s"]) for r in mine if not r["feasible"]]  # type: ignore[arg-type]
         out.append(
             {
                 "class": kind,
@@ -299,6 +315,10 @@ def _scene_summary(rows: list[dict[str, object]]) -> list[dict[str, object]]:
                 "worst_s": max(times),
                 "median_ratio": statistics.median(ratios) if ratios else None,
                 "worst_ratio": max(ratios) if ratios else None,
+                "median_cpu_s": statistics.median(float(r["cpu_s"]) for r in mine),  # type: ignore[arg-type]
+                "median_over_plain": statistics.median(over) if over else None,
+                "worst_over_plain": max(over) if over else None,
+                "worst_no_path_s": max(no_path) if no_path else None,
             }
         )
     return out
@@ -308,7 +328,8 @@ def _print_scenes(summary: list[dict[str, object]]) -> None:
     head = (
         f"{'class':<8}{'planner':<12}{'scenes':>7}{'feasible':>9}{'not found':>10}{'agree':>7}"
         f"{'rerouted':>9}{'fallback':>9}{'slower':>7}{'median s':>10}{'worst s':>9}"
-        f"{'ratio med':>10}{'ratio max':>10}"
+        f"{'ratio med':>10}{'ratio max':>10}{'cpu med':>9}{'/plain med':>11}{'/plain max':>11}"
+        f"{'no-path max':>12}"
     )
     print(head)
     print("-" * len(head))
@@ -318,5 +339,7 @@ def _print_scenes(summary: list[dict[str, object]]) -> None:
             f"{r['not_found']:>10}{r['agree']:>7}{r['rerouted']:>9}{r['fallbacks']:>9}"
             f"{r['slower_than_exact']:>7}{r['median_s']:>10.3f}"
             f"{r['worst_s']:>9.3f}{_fmt(r['median_ratio'], '.3f'):>10}"
-            f"{_fmt(r['worst_ratio'], '.3f'):>10}"
+            f"{_fmt(r['worst_ratio'], '.3f'):>10}{r['median_cpu_s']:>9.3f}"
+            f"{_fmt(r['median_over_plain'], '.3f'):>11}{_fmt(r['worst_over_plain'], '.3f'):>11}"
+            f"{_fmt(r['worst_no_path_s'], '.3f'):>12}"
         )
