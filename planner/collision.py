@@ -209,42 +209,83 @@ def segment_cylinder_distance(
 
     The signed distance f(t) of a convex body is convex along a segment, and its slope g
     (``_cylinder_distance_and_slope``, a subgradient where f has a kink) bounds it from below
-    on both sides of a bracket [a, b] with g(a) < 0 < g(b) holding the minimiser: the two
+    on both sides of a bracket [a, b] with g(a) ≤ 0 < g(b) holding the minimiser (the first
+    one: between two of ``_cylinder_knots`` where g changes sign; none: an end): the two
     tangents cross above no value of f, so their crossing L is a lower bound, and the least f
-    evaluated, U, an upper one. Each step evaluates f at the crossing (every ``BISECT_EVERY``-th
-    at the midpoint, so the bracket halves at least that often) and keeps the side whose slope
-    changes sign, until U − L ≤ ``tolerance_mm``; as |g| ≤ |seg|, U − L ≤ |seg|·(b − a), which
+    evaluated, U, an upper one. The steps evaluate f in turn where the secant of g crosses zero
+    (regula falsi with the Illinois rule: fast where f is smooth), at the tangents' crossing
+    (fast at a kink) and at the midpoint (every ``BISECT_EVERY``-th step: the bracket halves at
+    least that often) and keeps the side whose slope changes sign, until
+    U − L ≤ ``tolerance_mm``; as |g| ≤ |seg|, U − L ≤ |seg|·(b − a), which
     ``CYLINDER_STEPS`` steps bring below 2^-40 |seg|. Returns L.
     """
-    fa, ga = _cylinder_distance_and_slope(cylinder, p0, seg)
-    fb, gb = _cylinder_distance_and_slope(cylinder, p0 + seg, seg)
-    out = np.where(ga >= 0.0, fa, fb)  # a slope that does not change sign: an end is lowest
-    rows = np.flatnonzero((ga < 0.0) & (gb > 0.0))
-    a, b = np.zeros(len(rows)), np.ones(len(rows))
-    fa, ga, fb, gb = fa[rows], ga[rows], fb[rows], gb[rows]
-    upper = np.minimum(fa, fb)
+    t_all = _cylinder_knots(cylinder, p0, seg)  # (N, K), sorted, from 0 to 1
+    n, k = t_all.shape
+    points = (p0[:, None, :] + t_all[..., None] * seg[:, None, :]).reshape(-1, 3)
+    f_all, g_all = _cylinder_distance_and_slope(cylinder, points, np.repeat(seg, k, axis=0))
+    f_all, g_all = f_all.reshape(n, k), g_all.reshape(n, k)
+    rising = g_all > 0.0
+    first = np.argmax(rising, axis=1)  # the first point where f rises: the minimum is before it
+    out = np.where(rising.any(axis=1), f_all[np.arange(n), first], f_all[:, -1])
+    rows = np.flatnonzero(first > 0)
+    lo, hi = first[rows] - 1, first[rows]
+    a, b = t_all[rows, lo], t_all[rows, hi]
+    fa, ga, fb, gb = f_all[rows, lo], g_all[rows, lo], f_all[rows, hi], g_all[rows, hi]
+    upper = f_all[rows].min(axis=1)
+    wa, wb = ga.copy(), gb.copy()  # the slopes the secant step uses (Illinois: halved)
+    kept_a = np.zeros(len(rows), dtype=bool)  # whether the last step kept a (moved b)
+    finished = np.zeros(len(rows), dtype=bool)  # rows whose value is out already
     for step in range(CYLINDER_STEPS):
-        t = (fb - fa + ga * a - gb * b) / (ga - gb)
-        lower = fa + ga * (t - a)
+        cross = (fb - fa + ga * a - gb * b) / (ga - gb)  # where the two tangents cross
+        lower = fa + ga * (cross - a)
         done = upper - lower <= tolerance_mm
-        out[rows[done]] = lower[done]
-        keep = ~done
-        if not keep.any():
+        fresh = done & ~finished
+        out[rows[fresh]] = lower[fresh]
+        finished |= done
+        if finished.all():
             return out
-        rows, a, b, t = rows[keep], a[keep], b[keep], t[keep]
-        fa, ga, fb, gb, upper = fa[keep], ga[keep], fb[keep], gb[keep], upper[keep]
+        if 2 * finished.sum() >= len(rows):  # drop the finished rows (not at every step: cost)
+            keep = ~finished
+            rows, a, b, wa, wb, kept_a, cross = (
+                x[keep] for x in (rows, a, b, wa, wb, kept_a, cross)
+            )
+            fa, ga, fb, gb, upper, finished = (x[keep] for x in (fa, ga, fb, gb, upper, finished))
         if step % BISECT_EVERY == BISECT_EVERY - 1:
             t = 0.5 * (a + b)
+        elif step % BISECT_EVERY == 1:  # the tangents' crossing: a kink's place at once
+            t = cross
+        else:  # the root of the slope's secant (regula falsi, Illinois against stagnation)
+            t = (a * wb - b * wa) / (wb - wa)
         fm, gm = _cylinder_distance_and_slope(
             cylinder, p0[rows] + t[:, None] * seg[rows], seg[rows]
         )
         upper = np.minimum(upper, fm)
         right = gm > 0.0
+        wa = np.where(right & kept_a, 0.5 * wa, np.where(right, wa, gm))
+        wb = np.where(~right & ~kept_a, 0.5 * wb, np.where(right, gm, wb))
         b, fb, gb = np.where(right, t, b), np.where(right, fm, fb), np.where(right, gm, gb)
         a, fa, ga = np.where(right, a, t), np.where(right, fa, fm), np.where(right, ga, gm)
+        kept_a = right
     # only for segments longer than 2^40 × tolerance_mm: the bound above, still a lower one
     out[rows] = np.minimum(fa, fb) - np.linalg.norm(seg[rows], axis=-1) * (b - a)
     return out
+
+
+def _cylinder_knots(cylinder: Cylinder, p0: np.ndarray, seg: np.ndarray) -> np.ndarray:
+    """Per segment (N, 5), sorted in [0, 1]: its ends, its point nearest the axis and its
+    crossings of the two cap planes (the pieces of f between them are one closed form each), so
+    the first bracket of the search is already tight (a side's minimum is one of them)."""
+    d0 = p0 - np.asarray(cylinder.center_mm, dtype=float)
+    flat = seg[:, 0] ** 2 + seg[:, 1] ** 2
+    level = np.abs(seg[:, 2]) < FLAT_MM
+    with np.errstate(divide="ignore", invalid="ignore"):
+        axis = np.where(flat > 0.0, -(d0[:, 0] * seg[:, 0] + d0[:, 1] * seg[:, 1]) / flat, 0.0)
+        caps = [
+            np.where(level, 0.0, (z - d0[:, 2]) / seg[:, 2])
+            for z in (-cylinder.height_mm / 2.0, cylinder.height_mm / 2.0)
+        ]
+    ends = np.zeros(len(p0)), np.ones(len(p0))
+    return np.sort(np.clip(np.stack([*ends, axis, *caps], axis=-1), 0.0, 1.0), axis=-1)
 
 
 def _cylinder_distance_and_slope(
