@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from scipy.sparse.csgraph import connected_components
 
 from planner.cmap import build_map, clear_cache, collision_map
 from planner.collision import CollisionChecker, edge_ok
@@ -14,7 +15,13 @@ from planner.kinematics import Palletizer
 from planner.obstacles import Box, Cylinder, Sphere
 from planner.problem import PlanningProblem
 from planner.scenes import random_cell, wall_scene
-from planner.search import exact_search, reachable, shortest_path
+from planner.search import (
+    certified_components,
+    exact_search,
+    grid_graph,
+    reachable,
+    shortest_path,
+)
 
 ROBOT = Palletizer()
 DETOUR = (Sphere("sphere", (901.0, 631.0, 750.0), 200.0),)
@@ -133,3 +140,22 @@ def test_a_closed_pocket_proves_no_path_and_is_everything_the_start_reaches(res)
     assert path is None and found.path is None and found.proof == "moves"
     assert found.stats["rounds"] == 0  # proven by the certified moves' components, no search
     assert np.array_equal(found.region, reachable(pb, fields, start))
+
+
+@settings(max_examples=6, deadline=None, derandomize=True)
+@given(st.integers(0, 10_000), st.sampled_from([4.0, 6.0]))
+def test_certified_components_are_the_plain_move_graphs_components(seed, res) -> None:
+    """The components found by labelling the states far from every obstacle in C and checking
+    only the thin layer's moves are those of the plain full-grid certified-move graph."""
+    pb = random_cell(seed).problem(res)
+    grid = JointGrid.for_robot(ROBOT, res)
+    checker = CollisionChecker(ROBOT, pb.obstacles, pb.margin_mm)
+    graph, _ = grid_graph(GridFields(grid, ROBOT, checker), action_moves())
+    _, plain = connected_components(graph, directed=False)
+    plain = plain.reshape(grid.shape)
+    mine = certified_components(collision_map(pb, checker), action_moves())
+    free = mine >= 0
+    pairs = np.unique(np.stack([mine[free], plain[free]], axis=-1), axis=0)
+    # one to one between the free states' components (the plain graph's isolated blocked
+    # states are components of their own there and -1 here)
+    assert len(np.unique(pairs[:, 0])) == len(pairs) == len(np.unique(pairs[:, 1]))
