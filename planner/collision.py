@@ -38,8 +38,8 @@ from planner.kinematics import Palletizer
 from planner.obstacles import Box, Cylinder, Obstacle, Sphere
 
 CYLINDER_TOL_MM = 1e-6  # a cylinder's segment distance is within this below the true one
-BISECT_EVERY = 3  # the cylinder search bisects every third step (guaranteed convergence)
-CYLINDER_STEPS = 120  # ... so its bracket is at most 2^-40 of the segment after these
+BISECT_EVERY = 5  # the cylinder search bisects every fifth step (guaranteed convergence)
+CYLINDER_STEPS = 200  # ... so its bracket is at most 2^-40 of the segment after these
 REFINE_BELOW_MM = 600.0  # segment distances above this are kept as a (valid) lower bound
 CHUNK = 262_144
 # Up to this many configurations per call, the boxes are measured all at once per link: the
@@ -212,10 +212,10 @@ def segment_cylinder_distance(
     on both sides of a bracket [a, b] with g(a) ≤ 0 < g(b) holding the minimiser (the first
     one: between two of ``_cylinder_knots`` where g changes sign; none: an end): the two
     tangents cross above no value of f, so their crossing L is a lower bound, and the least f
-    evaluated, U, an upper one. The steps evaluate f in turn where the secant of g crosses zero
-    (regula falsi with the Illinois rule: fast where f is smooth), at the tangents' crossing
-    (fast at a kink) and at the midpoint (every ``BISECT_EVERY``-th step: the bracket halves at
-    least that often) and keeps the side whose slope changes sign, until
+    evaluated, U, an upper one. The steps evaluate f where the secant of g crosses zero (regula
+    falsi with the Illinois rule: fast where f is smooth), but every ``BISECT_EVERY``-th step at
+    the midpoint (the bracket halves at least that often) and the step before it at the
+    tangents' crossing (fast at a kink), and keeps the side whose slope changes sign, until
     U − L ≤ ``tolerance_mm``; as |g| ≤ |seg|, U − L ≤ |seg|·(b − a), which
     ``CYLINDER_STEPS`` steps bring below 2^-40 |seg|. Returns L.
     """
@@ -252,7 +252,9 @@ def segment_cylinder_distance(
             fa, ga, fb, gb, upper, finished = (x[keep] for x in (fa, ga, fb, gb, upper, finished))
         if step % BISECT_EVERY == BISECT_EVERY - 1:
             t = 0.5 * (a + b)
-        elif step % BISECT_EVERY == 1:  # the tangents' crossing: a kink's place at once
+        elif (
+            step % BISECT_EVERY == BISECT_EVERY - 2
+        ):  # the tangents' crossing: a kink's place at once
             t = cross
         else:  # the root of the slope's secant (regula falsi, Illinois against stagnation)
             t = (a * wb - b * wa) / (wb - wa)
