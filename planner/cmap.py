@@ -17,6 +17,10 @@ bound, so "blocked" and "far" hold for the values the plain per-state check comp
 map decides every move as the plain check does while ``mb`` < ``REFINE_BELOW_MM`` (grids finer
 than ~3.3°); on coarser grids it can be the less conservative of two sound lower bounds.
 
+A moves map built while the scene's states map is cached refines only the shell that map leaves
+undecided (``build_map``'s ``prior``): its values are < 0 exactly at colliding states and lower
+bounds elsewhere, so where they are < 0 or ≥ mb + TOL they are the moves map's values too.
+
 ``collision_map(problem)`` caches maps in memory per robot, obstacle set, margin, model and
 resolution (``clear_cache()`` empties it, e.g. for cold benchmarks), and on disk when
 ``PALLETIZER_MAP_CACHE`` enables it (planner.cmap_store). ``add_obstacle(problem, obstacle)``
@@ -35,7 +39,7 @@ import numpy as np
 from scipy import ndimage
 
 from planner import cmap_store
-from planner.collision import GOLDEN_ITERATIONS, CollisionChecker, golden_slack, is_exact
+from planner.collision import CYLINDER_TOL_MM, CollisionChecker, is_exact
 from planner.grid import JointGrid, action_moves
 from planner.obstacles import Obstacle
 from planner.problem import PlanningProblem
@@ -121,7 +125,9 @@ def collision_map(
             "disk",
         )
     else:
-        cmap = build_map(grid, checker, bound, bound if kind == "moves" else 0.0)
+        states = _CACHE.get(cache_key(problem, "states")) if kind == "moves" else None
+        prior = None if states is None else states.v
+        cmap = build_map(grid, checker, bound, bound if kind == "moves" else 0.0, prior)
         cmap_store.save(key, cmap.v, _figures(cmap))
     _remember(key, cmap)
     return cmap
@@ -181,9 +187,19 @@ def clear_cache() -> None:
 
 
 def build_map(
-    grid: JointGrid, checker: CollisionChecker, move_bound_mm: float, far_mm: float
+    grid: JointGrid,
+    checker: CollisionChecker,
+    move_bound_mm: float,
+    far_mm: float,
+    prior: np.ndarray | None = None,
 ) -> CollisionMap:
-    """Build the map by octree refinement per pair, dropping pairs ≥ far_mm (module docstring)."""
+    """Build the map by octree refinement per pair, dropping pairs ≥ far_mm (module docstring).
+
+    ``prior``: the values of a map of the same scene built for a lower far_mm (the states map):
+    each is < 0 exactly where the state collides and else a lower bound of its clearance, so
+    states where it is < 0 or ≥ far_mm + TOL are decided by it, and blocks of such states are
+    not refined at all (only the shell 0 ≤ prior < far_mm + TOL is).
+    """
     t0 = time.perf_counter()
     shape = np.array(grid.shape)
     n_pairs = len(checker.pairs)
@@ -191,16 +207,21 @@ def build_map(
     if n_pairs == 0:
         return CollisionMap(grid, checker, v, move_bound_mm, time.perf_counter() - t0, 0, 0)
     top = min(TOP_LEVEL, max(0, math.ceil(math.log2(max(grid.shape)))))
-    max_core_mm = checker.robot.l2_mm + checker.robot.l3_mm
     ext = -(-shape // (1 << top))
     blocks = np.stack(np.meshgrid(*(np.arange(n) for n in ext), indexing="ij"), -1).reshape(-1, 3)
     near = np.ones((len(blocks), n_pairs), dtype=bool)
     n_obs = len(checker.obstacles)
     searched = [not is_exact(checker.obstacles[p % n_obs]) for p in range(n_pairs)]
+    decided = None if prior is None else (prior < 0) | (prior >= far_mm + TOL_MM)
     evaluations = 0
     exact_states = 0
     for level in range(top, -1, -1):
         size = 1 << level
+        if decided is not None:
+            undecided = ~_all_per_block(decided, size)[tuple(blocks.T)]
+            blocks, near = blocks[undecided], near[undecided]
+            if len(blocks) == 0:
+                break
         lo = blocks * size
         hi = np.minimum(lo + size, shape) - 1
         centre = grid.to_deg((lo + hi) / 2.0)
@@ -219,12 +240,12 @@ def build_map(
                 value[rows] = np.minimum(value[rows], c)
                 continue
             r = reach[rows, p]
-            # Coarse blocks need bounds, not exact values: a searched distance (cylinders) gets
-            # a shorter golden-section search, whose lower bound c is within `slack` of the
+            # Coarse blocks need bounds, not exact values: a searched distance (cylinders) is
+            # computed to a tenth of the least reach, a lower bound c within `slack` of the
             # true clearance; closed forms are exact.
-            iterations = _iterations_for(float(np.min(r)), max_core_mm)
-            c = checker.core_clearance(cores, p, rows, iterations, far_mm + TOL_MM + r)
-            slack = max_core_mm * golden_slack(iterations) if searched[p] else 0.0
+            tolerance = max(0.1 * float(np.min(r)), CYLINDER_TOL_MM)
+            c = checker.core_clearance(cores, p, rows, tolerance, far_mm + TOL_MM + r)
+            slack = tolerance if searched[p] else 0.0
             hit = c + slack + r < -TOL_MM
             far = c - r >= far_mm + TOL_MM
             blocked[rows[hit]] = True
@@ -242,17 +263,19 @@ def build_map(
         child_near = np.repeat(near[go_on], 8, axis=0)
         inside = np.all(child * (size // 2) < shape, axis=1)
         blocks, near = child[inside], child_near[inside]
+    if decided is not None:
+        v = np.where(decided, prior, v)
     return CollisionMap(
         grid, checker, v, move_bound_mm, time.perf_counter() - t0, exact_states, evaluations
     )
 
 
-def _iterations_for(reach_mm: float, length_mm: float) -> int:
-    """Golden-section iterations that leave at most a tenth of a block's reach as slack."""
-    for iterations in range(6, GOLDEN_ITERATIONS):
-        if length_mm * golden_slack(iterations) <= 0.1 * reach_mm:
-            return iterations
-    return GOLDEN_ITERATIONS
+def _all_per_block(mask: np.ndarray, size: int) -> np.ndarray:
+    """Per aligned block of ``size`` states per axis: whether ``mask`` holds on all its states."""
+    ext = -(-np.array(mask.shape) // size)
+    pad = [(0, int(e * size - n)) for e, n in zip(ext, mask.shape, strict=True)]
+    full = np.pad(mask, pad, constant_values=True)
+    return full.reshape(ext[0], size, ext[1], size, ext[2], size).all(axis=(1, 3, 5))
 
 
 def _write_blocks(v: np.ndarray, blocks: np.ndarray, size: int, value: np.ndarray) -> None:

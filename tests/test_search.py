@@ -6,22 +6,22 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from scipy.sparse.csgraph import connected_components
 
-from planner.cmap import collision_map
-from planner.collision import (
-    GOLDEN_ITERATIONS,
-    REFINE_BELOW_MM,
-    CollisionChecker,
-    _golden_min,
-    edge_ok,
-    golden_slack,
-)
+from planner.cmap import build_map, clear_cache, collision_map
+from planner.collision import CollisionChecker, edge_ok
 from planner.grid import GridFields, JointGrid, action_moves, path_cost_mm
 from planner.kinematics import Palletizer
 from planner.obstacles import Box, Cylinder, Sphere
 from planner.problem import PlanningProblem
 from planner.scenes import random_cell, wall_scene
-from planner.search import exact_search, reachable, shortest_path
+from planner.search import (
+    certified_components,
+    exact_search,
+    grid_graph,
+    reachable,
+    shortest_path,
+)
 
 ROBOT = Palletizer()
 DETOUR = (Sphere("sphere", (901.0, 631.0, 750.0), 200.0),)
@@ -78,62 +78,30 @@ CLUTTER = (
 )
 
 
+@pytest.mark.parametrize("states_first", [False, True])
 @pytest.mark.parametrize("obstacles", [PAPER_SPHERE, CLUTTER, wall_scene(3).obstacles])
-def test_octree_map_decides_every_move_as_the_state_checked_map(obstacles) -> None:
-    """Exact while the largest move bound is below REFINE_BELOW_MM (grids finer than ~3.3°)."""
+def test_octree_map_decides_every_move_as_the_state_checked_map(obstacles, states_first) -> None:
+    """Exact while the largest move bound is below REFINE_BELOW_MM (grids finer than ~3.3°),
+    built alone or refining only the shell the states map leaves undecided."""
+    clear_cache()
     pb = PlanningProblem(ROBOT, obstacles, 50.0, (0, 150, 210), (120, 30, 330), resolution_deg=3)
     grid = JointGrid.for_robot(ROBOT, 3.0)
     checker = CollisionChecker(ROBOT, obstacles, 50.0)
     plain = GridFields(grid, ROBOT, checker)
+    states = collision_map(pb, checker, kind="states") if states_first else None
     cmap = collision_map(pb, checker)
     assert cmap.pair_evaluations < grid.size * len(checker.pairs)
     assert np.array_equal(cmap.free, plain.clearance >= 0)
     assert np.array_equal(collision_map(pb, checker, kind="states").free, cmap.free)
+    if states is not None:
+        cold = build_map(grid, checker, cmap.move_bound_mm, cmap.move_bound_mm)
+        assert cmap.pair_evaluations < cold.pair_evaluations
     for off in action_moves():
         src = tuple(slice(max(0, -o), n - max(0, o)) for o, n in zip(off, grid.shape, strict=True))
         dst = tuple(slice(max(0, o), n - max(0, -o)) for o, n in zip(off, grid.shape, strict=True))
         bound = checker.displacement_bound_mm(off * grid.step_deg)
         exact = edge_ok(plain.clearance[src], plain.clearance[dst], bound)
         assert np.array_equal(edge_ok(cmap.v[src], cmap.v[dst], bound), exact)
-
-
-def golden_section_clearance(checker: CollisionChecker, q_deg: np.ndarray) -> np.ndarray:
-    """The smallest clearance as main computed it before the closed-form box distance: box
-    pairs by golden-section search along the link (lower by up to length × golden_slack)."""
-    cores, n_obs = checker.cores(q_deg), len(checker.obstacles)
-    out = checker.pair_clearances(q_deg)
-    for pair in range(len(checker.pairs)):
-        (p0, p1, radius), box = cores[pair // n_obs], checker.obstacles[pair % n_obs]
-        if p1 is None or not isinstance(box, Box):
-            continue
-        length = np.linalg.norm(p1 - p0, axis=-1)
-        near = out[:, pair] + radius + checker.margin_mm < REFINE_BELOW_MM
-        d = _golden_min(box, p0[near], (p1 - p0)[near], length[near])
-        out[near, pair] = d - radius - checker.margin_mm
-    return out.min(axis=-1)
-
-
-@pytest.mark.parametrize("scene", [random_cell(0), random_cell(3), wall_scene(0), wall_scene(1)])
-def test_closed_form_map_decides_as_the_golden_section_one_but_within_its_slack(scene) -> None:
-    """Old (golden-section) and new (closed-form) maps decide every state and move alike,
-    except where the old value was lower than the truth by its search slack."""
-    pb = scene.problem(3.0)
-    grid = JointGrid.for_robot(ROBOT, 3.0)
-    checker = CollisionChecker(ROBOT, pb.obstacles, pb.margin_mm)
-    idx = np.stack(np.meshgrid(*(np.arange(n) for n in grid.shape), indexing="ij"), -1)
-    old = golden_section_clearance(checker, grid.to_deg(idx.reshape(-1, 3))).reshape(grid.shape)
-    new = collision_map(pb, checker).v
-    slack = (ROBOT.l2_mm + ROBOT.l3_mm) * golden_slack(GOLDEN_ITERATIONS)
-    changed = (old >= 0) != (new >= 0)
-    assert np.all((old[changed] < 0) & (new[changed] >= 0) & (new[changed] - old[changed] <= slack))
-    for off in action_moves():
-        src = tuple(slice(max(0, -o), n - max(0, o)) for o, n in zip(off, grid.shape, strict=True))
-        dst = tuple(slice(max(0, o), n - max(0, -o)) for o, n in zip(off, grid.shape, strict=True))
-        bound = checker.displacement_bound_mm(off * grid.step_deg)
-        was, now = edge_ok(old[src], old[dst], bound), edge_ok(new[src], new[dst], bound)
-        near = np.minimum(np.abs(old[src]), np.abs(old[src] + old[dst] - bound)) <= 2 * slack
-        near |= np.abs(old[dst]) <= slack
-        assert np.all(~was | now) and np.all(near[now & ~was])
 
 
 @pytest.mark.slow
@@ -170,5 +138,24 @@ def test_a_closed_pocket_proves_no_path_and_is_everything_the_start_reaches(res)
     pb, _, fields, start, goal, path, _ = solve(low, res)
     found = exact_search(pb, start, goal)
     assert path is None and found.path is None and found.proof == "moves"
-    assert found.stats["rounds"] == 1  # proven without growing the ellipsoid
+    assert found.stats["rounds"] == 0  # proven by the certified moves' components, no search
     assert np.array_equal(found.region, reachable(pb, fields, start))
+
+
+@settings(max_examples=6, deadline=None, derandomize=True)
+@given(st.integers(0, 10_000), st.sampled_from([4.0, 6.0]))
+def test_certified_components_are_the_plain_move_graphs_components(seed, res) -> None:
+    """The components found by labelling the states far from every obstacle in C and checking
+    only the thin layer's moves are those of the plain full-grid certified-move graph."""
+    pb = random_cell(seed).problem(res)
+    grid = JointGrid.for_robot(ROBOT, res)
+    checker = CollisionChecker(ROBOT, pb.obstacles, pb.margin_mm)
+    graph, _ = grid_graph(GridFields(grid, ROBOT, checker), action_moves())
+    _, plain = connected_components(graph, directed=False)
+    plain = plain.reshape(grid.shape)
+    mine = certified_components(collision_map(pb, checker), action_moves())
+    free = mine >= 0
+    pairs = np.unique(np.stack([mine[free], plain[free]], axis=-1), axis=0)
+    # one to one between the free states' components (the plain graph's isolated blocked
+    # states are components of their own there and -1 here)
+    assert len(np.unique(pairs[:, 0])) == len(pairs) == len(np.unique(pairs[:, 1]))
