@@ -215,7 +215,8 @@ def run_job(
             with PlannedAhead(cycles, boxes, q, worker=worker) as ahead:
                 report.preparation_wall_s = time.perf_counter() - t_plan
                 t_first_s = clock.now_s()  # the job's time counts from its first motion
-                _run_boxes(job, plan, ahead, arm, worlds, guard, clock, sink, report, progress)
+                loop = _Loop(arm, worlds, guard, clock, sink)
+                _run_boxes(job, plan, ahead, loop, report, progress)
                 report.waited_for_planner_s = ahead.waited_s
         finally:
             driver.end()
@@ -233,24 +234,33 @@ def run_job(
     return report
 
 
+@dataclass(frozen=True)
+class _Loop:
+    """What every motion of the job runs through: the arm, the twin's worlds (the mirror
+    first, then the guard's), the command guard, the clock and the recording."""
+
+    arm: _Arm
+    worlds: tuple[JobWorld, ...]
+    guard: CommandGuard
+    clock: SimClock | WallClock
+    sink: JobSink | None
+
+
 def _run_boxes(
     job: Job,
     plan: list[Placement],
     cycles: Iterable[BoxCycle],
-    arm: _Arm,
-    worlds: tuple[JobWorld, ...],
-    guard: CommandGuard,
-    clock: SimClock | WallClock,
-    sink: JobSink | None,
+    loop: _Loop,
     report: JobReport,
     progress: Progress | None,
 ) -> None:
     """Each box's cycle in turn, the stack grown after each; up to the first stop."""
+    worlds, clock, sink = loop.worlds, loop.clock, loop.sink
     for cycle in cycles:
         p = cycle.placement
         for w in worlds:
             w.sync(stack_before(job, plan, p.number))
-        box = _run_box(job, cycle, arm, worlds, guard, clock, sink, report)
+        box = _run_box(job, cycle, loop, report)
         report.boxes.append(box)
         if progress is not None:
             progress(box)
@@ -308,16 +318,9 @@ class _Arm:
         return "box lost: the gripper no longer holds it (vacuum gone during the motion)"
 
 
-def _run_box(
-    job: Job,
-    cycle: BoxCycle,
-    arm: _Arm,
-    worlds: tuple[JobWorld, ...],
-    guard: CommandGuard,
-    clock: SimClock | WallClock,
-    sink: JobSink | None,
-    report: JobReport,
-) -> BoxResult:
+def _run_box(job: Job, cycle: BoxCycle, loop: _Loop, report: JobReport) -> BoxResult:
+    """One box's cycle through the loop: its motions, the grip and the release, checked."""
+    arm, worlds, guard, clock, sink = loop.arm, loop.worlds, loop.guard, loop.clock, loop.sink
     p = cycle.placement
     target = grip_point_mm(job, np.array(p.center_mm))
     box = BoxResult(
