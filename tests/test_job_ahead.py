@@ -10,7 +10,7 @@ import numpy as np
 
 from tests.test_job_run import small_job
 from twin.job.ahead import PlannedAhead
-from twin.job.cycle import CyclePlanner
+from twin.job.cycle import BoxCycle, CyclePlanner
 from twin.job.layout import refuse_unbuildable
 
 
@@ -25,7 +25,12 @@ def test_the_worker_plans_the_cycles_that_planning_first_makes(tmp_path: Path) -
     assert ahead._process.returncode is not None  # ended with the job
     assert [c.placement.number for c in ahead_cycles] == [1, 2, 3]
     assert ahead_cycles[0].segments[0].name == "to_pick"
-    for mine, theirs in zip(first, ahead_cycles, strict=True):
+    assert ahead.worker_lost_at is None
+    assert_same_cycles(first, ahead_cycles)
+
+
+def assert_same_cycles(first: list[BoxCycle], got: list[BoxCycle]) -> None:
+    for mine, theirs in zip(first, got, strict=True):
         assert [s.name for s in mine.segments] == [s.name for s in theirs.segments]
         assert (mine.grip_after, mine.release_after) == (theirs.grip_after, theirs.release_after)
         for a, b in zip(mine.segments, theirs.segments, strict=True):
@@ -33,9 +38,23 @@ def test_the_worker_plans_the_cycles_that_planning_first_makes(tmp_path: Path) -
             np.testing.assert_array_equal(a.trajectory.knots_s, b.trajectory.knots_s)
             np.testing.assert_array_equal(a.trajectory.waypoints_rad, b.trajectory.waypoints_rad)
             assert (a.carrying, a.rest_on, a.speed_scale) == (b.carrying, b.rest_on, b.speed_scale)
-    for before, after in itertools.pairwise(ahead_cycles):  # each starts where one ends
+    for before, after in itertools.pairwise(got):  # each starts where one ends
         end, start_next = before.segments[-1].path_deg[-1], after.segments[0].path_deg[0]
         np.testing.assert_array_equal(end, start_next)
+
+
+def test_a_killed_worker_costs_only_time_the_job_plans_the_rest_itself(tmp_path: Path) -> None:
+    job = small_job(tmp_path)
+    plan = refuse_unbuildable(job).placements
+    cycles = CyclePlanner(job, plan)
+    first = cycles.job_cycles(plan, cycles.above_pick_deg)
+    with PlannedAhead(cycles, plan, cycles.above_pick_deg, worker=True) as ahead:
+        assert ahead._process is not None
+        ahead._process.kill()  # as a hostile user or the OOM killer would
+        ahead._process.wait()
+        got = list(ahead)
+    assert ahead.worker_lost_at in (2, 3)  # box 2's cycle may have left before it died
+    assert_same_cycles(first, got)
 
 
 def test_a_job_that_stops_after_its_first_box_ends_the_worker(tmp_path: Path) -> None:

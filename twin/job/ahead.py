@@ -9,7 +9,8 @@ machine's other core). Each cycle starts where the one before ends, and the cycl
 cycle's end, sent to it once planned.
 
 A box without a path raises its ``NoPathError`` when the job reaches it, the boxes before it
-placed.
+placed. A worker that dies (killed, out of memory) costs only time: the job plans the rest
+itself, and says from which box.
 """
 
 from __future__ import annotations
@@ -36,13 +37,16 @@ from twin.threads import THREAD_ENV
 class PlannedAhead:
     """The cycles of ``boxes`` as the job reaches them; a context manager that plans the first
     (``worker``, the sim) or every one (the drives) on entry, and ends the worker on exit.
-    ``waited_s``: how long the job waited, between two boxes, for the worker's next cycle."""
+    ``waited_s``: how long the job waited, between two boxes, for the worker's next cycle;
+    ``worker_lost_at``: the box from which the worker was gone (killed?) and the cycles were
+    planned here instead, or None."""
 
     cycles: CyclePlanner
     boxes: list[Placement]
     q_start: np.ndarray
     worker: bool
     waited_s: float = 0.0
+    worker_lost_at: int | None = None
     _ready: list[BoxCycle] = field(default_factory=list, init=False)
     _link: Connection | None = field(default=None, init=False)
     _process: subprocess.Popen[bytes] | None = field(default=None, init=False)
@@ -80,16 +84,27 @@ class PlannedAhead:
         yield from self._ready
         if self._link is None:
             return
-        for _ in self.boxes[1:]:
+        q = self._ready[-1].segments[-1].path_deg[-1]
+        for box in self.boxes[1:]:
             t0 = time.perf_counter()
-            try:
-                item = self._link.recv()
-            except EOFError:
-                raise RuntimeError("the job's planner worker ended early") from None
+            item = self._from_worker()
+            if item is None:  # the worker is gone (killed?): the rest is planned here
+                self.worker_lost_at = self.worker_lost_at or box.number
+                item = self.cycles.box_cycle(box, q)
             self.waited_s += time.perf_counter() - t0
             if isinstance(item, BaseException):
                 raise item
+            q = item.segments[-1].path_deg[-1]
             yield item
+
+    def _from_worker(self) -> BoxCycle | BaseException | None:
+        """The worker's next cycle (or the error it met), None once it has gone."""
+        if self.worker_lost_at is not None or self._link is None:
+            return None
+        try:
+            return self._link.recv()
+        except (EOFError, OSError):
+            return None
 
 
 def _start_worker() -> tuple[Connection, subprocess.Popen[bytes]]:

@@ -83,6 +83,7 @@ class JobReport:
     link: str | None = None  # the driver's note on its link (bus time, rate, mode)
     preparation_wall_s: float = 0.0  # planning and verifying, before the first motion
     waited_for_planner_s: float = 0.0  # between motions, for cycles planned meanwhile (sim)
+    planner_worker_lost_at: int | None = None  # the box from which this process planned (sim)
 
     def summary(self) -> dict[str, object]:
         """The ``twin job --json`` object."""
@@ -102,6 +103,7 @@ class JobReport:
             "wall_time_s": self.wall_time_s,
             "preparation_wall_s": self.preparation_wall_s,
             "waited_for_planner_s": self.waited_for_planner_s,
+            "planner_worker_lost_at": self.planner_worker_lost_at,
             "real_time_factor": self.job_time_s / self.wall_time_s if self.wall_time_s else None,
             "process_cpu_s": self.process_cpu_s,
             # simulated time per CPU second of this process: the real-time factor on a core of
@@ -218,6 +220,7 @@ def run_job(
                 loop = _Loop(arm, worlds, guard, clock, sink)
                 _run_boxes(job, plan, ahead, loop, report, progress)
                 report.waited_for_planner_s = ahead.waited_s
+                report.planner_worker_lost_at = ahead.worker_lost_at
         finally:
             driver.end()
     report.job_time_s = clock.now_s() - t_first_s

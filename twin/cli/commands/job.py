@@ -146,6 +146,9 @@ def run(args: argparse.Namespace) -> int:
         print_json(summary)
     else:
         print_table(summary)
+    lost_at = summary["planner_worker_lost_at"]
+    if lost_at is not None:
+        note(f"the planning worker was lost (killed?); box {lost_at} on was planned here")
     if summary["stopped"] is not None:
         print(f"twin job: stopped: {summary['stopped']}", file=sys.stderr)
         return EXIT_SAFETY_STOP
