@@ -165,6 +165,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--max-lengthening",
+        type=float,
         metavar="FRACTION",
         help="passed to every twin run (default: twin run's, 0.01; inf: the quickest path)",
     )
@@ -177,10 +178,15 @@ def run(args: argparse.Namespace) -> int:
     if shutil.which("socat") is None:
         raise InputError("twin bench segments needs socat (apt-get install socat)")
     modes = ("segment", "stream") if args.with_stream else ("segment",)
-    extra = () if args.max_lengthening is None else ("--max-lengthening", args.max_lengthening)
+    ml = args.max_lengthening
+    if ml is not None:
+        from twin.pipeline import RunOptions
+
+        RunOptions(max_lengthening=ml)  # checks the range as twin run does (InputError)
+    extra = () if ml is None else ("--max-lengthening", str(ml))
     figures: dict[str, Any] = {
         "bench": "segments",
-        "max_lengthening": args.max_lengthening or "0.01 (default)",
+        "max_lengthening": "0.01 (default)" if ml is None else str(ml),
         "scenarios": {},
     }
     with tempfile.TemporaryDirectory(prefix="bench-segments-") as tmp:
