@@ -127,7 +127,9 @@ def run(args: argparse.Namespace) -> int:
             start_job_recording(
                 args.log, job, options, args.from_box, force=args.force, sinks=sinks
             ) as recorder,
-            tqdm(total=max(todo, 0), unit="box", disable=args.json, file=sys.stderr) as bar,
+            tqdm(  # shown after a second: a job refused at its checks prints just its error
+                total=max(todo, 0), unit="box", disable=args.json, file=sys.stderr, delay=1.0
+            ) as bar,
         ):
 
             def progress(box: object) -> None:
