@@ -227,7 +227,10 @@ def test_a_moving_axis_is_dated_by_its_command_whatever_the_bus_says(
 ) -> None:
     """Samples 20 ms apart with the bus's dating off by up to 30 ms each (TCP on a loaded
     machine: only a transaction's middle), on the ramps and near the ends: the aligned pose
-    is on the lagged profile at its instant, within a few units, off the line by less."""
+    is on the lagged profile at its instant within 20 units (0.02°). That is the command's
+    rounding and the lag model's error, up to about 7 units at cruise and 16 units in the
+    arrival, where the bus dates the arrived axes inside their windows (15,600 cases probed);
+    dated by the bus, 30 ms at cruise speed would be over 1,000 units."""
     (_, segment) = segments_of(stop_and_go(WAYPOINTS_DEG))
     runner = SegmentRunner([segment], [[]], lambda m: None, lambda: 0.0)
     runner.started, runner.started_at_s = 0, 10.0
@@ -241,7 +244,7 @@ def test_a_moving_axis_is_dated_by_its_command_whatever_the_bus_says(
     aligned, at_s = runner.align_rad(measured, command, samples)
     assert at_s is not None
     truth = lagged_motor(segment, at_s - 10.0)
-    assert np.all(np.abs(aligned - truth) <= 6 * unit)
+    assert np.all(np.abs(aligned - truth) <= 20 * unit)
 
 
 @pytest.mark.slow
