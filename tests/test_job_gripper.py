@@ -134,6 +134,13 @@ def test_the_gripper_over_tcp_waits_for_the_vacuum_and_refuses_unarmed(tmp_path:
     assert emulator.status()["writes_by_address"]["coil:0x0000"] == 3
 
 
+def armed_on_emulator(port: int) -> RunOptions:
+    """The job's run options for the emulator's TCP server on 127.0.0.1, armed."""
+    return RunOptions(
+        driver="modbus", host="127.0.0.1", port=port, commissioning=EMULATOR, arm=True
+    )
+
+
 @pytest.mark.slow
 def test_a_job_whose_vacuum_never_builds_stops_naming_the_box(tmp_path: Path) -> None:
     job = small_job(tmp_path)
@@ -142,13 +149,7 @@ def test_a_job_whose_vacuum_never_builds_stops_naming_the_box(tmp_path: Path) ->
     emulator.gripper.vacuum_fails = True
     server = TcpServer(emulator, "127.0.0.1", 0).start()
     try:
-        options = RunOptions(
-            driver="modbus",
-            host="127.0.0.1",
-            port=server.port,
-            commissioning=EMULATOR,
-            arm=True,
-        )
+        options = armed_on_emulator(server.port)
         with start_job_recording(tmp_path / "stopped.mcap", job, options, 1) as recorder:
             report = run_job(job, options, sink=recorder)
             recorder.set_result(report.summary())
@@ -191,13 +192,7 @@ def test_a_box_dropped_in_transfer_by_a_second_client_stops_the_job(tmp_path: Pa
     hostile = threading.Thread(target=drop_the_box, daemon=True)
     hostile.start()
     try:
-        options = RunOptions(
-            driver="modbus",
-            host="127.0.0.1",
-            port=server.port,
-            commissioning=EMULATOR,
-            arm=True,
-        )
+        options = armed_on_emulator(server.port)
         report = run_job(job, options)
         status = emulator.status()
     finally:
