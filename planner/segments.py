@@ -11,7 +11,7 @@ fails the confirmation is dropped and the chain chosen again. The path's own mov
 consecutive corners are always allowed: they are the path that was planned and verified. With
 ``path_length`` (the planner's cost, the end-effector path length) a merged segment is allowed
 only if it is at most ``max_lengthening`` longer than the part of the path it replaces, the
-rule of the blended trajectory's shortcuts (``planner.trajectory.shortcut``): both modes run
+rule of the blended trajectory's shortcuts (``planner.trajectory.LengthBudget``): both modes run
 the plan's path, not a quicker but longer one.
 
 The chain is the cheapest path through the corners in index order (a DAG: each corner may
@@ -25,7 +25,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from planner.trajectory import PathLength, corners, segment_samples, stop_segment_duration_s
+from planner.trajectory import LengthBudget, PathLength, corners, stop_segment_duration_s
 
 # For (M, 3) degree arrays of segment starts and ends: which straight moves are certified.
 MoveClear = Callable[[np.ndarray, np.ndarray], np.ndarray]
@@ -54,14 +54,9 @@ def fewest_stops(
     allowed = np.zeros((n, n), dtype=bool)
     allowed[i, j] = np.asarray(move_clear(points[i], points[j]), dtype=bool)
     if path_length is not None and np.isfinite(max_lengthening):
-        pieces = [
-            path_length(segment_samples(a, b, step_deg)) for a, b in itertools.pairwise(points)
-        ]
-        along = np.concatenate(([0.0], np.cumsum(pieces)))
+        budget = LengthBudget(points, path_length, max_lengthening, step_deg)
         for a, b in zip(*np.nonzero(allowed), strict=True):
-            budget = (1.0 + max_lengthening) * (along[b] - along[a]) + 1e-9
-            line = segment_samples(points[a], points[b], step_deg)
-            allowed[a, b] = path_length(line) <= budget
+            allowed[a, b] = budget.allows(int(a), int(b))
     allowed[np.arange(n - 1), np.arange(1, n)] = True
     v_max = np.asarray(max_velocity_rad_s, dtype=float)
     a_max = np.asarray(max_acceleration_rad_s2, dtype=float)

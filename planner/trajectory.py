@@ -121,6 +121,35 @@ def segment_samples(a_deg: np.ndarray, b_deg: np.ndarray, step_deg: float) -> np
     return a_deg + s * (b_deg - a_deg)
 
 
+class LengthBudget:
+    """The shortcutting rule both execution modes follow: a straight jump from waypoint i to
+    waypoint j may be at most ``max_lengthening`` (relative) longer by ``path_length`` than the
+    part of the path it replaces (each measured on samples ``step_deg`` apart), so the executed
+    path keeps the plan's character. An infinite ``max_lengthening`` allows every jump."""
+
+    def __init__(
+        self,
+        waypoints_deg: np.ndarray,
+        path_length: PathLength,
+        max_lengthening: float,
+        step_deg: float,
+    ) -> None:
+        self.waypoints_deg = waypoints_deg
+        self.path_length = path_length
+        self.factor = 1.0 + max_lengthening
+        self.step_deg = step_deg
+        pieces = [segment_samples(a, b, step_deg) for a, b in itertools.pairwise(waypoints_deg)]
+        lengths = [path_length(p) for p in pieces] if math.isfinite(max_lengthening) else []
+        self.along = np.concatenate(([0.0], np.cumsum(lengths)))
+
+    def allows(self, i: int, j: int) -> bool:
+        """Whether the straight jump from waypoint i to waypoint j keeps within the budget."""
+        if not math.isfinite(self.factor) or j <= i + 1:
+            return True
+        line = segment_samples(self.waypoints_deg[i], self.waypoints_deg[j], self.step_deg)
+        return self.path_length(line) <= self.factor * (self.along[j] - self.along[i]) + 1e-9
+
+
 def shortcut(
     waypoints_deg: np.ndarray,
     segment_free: SegmentFree,
@@ -131,23 +160,22 @@ def shortcut(
     """Greedy shortcut: from each kept waypoint jump to the farthest one reachable in a line.
 
     With ``path_length`` (e.g. the end-effector path length, the planner's cost) a shortcut is
-    taken only if it is at most ``max_lengthening`` (relative) longer than the part of the path
-    it replaces, so the executed path keeps the plan's character. Falls back to the next
-    waypoint when nothing farther qualifies; raises TrajectoryError if even that segment
-    collides (the input path itself is not free in this collision model).
+    taken only within its ``LengthBudget``. Falls back to the next waypoint when nothing
+    farther qualifies; raises TrajectoryError if even that segment collides (the input path
+    itself is not free in this collision model).
     """
-    pieces = [segment_samples(a, b, step_deg) for a, b in itertools.pairwise(waypoints_deg)]
-    lengths = [0.0] if path_length is None else [path_length(p) for p in pieces]
-    cumulative = np.concatenate(([0.0], np.cumsum(lengths)))
+    budget = (
+        None
+        if path_length is None
+        else LengthBudget(waypoints_deg, path_length, max_lengthening, step_deg)
+    )
     kept = [0]
     i, last = 0, len(waypoints_deg) - 1
     while i < last:
         for j in range(last, i, -1):
+            if budget is not None and not budget.allows(i, j):
+                continue
             line = segment_samples(waypoints_deg[i], waypoints_deg[j], step_deg)
-            if j > i + 1 and path_length is not None:
-                budget = (1.0 + max_lengthening) * (cumulative[j] - cumulative[i]) + 1e-9
-                if path_length(line) > budget:
-                    continue
             if segment_free(line):
                 break
         else:

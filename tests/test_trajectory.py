@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import math
 
 import numpy as np
 import pytest
@@ -10,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from planner.kinematics import Palletizer
-from planner.trajectory import TrajectoryError, corners, retime, segment_samples
+from planner.trajectory import LengthBudget, TrajectoryError, corners, retime, segment_samples
 
 V_MAX = np.radians([60.0, 45.0, 30.0])
 A_MAX = np.radians([120.0, 90.0, 200.0])
@@ -218,3 +219,22 @@ def test_shortcuts_that_lengthen_the_end_effector_path_are_refused() -> None:
     # the blend at the corner only shortens the executed path
     assert ee_path_length_mm(np.degrees(kept.sample(dense))) <= ee_path_length_mm(path)
     assert ee_path_length_mm(np.degrees(free.sample(dense))) > 1.09 * ee_path_length_mm(path)
+
+
+def test_length_budget_refuses_a_jump_longer_than_the_part_it_replaces() -> None:
+    """A costly bump at (5, 0, 0) that the path goes round: the straight jump across it is
+    over twice the detour's length, so only an unbounded budget (or one of 200 %) takes it;
+    a jump that misses the bump is shorter than what it replaces and always allowed."""
+    bump = np.array([5.0, 0.0, 0.0])
+
+    def length(samples: np.ndarray) -> float:
+        mid = (samples[1:] + samples[:-1]) / 2.0
+        weight = 1.0 + 30.0 * np.exp(-np.sum((mid - bump) ** 2, axis=1))
+        return float(np.sum(weight * np.linalg.norm(np.diff(samples, axis=0), axis=1)))
+
+    path = np.array([[0.0, 0.0, 0.0], [0.0, 10.0, 0.0], [10.0, 10.0, 0.0], [10.0, 0.0, 0.0]])
+    tight = LengthBudget(path, length, 0.01, 0.05)
+    assert not tight.allows(0, 3)
+    assert tight.allows(0, 2) and tight.allows(1, 3) and tight.allows(2, 3)
+    assert LengthBudget(path, length, 2.0, 0.05).allows(0, 3)
+    assert LengthBudget(path, length, math.inf, 0.05).allows(0, 3)
