@@ -18,6 +18,7 @@ from __future__ import annotations
 import itertools
 import time
 from dataclasses import replace
+from typing import NoReturn
 
 import numpy as np
 from scipy import ndimage
@@ -132,6 +133,10 @@ def _run(
         stats["refined"] = result.refined
         if result.path is not None:
             return result.path
+        if result.proof is not None:
+            _explain_wall(problem, grid, checker, start, result.proof.walls)
+            check = f", proven on {result.proof.block_deg:g}° clusters"
+            _raise_blocked(problem, grid, checker, result.proof.border_deg, check)
         stats["fallback"] = 1.0
     if method == "mdp-label":
         nodes, _ = shortest_path(problem, GridFields(grid, problem.robot, checker), start, goal)
@@ -215,7 +220,7 @@ def _explain(
     free = collision_map(problem, checker, kind="states").free
     res = f"{grid.resolution_deg:g}°"
     if found.proof == "states":
-        _explain_wall(problem, grid, checker, free, start, goal)
+        _explain_wall(problem, grid, checker, start, _walls(free, start, goal))
     elif problem.move_check == "conservative" and found.region is not None:
         cut = dense_cut_moves(problem, found.region)
         if cut.passed:
@@ -230,8 +235,21 @@ def _explain(
     border = ndimage.binary_dilation(region, structure=np.ones((3, 3, 3))) & ~region
     blocked = border & ~free
     cells = np.argwhere(blocked if blocked.any() else border)
-    pair = checker.blocker(grid.to_deg(cells))
     check = "" if found.proof == "states" else f", {problem.move_check} move check"
+    _raise_blocked(problem, grid, checker, grid.to_deg(cells), check)
+
+
+def _raise_blocked(
+    problem: PlanningProblem,
+    grid: JointGrid,
+    checker: CollisionChecker,
+    border_deg: np.ndarray,
+    check: str,
+) -> NoReturn:
+    """Raise the proven _NoPath naming the pair that blocks the most of the configurations on
+    the border of the start's region (``check``: how the proof was made, for the reason)."""
+    res = f"{grid.resolution_deg:g}°"
+    pair = checker.blocker(border_deg)
     if pair is None:
         raise _NoPath(f"no path on the {res} grid: the start cannot reach the goal{check}", None)
     raise _NoPath(
@@ -242,33 +260,40 @@ def _explain(
     )
 
 
+def _walls(free: np.ndarray, start: np.ndarray, goal: np.ndarray) -> list[tuple[int, int]]:
+    """(joint, grid index) of every value between start and goal where no state is free."""
+    walls = []
+    for joint in range(3):
+        others = tuple(a for a in range(3) if a != joint)
+        lo, hi = sorted((int(start[joint]), int(goal[joint])))
+        empty = np.flatnonzero(~np.any(free, axis=others))
+        walls += [(joint, int(k)) for k in empty if lo < k < hi]
+    return walls
+
+
 def _explain_wall(
     problem: PlanningProblem,
     grid: JointGrid,
     checker: CollisionChecker,
-    free: np.ndarray,
     start: np.ndarray,
-    goal: np.ndarray,
+    walls: list[tuple[int, int]],
 ) -> None:
-    """Raise _NoPath if a joint must pass a value where every grid configuration collides.
+    """Raise _NoPath if a joint must pass a value (one of ``walls``: joint, grid index) where
+    one pair collides at every grid configuration.
 
     Of all such walls, the one where a single pair collides everywhere with the link nearest
     the base is named (ties: the wall nearest the start).
     """
     best: tuple[int, int, int, int] | None = None  # (pair index, distance, joint, wall index)
-    for joint in range(3):
-        others = tuple(a for a in range(3) if a != joint)
-        walls = np.flatnonzero(~np.any(free, axis=others))
-        lo, hi = sorted((int(start[joint]), int(goal[joint])))
-        for k in walls[(walls > lo) & (walls < hi)]:
-            axes = [np.arange(n) for n in grid.shape]
-            axes[joint] = np.array([k])
-            slab = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
-            pairs = checker.pair_clearances(grid.to_deg(slab))
-            everywhere = np.flatnonzero(np.all(pairs < 0, axis=0))
-            if len(everywhere):
-                key = (int(everywhere[0]), abs(int(k) - int(start[joint])), joint, int(k))
-                best = key if best is None or key < best else best
+    for joint, k in walls:
+        axes = [np.arange(n) for n in grid.shape]
+        axes[joint] = np.array([k])
+        slab = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+        pairs = checker.pair_clearances(grid.to_deg(slab))
+        everywhere = np.flatnonzero(np.all(pairs < 0, axis=0))
+        if len(everywhere):
+            key = (int(everywhere[0]), abs(k - int(start[joint])), joint, k)
+            best = key if best is None or key < best else best
     if best is None:
         return
     pair = checker.pairs[best[0]]

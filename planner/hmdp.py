@@ -51,14 +51,22 @@ per joint while a round shortens it by more than ``STRAIGHTEN_GAIN`` (at most
 ``STRAIGHTEN_ROUNDS`` rounds): a thin tube re-solved more often costs less than a wide one for
 the same gain (about 10 states per path node instead of 30 at radius 2).
 
+Proof on clusters. When the first descent fails, every block of the coarse levels with at most
+``PROOF_BLOCKS`` blocks (the top level and the one below on the 1° grid) is classified, and the
+start's and the goal's blocks are labelled by 26-connected components of the blocks that are
+not certified blocked. Every grid path runs through such blocks (a blocked block has no free
+member), so different components prove that there is no path, at a cost of a few thousand
+cluster evaluations instead of the exact search's full map; the blocked blocks on the start's
+component's border name what blocks it (``HierarchyResult.proof``).
+
 Rerouting. If the second descent fails too, the route is searched again on clusters of mixed
 sizes, split only where the route runs (``reroute``, planner.cells): the work follows the
 passages the route tries, not the grid. Its route's states are solved at level 0 and
 straightened. Past a budget (``REROUTE_CELLS`` and ``REROUTE_WORK``, fractions of the grid's
 states), or when the clusters leave no route, the planner falls back to the exact search
 (planner.search), which finds the path or proves and explains that there is none
-(``stats["fallback"]``): the HMDP's answers about feasibility are the exact search's, and its
-extra work is bounded.
+(``stats["fallback"]``): the HMDP's answers about feasibility are the proof's or the exact
+search's, and its extra work is bounded.
 """
 
 from __future__ import annotations
@@ -68,6 +76,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy import ndimage
 
 from planner.cells import CellGraph
 from planner.collision import CollisionChecker
@@ -92,6 +101,7 @@ STRAIGHTEN_GAIN = 0.001
 REROUTE_CELLS = 0.02  # of the grid's states: past this many clusters the exact search is cheaper
 REROUTE_WORK = 0.25  # of the grid's states: clusters searched, summed over the rounds
 ROUTE_ENTRY_FACTOR = 1.5  # chord multiplier for entering a mixed block while rerouting
+PROOF_BLOCKS = 4096  # levels with at most this many blocks are classified whole for the proof
 NEIGHBOURS = np.array([m for m in itertools.product((-1, 0, 1), repeat=3) if any(m)])
 
 
@@ -108,6 +118,21 @@ class HierarchyResult:
     refined: int = 0
     top_failed: bool = False
     stats: dict[str, float] = field(default_factory=dict)
+    proof: ClusterProof | None = None  # set when the clusters prove there is no path
+
+
+@dataclass
+class ClusterProof:
+    """Start and goal in different components of the blocks not certified blocked, on a level.
+
+    ``border_deg`` holds the centre configurations of the blocked blocks on the border of the
+    start's component; ``walls`` the (joint, grid index) of the middle of every slab of blocks
+    of one joint's value, between start and goal, in which every block is blocked."""
+
+    level: int
+    block_deg: float
+    border_deg: np.ndarray
+    walls: list[tuple[int, int]]
 
 
 class Hierarchy:
@@ -184,8 +209,9 @@ def solve_hmdp(
 ) -> HierarchyResult:
     """Plan from grid node start to grid node goal through the hierarchy (module docstring).
 
-    ``result.path`` is None when the top level or the rerouting finds no path; the caller then
-    runs the exact search.
+    ``result.path`` is None when the clusters prove that there is no path
+    (``result.proof`` is set) or when the rerouting finds none; in the second case
+    the caller runs the exact search.
     """
     h = Hierarchy(problem, grid, checker)
     result = HierarchyResult(None, 0, [], 0, h.top + 1)
@@ -195,10 +221,47 @@ def solve_hmdp(
             result.stats["descents"] = attempt + 1.0
             result.path = _straighten(h, path, start, goal, result)
             return result
+        if attempt == 0 and _prove_separated(h, start, goal, result):
+            return result
         if result.top_failed:
             return result
     result.path = reroute(h, start, goal, result)
     return result
+
+
+def _prove_separated(
+    h: Hierarchy, start: np.ndarray, goal: np.ndarray, result: HierarchyResult
+) -> bool:
+    """Whether the start's and the goal's blocks lie in different components of the blocks
+    not certified blocked, on a level of at most PROOF_BLOCKS blocks (module docstring)."""
+    for level in range(h.top, 0, -1):
+        ext = h.extent(level)
+        if int(np.prod(ext)) > PROOF_BLOCKS:
+            break
+        blocks = np.stack(np.meshgrid(*(np.arange(n) for n in ext), indexing="ij"), -1)
+        centre, blocked, _ = h.classify(level, blocks.reshape(-1, 3))
+        blocked = blocked.reshape(tuple(ext))
+        labels = ndimage.label(~blocked, structure=np.ones((3, 3, 3)))[0]
+        mine = labels[tuple(start >> level)]
+        if mine == labels[tuple(goal >> level)]:
+            continue
+        region = labels == mine
+        border = ndimage.binary_dilation(region, structure=np.ones((3, 3, 3))) & blocked
+        size = 1 << level
+        walls = []
+        for joint in range(3):
+            others = tuple(a for a in range(3) if a != joint)
+            lo, hi = sorted((int(start[joint]) >> level, int(goal[joint]) >> level))
+            for k in np.flatnonzero(np.all(blocked, axis=others)):
+                if lo < k < hi:
+                    middle = (k * size + min((k + 1) * size, int(h.shape[joint])) - 1) // 2
+                    walls.append((joint, middle))
+        block_deg = float(h.grid.step_deg.max() * size)
+        border_deg = centre.reshape(*ext, 3)[border]
+        result.proof = ClusterProof(level, block_deg, border_deg, walls)
+        result.stats["proof_level"] = float(level)
+        return True
+    return False
 
 
 def _descend(

@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 
 from planner import PlanningProblem, plan
 from planner.cells import CellGraph
+from planner.cmap import collision_map
 from planner.collision import CollisionChecker
 from planner.grid import JointGrid, action_moves
 from planner.hmdp import ROUTE_ENTRY_FACTOR, Hierarchy, HierarchyResult, reroute, solve_hmdp
@@ -188,3 +189,35 @@ def test_the_reroute_alone_finds_the_door_of_a_wall() -> None:
     assert path is not None and result.stats["reroute_rounds"] > 0
     assert np.array_equal(path[0], start) and np.array_equal(path[-1], goal)
     assert verify_path(pb, grid.to_deg(path)).ok
+
+
+def test_the_clusters_prove_the_paper_sphere_has_no_path_without_the_exact_search() -> None:
+    """The paper's sphere (whole arm): the coarse levels' components separate start and goal.
+    The proof's border clusters all collide, its walls are joint values where no grid state is
+    free, and the answer is the exact search's: no path, proven, the upper arm as the cause."""
+    obstacle = Sphere("sphere", (0.0, 320.0, 1300.0), 400.0)  # the paper's §4.5 sphere
+    pb = PlanningProblem(ROBOT, (obstacle,), 50.0, (0, 150, 210), (120, 30, 330))
+    hier, exact = plan(pb, "hmdp"), plan(pb, "astar")
+    assert not hier.feasible and hier.proven and not exact.feasible and exact.proven
+    assert "proof_level" in hier.stats and "fallback" not in hier.stats
+    assert "joint2 must pass" in hier.reason and hier.blocking == ("upper_arm", "sphere")
+    grid = JointGrid.for_robot(ROBOT, 1.0)
+    checker = CollisionChecker(ROBOT, (obstacle,), 50.0)
+    start, goal = grid.nearest(pb.start_deg), grid.nearest(pb.goal_deg)
+    result = solve_hmdp(pb, grid, checker, start, goal)
+    proof = result.proof
+    assert result.path is None and proof is not None and proof.walls
+    assert len(proof.border_deg) and checker.clearance(proof.border_deg).max() < 0
+    free = collision_map(pb, checker, kind="states").free
+    for joint, k in proof.walls:
+        assert not np.take(free, k, axis=joint).any()
+        assert min(start[joint], goal[joint]) < k < max(start[joint], goal[joint])
+
+
+def test_a_corridor_that_closes_on_a_passable_scene_is_not_taken_for_a_proof() -> None:
+    """random-8 needs the reroute (both descents fail) but has a path: the components of the
+    coarse levels must not separate start and goal there."""
+    pb = random_cell(8).problem()
+    hier = plan(pb, "hmdp")
+    assert hier.feasible and hier.stats.get("reroute_rounds", 0) > 0
+    assert "proof_level" not in hier.stats

@@ -77,8 +77,10 @@ def measure(job_name: str, boxes: int) -> dict[str, object]:
             for b in range(1, boxes + 1)
             if all(r[f"{key}_ms"] is not None for r in rows if r["box"] == b)
         ]
+        per_move = [r[f"{key}_ms"] for r in rows if r[f"{key}_ms"] is not None]
         figures[key] = {
             "pick_ms_median": statistics.median(per_pick) if per_pick else None,
+            "transfer_ms_median": statistics.median(per_move) if per_move else None,
             "pick_ms_max": max(per_pick) if per_pick else None,
             "job_s": sum(per_pick) / 1000.0,
             "solved_picks": len(per_pick),
@@ -223,8 +225,8 @@ def run(args: argparse.Namespace) -> int:
         )
     print()
     print(
-        f"{'planner':>12} {'pick median ms':>15} {'pick worst ms':>14} {'job s':>7}"
-        f" {'cost / optimum (max)':>21}"
+        f"{'planner':>12} {'pick median ms':>15} {'pick worst ms':>14}"
+        f" {'transfer median ms':>19} {'job s':>7} {'cost / optimum (max)':>21}"
     )
     for key, label in (
         ("hmdp_reuse", "hmdp reuse"),
@@ -235,13 +237,14 @@ def run(args: argparse.Namespace) -> int:
         f = figures[key]  # type: ignore[index]
         print(
             f"{label:>12} {_ms(f['pick_ms_median']):>15} {_ms(f['pick_ms_max']):>14}"
-            f" {f['job_s']:>7.2f} {_num(f['cost_ratio_max']):>21}"
+            f" {_ms(f['transfer_ms_median']):>19} {f['job_s']:>7.2f}"
+            f" {_num(f['cost_ratio_max']):>21}"
         )
     speed = figures["reuse_speedup"]
     print(
         f"reuse speed-up over from scratch: {_num(speed)}× (clearance cache hit rate"
         f" {_num(figures['cache_hit_rate'])}); goals: HMDP median ≤ {GOAL_HMDP_MS:g} ms per"
-        f" transfer, cost ≤ {GOAL_RATIO}× optimum"
+        f" pick (its two transfers), cost ≤ {GOAL_RATIO}× optimum"
     )
     if args.run:
         figures["run"] = run = run_figures(args.job)
