@@ -27,6 +27,7 @@ from planner.cmap import collision_map
 from planner.collision import CollisionChecker
 from planner.grid import GridFields, JointGrid, path_cost_mm
 from planner.hmdp import solve_hmdp
+from planner.lazymap import GrowingMaps
 from planner.mdp import DenseGridMDP
 from planner.problem import PlanningProblem, PlanResult
 from planner.sampling import densify, rrtconnect
@@ -43,7 +44,10 @@ class _NoPath(Exception):
 
 
 def plan(
-    problem: PlanningProblem, method: str = "hmdp", checker: CollisionChecker | None = None
+    problem: PlanningProblem,
+    method: str = "hmdp",
+    checker: CollisionChecker | None = None,
+    maps: GrowingMaps | None = None,
 ) -> PlanResult:
     """Plan with one method (``METHODS``).
 
@@ -51,7 +55,8 @@ def plan(
     same flat model on its own full-grid map solved by label-setting (Dijkstra in C, as the
     HMDP solves its levels; deterministic transitions only), "astar" the exact search.
     ``checker`` replaces the problem's own collision checker (same robot, obstacles, margin and
-    model), e.g. one that reuses clearances from earlier problems of a growing scene.
+    model), e.g. one that reuses clearances from earlier problems of a growing scene;
+    ``maps`` lets the HMDP carry its lazy collision map over from such problems.
     """
     if method not in METHODS:
         raise ValueError(f"unknown planner {method!r} (allowed: {', '.join(METHODS)})")
@@ -80,7 +85,7 @@ def plan(
         if method == "rrtconnect":
             inner = _rrtconnect(problem, grid, checker, start_deg, goal_deg, stats, info)
         else:
-            nodes = _run(method, problem, grid, checker, start_node, goal_node, stats, info)
+            nodes = _run(method, problem, grid, checker, start_node, goal_node, stats, info, maps)
             inner = grid.to_deg(nodes)
     except _NoPath as no:
         elapsed = time.perf_counter() - t0
@@ -121,10 +126,11 @@ def _run(
     goal: np.ndarray,
     stats: dict[str, float],
     info: dict[str, object],
+    maps: GrowingMaps | None = None,
 ) -> np.ndarray:
     """Grid node path (N, 3) from start to goal with one method, or raise _NoPath."""
     if method == "hmdp":
-        result = solve_hmdp(problem, grid, checker, start, goal)
+        result = solve_hmdp(problem, grid, checker, start, goal, maps)
         info.update(states=result.states, clusters=result.top_clusters)
         info["sequence"] = result.cluster_sequence
         stats.update(result.stats)

@@ -444,27 +444,45 @@ class CollisionChecker:
     def _pairs_chunk(self, q_deg: np.ndarray, chosen: np.ndarray) -> np.ndarray:
         if len(chosen) == 0:
             return np.full((len(q_deg), 0), np.inf)
-        cores = self.cores(q_deg)
-        boxes = [k for k, o in enumerate(self.obstacles) if isinstance(o, Box)]
+        return self.core_clearances(self.cores(q_deg), chosen)
+
+    def core_clearances(
+        self, cores: list[Core], pairs: np.ndarray, rows: np.ndarray | slice = slice(None)
+    ) -> np.ndarray:
+        """Clearances (mm) of several pairs (indices into ``pairs``) from precomputed
+        ``cores`` at some rows, shape (rows, len(pairs)): ``core_clearance`` of each, with the
+        boxes of one link measured at once (``boxes_segment_distance``) in batches of at most
+        BATCH_BOXES_BELOW rows."""
+        pairs = np.asarray(pairs, dtype=int)
         n_obs = len(self.obstacles)
-        if len(q_deg) > BATCH_BOXES_BELOW or len(boxes) < 2 or len(chosen) < len(self.pairs):
-            return np.stack([self.core_clearance(cores, int(k)) for k in chosen], axis=-1)
-        out = np.empty((len(q_deg), len(self.pairs)))
+        first = cores[0]
+        n_rows = len((first.centre_mm if isinstance(first, Bounds) else first[0])[rows])
+        out = np.empty((n_rows, len(pairs)))
+        is_box = np.array([isinstance(self.obstacles[k], Box) for k in pairs % n_obs], dtype=bool)
+        links = pairs // n_obs
+        for link in np.unique(links):
+            boxed = (links == link) & is_box
+            if n_rows > BATCH_BOXES_BELOW or boxed.sum() < 2:
+                boxed[:] = False
+            if boxed.any():
+                out[:, boxed] = self._boxes_clearance(cores[link], pairs[boxed] % n_obs, rows)
+            for col in np.flatnonzero((links == link) & ~boxed):
+                out[:, col] = self.core_clearance(cores, int(pairs[col]), rows)
+        return out
+
+    def _boxes_clearance(
+        self, core: Core, boxes: np.ndarray, rows: np.ndarray | slice
+    ) -> np.ndarray:
+        """Clearances (mm) of one link's core to the Box obstacles ``boxes`` at some rows."""
         centres = np.array([self.obstacles[k].center_mm for k in boxes])
         halves = np.array([self.obstacles[k].size_mm for k in boxes]) / 2.0  # type: ignore[union-attr]
-        others = [k for k in range(n_obs) if k not in set(boxes)]
-        for link, core in enumerate(cores):
-            cols = link * n_obs + np.array(boxes)
-            if isinstance(core, Bounds):
-                gap = np.abs(centres[None] - core.centre_mm[:, None]) - core.half_mm[:, None]
-                out[:, cols] = _box_distance(gap - halves[None]) - self.margin_mm
-            else:
-                p0, p1, radius = core
-                d = boxes_segment_distance(centres, halves, p0, p1)
-                out[:, cols] = d - radius - self.margin_mm
-            for k in others:
-                out[:, link * n_obs + k] = self.core_clearance(cores, link * n_obs + k)
-        return out
+        if isinstance(core, Bounds):
+            centre, half = core.centre_mm[rows], core.half_mm[rows]
+            gap = np.abs(centres[None] - centre[:, None]) - half[:, None]
+            return _box_distance(gap - halves[None]) - self.margin_mm
+        p0, p1, radius = core
+        d = boxes_segment_distance(centres, halves, p0[rows], None if p1 is None else p1[rows])
+        return d - radius - self.margin_mm
 
     def core_clearance(
         self,

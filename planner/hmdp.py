@@ -81,7 +81,7 @@ from scipy import ndimage
 from planner.cells import CellGraph
 from planner.collision import CollisionChecker
 from planner.grid import JointGrid, action_moves, path_cost_mm
-from planner.lazymap import LazyMap
+from planner.lazymap import GrowingMaps, LazyMap
 from planner.mdp import (
     Shaping,
     TransitionModel,
@@ -138,7 +138,13 @@ class ClusterProof:
 class Hierarchy:
     """Block geometry and classification for one problem (see the module docstring)."""
 
-    def __init__(self, problem: PlanningProblem, grid: JointGrid, checker: CollisionChecker):
+    def __init__(
+        self,
+        problem: PlanningProblem,
+        grid: JointGrid,
+        checker: CollisionChecker,
+        maps: GrowingMaps | None = None,
+    ):
         self.problem = problem
         self.grid = grid
         self.checker = checker
@@ -148,7 +154,11 @@ class Hierarchy:
         self.move_bound_mm = float(checker.displacement_bound_mm(moves * grid.step_deg).max())
         self.level_models = {0: TransitionModel.for_problem(problem)}
         self.shaping = Shaping.for_problem(problem)
-        self.lazy = LazyMap(grid, checker, self.move_bound_mm, self.top)
+        self.lazy = (
+            LazyMap(grid, checker, self.move_bound_mm, self.top)
+            if maps is None
+            else maps.map_for(grid, checker, self.move_bound_mm, self.top)
+        )
 
     def state_clearance(self, states: np.ndarray) -> np.ndarray:
         """The collision map's values (mm) at grid states (S, 3), each evaluated once per
@@ -206,14 +216,17 @@ def solve_hmdp(
     checker: CollisionChecker,
     start: np.ndarray,
     goal: np.ndarray,
+    maps: GrowingMaps | None = None,
 ) -> HierarchyResult:
     """Plan from grid node start to grid node goal through the hierarchy (module docstring).
+
+    ``maps`` carries the lazy collision map over from earlier problems of a growing scene.
 
     ``result.path`` is None when the clusters prove that there is no path
     (``result.proof`` is set) or when the rerouting finds none; in the second case
     the caller runs the exact search.
     """
-    h = Hierarchy(problem, grid, checker)
+    h = Hierarchy(problem, grid, checker, maps)
     result = HierarchyResult(None, 0, [], 0, h.top + 1)
     for attempt, deep_factor in enumerate((MIXED_ENTRY_FACTOR, DEEP_ENTRY_FACTOR)):
         path = _descend(h, start, goal, result, deep_factor)

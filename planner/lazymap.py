@@ -21,6 +21,12 @@ Blocks double as the HMDP's clusters: ``classify`` says which blocks of a level 
 member state and every move between members is certified), and ``centre_hit`` which blocks'
 centre configuration collides for a pair evaluated there (the HMDP's second descent keeps off
 such mixed blocks).
+
+A growing scene (a palletizing job's stack) extends the map instead of rebuilding it
+(``extend``): every decision and value is a minimum (or, for *blocked*, an "any") over pairs, so
+what is known for the pairs already there stays true when pairs are added. Each block and state
+remembers how many of the map's pairs it has been decided for, and the new pairs (the new
+obstacle's, for every link) are decided when a planner next asks about it.
 """
 
 from __future__ import annotations
@@ -30,6 +36,7 @@ import numpy as np
 from planner.cmap import TOL_MM
 from planner.collision import CollisionChecker
 from planner.grid import JointGrid
+from planner.obstacles import Obstacle
 
 CHUNK = 8  # the values are stored per aligned chunk of 8³ states, allocated when first asked
 
@@ -45,17 +52,53 @@ class LazyMap:
         self.move_bound_mm = move_bound_mm
         self.top = top
         self.shape = np.array(grid.shape)
-        self.n_pairs = len(checker.pairs)
         self.exact_states = 0
         self.evaluations = 0
-        self._lipschitz = checker.pair_lipschitz_mm_per_rad
+        self._pairs: list[tuple[int, Obstacle]] = []  # the map's pairs: (link, obstacle)
         self._chunks = -(-self.shape // CHUNK)
         self._slot = np.full(int(np.prod(self._chunks)), -1, dtype=np.int64)  # chunk → row
-        self._store = np.empty((0, CHUNK**3))  # one row of values per chunk used, NaN: unknown
+        self._store = np.empty((0, CHUNK**3))  # one row of values per chunk used
+        self._upto = np.zeros((0, CHUNK**3), dtype=np.int32)  # pairs each value covers
         self._used = 0
-        self._levels = {
-            level: _Level(self._extent(level), self.n_pairs) for level in range(1, top + 1)
-        }
+        self._levels = {level: _Level(self._extent(level)) for level in range(1, top + 1)}
+        self._take(checker)
+
+    def extend(self, checker: CollisionChecker) -> None:
+        """Answer for ``checker`` from now on: the same robot, margin and model, and every
+        obstacle the map has seen among its obstacles (``covers``); its new pairs are decided
+        when asked about."""
+        if not self.covers(checker):
+            raise ValueError("the checker drops obstacles this map has decided, or its robot")
+        self._take(checker)
+
+    def _take(self, checker: CollisionChecker) -> None:
+        self.checker = checker
+        known = set(self._pairs)
+        links = len(checker.link_names)
+        self._pairs += [
+            (link, obs)
+            for link in range(links)
+            for obs in checker.obstacles
+            if (link, obs) not in known
+        ]
+        n_obs = len(checker.obstacles)
+        where = {obs: k for k, obs in enumerate(checker.obstacles)}
+        self._index = np.array([link * n_obs + where[obs] for link, obs in self._pairs], dtype=int)
+        self._lipschitz = checker.pair_lipschitz_mm_per_rad[self._index]
+        self.n_pairs = len(self._pairs)
+        for lv in self._levels.values():
+            lv.grow(self.n_pairs)
+
+    def covers(self, checker: CollisionChecker) -> bool:
+        """Whether ``extend(checker)`` keeps every decision true: same robot, margin and
+        model, and no obstacle of the map's pairs missing."""
+        old = self.checker
+        same = (old.robot, old.margin_mm, old.model) == (
+            checker.robot,
+            checker.margin_mm,
+            checker.model,
+        )
+        return same and {obs for _, obs in self._pairs} <= set(checker.obstacles)
 
     def _extent(self, level: int) -> np.ndarray:
         return -(-self.shape // (1 << level))
@@ -64,15 +107,15 @@ class LazyMap:
         """The map's value (mm) at grid states (S, 3), evaluated on first request."""
         states = np.asarray(states, dtype=np.int64)
         row, col = self._cells(states)
-        v = self._store[row, col]
-        todo = np.isnan(v)
+        todo = self._upto[row, col] < self.n_pairs
         if todo.any():
             flat = np.ravel_multi_index(tuple(states[todo].T), self.grid.shape)
             flat, first = np.unique(flat, return_index=True)
             at = np.flatnonzero(todo)[first]
-            self._store[row[at], col[at]] = self._evaluate_states(flat)
-            v = self._store[row, col]
-        return v
+            r, c = row[at], col[at]
+            self._store[r, c] = self._evaluate_states(flat, self._upto[r, c], self._store[r, c])
+            self._upto[r, c] = self.n_pairs
+        return self._store[row, col]
 
     def _cells(self, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(row, column) of states (S, 3) in the chunk store; rows are added for new chunks."""
@@ -83,9 +126,12 @@ class LazyMap:
             self._slot[new] = used + np.arange(len(new))
             self._used += len(new)
             if self._used > len(self._store):
-                grown = np.full((max(2 * used, self._used), CHUNK**3), np.nan)
+                rows = max(2 * used, self._used)
+                grown = np.full((rows, CHUNK**3), np.inf)
                 grown[:used] = self._store[:used]
-                self._store = grown
+                upto = np.zeros((rows, CHUNK**3), dtype=np.int32)
+                upto[:used] = self._upto[:used]
+                self._store, self._upto = grown, upto
         col = np.ravel_multi_index(tuple((states % CHUNK).T), (CHUNK,) * 3)
         return self._slot[chunk], col
 
@@ -104,87 +150,132 @@ class LazyMap:
         return self._levels[level].centre_hit[keys]
 
     def _visit(self, level: int, keys: np.ndarray) -> None:
-        """Decide the pairs of the not yet seen blocks ``keys`` (unique flat keys) of a level."""
+        """Decide the pairs not yet decided of the blocks ``keys`` (unique flat keys) of a
+        level: all of them for blocks never seen, the pairs added since for the others."""
         lv = self._levels[level]
-        new = keys[~lv.seen[keys]]
-        if len(new) == 0:
+        todo = keys[lv.upto[keys] < self.n_pairs]
+        if len(todo) == 0:
             return
-        blocks = np.stack(np.unravel_index(new, tuple(lv.extent)), axis=-1)
         if level < self.top:
             parent = self._levels[level + 1]
-            up = np.ravel_multi_index(tuple((blocks >> 1).T), tuple(parent.extent))
-            self._visit(level + 1, np.unique(up))
-            lv.open[new] = parent.open[up] & ~parent.blocked[up, None]
-            lv.closed[new] = parent.closed[up]
-            lv.blocked[new] = parent.blocked[up]
-        else:
-            lv.open[new] = True
-            lv.closed[new] = np.inf
+            self._visit(level + 1, np.unique(self._parents(level, todo)))
+        for u in np.unique(lv.upto[todo]):
+            new = todo[lv.upto[todo] == u]
+            blocks = np.stack(np.unravel_index(new, tuple(lv.extent)), axis=-1)
+            if level < self.top:
+                up = self._parents(level, new)
+                lv.open[new, u:] = parent.open[up, u:] & ~parent.blocked[up, None]
+                lv.blocked[new] |= parent.blocked[up]
+                lv.closed[new] = np.minimum(lv.closed[new], parent.closed[up])
+            else:
+                lv.open[new, u:] = True
+            self._decide(level, lv, new, blocks, u)
+            lv.upto[new] = self.n_pairs
+
+    def _parents(self, level: int, keys: np.ndarray) -> np.ndarray:
+        blocks = np.stack(np.unravel_index(keys, tuple(self._levels[level].extent)), axis=-1)
+        return np.ravel_multi_index(tuple((blocks >> 1).T), tuple(self._levels[level + 1].extent))
+
+    def _decide(self, level: int, lv: _Level, new: np.ndarray, blocks: np.ndarray, u: int) -> None:
+        """Decide pairs u… of blocks ``new`` (hit / far / open) from their centre clearance."""
         size = 1 << level
         lo = blocks * size
         hi = np.minimum(lo + size, self.shape) - 1
         half_rad = np.radians((hi - lo) / 2.0 * self.grid.step_deg)
-        low = lv.closed[new].copy()
+        low = np.minimum(lv.low[new], lv.closed[new])
         centre = np.full(len(new), np.inf)
-        live = np.flatnonzero(lv.open[new].any(axis=1))
+        live = np.flatnonzero(lv.open[new, u:].any(axis=1))
         if len(live):
+            at = new[live]
             cores = self.checker.cores(self.grid.to_deg((lo[live] + hi[live]) / 2.0))
-            reach = half_rad[live] @ self._lipschitz.T
-            rows_open = lv.open[new[live]]
-            for p in range(self.n_pairs):
-                rows = np.flatnonzero(rows_open[:, p])
-                if len(rows) == 0:
-                    continue
-                self.evaluations += len(rows)
-                c = self.checker.core_clearance(cores, p, rows)
-                r = reach[rows, p]
-                hit = c + r < -TOL_MM
-                far = c - r >= self.move_bound_mm + TOL_MM
-                at = new[live[rows]]
-                lv.blocked[at[hit]] = True
-                done = hit | far
-                closed_value = np.where(hit, c + r, c - r)
-                lv.closed[at[done]] = np.minimum(lv.closed[at[done]], closed_value[done])
-                lv.open[at[done], p] = False
-                low[live[rows]] = np.minimum(low[live[rows]], c - r)
-                centre[live[rows]] = np.minimum(centre[live[rows]], c)
+            pending = lv.open[at, u:]  # (L, P): the pairs still undecided, from u on
+            asked = np.flatnonzero(pending.any(axis=0))
+            pending = pending[:, asked]
+            self.evaluations += int(pending.sum())
+            c = self.checker.core_clearances(cores, self._index[u + asked])
+            r = half_rad[live] @ self._lipschitz[u + asked].T
+            hit = pending & (c + r < -TOL_MM)
+            done = hit | (pending & (c - r >= self.move_bound_mm + TOL_MM))
+            lv.blocked[at] |= hit.any(axis=1)
+            closed_value = np.where(hit, c + r, c - r)
+            lv.closed[at] = np.minimum(lv.closed[at], _least(closed_value, done))
+            lv.open[at[:, None], u + asked] = pending & ~done
+            low[live] = np.minimum(low[live], _least(c - r, pending))
+            centre[live] = _least(c, pending)
         lv.low[new] = low
-        lv.centre_hit[new] = centre < 0
-        lv.seen[new] = True
+        lv.centre_hit[new] |= centre < 0
 
-    def _evaluate_states(self, flat: np.ndarray) -> np.ndarray:
+    def _evaluate_states(self, flat: np.ndarray, upto: np.ndarray, known: np.ndarray) -> np.ndarray:
+        """Values at grid states (flat indices) whose pairs before ``upto`` are in ``known``:
+        the least contribution of those and of the pairs from ``upto`` on."""
         states = np.stack(np.unravel_index(flat, self.grid.shape), axis=-1)
-        if self.top == 0:
-            value = np.full(len(flat), np.inf)
-            open_ = np.ones((len(flat), self.n_pairs), dtype=bool)
-        else:
+        value = np.where(upto > 0, known, np.inf)
+        open_ = np.ones((len(flat), self.n_pairs), dtype=bool)
+        if self.top > 0:
             lv = self._levels[1]
             up = np.ravel_multi_index(tuple((states >> 1).T), tuple(lv.extent))
             self._visit(1, np.unique(up))
-            value = lv.closed[up].copy()
+            value = np.minimum(value, lv.closed[up])
             open_ = lv.open[up] & ~lv.blocked[up, None]
+        open_ &= np.arange(self.n_pairs)[None, :] >= upto[:, None]
         live = np.flatnonzero(open_.any(axis=1))
         if len(live):
             self.exact_states += len(live)
+            open_ = open_[live]
+            asked = np.flatnonzero(open_.any(axis=0))
+            open_ = open_[:, asked]
+            self.evaluations += int(open_.sum())
             cores = self.checker.cores(self.grid.to_deg(states[live]))
-            for p in range(self.n_pairs):
-                rows = np.flatnonzero(open_[live, p])
-                if len(rows):
-                    self.evaluations += len(rows)
-                    c = self.checker.core_clearance(cores, p, rows)
-                    value[live[rows]] = np.minimum(value[live[rows]], c)
+            c = self.checker.core_clearances(cores, self._index[asked])
+            value[live] = np.minimum(value[live], _least(c, open_))
         return value
+
+
+def _least(values: np.ndarray, where: np.ndarray) -> np.ndarray:
+    """Row minima of values (N, P) over the entries ``where`` is True (+inf for none)."""
+    return np.min(np.where(where, values, np.inf), axis=1, initial=np.inf)
 
 
 class _Level:
     """What is known about the blocks of one level, flat by block key."""
 
-    def __init__(self, extent: np.ndarray, n_pairs: int) -> None:
+    def __init__(self, extent: np.ndarray) -> None:
         n = int(np.prod(extent))
         self.extent = extent
-        self.seen = np.zeros(n, dtype=bool)
+        self.upto = np.zeros(n, dtype=np.int32)  # how many of the map's pairs are decided
         self.blocked = np.zeros(n, dtype=bool)
-        self.open = np.zeros((n, n_pairs), dtype=bool)  # pairs still undecided, once seen
-        self.closed = np.empty(n)  # least contribution of the decided pairs, once seen
-        self.low = np.empty(n)  # least lower bound of all pairs over the block, once seen
+        self.open = np.zeros((n, 0), dtype=bool)  # pairs still undecided, once decided upto
+        self.closed = np.full(n, np.inf)  # least contribution of the decided pairs
+        self.low = np.full(n, np.inf)  # least lower bound of all decided pairs over the block
         self.centre_hit = np.zeros(n, dtype=bool)  # an open pair collides at the centre
+
+    def grow(self, n_pairs: int) -> None:
+        """Room for n_pairs pairs (new columns undecided)."""
+        extra = n_pairs - self.open.shape[1]
+        if extra > 0:
+            self.open = np.hstack([self.open, np.zeros((len(self.upto), extra), dtype=bool)])
+
+
+class GrowingMaps:
+    """One LazyMap per grid and robot description, carried from problem to problem of a scene
+    that only grows (a job's stack): each problem extends the map with its new obstacles
+    instead of building one (``LazyMap.extend``); a problem that drops an obstacle the map has
+    decided starts a new one."""
+
+    def __init__(self) -> None:
+        self._maps: dict[tuple[object, ...], LazyMap] = {}
+        self.extended = 0
+        self.built = 0
+
+    def map_for(
+        self, grid: JointGrid, checker: CollisionChecker, move_bound_mm: float, top: int
+    ) -> LazyMap:
+        key = (grid, checker.robot, checker.margin_mm, checker.model, move_bound_mm, top)
+        lazy = self._maps.get(key)
+        if lazy is not None and lazy.covers(checker):
+            lazy.extend(checker)
+            self.extended += 1
+        else:
+            lazy = self._maps[key] = LazyMap(grid, checker, move_bound_mm, top)
+            self.built += 1
+        return lazy

@@ -2,13 +2,13 @@
 
 The problems are a job's own transfers (carrying the box to above its place, then back empty
 to above the pick), in build order, against the stack as it is before each box. Every planner
-runs on the same sequence side by side: the HMDP reusing its clearances from pick to pick
-(``twin.job.reuse``), the HMDP from scratch, Dijkstra (the grid optimum) and RRTConnect with
-simplification. A pick's planning time is its two transfers'; path costs are divided by
-Dijkstra's on the same problem. ``--run`` then runs the whole job on the sim four times, each
-box's cycle planned in a worker while the one before runs or every cycle planned first, in the
-order ahead, first, first, ahead (the machine's drift cancels), and times the cycle's collision
-check both ways side by side.
+runs on the same sequence side by side: the HMDP carrying its lazy collision maps from pick
+to pick (``planner.lazymap.GrowingMaps``), the HMDP from scratch, Dijkstra (the grid optimum)
+and RRTConnect with simplification. A pick's planning time is its two transfers'; path costs
+are divided by Dijkstra's on the same problem. ``--run`` then runs the whole job on the sim four
+times, each box's cycle planned in a worker while the one before runs or every cycle planned
+first, in the order ahead, first, first, ahead (the machine's drift cancels), and times the
+cycle's collision check both ways side by side.
 """
 
 from __future__ import annotations
@@ -45,26 +45,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def measure(job_name: str, boxes: int) -> dict[str, object]:
     import planner
     from planner.cmap import clear_cache
+    from planner.lazymap import GrowingMaps
     from twin.errors import InputError
     from twin.job.cycle import CyclePlanner
     from twin.job.layout import refuse_unbuildable
     from twin.job.load import load_job
-    from twin.job.reuse import Reuse
 
     job = load_job(job_name)
     plan = refuse_unbuildable(job).placements
     if not 1 <= boxes <= len(plan):
         raise InputError(f"--boxes {boxes} is outside [1, {len(plan)}]")
-    poses = CyclePlanner(job, plan, reuse=False)
+    poses = CyclePlanner(job, plan)
     problems = [(p, name, prob) for p in plan[:boxes] for name, prob in poses.transfers(p)]
-    reuse = Reuse(job.margin_mm)
+    maps = GrowingMaps()
     rows = []
     for p, name, problem in problems:
         row: dict[str, object] = {"box": p.number, "layer": p.layer, "move": name}
         for method, reusing in RUNS:
-            checker = reuse.checker(problem.robot, problem.obstacles) if reusing else None
             clear_cache()  # each planner builds its own collision maps (cold)
-            result = planner.plan(problem, method, checker)
+            result = planner.plan(problem, method, maps=maps if reusing else None)
             key = f"{method}_reuse" if reusing else method
             row[f"{key}_ms"] = 1000.0 * result.planning_time_s if result.feasible else None
             row[f"{key}_cost_mm"] = result.path_cost_mm
@@ -88,7 +87,7 @@ def measure(job_name: str, boxes: int) -> dict[str, object]:
         }
     scratch, reused = figures["hmdp"]["job_s"], figures["hmdp_reuse"]["job_s"]  # type: ignore[index]
     figures["reuse_speedup"] = scratch / reused if reused else None
-    figures["cache_hit_rate"] = reuse.hit_rate
+    figures["maps_extended"], figures["maps_built"] = maps.extended, maps.built
     return figures
 
 
@@ -242,8 +241,9 @@ def run(args: argparse.Namespace) -> int:
         )
     speed = figures["reuse_speedup"]
     print(
-        f"reuse speed-up over from scratch: {_num(speed)}× (clearance cache hit rate"
-        f" {_num(figures['cache_hit_rate'])}); goals: HMDP median ≤ {GOAL_HMDP_MS:g} ms per"
+        f"reuse speed-up over from scratch: {_num(speed)}× (the lazy maps extended"
+        f" {figures['maps_extended']} times, built {figures['maps_built']}: one per robot"
+        f" description and stack that only grew); goals: HMDP median ≤ {GOAL_HMDP_MS:g} ms per"
         f" pick (its two transfers), cost ≤ {GOAL_RATIO}× optimum"
     )
     if args.run:

@@ -37,7 +37,6 @@ from twin.job.layout import (
     supports,
     up_mm,
 )
-from twin.job.reuse import Reuse
 from twin.job.spec import Job
 from twin.pipeline import SHORTCUT_BUFFER_MM, ee_path_length, no_path_error
 
@@ -171,14 +170,8 @@ class CyclePlanner:
         plan: list[Placement],
         method: str = "hmdp",
         seed: int = 0,
-        *,
-        reuse: bool = False,
     ) -> None:
-        """``reuse``: the HMDP's clearances are kept from pick to pick (``twin.job.reuse``); off
-        by default: on the planner's octree map and batched boxes it is slower than planning
-        from scratch (``twin bench job`` measures both)."""
         self.job, self.plan, self.method, self.seed = job, plan, method, seed
-        self.reuse = Reuse(job.margin_mm) if reuse and method == "hmdp" else None
         # the pick's moves recur per box: each timed move, and the obstacles it was verified
         # against (the stack only grows: the next box checks it against the new ones only)
         self._timed: dict[tuple[str, bytes, bool, tuple[str, ...]], Known] = {}
@@ -246,8 +239,7 @@ class CyclePlanner:
     ) -> Segment:
         job = self.job
         problem = transfer_problem(job, q_from, q_to, obstacles, carrying, self.seed)
-        checker = None if self.reuse is None else self.reuse.checker(problem.robot, obstacles)
-        result = planner.plan(problem, self.method, checker)
+        result = planner.plan(problem, self.method)
         if not result.feasible:
             error = no_path_error(result)
             raise type(error)(f"{who}: {name}: {error}")
