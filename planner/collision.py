@@ -280,7 +280,7 @@ def _cylinder_knots(cylinder: Cylinder, p0: np.ndarray, seg: np.ndarray) -> np.n
     d0 = p0 - np.asarray(cylinder.center_mm, dtype=float)
     flat = seg[:, 0] ** 2 + seg[:, 1] ** 2
     level = np.abs(seg[:, 2]) < FLAT_MM
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):  # clipped to [0, 1]
         axis = np.where(flat > 0.0, -(d0[:, 0] * seg[:, 0] + d0[:, 1] * seg[:, 1]) / flat, 0.0)
         caps = [
             np.where(level, 0.0, (z - d0[:, 2]) / seg[:, 2])
@@ -447,16 +447,22 @@ class CollisionChecker:
         return self.core_clearances(self.cores(q_deg), chosen)
 
     def core_clearances(
-        self, cores: list[Core], pairs: np.ndarray, rows: np.ndarray | slice = slice(None)
+        self,
+        cores: list[Core],
+        pairs: np.ndarray,
+        rows: np.ndarray | slice = slice(None),
+        needed: np.ndarray | None = None,
     ) -> np.ndarray:
         """Clearances (mm) of several pairs (indices into ``pairs``) from precomputed
         ``cores`` at some rows, shape (rows, len(pairs)): ``core_clearance`` of each, with the
         boxes of one link measured at once (``boxes_segment_distance``) in batches of at most
-        BATCH_BOXES_BELOW rows."""
+        BATCH_BOXES_BELOW rows. ``needed`` (rows, len(pairs)): the entries wanted; a pair
+        measured on its own is measured there only (+inf elsewhere)."""
         pairs = np.asarray(pairs, dtype=int)
         n_obs = len(self.obstacles)
         first = cores[0]
-        n_rows = len((first.centre_mm if isinstance(first, Bounds) else first[0])[rows])
+        index = np.arange(len(first.centre_mm if isinstance(first, Bounds) else first[0]))[rows]
+        n_rows = len(index)
         out = np.empty((n_rows, len(pairs)))
         is_box = np.array([isinstance(self.obstacles[k], Box) for k in pairs % n_obs], dtype=bool)
         links = pairs // n_obs
@@ -467,7 +473,12 @@ class CollisionChecker:
             if boxed.any():
                 out[:, boxed] = self._boxes_clearance(cores[link], pairs[boxed] % n_obs, rows)
             for col in np.flatnonzero((links == link) & ~boxed):
-                out[:, col] = self.core_clearance(cores, int(pairs[col]), rows)
+                if needed is None:
+                    out[:, col] = self.core_clearance(cores, int(pairs[col]), rows)
+                    continue
+                out[:, col] = np.inf
+                want = needed[:, col]
+                out[want, col] = self.core_clearance(cores, int(pairs[col]), index[want])
         return out
 
     def _boxes_clearance(

@@ -192,7 +192,7 @@ class LazyMap:
             asked = np.flatnonzero(pending.any(axis=0))
             pending = pending[:, asked]
             self.evaluations += int(pending.sum())
-            c = self.checker.core_clearances(cores, self._index[u + asked])
+            c = self.checker.core_clearances(cores, self._index[u + asked], needed=pending)
             r = half_rad[live] @ self._lipschitz[u + asked].T
             hit = pending & (c + r < -TOL_MM)
             done = hit | (pending & (c - r >= self.move_bound_mm + TOL_MM))
@@ -226,7 +226,7 @@ class LazyMap:
             open_ = open_[:, asked]
             self.evaluations += int(open_.sum())
             cores = self.checker.cores(self.grid.to_deg(states[live]))
-            c = self.checker.core_clearances(cores, self._index[asked])
+            c = self.checker.core_clearances(cores, self._index[asked], needed=open_)
             value[live] = np.minimum(value[live], _least(c, open_))
         return value
 

@@ -16,7 +16,7 @@ from planner.cmap import collision_map
 from planner.collision import CollisionChecker, edge_ok
 from planner.grid import GridFields, JointGrid, action_moves
 from planner.kinematics import Palletizer, Payload
-from planner.obstacles import Box
+from planner.obstacles import Box, Cylinder, Sphere
 from planner.problem import PlanningProblem
 from twin.job.checks import carrier
 from twin.job.layout import placements, stack_before
@@ -53,6 +53,28 @@ def test_boxes_measured_at_once_equal_pair_by_pair(robot, monkeypatch) -> None:
     batched = checker.pair_clearances(q)
     monkeypatch.setattr(collision, "BATCH_BOXES_BELOW", 0)
     np.testing.assert_allclose(batched, checker.pair_clearances(q), rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("robot", [JOB.robot, LOADED])
+def test_several_pairs_at_once_equal_each_alone_where_needed(robot) -> None:
+    """``core_clearances`` on boxes, a cylinder and a sphere: every pair's values are its own
+    ``core_clearance``'s where they are needed, and a pair measured alone is left at +inf
+    where not (the lazy map asks only for its undecided pairs)."""
+    drum = Cylinder("drum", (900.0, 900.0, 300.0), 250.0, 900.0)
+    others = (drum, Sphere("ball", (0.0, 1500.0, 800.0), 300.0))
+    checker = CollisionChecker(robot, (*STACK, *others), JOB.margin_mm)
+    rng = np.random.default_rng(2)
+    q = rng.uniform([0, 30, 210], [120, 150, 330], size=(200, 3))
+    cores = checker.cores(q)
+    pairs = rng.permutation(len(checker.pairs))[:25]
+    needed = rng.random((len(q), len(pairs))) < 0.4
+    together = checker.core_clearances(cores, pairs, needed=needed)
+    for col, pair in enumerate(pairs):
+        alone = checker.core_clearance(cores, int(pair))
+        np.testing.assert_allclose(together[needed[:, col], col], alone[needed[:, col]], atol=1e-9)
+        kind = type(checker.obstacles[pair % len(checker.obstacles)])
+        if kind is not Box:
+            assert np.all(np.isinf(together[~needed[:, col], col]))
 
 
 @settings(max_examples=40, deadline=None)
