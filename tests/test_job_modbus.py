@@ -40,10 +40,11 @@ def test_a_two_layer_pallet_through_modbus_tcp_places_every_box(tmp_path: Path) 
     """Six boxes in two layers (the second on the first): every box within 2 mm, no collision
     seen by the twin, the stack state in the recording, the drives left servo OFF."""
     job, log = job_file(tmp_path, THREE, 2), tmp_path / "job.mcap"
-    with servo_sim(tmp_path) as sim:
+    with servo_sim(tmp_path) as sim:  # stream named: auto picks segments on a slowed link
         out = twin_job(
             str(job), "--driver", "modbus", "--host", "127.0.0.1", "--port", str(sim.port),
-            "--commissioning", "emulator", "--arm", "--rate", "30", "--json", "--log", str(log),
+            "--commissioning", "emulator", "--arm", "--rate", "30", "--mode", "stream", "--json",
+            "--log", str(log),
         )  # fmt: skip
         status = sim.stop()
     assert out.returncode == 0, out.stderr

@@ -154,7 +154,10 @@ def _position_writes(status_file: Path) -> int:
 
 
 def _twin_run_on_the_emulator(tmp_path: Path, log: Path, writes: int, sig: int):
-    """`twin run` on the drives (servo emulator, Modbus TCP); ``sig`` once ``writes`` were made."""
+    """`twin run` on the drives (servo emulator, Modbus TCP); ``sig`` once ``writes`` were made.
+
+    Stream mode, set-points every cycle, so that the count of writes paces the signal: ``auto``
+    picks segment mode (whole moves, a few writes each) when a loaded machine slows the link."""
     import time
 
     from twin.bench.bus import servo_sim
@@ -163,7 +166,7 @@ def _twin_run_on_the_emulator(tmp_path: Path, log: Path, writes: int, sig: int):
         run = subprocess.Popen(
             [sys.executable, "-m", "twin", "run", "paper-free", "--driver", "modbus", "--host",
              "127.0.0.1", "--port", str(sim.port), "--commissioning", "emulator", "--arm",
-             "--log", str(log)],
+             "--mode", "stream", "--log", str(log)],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         )  # fmt: skip
         deadline = time.monotonic() + 30.0
