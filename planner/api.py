@@ -44,19 +44,15 @@ class _NoPath(Exception):
 
 
 def plan(
-    problem: PlanningProblem,
-    method: str = "hmdp",
-    checker: CollisionChecker | None = None,
-    maps: GrowingMaps | None = None,
+    problem: PlanningProblem, method: str = "hmdp", maps: GrowingMaps | None = None
 ) -> PlanResult:
     """Plan with one method (``METHODS``).
 
     "mdp" is the flat MDP solved by value-iteration sweeps (the paper's way), "mdp-label" the
     same flat model on its own full-grid map solved by label-setting (Dijkstra in C, as the
     HMDP solves its levels; deterministic transitions only), "astar" the exact search.
-    ``checker`` replaces the problem's own collision checker (same robot, obstacles, margin and
-    model), e.g. one that reuses clearances from earlier problems of a growing scene;
-    ``maps`` lets the HMDP carry its lazy collision map over from such problems.
+    ``maps`` lets the HMDP carry its lazy collision map over from earlier problems of a scene
+    that only grows (``planner.lazymap.GrowingMaps``).
     """
     if method not in METHODS:
         raise ValueError(f"unknown planner {method!r} (allowed: {', '.join(METHODS)})")
@@ -64,7 +60,7 @@ def plan(
         raise ValueError("mdp-label solves the deterministic transition model only")
     t0 = time.perf_counter()
     grid = JointGrid.for_robot(problem.robot, problem.resolution_deg)
-    checker = checker or CollisionChecker(
+    checker = CollisionChecker(
         problem.robot, problem.obstacles, problem.margin_mm, problem.collision
     )
     stats: dict[str, float] = {}
