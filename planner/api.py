@@ -25,7 +25,7 @@ from scipy import ndimage
 
 from planner.cmap import collision_map
 from planner.collision import CollisionChecker
-from planner.grid import GridFields, JointGrid, path_cost_mm
+from planner.grid import GridFields, JointGrid, path_cost_mm, walls_between
 from planner.hmdp import solve_hmdp
 from planner.lazymap import GrowingMaps
 from planner.mdp import DenseGridMDP
@@ -222,7 +222,7 @@ def _explain(
     free = collision_map(problem, checker, kind="states").free
     res = f"{grid.resolution_deg:g}°"
     if found.proof == "states":
-        _explain_wall(problem, grid, checker, start, _walls(free, start, goal))
+        _explain_wall(problem, grid, checker, start, walls_between(free, start, goal))
     elif problem.move_check == "conservative" and found.region is not None:
         cut = dense_cut_moves(problem, found.region)
         if cut.passed:
@@ -260,17 +260,6 @@ def _raise_blocked(
         f" {problem.margin_mm:g} mm{check})",
         pair,
     )
-
-
-def _walls(free: np.ndarray, start: np.ndarray, goal: np.ndarray) -> list[tuple[int, int]]:
-    """(joint, grid index) of every value between start and goal where no state is free."""
-    walls = []
-    for joint in range(3):
-        others = tuple(a for a in range(3) if a != joint)
-        lo, hi = sorted((int(start[joint]), int(goal[joint])))
-        empty = np.flatnonzero(~np.any(free, axis=others))
-        walls += [(joint, int(k)) for k in empty if lo < k < hi]
-    return walls
 
 
 def _explain_wall(

@@ -28,7 +28,7 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from planner.collision import edge_ok
-from planner.grid import JointGrid
+from planner.grid import JointGrid, index_box
 from planner.kinematics import Palletizer
 from planner.lazymap import LazyMap
 
@@ -76,8 +76,7 @@ class CellGraph:
         self.weights = np.zeros((0, 2))  # per edge: cost into its second cell, into its first
         top = lazy.top
         ext = -(-self.shape // (1 << top))
-        blocks = np.stack(np.meshgrid(*(np.arange(n) for n in ext), indexing="ij"), -1)
-        first = self._add(top, blocks.reshape(-1, 3))
+        first = self._add(top, index_box(ext))
         self._join(first, first)
 
     def route(

@@ -40,7 +40,7 @@ from scipy import ndimage
 
 from planner import cmap_store
 from planner.collision import CYLINDER_TOL_MM, CollisionChecker, is_exact
-from planner.grid import JointGrid, action_moves
+from planner.grid import JointGrid, action_moves, index_box
 from planner.obstacles import Obstacle
 from planner.problem import PlanningProblem
 
@@ -208,7 +208,7 @@ def build_map(
         return CollisionMap(grid, checker, v, move_bound_mm, time.perf_counter() - t0, 0, 0)
     top = min(TOP_LEVEL, max(0, math.ceil(math.log2(max(grid.shape)))))
     ext = -(-shape // (1 << top))
-    blocks = np.stack(np.meshgrid(*(np.arange(n) for n in ext), indexing="ij"), -1).reshape(-1, 3)
+    blocks = index_box(ext)
     near = np.ones((len(blocks), n_pairs), dtype=bool)
     n_obs = len(checker.obstacles)
     searched = [not is_exact(checker.obstacles[p % n_obs]) for p in range(n_pairs)]

@@ -450,19 +450,17 @@ class CollisionChecker:
         self,
         cores: list[Core],
         pairs: np.ndarray,
-        rows: np.ndarray | slice = slice(None),
         needed: np.ndarray | None = None,
     ) -> np.ndarray:
         """Clearances (mm) of several pairs (indices into ``pairs``) from precomputed
-        ``cores`` at some rows, shape (rows, len(pairs)): ``core_clearance`` of each, with the
-        boxes of one link measured at once (``boxes_segment_distance``) in batches of at most
+        ``cores``, shape (rows, len(pairs)): ``core_clearance`` of each, with the boxes of one
+        link measured at once (``boxes_segment_distance``) in batches of at most
         BATCH_BOXES_BELOW rows. ``needed`` (rows, len(pairs)): the entries wanted; a pair
         measured on its own is measured there only (+inf elsewhere)."""
         pairs = np.asarray(pairs, dtype=int)
         n_obs = len(self.obstacles)
         first = cores[0]
-        index = np.arange(len(first.centre_mm if isinstance(first, Bounds) else first[0]))[rows]
-        n_rows = len(index)
+        n_rows = len(first.centre_mm if isinstance(first, Bounds) else first[0])
         out = np.empty((n_rows, len(pairs)))
         is_box = np.array([isinstance(self.obstacles[k], Box) for k in pairs % n_obs], dtype=bool)
         links = pairs // n_obs
@@ -471,28 +469,25 @@ class CollisionChecker:
             if n_rows > BATCH_BOXES_BELOW or boxed.sum() < 2:
                 boxed[:] = False
             if boxed.any():
-                out[:, boxed] = self._boxes_clearance(cores[link], pairs[boxed] % n_obs, rows)
+                out[:, boxed] = self._boxes_clearance(cores[link], pairs[boxed] % n_obs)
             for col in np.flatnonzero((links == link) & ~boxed):
                 if needed is None:
-                    out[:, col] = self.core_clearance(cores, int(pairs[col]), rows)
+                    out[:, col] = self.core_clearance(cores, int(pairs[col]))
                     continue
                 out[:, col] = np.inf
-                want = needed[:, col]
-                out[want, col] = self.core_clearance(cores, int(pairs[col]), index[want])
+                want = np.flatnonzero(needed[:, col])
+                out[want, col] = self.core_clearance(cores, int(pairs[col]), want)
         return out
 
-    def _boxes_clearance(
-        self, core: Core, boxes: np.ndarray, rows: np.ndarray | slice
-    ) -> np.ndarray:
-        """Clearances (mm) of one link's core to the Box obstacles ``boxes`` at some rows."""
+    def _boxes_clearance(self, core: Core, boxes: np.ndarray) -> np.ndarray:
+        """Clearances (mm) of one link's core to the Box obstacles ``boxes``."""
         centres = np.array([self.obstacles[k].center_mm for k in boxes])
         halves = np.array([self.obstacles[k].size_mm for k in boxes]) / 2.0  # type: ignore[union-attr]
         if isinstance(core, Bounds):
-            centre, half = core.centre_mm[rows], core.half_mm[rows]
-            gap = np.abs(centres[None] - centre[:, None]) - half[:, None]
+            gap = np.abs(centres[None] - core.centre_mm[:, None]) - core.half_mm[:, None]
             return _box_distance(gap - halves[None]) - self.margin_mm
         p0, p1, radius = core
-        d = boxes_segment_distance(centres, halves, p0[rows], None if p1 is None else p1[rows])
+        d = boxes_segment_distance(centres, halves, p0, p1)
         return d - radius - self.margin_mm
 
     def core_clearance(

@@ -106,6 +106,23 @@ class JointGrid:
         return bool(np.all(np.abs(frac - np.rint(frac)) * self.step_deg <= tol_deg))
 
 
+def index_box(extent: np.ndarray) -> np.ndarray:
+    """Every integer index (N, 3) of a box of ``extent`` per axis, in row-major order."""
+    return np.stack(np.meshgrid(*(np.arange(n) for n in extent), indexing="ij"), -1).reshape(-1, 3)
+
+
+def walls_between(free: np.ndarray, start: np.ndarray, goal: np.ndarray) -> list[tuple[int, int]]:
+    """(joint, index) of every index strictly between start and goal along a joint where the
+    3-D mask ``free`` has no True entry at all: a value every path from start to goal crosses."""
+    walls = []
+    for joint in range(3):
+        others = tuple(a for a in range(3) if a != joint)
+        lo, hi = sorted((int(start[joint]), int(goal[joint])))
+        empty = np.flatnonzero(~np.any(free, axis=others))
+        walls += [(joint, int(k)) for k in empty if lo < k < hi]
+    return walls
+
+
 def move_cost_mm(robot: Palletizer, q_from_deg: np.ndarray, q_to_deg: np.ndarray) -> np.ndarray:
     """The step cost: the end effector's chord length between two configurations, in mm."""
     return np.linalg.norm(robot.forward_deg(q_to_deg) - robot.forward_deg(q_from_deg), axis=-1)

@@ -80,7 +80,7 @@ from scipy import ndimage
 
 from planner.cells import CellGraph
 from planner.collision import CollisionChecker
-from planner.grid import JointGrid, action_moves, path_cost_mm
+from planner.grid import JointGrid, action_moves, index_box, path_cost_mm, walls_between
 from planner.lazymap import GrowingMaps, LazyMap
 from planner.mdp import (
     Shaping,
@@ -251,8 +251,7 @@ def _prove_separated(
         ext = h.extent(level)
         if int(np.prod(ext)) > PROOF_BLOCKS:
             break
-        blocks = np.stack(np.meshgrid(*(np.arange(n) for n in ext), indexing="ij"), -1)
-        centre, blocked, _ = h.classify(level, blocks.reshape(-1, 3))
+        centre, blocked, _ = h.classify(level, index_box(ext))
         blocked = blocked.reshape(tuple(ext))
         labels = ndimage.label(~blocked, structure=np.ones((3, 3, 3)))[0]
         mine = labels[tuple(start >> level)]
@@ -261,14 +260,10 @@ def _prove_separated(
         region = labels == mine
         border = ndimage.binary_dilation(region, structure=np.ones((3, 3, 3))) & blocked
         size = 1 << level
-        walls = []
-        for joint in range(3):
-            others = tuple(a for a in range(3) if a != joint)
-            lo, hi = sorted((int(start[joint]) >> level, int(goal[joint]) >> level))
-            for k in np.flatnonzero(np.all(blocked, axis=others)):
-                if lo < k < hi:
-                    middle = (k * size + min((k + 1) * size, int(h.shape[joint])) - 1) // 2
-                    walls.append((joint, middle))
+        walls = [  # the middle grid index of each slab of blocked blocks
+            (joint, (k * size + min((k + 1) * size, int(h.shape[joint])) - 1) // 2)
+            for joint, k in walls_between(~blocked, start >> level, goal >> level)
+        ]
         block_deg = float(h.grid.step_deg.max() * size)
         border_deg = centre.reshape(*ext, 3)[border]
         result.proof = ClusterProof(level, block_deg, border_deg, walls)
@@ -289,7 +284,7 @@ def _descend(
     ``deep_factor`` prices the entry into mixed clusters whose centre collides."""
     level = h.top
     ext = h.extent(level)
-    blocks = np.stack(np.meshgrid(*(np.arange(n) for n in ext), indexing="ij"), -1).reshape(-1, 3)
+    blocks = index_box(ext)
     first = not result.cluster_sequence
     before = result.states
     path, mixed = _solve_level(h, level, blocks, start, goal, result, deep_factor)

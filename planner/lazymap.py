@@ -52,8 +52,6 @@ class LazyMap:
         self.move_bound_mm = move_bound_mm
         self.top = top
         self.shape = np.array(grid.shape)
-        self.exact_states = 0
-        self.evaluations = 0
         self._pairs: list[tuple[int, Obstacle]] = []  # the map's pairs: (link, obstacle)
         self._chunks = -(-self.shape // CHUNK)
         self._slot = np.full(int(np.prod(self._chunks)), -1, dtype=np.int64)  # chunk → row
@@ -191,7 +189,6 @@ class LazyMap:
             pending = lv.open[at, u:]  # (L, P): the pairs still undecided, from u on
             asked = np.flatnonzero(pending.any(axis=0))
             pending = pending[:, asked]
-            self.evaluations += int(pending.sum())
             c = self.checker.core_clearances(cores, self._index[u + asked], needed=pending)
             r = half_rad[live] @ self._lipschitz[u + asked].T
             hit = pending & (c + r < -TOL_MM)
@@ -220,11 +217,9 @@ class LazyMap:
         open_ &= np.arange(self.n_pairs)[None, :] >= upto[:, None]
         live = np.flatnonzero(open_.any(axis=1))
         if len(live):
-            self.exact_states += len(live)
             open_ = open_[live]
             asked = np.flatnonzero(open_.any(axis=0))
             open_ = open_[:, asked]
-            self.evaluations += int(open_.sum())
             cores = self.checker.cores(self.grid.to_deg(states[live]))
             c = self.checker.core_clearances(cores, self._index[asked], needed=open_)
             value[live] = np.minimum(value[live], _least(c, open_))

@@ -6,7 +6,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from planner.grid import JointGrid, action_moves, path_cost_mm
+from planner.grid import JointGrid, action_moves, index_box, path_cost_mm, walls_between
 from planner.kinematics import Palletizer
 
 ROBOT = Palletizer()
@@ -61,3 +61,19 @@ def test_path_cost_is_the_sum_of_end_effector_chords() -> None:
     )
     # the joint-space diagonal start -> target moves A about 6,004 mm (shared notes)
     assert abs(path_cost_mm(ROBOT, diagonal) - 6004) < 5
+
+
+def test_walls_between_are_the_empty_slabs_strictly_between_start_and_goal() -> None:
+    free = np.ones((6, 5, 4), dtype=bool)
+    free[3] = False  # joint 1 at index 3: nothing free
+    free[:, 0] = False  # joint 2 at index 0: outside the span start → goal
+    free[:, :, 2] = False  # joint 3 at index 2: between
+    assert walls_between(free, np.array([1, 1, 0]), np.array([5, 3, 3])) == [(0, 3), (2, 2)]
+    assert walls_between(free, np.array([3, 1, 0]), np.array([5, 3, 1])) == []  # 3 is the start
+
+
+def test_index_box_lists_every_index_once_in_row_major_order() -> None:
+    box = index_box(np.array([2, 3, 4]))
+    assert box.shape == (24, 3) and np.array_equal(box[0], [0, 0, 0])
+    assert np.array_equal(box[-1], [1, 2, 3]) and len({tuple(b) for b in box}) == 24
+    assert np.array_equal(box[1], [0, 0, 1])
