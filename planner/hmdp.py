@@ -37,14 +37,16 @@ nodes with the collision map's values and certified moves. Only those corridor s
 collision-checked, lazily (planner.lazymap: the map's values, evaluated only for the pairs a
 state's block leaves open; the coarse levels' classification comes from the same blocks).
 
-Second descent. If a corridor has no path (an optimistic coarse level went the wrong way round
-an obstacle, or through a passage narrower than its clusters), the descent is run once more from
-the top, pricing the entry into a mixed cluster whose centre configuration collides at
-``DEEP_ENTRY_FACTOR`` times its chord (such a cluster is mostly obstacle, as far as its one
-clearance evaluation tells): the coarse route keeps off the obstacles' cores. Most closed
-corridors are passed this way at the cost of one more descent (the clusters already classified
-are remembered by the lazy map). The price is the path's cost: kept off the cores, the second
-descent may go round an obstacle on its longer side, which straightening cannot undo.
+Two descents. The first descent prices the entry into a mixed cluster whose centre
+configuration collides at ``DEEP_ENTRY_FACTOR`` times its chord (such a cluster is mostly
+obstacle, as far as its one clearance evaluation tells), other mixed clusters at
+``MIXED_ENTRY_FACTOR``: the coarse route keeps off the obstacles' cores, so its corridors seldom
+close. If a corridor has no path (a coarse level went the wrong way round an obstacle, or
+through a passage narrower than its clusters), the descent is run once more from the top with
+every mixed cluster at ``MIXED_ENTRY_FACTOR`` (the clusters already classified are remembered by
+the lazy map): that route may pass close to a core where the first could not. The price of
+keeping off the cores is the path's cost where the optimum passes close to one: the route may go
+round an obstacle on its longer side, which straightening cannot undo.
 
 Straightening. A found path is re-solved in the tube of states within ``TUBE_STATES`` (1) of it
 per joint while a round shortens it by more than ``STRAIGHTEN_GAIN`` (at most
@@ -93,7 +95,7 @@ from planner.problem import PlanningProblem
 
 TOP_BLOCKS = 8
 MIXED_ENTRY_FACTOR = 2.0  # chord multiplier for entering a mixed cluster on a coarse level
-DEEP_ENTRY_FACTOR = 6.0  # the second pass's price for a mixed cluster whose centre collides
+DEEP_ENTRY_FACTOR = 6.0  # the first pass's price for a mixed cluster whose centre collides
 CORRIDOR_BUDGET = 2500  # states: a corridor is widened by one cluster while it stays below this
 TUBE_STATES = 1  # a found path is straightened in the states this close to it
 STRAIGHTEN_ROUNDS = 16
@@ -228,7 +230,7 @@ def solve_hmdp(
     """
     h = Hierarchy(problem, grid, checker, maps)
     result = HierarchyResult(None, 0, [], 0, h.top + 1)
-    for attempt, deep_factor in enumerate((MIXED_ENTRY_FACTOR, DEEP_ENTRY_FACTOR)):
+    for attempt, deep_factor in enumerate((DEEP_ENTRY_FACTOR, MIXED_ENTRY_FACTOR)):
         path = _descend(h, start, goal, result, deep_factor)
         if path is not None:
             result.stats["descents"] = attempt + 1.0

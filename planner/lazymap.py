@@ -19,7 +19,7 @@ asked about: a plan pays for the part of the grid it touches, not for a full-gri
 Blocks double as the HMDP's clusters: ``classify`` says which blocks of a level are *blocked*
 (a pair hits) and which are *free* (every pair's lower bound over the block ≥ mb / 2: every
 member state and every move between members is certified), and ``centre_hit`` which blocks'
-centre configuration collides for a pair evaluated there (the HMDP's second descent keeps off
+centre configuration collides for a pair evaluated there (the HMDP's first descent keeps off
 such mixed blocks).
 
 A growing scene (a palletizing job's stack) extends the map instead of rebuilding it
