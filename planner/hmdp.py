@@ -51,7 +51,10 @@ round an obstacle on its longer side, which straightening cannot undo.
 Straightening. A found path is re-solved in the tube of states within ``TUBE_STATES`` (1) of it
 per joint while a round shortens it by more than ``STRAIGHTEN_GAIN`` (at most
 ``STRAIGHTEN_ROUNDS`` rounds): a thin tube re-solved more often costs less than a wide one for
-the same gain (about 10 states per path node instead of 30 at radius 2).
+the same gain (about 10 states per path node instead of 30 at radius 2). Where a round moved
+the path (each node against the nearest node of the path before), the next tube also holds the
+tube around one more such step: a path that slides towards the optimum slides up to two states
+a round instead of one, for a few more states where it moves.
 
 Proof on clusters. When the first descent fails, every block of the coarse levels with at most
 ``PROOF_BLOCKS`` blocks (the top level and the one below on the 1° grid) is classified, and the
@@ -79,6 +82,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy import ndimage
+from scipy.spatial import cKDTree
 
 from planner.cells import CellGraph
 from planner.collision import CollisionChecker
@@ -99,7 +103,7 @@ DEEP_ENTRY_FACTOR = 6.0  # the first pass's price for a mixed cluster whose cent
 CORRIDOR_BUDGET = 2500  # states: a corridor is widened by one cluster while it stays below this
 TUBE_STATES = 1  # a found path is straightened in the states this close to it
 STRAIGHTEN_ROUNDS = 16
-STRAIGHTEN_GAIN = 0.001
+STRAIGHTEN_GAIN = 0.004
 REROUTE_CELLS = 0.02  # of the grid's states: past this many clusters the exact search is cheaper
 REROUTE_WORK = 0.25  # of the grid's states: clusters searched, summed over the rounds
 ROUTE_ENTRY_FACTOR = 1.5  # chord multiplier for entering a mixed block while rerouting
@@ -334,16 +338,17 @@ def _straighten(
     h: Hierarchy, path: np.ndarray, start: np.ndarray, goal: np.ndarray, result: HierarchyResult
 ) -> np.ndarray:
     """Shorten a path by re-solving in the tube of states within TUBE_STATES of it (per joint),
-    while a round gains more than STRAIGHTEN_GAIN (at most STRAIGHTEN_ROUNDS rounds): a local
-    optimum of the grid. A thin tube re-solved more often costs less than a wide one for the
-    same gain (the tube's size grows with the cube of its radius, the gain per round does not)."""
+    and one step further where the last round moved it, while a round gains more than
+    STRAIGHTEN_GAIN (at most STRAIGHTEN_ROUNDS rounds): close to a local optimum of the grid."""
     span = np.arange(-TUBE_STATES, TUBE_STATES + 1)
     ball = np.stack(np.meshgrid(span, span, span, indexing="ij"), -1).reshape(-1, 3)
     cost = path_cost_mm(h.problem.robot, h.grid.to_deg(path))
+    ahead = path[:0]  # one step further where the last round moved the path
     rounds = 0
     while rounds < STRAIGHTEN_ROUNDS:
         rounds += 1
-        tube = _unique_rows((path[:, None, :] + ball).reshape(-1, 3))
+        centres = np.vstack([path, ahead])
+        tube = _unique_rows((centres[:, None, :] + ball).reshape(-1, 3))
         tube = tube[np.all((tube >= 0) & (tube < h.shape), axis=1)]
         better, _ = _solve_level(h, 0, tube, start, goal, result)
         if better is None:
@@ -351,6 +356,8 @@ def _straighten(
         better_cost = path_cost_mm(h.problem.robot, h.grid.to_deg(better))
         if better_cost >= cost:
             break
+        step = np.clip(better - path[cKDTree(path).query(better)[1]], -1, 1)
+        ahead = (better + step)[np.any(step != 0, axis=1)]
         path, gain, cost = better, 1.0 - better_cost / cost, better_cost
         if gain < STRAIGHTEN_GAIN:
             break
