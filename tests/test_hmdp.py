@@ -12,8 +12,15 @@ from planner import PlanningProblem, plan
 from planner.cells import CellGraph
 from planner.cmap import collision_map
 from planner.collision import CollisionChecker
-from planner.grid import JointGrid, action_moves
-from planner.hmdp import ROUTE_ENTRY_FACTOR, Hierarchy, HierarchyResult, reroute, solve_hmdp
+from planner.grid import JointGrid, action_moves, path_cost_mm
+from planner.hmdp import (
+    ROUTE_ENTRY_FACTOR,
+    Hierarchy,
+    HierarchyResult,
+    _straighten,
+    reroute,
+    solve_hmdp,
+)
 from planner.kinematics import Palletizer
 from planner.obstacles import Box, Sphere
 from planner.scenes import random_cell, wall_scene
@@ -223,3 +230,29 @@ def test_a_corridor_that_closes_on_a_passable_scene_is_not_taken_for_a_proof() -
     hier = plan(pb, "hmdp")
     assert hier.feasible and hier.stats.get("reroute_rounds", 0) > 0
     assert "proof_level" not in hier.stats
+
+
+def test_straightening_slides_a_joint_by_joint_path_to_the_optimum_of_a_free_cell() -> None:
+    """The paper's move as three single-joint sweeps (1.99× the optimum) on the free 3° grid:
+    reaching one state further where a round moved the path, the straightening slides it all
+    the way within its rounds (a tube of one state alone stops at 1.15×), and the path stays
+    a certified one between the same nodes, never longer than it was."""
+    grid = JointGrid.for_robot(ROBOT, 3.0)
+    start, goal = grid.nearest((0, 150, 210)), grid.nearest((120, 30, 330))
+    ends = tuple(grid.to_deg(start)), tuple(grid.to_deg(goal))
+    pb = PlanningProblem(ROBOT, (), 50.0, *ends, resolution_deg=3.0)
+    checker = CollisionChecker(ROBOT, (), 50.0)
+    sweeps = [start]
+    for joint in range(3):
+        while sweeps[-1][joint] != goal[joint]:
+            step = sweeps[-1].copy()
+            step[joint] += np.sign(goal[joint] - step[joint])
+            sweeps.append(step)
+    path = np.array(sweeps)
+    h = Hierarchy(pb, grid, checker)
+    straight = _straighten(h, path, start, goal, HierarchyResult(None, 0, [], 0, h.top + 1))
+    cost = path_cost_mm(ROBOT, grid.to_deg(straight))
+    optimum = exact_search(pb, start, goal, checker).cost_mm
+    assert np.array_equal(straight[0], start) and np.array_equal(straight[-1], goal)
+    assert verify_path(pb, grid.to_deg(straight)).ok
+    assert cost <= path_cost_mm(ROBOT, grid.to_deg(path)) and cost <= 1.01 * optimum
