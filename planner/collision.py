@@ -471,11 +471,8 @@ class CollisionChecker:
             if boxed.any():
                 out[:, boxed] = self._boxes_clearance(cores[link], pairs[boxed] % n_obs)
             for col in np.flatnonzero((links == link) & ~boxed):
-                if needed is None:
-                    out[:, col] = self.core_clearance(cores, int(pairs[col]))
-                    continue
+                want = slice(None) if needed is None else np.flatnonzero(needed[:, col])
                 out[:, col] = np.inf
-                want = np.flatnonzero(needed[:, col])
                 out[want, col] = self.core_clearance(cores, int(pairs[col]), want)
         return out
 
