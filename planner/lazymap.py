@@ -151,22 +151,26 @@ class LazyMap:
         """Decide the pairs not yet decided of the blocks ``keys`` (unique flat keys) of a
         level: all of them for blocks never seen, the pairs added since for the others."""
         lv = self._levels[level]
-        todo = keys[lv.upto[keys] < self.n_pairs]
+        todo = keys[(lv.upto[keys] < self.n_pairs) | ~lv.seen[keys]]
         if len(todo) == 0:
             return
+        fresh = todo[~lv.seen[todo]]  # nothing decided yet (the arrays start uninitialised)
+        lv.closed[fresh] = lv.low[fresh] = np.inf
+        lv.seen[fresh] = True
         if level < self.top:
             parent = self._levels[level + 1]
             self._visit(level + 1, np.unique(self._parents(level, todo)))
+        n = self.n_pairs
         for u in np.unique(lv.upto[todo]):
             new = todo[lv.upto[todo] == u]
             blocks = np.stack(np.unravel_index(new, tuple(lv.extent)), axis=-1)
             if level < self.top:
                 up = self._parents(level, new)
-                lv.open[new, u:] = parent.open[up, u:] & ~parent.blocked[up, None]
+                lv.open[new, u:n] = parent.open[up, u:n] & ~parent.blocked[up, None]
                 lv.blocked[new] |= parent.blocked[up]
                 lv.closed[new] = np.minimum(lv.closed[new], parent.closed[up])
             else:
-                lv.open[new, u:] = True
+                lv.open[new, u:n] = True
             self._decide(level, lv, new, blocks, u)
             lv.upto[new] = self.n_pairs
 
@@ -182,11 +186,12 @@ class LazyMap:
         half_rad = np.radians((hi - lo) / 2.0 * self.grid.step_deg)
         low = np.minimum(lv.low[new], lv.closed[new])
         centre = np.full(len(new), np.inf)
-        live = np.flatnonzero(lv.open[new, u:].any(axis=1))
+        n = self.n_pairs
+        live = np.flatnonzero(lv.open[new, u:n].any(axis=1))
         if len(live):
             at = new[live]
             cores = self.checker.cores(self.grid.to_deg((lo[live] + hi[live]) / 2.0))
-            pending = lv.open[at, u:]  # (L, P): the pairs still undecided, from u on
+            pending = lv.open[at, u:n]  # (L, P): the pairs still undecided, from u on
             asked = np.flatnonzero(pending.any(axis=0))
             pending = pending[:, asked]
             c = self.checker.core_clearances(cores, self._index[u + asked], needed=pending)
@@ -213,7 +218,7 @@ class LazyMap:
             up = np.ravel_multi_index(tuple((states >> 1).T), tuple(lv.extent))
             self._visit(1, np.unique(up))
             value = np.minimum(value, lv.closed[up])
-            open_ = lv.open[up] & ~lv.blocked[up, None]
+            open_ = lv.open[up, : self.n_pairs] & ~lv.blocked[up, None]
         open_ &= np.arange(self.n_pairs)[None, :] >= upto[:, None]
         live = np.flatnonzero(open_.any(axis=1))
         if len(live):
@@ -239,16 +244,22 @@ class _Level:
         self.extent = extent
         self.upto = np.zeros(n, dtype=np.int32)  # how many of the map's pairs are decided
         self.blocked = np.zeros(n, dtype=bool)
-        self.open = np.zeros((n, 0), dtype=bool)  # pairs still undecided, once decided upto
-        self.closed = np.full(n, np.inf)  # least contribution of the decided pairs
-        self.low = np.full(n, np.inf)  # least lower bound of all decided pairs over the block
+        self.open = np.zeros((n, 0), dtype=bool)  # pairs still undecided (columns to spare)
+        # Set to +inf when a block is first seen: allocating without filling lets a plan pay
+        # for the blocks it touches, not for whole levels (1.8 MB each at level 1).
+        self.seen = np.zeros(n, dtype=bool)
+        self.closed = np.empty(n)  # least contribution of the decided pairs
+        self.low = np.empty(n)  # least lower bound of all decided pairs over the block
         self.centre_hit = np.zeros(n, dtype=bool)  # an open pair collides at the centre
 
     def grow(self, n_pairs: int) -> None:
-        """Room for n_pairs pairs (new columns undecided)."""
-        extra = n_pairs - self.open.shape[1]
-        if extra > 0:
-            self.open = np.hstack([self.open, np.zeros((len(self.upto), extra), dtype=bool)])
+        """Room for n_pairs pairs (new columns undecided), doubled when short: a job's stack
+        adds pairs at every pick, and copying the columns each time would cost more than the
+        pick's own decisions."""
+        if n_pairs > self.open.shape[1]:
+            wider = np.zeros((len(self.upto), 2 * n_pairs), dtype=bool)
+            wider[:, : self.open.shape[1]] = self.open
+            self.open = wider
 
 
 class GrowingMaps:

@@ -69,3 +69,16 @@ def test_growing_maps_extend_while_the_scene_grows_and_start_afresh_when_it_shri
     again = maps.map_for(GRID, small, *_geo(h))  # an obstacle dropped: decided pairs would lie
     assert again is not first and (maps.built, maps.extended) == (2, 1)
     assert not again.covers(CollisionChecker(ROBOT, pb.obstacles, 80.0))  # another margin
+
+
+def test_an_empty_scene_leaves_every_block_free_and_none_blocked() -> None:
+    """With no obstacle there is no pair to decide, and every block of every level is free:
+    a block's bounds start at +inf when it is first seen, whatever its memory held."""
+    pb = random_cell(1).problem(2.0)
+    h = Hierarchy(pb, GRID, CollisionChecker(ROBOT, pb.obstacles, pb.margin_mm))
+    empty = LazyMap(GRID, CollisionChecker(ROBOT, (), pb.margin_mm), *_geo(h))
+    rng = np.random.default_rng(0)
+    for level in range(1, h.top + 1):
+        blocked, free = empty.classify(level, _blocks(rng, empty, level, 300))
+        assert not blocked.any() and free.all()
+    assert np.all(empty.values(rng.integers(0, GRID.shape, (300, 3))) == np.inf)
