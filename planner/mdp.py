@@ -32,7 +32,9 @@ HMDP's levels and sub-MDPs, which never hold the whole grid).
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from scipy.sparse import csr_matrix
@@ -78,6 +80,12 @@ class TransitionModel:
                     lag[joint] = 0
                     offsets[a, k], probs[a, k] = lag, (1.0 - p_execute) / len(moving)
         return cls(moves, offsets, probs)
+
+    @cached_property
+    def distinct_offsets(self) -> tuple[np.ndarray, np.ndarray]:
+        """The distinct outcome offsets (U, 3) and each outcome's index among them (A, K)."""
+        offsets, index = np.unique(self.offsets.reshape(-1, 3), axis=0, return_inverse=True)
+        return offsets, index.reshape(self.probs.shape)
 
 
 @dataclass(frozen=True)
@@ -146,8 +154,7 @@ def build_sparse(
     phi = shaping.potential(ee)
 
     moving = np.any(model.offsets != 0, axis=-1)  # (A, K); zero offsets mean "stays"
-    offsets, u_index = np.unique(model.offsets.reshape(-1, 3), axis=0, return_inverse=True)
-    u_index = u_index.reshape(model.probs.shape)
+    offsets, u_index = model.distinct_offsets
     strides = np.array([dims[1] * dims[2], dims[2], 1])
     key = (coords - lo) @ strides
     j = _lookup(key, offsets @ strides, int(np.prod(dims)))  # (S, U)
@@ -189,26 +196,31 @@ def build_sparse(
 
 
 def _lookup(keys: np.ndarray, offsets: np.ndarray, key_space: int) -> np.ndarray:
-    """Index of key + offset among keys (unique integers) for every key and offset, −1 if absent.
+    """Index of key + offset among keys (unique integers in [0, key_space)) for every key and
+    offset, −1 if absent.
 
-    A direct table when the key space is small, else a sorted search (sparse corridors), one
-    sorted query run per offset.
-    """
-    if key_space <= 16 * len(keys):
-        table = np.full(key_space, -1, dtype=np.int64)
+    Through a table over the key space, kept per thread and emptied after each use: a corridor
+    or a tube spans a box of up to the whole grid, and filling a table per call, or searching
+    the sorted keys (about 12× slower on a tube), would cost more than the lookups."""
+    table = _table(key_space)
+    try:
         table[keys] = np.arange(len(keys))
         queries = keys[:, None] + offsets
         inside = (queries >= 0) & (queries < key_space)
-        return np.where(inside, table[np.clip(queries, 0, key_space - 1)], -1)
-    order = np.argsort(keys)
-    sorted_keys = keys[order]
-    queries = sorted_keys[None, :] + offsets[:, None]  # (U, S), each row sorted
-    pos = np.minimum(np.searchsorted(sorted_keys, queries.ravel()), len(keys) - 1)
-    pos = pos.reshape(queries.shape)
-    hit = np.where(sorted_keys[pos] == queries, order[pos], -1)
-    out = np.empty((len(keys), len(offsets)), dtype=np.int64)
-    out[order] = hit.T
-    return out
+        return np.where(inside, table[np.clip(queries, 0, key_space - 1)], -1).astype(np.int64)
+    finally:
+        table[keys] = -1
+
+
+_TABLES = threading.local()
+
+
+def _table(size: int) -> np.ndarray:
+    """This thread's lookup table (−1 everywhere), at least ``size`` long."""
+    table = getattr(_TABLES, "table", None)
+    if table is None or len(table) < size:
+        table = _TABLES.table = np.full(size, -1, dtype=np.int32)
+    return table
 
 
 def _chords(ee: np.ndarray, succ: np.ndarray) -> np.ndarray:

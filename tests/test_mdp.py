@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from planner.collision import CollisionChecker
 from planner.grid import GridFields, JointGrid, path_cost_mm
@@ -14,6 +16,7 @@ from planner.mdp import (
     DenseGridMDP,
     Shaping,
     TransitionModel,
+    _lookup,
     build_sparse,
     solve_sparse,
 )
@@ -110,3 +113,16 @@ def test_table2_actions_reach_the_target_with_table2_moves_only() -> None:
     assert path is not None
     steps = {tuple(d) for d in np.diff(path, axis=0)}
     assert steps <= {tuple(m) for m in mdp.model.moves}
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.sets(st.integers(0, 999), min_size=1, max_size=200), min_size=2, max_size=3))
+def test_the_successor_lookup_finds_exactly_the_keys_present(key_sets) -> None:
+    """Index of key + offset among the keys, −1 where absent or outside the key space, call
+    after call (the per-thread table must be emptied between them)."""
+    offsets = np.array([-37, -1, 0, 1, 5, 400, 1200])
+    for keys in key_sets:
+        keys = np.array(sorted(keys), dtype=np.int64)[::-1]  # any order
+        where = {int(k): i for i, k in enumerate(keys)}
+        expected = [[where.get(int(k + o), -1) for o in offsets] for k in keys]
+        assert _lookup(keys, offsets, 1000).tolist() == expected
