@@ -67,17 +67,23 @@ def plan(
     info: dict[str, object] = {"states": grid.size, "clusters": grid.size, "sequence": []}
     try:
         start_deg, goal_deg = np.array(problem.start_deg), np.array(problem.goal_deg)
-        for label, q in (("start", start_deg), ("goal", goal_deg)):
+        ends = {"start": start_deg, "goal": goal_deg}
+        for label, q in ends.items():
             if not problem.robot.within_limits(q, tol_deg=1e-6):
                 raise _NoPath(
                     f"the {label} {q.round(3).tolist()} is outside the joint limits", None
                 )
-            if checker.clearance(q) < 0:
+        clearances = dict(
+            zip(ends, checker.clearance(np.array([start_deg, goal_deg])), strict=True)
+        )
+        for label, q in ends.items():
+            if clearances[label] < 0:
                 pair = checker.closest_pair(q)
                 raise _NoPath(f"the {label} is in collision: {pair[0]} hits {pair[1]}", pair)
         if method != "rrtconnect":
-            start_node = _join(grid, checker, start_deg, "start")
-            goal_node = _join(grid, checker, goal_deg, "goal")
+            start_node, goal_node = (
+                _join(grid, checker, q, label, clearances[label]) for label, q in ends.items()
+            )
         if method == "rrtconnect":
             inner = _rrtconnect(problem, grid, checker, start_deg, goal_deg, stats, info)
         else:
@@ -181,10 +187,13 @@ def _rrtconnect(
     return densify(grid, sampled.waypoints_deg)
 
 
-def _join(grid: JointGrid, checker: CollisionChecker, q_deg: np.ndarray, label: str) -> np.ndarray:
+def _join(
+    grid: JointGrid, checker: CollisionChecker, q_deg: np.ndarray, label: str, clearance: float
+) -> np.ndarray:
     """The grid node an exact configuration is joined to (see the module docstring).
 
-    The caller has checked that q_deg itself is clear, so a node needs no joining move.
+    The caller has checked that q_deg itself is clear (``clearance``, mm), so a node needs no
+    joining move.
     """
     if grid.is_node(q_deg):
         return grid.nearest(q_deg)
@@ -194,7 +203,12 @@ def _join(grid: JointGrid, checker: CollisionChecker, q_deg: np.ndarray, label: 
     order = np.argsort(np.linalg.norm(grid.to_deg(corners) - q_deg, axis=1))
     corners = corners[order]
     ends = grid.to_deg(corners)
-    clear = checker.move_is_clear(np.repeat(q_deg[None], len(ends), axis=0), ends)
+    here = np.full(len(ends), clearance)
+    clear = checker.move_is_clear(
+        np.repeat(q_deg[None], len(ends), axis=0),
+        ends,
+        ends_clearance=(here, checker.clearance(ends)),
+    )
     if not clear.any():
         pair = checker.closest_pair(q_deg)
         raise _NoPath(

@@ -542,17 +542,27 @@ class CollisionChecker:
             counts = np.bincount(np.argmin(pairs, axis=-1), minlength=pairs.shape[-1])
         return self.pairs[int(np.flatnonzero(counts >= 0.9 * counts.max())[0])]
 
-    def move_is_clear(self, qa_deg: np.ndarray, qb_deg: np.ndarray, depth: int = 14) -> np.ndarray:
+    def move_is_clear(
+        self,
+        qa_deg: np.ndarray,
+        qb_deg: np.ndarray,
+        depth: int = 14,
+        ends_clearance: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> np.ndarray:
         """Whether each straight joint move a→b (M, 3) is collision-free at every point.
 
         Certified by the Lipschitz bound, bisecting the parts it cannot certify, up to ``depth``
-        halvings (then the move is refused: conservative).
+        halvings (then the move is refused: conservative). ``ends_clearance``: this checker's
+        ``clearance`` at a and at b (M,) when the caller has it already.
         """
         qa = np.atleast_2d(np.asarray(qa_deg, dtype=float))
         qb = np.atleast_2d(np.asarray(qb_deg, dtype=float))
         ok = np.ones(len(qa), dtype=bool)
         owner = np.arange(len(qa))
-        ca, cb = self.clearance(qa), self.clearance(qb)
+        if ends_clearance is None:
+            ca, cb = self.clearance(qa), self.clearance(qb)
+        else:
+            ca, cb = (np.asarray(c, dtype=float).reshape(len(qa)) for c in ends_clearance)
         for _ in range(depth + 1):
             bad = (ca < 0) | (cb < 0)
             ok[owner[bad]] = False

@@ -48,12 +48,14 @@ def verify_path(
         jumps = np.abs(np.diff(path, axis=0)) > step + ANGLE_TOL_DEG
         if jumps.any():
             failures.append(f"step: move {int(np.argmax(jumps.any(axis=1)))} exceeds one grid step")
-    clear = checker.clearance(path) >= 0
+    clearance = checker.clearance(path)
+    clear = clearance >= 0
     if not clear.all():
         bad = int(np.argmin(clear))
         failures.append(f"state_collision: state {bad} hits {checker.closest_pair(path[bad])}")
     if len(path) > 1:
-        moves_ok = checker.move_is_clear(path[:-1], path[1:])
+        ends = (clearance[:-1], clearance[1:])
+        moves_ok = checker.move_is_clear(path[:-1], path[1:], ends_clearance=ends)
         if not moves_ok.all():
             failures.append(f"move_collision: move {int(np.argmin(moves_ok))} is not clear")
     if not np.allclose(path[0], problem.start_deg, atol=ANGLE_TOL_DEG, rtol=0):
