@@ -31,8 +31,10 @@ clusters widened by one cluster of level n−1 while that stays within ``CORRIDO
 (room to straighten the coarse path), otherwise the children of the chosen clusters and of the
 neighbours of the mixed ones (room to get round obstacles). It is solved by value iteration
 towards the goal's child, which is solving the sub-MDPs from the last to the first with the
-successor's values as their terminal values (``planner.mdp.solve_sparse``: label-setting order
-for the deterministic model, Jacobi sweeps for the stochastic one). At level 0 the states are grid
+successor's values as their terminal values: for the deterministic model in label-setting order
+on the level's move graph (``planner.mdp.label_setting_path``: Dijkstra from the goal, whose
+predecessor tree is the greedy policy), for the stochastic one by Jacobi sweeps of the sparse
+MDP (``planner.mdp.solve_sparse``). At level 0 the states are grid
 nodes with the collision map's values and certified moves. Only those corridor states are ever
 collision-checked, lazily (planner.lazymap: the map's values, evaluated only for the pairs a
 state's block leaves open; the coarse levels' classification comes from the same blocks).
@@ -93,6 +95,7 @@ from planner.mdp import (
     TransitionModel,
     build_sparse,
     greedy_sparse,
+    label_setting_path,
     solve_sparse,
 )
 from planner.problem import PlanningProblem
@@ -374,7 +377,9 @@ def _solve_level(
     result: HierarchyResult,
     deep_factor: float = MIXED_ENTRY_FACTOR,
 ) -> tuple[np.ndarray | None, np.ndarray]:
-    """Value iteration over the given blocks of one level (blocked ones dropped).
+    """Value iteration over the given blocks of one level (blocked ones dropped): in
+    label-setting order on the move graph for the deterministic model
+    (``planner.mdp.label_setting_path``), by sweeps of the sparse MDP for the stochastic one.
 
     Returns the greedy block path from the start's block to the goal's (or None) and, per
     path block, whether it is mixed.
@@ -382,6 +387,7 @@ def _solve_level(
     lo, hi = h.block_range(level, blocks)
     centre = h.grid.to_deg((lo + hi) / 2.0)
     model = h.model(level)
+    clearance, factor = None, None
     if level == 0:
         clearance = h.state_clearance(blocks)
         free, mixed = clearance >= 0, np.zeros(len(blocks), dtype=bool)
@@ -390,24 +396,26 @@ def _solve_level(
         keep = ~blocked
         blocks, centre, mixed = blocks[keep], centre[keep], mixed[keep]
         free = np.ones(len(blocks), dtype=bool)
+        deep = h.lazy.centre_hit(level, blocks)
+        factor = np.where(mixed, np.where(deep, deep_factor, MIXED_ENTRY_FACTOR), 1.0)
     s = _index_of(blocks, start >> level)
     g = _index_of(blocks, goal >> level)
     result.states += len(blocks)
     if s is None or g is None or not free[s] or not free[g]:
         return None, mixed[:0]
-    if level == 0:
-        mdp = build_sparse(
-            blocks, centre, free, g, model, h.problem, h.shaping, clearance, h.checker
+    checker = h.checker if clearance is not None else None
+    if h.problem.transitions == "deterministic":
+        order = label_setting_path(
+            blocks, centre, free, s, g, model, h.problem, clearance, checker, factor
         )
+        result.sweeps.append(1)  # label-setting: each state backed up once
     else:
-        deep = h.lazy.centre_hit(level, blocks)
-        factor = np.where(mixed, np.where(deep, deep_factor, MIXED_ENTRY_FACTOR), 1.0)
         mdp = build_sparse(
-            blocks, centre, free, g, model, h.problem, h.shaping, entry_factor=factor
+            blocks, centre, free, g, model, h.problem, h.shaping, clearance, checker, factor
         )
-    _, sweeps, q = solve_sparse(mdp, h.problem.epsilon, order="label")
-    result.sweeps.append(sweeps)
-    order = greedy_sparse(mdp, q, s, max_steps=len(blocks))
+        _, sweeps, q = solve_sparse(mdp, h.problem.epsilon)
+        result.sweeps.append(sweeps)
+        order = greedy_sparse(mdp, q, s, max_steps=len(blocks))
     if order is None:
         return None, mixed[:0]
     order_arr = np.array(order)

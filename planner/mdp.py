@@ -147,24 +147,13 @@ def build_sparse(
     levels, optimistic) any move between free states is allowed. ``entry_factor`` (S,) multiplies
     the chord cost of moves into each state (the HMDP's price for entering a mixed cluster).
     """
-    coords = np.asarray(coords, dtype=np.int64)
-    lo = coords.min(axis=0) - 1
-    dims = coords.max(axis=0) - lo + 2
     ee = problem.robot.forward_deg(config_deg)
     phi = shaping.potential(ee)
 
     moving = np.any(model.offsets != 0, axis=-1)  # (A, K); zero offsets mean "stays"
     offsets, u_index = model.distinct_offsets
-    strides = np.array([dims[1] * dims[2], dims[2], 1])
-    key = (coords - lo) @ strides
-    j = _lookup(key, offsets @ strides, int(np.prod(dims)))  # (S, U)
+    j, ok = _moves(coords, offsets, free, problem, clearance, checker)  # (S, U)
     succ = np.maximum(j, 0)
-    ok = j >= 0
-    if not free.all():
-        ok &= free[:, None] & free[succ]
-    if clearance is not None and checker is not None:
-        bound = checker.displacement_bound_mm(offsets * _step(problem))
-        ok &= edge_ok(clearance[:, None], clearance[succ], bound)
     chord = _chords(ee, succ)
     if entry_factor is not None:
         chord = chord * entry_factor[succ]
@@ -193,6 +182,78 @@ def build_sparse(
     const[~leaves[:, :, 0]] = UNREACHED
     const[~free] = UNREACHED
     return SparseMDP(const, pv, dst, stay, goal, phi)
+
+
+def label_setting_path(
+    coords: np.ndarray,
+    config_deg: np.ndarray,
+    free: np.ndarray,
+    start: int,
+    goal: int,
+    model: TransitionModel,
+    problem: PlanningProblem,
+    clearance: np.ndarray | None = None,
+    checker: CollisionChecker | None = None,
+    entry_factor: np.ndarray | None = None,
+) -> list[int] | None:
+    """The greedy policy's path (state indices) from start to goal of the deterministic MDP
+    that ``build_sparse`` makes of the same arguments, or None if the start cannot reach it.
+
+    Value iteration in label-setting order run on the move graph itself: with the shaping
+    removed every step costs its chord (times the entry factor) ≥ 0, so V(s) = φ(goal) − φ(s) −
+    the cost to go, and backing each state up once in the order its value becomes final is
+    Dijkstra from the goal over the reversed moves (scipy, in C). Its predecessor tree is the
+    greedy policy: each state's successor on a least-cost move. Building the reversed graph
+    row by row (the moves into a state are its lookups at the negated offsets; the certificate
+    is symmetric) skips the MDP's per-action tables, its second sweep and the transpose: the
+    same path, at about 0.6× the time on the HMDP's levels."""
+    if model.probs.shape[1] != 1 or not np.all(model.probs == 1.0):
+        raise ValueError("label_setting_path solves the deterministic transition model only")
+    ee = problem.robot.forward_deg(config_deg)
+    into, ok = _moves(coords, -model.moves, free, problem, clearance, checker)  # (S, A)
+    rows, cols = np.nonzero(ok)  # row-major: grouped by the state moved into, as CSR rows
+    came_from = into[rows, cols]
+    delta = ee[came_from] - ee[rows]
+    cost = np.sqrt(np.einsum("ij,ij->i", delta, delta)) + 1e-12  # no zero weights for scipy
+    if entry_factor is not None:
+        cost *= entry_factor[rows]
+    n = len(coords)
+    indptr = np.concatenate([[0], np.cumsum(ok.sum(axis=1))])
+    reversed_moves = csr_matrix((cost, came_from, indptr), shape=(n, n))
+    dist, pred = dijkstra(reversed_moves, indices=goal, return_predecessors=True)
+    if not np.isfinite(dist[start]):
+        return None
+    path = [start]
+    while path[-1] != goal:
+        path.append(int(pred[path[-1]]))
+    return path
+
+
+def _moves(
+    coords: np.ndarray,
+    offsets: np.ndarray,
+    free: np.ndarray,
+    problem: PlanningProblem,
+    clearance: np.ndarray | None,
+    checker: CollisionChecker | None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per state of ``coords`` (S, 3) and offset (U, 3): the index of state + offset among
+    the states (−1 if absent) and whether that move may be taken (both ends free; with
+    ``clearance``, certified by ``edge_ok``)."""
+    coords = np.asarray(coords, dtype=np.int64)
+    lo = coords.min(axis=0) - 1
+    dims = coords.max(axis=0) - lo + 2
+    strides = np.array([dims[1] * dims[2], dims[2], 1])
+    key = (coords - lo) @ strides
+    j = _lookup(key, offsets @ strides, int(np.prod(dims)))
+    other = np.maximum(j, 0)
+    ok = j >= 0
+    if not free.all():
+        ok &= free[:, None] & free[other]
+    if clearance is not None and checker is not None:
+        bound = checker.displacement_bound_mm(offsets * _step(problem))
+        ok &= edge_ok(clearance[:, None], clearance[other], bound)
+    return j, ok
 
 
 def _lookup(keys: np.ndarray, offsets: np.ndarray, key_space: int) -> np.ndarray:

@@ -18,6 +18,8 @@ from planner.mdp import (
     TransitionModel,
     _lookup,
     build_sparse,
+    greedy_sparse,
+    label_setting_path,
     solve_sparse,
 )
 from planner.obstacles import Sphere
@@ -104,6 +106,58 @@ def test_sparse_and_dense_layouts_give_the_same_values(transitions) -> None:
     assert np.allclose(v_sparse[reached], v_dense.ravel()[reached], rtol=1e-4, atol=0.05)
     if transitions == "deterministic":  # label-setting order reaches the same fixed point
         assert np.allclose(v_label[reached], v_sparse[reached], rtol=1e-9, atol=1e-6)
+
+
+def _entered_cost(ee: np.ndarray, path: list[int], factor: np.ndarray) -> float:
+    """A path's chords, each times the entry factor of the state it moves into."""
+    chords = np.linalg.norm(np.diff(ee[path], axis=0), axis=1)
+    return float(np.sum(chords * factor[path[1:]]))
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    st.integers(0, 10_000),
+    st.floats(0.0, 0.4),
+    st.sampled_from(["combined26", "table2"]),
+    st.booleans(),
+)
+def test_label_setting_on_the_move_graph_finds_the_mdps_greedy_path_cost(
+    seed, holes, actions, certified
+) -> None:
+    """The direct label-setting solve and the sparse MDP solved by value iteration give paths
+    of the same cost, with the HMDP's entry factors (a coarse level: any move between free
+    states) or with the level-0 move certificate against the detour sphere, on random state
+    sets with holes; and both see the goal as unreachable together."""
+    rng = np.random.default_rng(seed)
+    pb = problem(DETOUR if certified else (), 12.0, actions=actions)
+    grid = JointGrid.for_robot(ROBOT, pb.resolution_deg)
+    every = np.stack(np.meshgrid(*(np.arange(n) for n in grid.shape), indexing="ij"), -1)
+    every = every.reshape(-1, 3)
+    coords = every[rng.random(len(every)) >= holes]
+    start, goal = (int(i) for i in rng.choice(len(coords), 2, replace=False))
+    q = grid.to_deg(coords)
+    model = TransitionModel.for_problem(pb)
+    if certified:
+        checker = CollisionChecker(ROBOT, pb.obstacles, pb.margin_mm, pb.collision)
+        clearance = checker.clearance(q)
+        free, factor, extra = clearance >= 0, np.ones(len(coords)), (clearance, checker, None)
+        if not (free[start] and free[goal]):
+            return
+    else:
+        free = np.ones(len(coords), dtype=bool)
+        factor = rng.choice([1.0, 2.0, 6.0], len(coords))
+        extra = (None, None, factor)
+    direct = label_setting_path(coords, q, free, start, goal, model, pb, *extra)
+    mdp = build_sparse(coords, q, free, goal, model, pb, Shaping.for_problem(pb), *extra)
+    _, _, qv = solve_sparse(mdp, pb.epsilon, order="label")
+    swept = greedy_sparse(mdp, qv, start, max_steps=len(coords))
+    assert (direct is None) == (swept is None)
+    if direct is not None and swept is not None:
+        ee = ROBOT.forward_deg(q)
+        assert direct[0] == start and direct[-1] == goal
+        assert _entered_cost(ee, direct, factor) == pytest.approx(
+            _entered_cost(ee, swept, factor), rel=1e-9
+        )
 
 
 def test_table2_actions_reach_the_target_with_table2_moves_only() -> None:
