@@ -206,19 +206,18 @@ def label_setting_path(
     greedy policy: each state's successor on a least-cost move. Building the reversed graph
     row by row (the moves into a state are its lookups at the negated offsets; the certificate
     is symmetric) skips the MDP's per-action tables, its second sweep and the transpose: the
-    same path, at about 0.6× the time on the HMDP's levels."""
+    same path in less time."""
     if model.probs.shape[1] != 1 or not np.all(model.probs == 1.0):
         raise ValueError("label_setting_path solves the deterministic transition model only")
     ee = problem.robot.forward_deg(config_deg)
     into, ok = _moves(coords, -model.moves, free, problem, clearance, checker)  # (S, A)
-    rows, cols = np.nonzero(ok)  # row-major: grouped by the state moved into, as CSR rows
-    came_from = into[rows, cols]
-    delta = ee[came_from] - ee[rows]
-    cost = np.sqrt(np.einsum("ij,ij->i", delta, delta)) + 1e-12  # no zero weights for scipy
+    came_from = into[ok]  # row-major: grouped by the state moved into, as CSR rows
+    cost = _chords(ee, np.maximum(into, 0))[ok] + 1e-12  # no zero weights for scipy
+    per_row = ok.sum(axis=1)
     if entry_factor is not None:
-        cost *= entry_factor[rows]
+        cost *= np.repeat(entry_factor, per_row)
     n = len(coords)
-    indptr = np.concatenate([[0], np.cumsum(ok.sum(axis=1))])
+    indptr = np.concatenate([[0], np.cumsum(per_row)])
     reversed_moves = csr_matrix((cost, came_from, indptr), shape=(n, n))
     dist, pred = dijkstra(reversed_moves, indices=goal, return_predecessors=True)
     if not np.isfinite(dist[start]):
