@@ -266,8 +266,12 @@ def _lookup(keys: np.ndarray, offsets: np.ndarray, key_space: int) -> np.ndarray
     try:
         table[keys] = np.arange(len(keys))
         queries = keys[:, None] + offsets
+        if queries.min() >= 0 and queries.max() < key_space:  # a padded box: always
+            return table[queries]
         inside = (queries >= 0) & (queries < key_space)
-        return np.where(inside, table[np.clip(queries, 0, key_space - 1)], -1).astype(np.int64)
+        found = np.full(queries.shape, -1, dtype=table.dtype)
+        found[inside] = table[queries[inside]]
+        return found
     finally:
         table[keys] = -1
 
