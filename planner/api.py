@@ -157,7 +157,7 @@ def _run(
         nodes = mdp.greedy_path(v, tuple(start), tuple(goal))
         if nodes is not None:
             return nodes
-    found = exact_search(problem, start, goal, checker, problem.move_check)
+    found = exact_search(problem, start, goal, checker, problem.move_check, stats.get("route_mm"))
     stats.update({f"exact_{k}": v for k, v in found.stats.items()})
     if found.path is None:
         _explain(problem, grid, checker, start, goal, found)

@@ -37,11 +37,14 @@ KIDS = np.array(list(itertools.product((0, 1), repeat=3)))
 
 @dataclass
 class CellRoute:
-    """The grid states (S, 3) of the route's blocks, how many rounds and blocks it took."""
+    """The grid states (S, 3) of the route's blocks, how many rounds and blocks it took, and
+    the end effector's length through the centres of the last route found (mm; None if none):
+    an estimate of the path's length, not a bound."""
 
     states: np.ndarray | None
     rounds: int
     cells: int
+    length_mm: float | None = None
 
 
 class CellGraph:
@@ -85,19 +88,22 @@ class CellGraph:
         """Refine until the route holds no mixed block; None without a route or past the
         budgets: ``max_cells`` blocks at once, ``max_work`` blocks searched over all rounds
         (each round's Dijkstra and split cost about as much as the blocks it holds)."""
-        work, rounds = 0, 0
+        work, rounds, length = 0, 0, None
         while work <= max_work:
             rounds += 1
             cells = int(self.alive.sum())
             work += cells
             path = self._shortest(start, goal)
-            if path is None or cells > max_cells:
+            if path is None:
                 return CellRoute(None, rounds, cells)
+            length = float(np.linalg.norm(np.diff(self.ee[path], axis=0), axis=1).sum())
+            if cells > max_cells:
+                return CellRoute(None, rounds, cells, length)
             split = path[self.mixed[path]]
             if len(split) == 0:
-                return CellRoute(self._states(path), rounds, cells)
+                return CellRoute(self._states(path), rounds, cells, length)
             self._split(split)
-        return CellRoute(None, rounds, int(self.alive.sum()))
+        return CellRoute(None, rounds, int(self.alive.sum()), length)
 
     def _add(self, level: int, blocks: np.ndarray) -> np.ndarray:
         """Add the non-blocked blocks (B, 3) of a level; returns their cell ids."""

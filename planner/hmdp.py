@@ -73,7 +73,9 @@ straightened. Past a budget (``REROUTE_CELLS`` and ``REROUTE_WORK``, fractions o
 states), or when the clusters leave no route, the planner falls back to the exact search
 (planner.search), which finds the path or proves and explains that there is none
 (``stats["fallback"]``): the HMDP's answers about feasibility are the proof's or the exact
-search's, and its extra work is bounded.
+search's, and its extra work is bounded. The exact search then starts its cost bound at the
+last route's length through the clusters' centres (``stats["route_mm"]``) where that is above
+its own start: the rounds below it would rarely end the search.
 """
 
 from __future__ import annotations
@@ -331,6 +333,8 @@ def reroute(
     route = graph.route(start, goal, int(REROUTE_CELLS * size), int(REROUTE_WORK * size))
     result.refined = route.rounds
     result.stats.update(reroute_rounds=route.rounds, reroute_cells=route.cells)
+    if route.length_mm is not None:
+        result.stats["route_mm"] = route.length_mm
     if route.states is None:
         return None
     path, _ = _solve_level(h, 0, route.states, start, goal, result)

@@ -18,6 +18,9 @@ collision maps (planner.cmap), in this order:
    so the certified-move graph is built on those states of the start's component only, and
    scipy's Dijkstra runs with ``limit=C``. A goal reached within C is the grid optimum; else C
    grows ×1.2 (after step 2 the goal is known reachable: the rounds end with the optimum).
+   C starts at 1.2× the straight-line distance, or at a caller's estimate of the optimum when
+   that is larger (``estimate_mm``: the HMDP's last route through its clusters); any start is
+   sound, a start near the optimum only skips the rounds below it.
    Under the dense check or a directed move set, the rounds end too when the ellipsoid holds
    the whole component (exhaustive: "no path" is proven under the move check), or when the
    states the start reaches inside it (breadth-first, in C) have no move out of them (a pocket
@@ -77,8 +80,10 @@ def exact_search(
     goal: np.ndarray,
     checker: CollisionChecker | None = None,
     move_check: str = "conservative",
+    estimate_mm: float | None = None,
 ) -> SearchResult:
-    """The grid optimum from node start to node goal, or a proof that there is none."""
+    """The grid optimum from node start to node goal, or a proof that there is none
+    (``estimate_mm``: where to start the cost bound, see the module docstring)."""
     if move_check not in MOVE_CHECKS:
         raise ValueError(f"move_check must be one of {MOVE_CHECKS}, got {move_check!r}")
     t0 = time.perf_counter()
@@ -108,7 +113,7 @@ def exact_search(
     d_start = _distance_to(ee, ee[s_t])
     through = d_start + _distance_to(ee, ee[g_t])
     widest = float(through[component].max())
-    budget = max(FIRST_BUDGET * float(d_start[g_t]), 1.0)
+    budget = max(FIRST_BUDGET * float(d_start[g_t]), estimate_mm or 0.0, 1.0)
     rounds = 0
     while True:
         rounds += 1

@@ -106,19 +106,25 @@ def test_octree_map_decides_every_move_as_the_state_checked_map(obstacles, state
 
 @pytest.mark.slow
 @settings(max_examples=8, deadline=None, derandomize=True)
-@given(st.integers(0, 10_000), st.just(3.0))
-def test_exact_search_finds_the_plain_dijkstra_optimum(seed, res) -> None:
+@given(st.integers(0, 10_000), st.just(3.0), st.floats(0.0, 3.0))
+def test_exact_search_finds_the_plain_dijkstra_optimum(seed, res, guess) -> None:
+    """From its own first bound and from an estimate of the optimum anywhere from 0 to 3× it
+    (the HMDP's fallback passes its last route's length), the same optimum or proof."""
     pb = random_cell(seed).problem(res)
     grid = JointGrid.for_robot(ROBOT, res)
     checker = CollisionChecker(ROBOT, pb.obstacles, pb.margin_mm)
     start, goal = grid.nearest(pb.start_deg), grid.nearest(pb.goal_deg)
     _, plain_cost = shortest_path(pb, GridFields(grid, ROBOT, checker), start, goal)
-    found = exact_search(pb, start, goal, checker)
-    if np.isfinite(plain_cost):
-        assert found.proof is None and found.cost_mm == pytest.approx(plain_cost, rel=1e-9)
-        assert np.all(np.abs(np.diff(found.path, axis=0)) <= 1)
-    else:
-        assert found.path is None and found.proof in ("states", "moves")
+    estimate = guess * plain_cost if np.isfinite(plain_cost) else guess * 5000.0
+    for found in (
+        exact_search(pb, start, goal, checker),
+        exact_search(pb, start, goal, checker, estimate_mm=estimate),
+    ):
+        if np.isfinite(plain_cost):
+            assert found.proof is None and found.cost_mm == pytest.approx(plain_cost, rel=1e-9)
+            assert np.all(np.abs(np.diff(found.path, axis=0)) <= 1)
+        else:
+            assert found.path is None and found.proof in ("states", "moves")
 
 
 def test_paper_sphere_is_proven_by_free_components_without_a_search() -> None:
