@@ -105,7 +105,7 @@ from planner.problem import PlanningProblem
 TOP_BLOCKS = 8
 MIXED_ENTRY_FACTOR = 2.0  # chord multiplier for entering a mixed cluster on a coarse level
 DEEP_ENTRY_FACTOR = 6.0  # the first pass's price for a mixed cluster whose centre collides
-CORRIDOR_BUDGET = 2500  # states: a corridor is widened by one cluster while it stays below this
+CORRIDOR_BUDGET = 4000  # states: a corridor is widened by one cluster while it stays below this
 TUBE_STATES = 1  # a found path is straightened in the states this close to it
 STRAIGHTEN_ROUNDS = 16
 STRAIGHTEN_GAIN = 0.004

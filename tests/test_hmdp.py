@@ -178,9 +178,9 @@ def test_clusters_refined_along_the_route_leave_no_route_only_when_there_is_no_p
 
 
 def test_a_closed_corridor_is_passed_by_the_second_descent_without_the_exact_search() -> None:
-    """wall-8: the first descent, kept off the obstacles' cores, finds no corridor through the
+    """wall-31: the first descent, kept off the obstacles' cores, finds no corridor through the
     door; the second, pricing every mixed cluster alike, does."""
-    pb = wall_scene(8).problem()
+    pb = wall_scene(31).problem()
     hier, exact = plan(pb, "hmdp"), plan(pb, "astar")
     assert hier.feasible and hier.stats["descents"] == 2 and "fallback" not in hier.stats
     assert verify_path(pb, hier.path_deg).ok
