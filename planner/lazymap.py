@@ -39,6 +39,7 @@ from planner.grid import JointGrid
 from planner.obstacles import Obstacle
 
 CHUNK = 8  # the values are stored per aligned chunk of 8³ states, allocated when first asked
+SPARE_PAIRS = 64  # room for this many more pairs per block (16 placed boxes of a job's stack)
 
 
 class LazyMap:
@@ -253,11 +254,12 @@ class _Level:
         self.centre_hit = np.zeros(n, dtype=bool)  # an open pair collides at the centre
 
     def grow(self, n_pairs: int) -> None:
-        """Room for n_pairs pairs (new columns undecided), doubled when short: a job's stack
-        adds pairs at every pick, and copying the columns each time would cost more than the
-        pick's own decisions."""
+        """Room for n_pairs pairs (new columns undecided), with ``SPARE_PAIRS`` more and
+        doubled when short: a job's stack adds pairs at every pick, and copying the columns
+        each time would cost more than the pick's own decisions. Spare columns cost nothing
+        until a block is visited (the zeros are allocated, not written)."""
         if n_pairs > self.open.shape[1]:
-            wider = np.zeros((len(self.upto), 2 * n_pairs), dtype=bool)
+            wider = np.zeros((len(self.upto), 2 * n_pairs + SPARE_PAIRS), dtype=bool)
             wider[:, : self.open.shape[1]] = self.open
             self.open = wider
 
