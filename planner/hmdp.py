@@ -56,7 +56,11 @@ per joint while a round shortens it by more than ``STRAIGHTEN_GAIN`` (at most
 the same gain (about 10 states per path node instead of 30 at radius 2). Where a round moved
 the path (each node against the nearest node of the path before), the next tube also holds the
 tube around one more such step: a path that slides towards the optimum slides up to two states
-a round instead of one, for a few more states where it moves.
+a round instead of one, for a few more states where it moves. The descent also re-solves its
+level-``COARSE_STRAIGHTEN_LEVEL`` route once in the tube around it (blocks of 2×2×2 states,
+with the descent's prices, kept if the route through the blocks' centres is shorter): the
+level-0 corridor then runs nearer the shorter line and the grid path has less to slide (one
+round takes a job's transfer to 0.81× the time; more rounds there cost more than they save).
 
 Proof on clusters. When the first descent fails, every block of the coarse levels with at most
 ``PROOF_BLOCKS`` blocks (the top level and the one below on the 1° grid) is classified, and the
@@ -90,7 +94,7 @@ from scipy.spatial import cKDTree
 
 from planner.cells import CellGraph
 from planner.collision import CollisionChecker
-from planner.grid import JointGrid, action_moves, index_box, path_cost_mm, walls_between
+from planner.grid import JointGrid, action_moves, index_box, walls_between
 from planner.lazymap import GrowingMaps, LazyMap
 from planner.mdp import (
     Shaping,
@@ -109,6 +113,7 @@ CORRIDOR_BUDGET = 4000  # states: a corridor is widened by one cluster while it 
 TUBE_STATES = 1  # a found path is straightened in the states this close to it
 STRAIGHTEN_ROUNDS = 16
 STRAIGHTEN_GAIN = 0.004
+COARSE_STRAIGHTEN_LEVEL = 1  # the descent re-solves its route on this level once in a tube
 REROUTE_CELLS = 0.02  # of the grid's states: past this many clusters the exact search is cheaper
 REROUTE_WORK = 0.25  # of the grid's states: clusters searched, summed over the rounds
 ROUTE_ENTRY_FACTOR = 1.5  # chord multiplier for entering a mixed block while rerouting
@@ -243,7 +248,8 @@ def solve_hmdp(
         path = _descend(h, start, goal, result, deep_factor)
         if path is not None:
             result.stats["descents"] = attempt + 1.0
-            result.path = _straighten(h, path, start, goal, result)
+            level_0 = np.zeros(len(path), dtype=bool)  # no block of level 0 is mixed
+            result.path = _straighten(h, 0, path, level_0, start, goal, result)[0]
             return result
         if attempt == 0 and _prove_separated(h, start, goal, result):
             return result
@@ -319,6 +325,8 @@ def _descend(
         path, mixed = _solve_level(h, below, kids, start, goal, result, deep_factor)
         if path is None:
             return None
+        if below == COARSE_STRAIGHTEN_LEVEL:  # one round: the level-0 rounds do the rest
+            path, mixed = _straighten(h, below, path, mixed, start, goal, result, deep_factor, 1)
         level = below
     return path
 
@@ -337,39 +345,59 @@ def reroute(
         result.stats["route_mm"] = route.length_mm
     if route.states is None:
         return None
-    path, _ = _solve_level(h, 0, route.states, start, goal, result)
-    return None if path is None else _straighten(h, path, start, goal, result)
+    path, mixed = _solve_level(h, 0, route.states, start, goal, result)
+    return None if path is None else _straighten(h, 0, path, mixed, start, goal, result)[0]
 
 
 def _straighten(
-    h: Hierarchy, path: np.ndarray, start: np.ndarray, goal: np.ndarray, result: HierarchyResult
-) -> np.ndarray:
-    """Shorten a path by re-solving in the tube of states within TUBE_STATES of it (per joint),
-    and one step further where the last round moved it, while a round gains more than
-    STRAIGHTEN_GAIN (at most STRAIGHTEN_ROUNDS rounds): close to a local optimum of the grid."""
+    h: Hierarchy,
+    level: int,
+    path: np.ndarray,
+    mixed: np.ndarray,
+    start: np.ndarray,
+    goal: np.ndarray,
+    result: HierarchyResult,
+    deep_factor: float = MIXED_ENTRY_FACTOR,
+    max_rounds: int = STRAIGHTEN_ROUNDS,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Shorten a level's path (blocks, and whether each is mixed) by re-solving in the tube of
+    blocks within TUBE_STATES of it (per joint), and one step further where the last round
+    moved it, while a round shortens it (``_level_cost``) by more than STRAIGHTEN_GAIN (at most
+    ``max_rounds`` rounds): close to a local optimum of the level. On a coarse level the tube
+    is solved with the descent's prices, and a round is kept only if the route it gives is
+    shorter."""
     span = np.arange(-TUBE_STATES, TUBE_STATES + 1)
     ball = np.stack(np.meshgrid(span, span, span, indexing="ij"), -1).reshape(-1, 3)
-    cost = path_cost_mm(h.problem.robot, h.grid.to_deg(path))
+    cost = _level_cost(h, level, path)
     ahead = path[:0]  # one step further where the last round moved the path
     rounds = 0
-    while rounds < STRAIGHTEN_ROUNDS:
+    while rounds < max_rounds:
         rounds += 1
         centres = np.vstack([path, ahead])
         tube = _unique_rows((centres[:, None, :] + ball).reshape(-1, 3))
-        tube = tube[np.all((tube >= 0) & (tube < h.shape), axis=1)]
-        better, _ = _solve_level(h, 0, tube, start, goal, result)
+        tube = tube[np.all((tube >= 0) & (tube < h.extent(level)), axis=1)]
+        better, better_mixed = _solve_level(h, level, tube, start, goal, result, deep_factor)
         if better is None:
             break
-        better_cost = path_cost_mm(h.problem.robot, h.grid.to_deg(better))
+        better_cost = _level_cost(h, level, better)
         if better_cost >= cost:
             break
         step = np.clip(better - path[cKDTree(path).query(better)[1]], -1, 1)
         ahead = (better + step)[np.any(step != 0, axis=1)]
-        path, gain, cost = better, 1.0 - better_cost / cost, better_cost
+        path, mixed, gain, cost = better, better_mixed, 1.0 - better_cost / cost, better_cost
         if gain < STRAIGHTEN_GAIN:
             break
-    result.stats["straighten_rounds"] = result.stats.get("straighten_rounds", 0.0) + rounds
-    return path
+    key = "straighten_rounds" if level == 0 else f"straighten_rounds_level{level}"
+    result.stats[key] = result.stats.get(key, 0.0) + rounds
+    return path, mixed
+
+
+def _level_cost(h: Hierarchy, level: int, path: np.ndarray) -> float:
+    """A level's path length: the end effector's chords between its blocks' centre
+    configurations (at level 0 the grid path's cost)."""
+    lo, hi = h.block_range(level, path)
+    ee = h.problem.robot.forward_deg(h.grid.to_deg((lo + hi) / 2.0))
+    return float(np.linalg.norm(np.diff(ee, axis=0), axis=1).sum())
 
 
 def _solve_level(

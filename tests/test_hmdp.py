@@ -250,7 +250,9 @@ def test_straightening_slides_a_joint_by_joint_path_to_the_optimum_of_a_free_cel
             sweeps.append(step)
     path = np.array(sweeps)
     h = Hierarchy(pb, grid, checker)
-    straight = _straighten(h, path, start, goal, HierarchyResult(None, 0, [], 0, h.top + 1))
+    flat = np.zeros(len(path), dtype=bool)
+    result = HierarchyResult(None, 0, [], 0, h.top + 1)
+    straight, _ = _straighten(h, 0, path, flat, start, goal, result)
     cost = path_cost_mm(ROBOT, grid.to_deg(straight))
     optimum = exact_search(pb, start, goal, checker).cost_mm
     assert np.array_equal(straight[0], start) and np.array_equal(straight[-1], goal)
