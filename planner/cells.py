@@ -77,6 +77,7 @@ class CellGraph:
         self.alive = np.zeros(0, dtype=bool)
         self.edges = np.zeros((0, 2), dtype=np.int64)
         self.weights = np.zeros((0, 2))  # per edge: cost into its second cell, into its first
+        self._found: dict[tuple[int, ...], int] = {}  # the cell _locate found per state
         top = lazy.top
         ext = -(-self.shape // (1 << top))
         first = self._add(top, index_box(ext))
@@ -176,9 +177,17 @@ class CellGraph:
         self._join(new, np.concatenate([around, new]))
 
     def _locate(self, state: np.ndarray) -> int | None:
+        """The live cell holding a grid state (the one found before, while it is not split)."""
+        key = tuple(int(v) for v in state)
+        known = self._found.get(key)
+        if known is not None and self.alive[known]:
+            return known
         inside = np.all((self.lo <= state) & (state <= self.hi), axis=1) & self.alive
         hit = np.flatnonzero(inside)
-        return int(hit[0]) if len(hit) else None
+        if not len(hit):
+            return None
+        self._found[key] = int(hit[0])
+        return int(hit[0])
 
     def _shortest(self, start: np.ndarray, goal: np.ndarray) -> np.ndarray | None:
         s, g = self._locate(start), self._locate(goal)
