@@ -28,7 +28,7 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from planner.collision import edge_ok
-from planner.grid import JointGrid, index_box
+from planner.grid import JointGrid, index_box, predecessor_chain
 from planner.kinematics import Palletizer
 from planner.lazymap import LazyMap
 
@@ -201,10 +201,7 @@ class CellGraph:
         dist, pred = dijkstra(graph, indices=s, return_predecessors=True)
         if not np.isfinite(dist[g]):
             return None
-        order = [g]
-        while order[-1] != s:
-            order.append(int(pred[order[-1]]))
-        return np.array(order[::-1])
+        return predecessor_chain(pred, g, s)[::-1]
 
     def _states(self, path: np.ndarray) -> np.ndarray:
         """Every grid state inside the route's cells (S, 3)."""

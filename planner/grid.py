@@ -128,6 +128,16 @@ def move_cost_mm(robot: Palletizer, q_from_deg: np.ndarray, q_to_deg: np.ndarray
     return np.linalg.norm(robot.forward_deg(q_to_deg) - robot.forward_deg(q_from_deg), axis=-1)
 
 
+def predecessor_chain(pred: np.ndarray, first: int, last: int) -> np.ndarray:
+    """Node indices from ``first`` to ``last`` following ``pred`` (scipy's Dijkstra
+    predecessors, last reachable from first along them): from a target back to the source of
+    a search, or from a state to the goal along a shortest-path tree grown from the goal."""
+    chain = [first]
+    while chain[-1] != last:
+        chain.append(int(pred[chain[-1]]))
+    return np.array(chain)
+
+
 def path_cost_mm(robot: Palletizer, path_deg: np.ndarray) -> float:
     """End-effector path length of a joint path, the sum of its chords: the "path cost"."""
     path = np.asarray(path_deg, dtype=float)

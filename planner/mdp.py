@@ -41,7 +41,7 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from planner.collision import CollisionChecker, edge_ok
-from planner.grid import GridFields, JointGrid, action_moves, shift_slices
+from planner.grid import GridFields, JointGrid, action_moves, predecessor_chain, shift_slices
 from planner.problem import PlanningProblem
 
 CLOSER_REWARD = 10.0
@@ -222,10 +222,7 @@ def label_setting_path(
     dist, pred = dijkstra(reversed_moves, indices=goal, return_predecessors=True)
     if not np.isfinite(dist[start]):
         return None
-    path = [start]
-    while path[-1] != goal:
-        path.append(int(pred[path[-1]]))
-    return path
+    return predecessor_chain(pred, start, goal).tolist()
 
 
 def _moves(

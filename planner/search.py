@@ -48,7 +48,7 @@ from scipy.sparse.csgraph import breadth_first_order, connected_components, dijk
 
 from planner.cmap import CollisionMap, collision_map
 from planner.collision import CollisionChecker, edge_ok
-from planner.grid import GridFields, JointGrid, action_moves
+from planner.grid import GridFields, JointGrid, action_moves, predecessor_chain
 from planner.kinematics import Palletizer
 from planner.problem import PlanningProblem
 
@@ -130,10 +130,7 @@ def exact_search(
         )
         stats.update(rounds=rounds, graph_states=float(region.sum()), search_s=0.0)
         if np.isfinite(dist[g]):
-            order = [g]
-            while order[-1] != s:
-                order.append(int(pred[order[-1]]))
-            nodes = np.flatnonzero(region.ravel())[np.array(order[::-1])]
+            nodes = np.flatnonzero(region.ravel())[predecessor_chain(pred, g, s)[::-1]]
             stats["search_s"] = time.perf_counter() - t0
             return SearchResult(grid.unravel(nodes), float(dist[g]), None, None, stats)
         if exhaustive:
@@ -405,10 +402,7 @@ def shortest_path(
     dist, pred = dijkstra(graph, directed=not symmetric, indices=s, return_predecessors=True)
     if not np.isfinite(dist[g]):
         return None, float("inf")
-    order = [g]
-    while order[-1] != s:
-        order.append(int(pred[order[-1]]))
-    return grid.unravel(np.array(order[::-1])), float(dist[g])
+    return grid.unravel(predecessor_chain(pred, g, s)[::-1]), float(dist[g])
 
 
 def reachable(problem: PlanningProblem, fields: GridFields, start: np.ndarray) -> np.ndarray:
