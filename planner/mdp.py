@@ -206,7 +206,7 @@ def label_setting_path(
     greedy policy: each state's successor on a least-cost move. Building the reversed graph
     row by row (the moves into a state are its lookups at the negated offsets; the certificate
     is symmetric) skips the MDP's per-action tables, its second sweep and the transpose: the
-    same path in less time."""
+    same path cost (ties may pick another path) in less time."""
     if model.probs.shape[1] != 1 or not np.all(model.probs == 1.0):
         raise ValueError("label_setting_path solves the deterministic transition model only")
     ee = problem.robot.forward_deg(config_deg)
