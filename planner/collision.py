@@ -195,7 +195,8 @@ def _box_penetration(a: np.ndarray, b: np.ndarray, half: np.ndarray) -> np.ndarr
     rise, fall = sign * a - half, -sign * a - half
     den = slope[..., :, None] + slope[..., None, :]
     num = fall[..., None, :] - rise[..., :, None]
-    t = np.clip(np.divide(num, den, out=np.zeros_like(num), where=den > 0.0), 0.0, 1.0)
+    with np.errstate(over="ignore"):  # a tiny den overflows to ±inf, clipped like any t
+        t = np.clip(np.divide(num, den, out=np.zeros_like(num), where=den > 0.0), 0.0, 1.0)
     u = rise[..., :, None] + slope[..., :, None] * t
     w = fall[..., None, :] - slope[..., None, :] * t
     return np.maximum(u, w).max(axis=(-2, -1))
