@@ -60,7 +60,8 @@ a round instead of one, for a few more states where it moves. The descent also r
 level-``COARSE_STRAIGHTEN_LEVEL`` route once in the tube around it (blocks of 2×2×2 states,
 with the descent's prices, kept if the route through the blocks' centres is shorter): the
 level-0 corridor then runs nearer the shorter line and the grid path has less to slide (one
-round takes a job's transfer to 0.81× the time; more rounds there cost more than they save).
+round takes a job's median transfer to 0.85× the time, in alternating processes; rounds until
+the 0.4 % gain cost more there than they save).
 
 Proof on clusters. When the first descent fails, every block of the coarse levels with at most
 ``PROOF_BLOCKS`` blocks (the top level and the one below on the 1° grid) is classified, and the

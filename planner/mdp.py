@@ -311,7 +311,9 @@ def solve_sparse(
     order. With the shaping removed (it only adds φ(goal) − φ(s), see the module docstring) every
     step costs ≥ 0, so backing each state up once, in the order in which its value becomes final
     (Dijkstra's order, run by scipy in C), reaches the fixed point in one sweep; a second, Jacobi
-    sweep checks that the largest change is below ε (and falls back to "jacobi" if not).
+    sweep checks that the largest change is below ε (and falls back to "jacobi" if not). The
+    HMDP's levels use ``label_setting_path`` instead (the same order on the move graph, without
+    the MDP's tables); this one, with its check sweep, is what that path is tested against.
     """
     if order == "label" and mdp.pv.shape[-1] == 1 and mdp.phi is not None:
         v = _label_setting(mdp)
