@@ -317,11 +317,16 @@ def _cylinder_distance_and_slope(
 
 
 def boxes_segment_distance(
-    centres: np.ndarray, halves: np.ndarray, p0: np.ndarray, p1: np.ndarray | None
+    centres: np.ndarray,
+    halves: np.ndarray,
+    p0: np.ndarray,
+    p1: np.ndarray | None,
+    refine_below_mm: float | np.ndarray = REFINE_BELOW_MM,
 ) -> np.ndarray:
     """Signed distance (N, K) from points p0 (p1 None) or segments p0→p1 (N, 3) to K
     axis-aligned boxes (centres, halves (K, 3)): ``segment_signed_distance`` for K boxes at once
-    (the same midpoint bound, refined by ``segment_box_distance`` over every near pair)."""
+    (the same midpoint bound, refined by ``segment_box_distance`` over every pair where it is
+    below ``refine_below_mm``: one for all, or (N, K))."""
     n, k = len(p0), len(centres)
     rows, boxes = np.repeat(np.arange(n), k), np.tile(np.arange(k), n)
     rel = p0[rows] - centres[boxes]
@@ -331,7 +336,7 @@ def boxes_segment_distance(
     length = np.linalg.norm(p1 - p0, axis=-1)
     mid = p0[rows] + 0.5 * seg - centres[boxes]  # as segment_signed_distance rounds it
     out = _box_distance(np.abs(mid) - halves[boxes]) - 0.5 * length[rows]
-    near = out < REFINE_BELOW_MM
+    near = out < np.broadcast_to(refine_below_mm, (n, k)).reshape(-1)
     if near.any():
         out[near] = segment_box_distance(rel[near], seg[near], halves[boxes[near]])
     return out.reshape(n, k)
@@ -452,12 +457,14 @@ class CollisionChecker:
         cores: list[Core],
         pairs: np.ndarray,
         needed: np.ndarray | None = None,
+        refine_below_mm: np.ndarray | None = None,
     ) -> np.ndarray:
         """Clearances (mm) of several pairs (indices into ``pairs``) from precomputed
         ``cores``, shape (rows, len(pairs)): ``core_clearance`` of each, with the boxes of one
         link measured at once (``boxes_segment_distance``) in batches of at most
         BATCH_BOXES_BELOW rows. ``needed`` (rows, len(pairs)): the entries wanted; a pair
-        measured on its own is measured there only (+inf elsewhere)."""
+        measured on its own is measured there only (+inf elsewhere). ``refine_below_mm``
+        (rows, len(pairs)): ``core_clearance``'s, per entry (default: its own)."""
         pairs = np.asarray(pairs, dtype=int)
         n_obs = len(self.obstacles)
         first = cores[0]
@@ -470,22 +477,32 @@ class CollisionChecker:
             if n_rows > BATCH_BOXES_BELOW or boxed.sum() < 2:
                 boxed[:] = False
             if boxed.any():
-                out[:, boxed] = self._boxes_clearance(cores[link], pairs[boxed] % n_obs)
+                below = None if refine_below_mm is None else refine_below_mm[:, boxed]
+                out[:, boxed] = self._boxes_clearance(cores[link], pairs[boxed] % n_obs, below)
             for col in np.flatnonzero((links == link) & ~boxed):
                 want = slice(None) if needed is None else np.flatnonzero(needed[:, col])
+                below = None if refine_below_mm is None else refine_below_mm[want, col]
                 out[:, col] = np.inf
-                out[want, col] = self.core_clearance(cores, int(pairs[col]), want)
+                out[want, col] = self.core_clearance(
+                    cores, int(pairs[col]), want, refine_below_mm=below
+                )
         return out
 
-    def _boxes_clearance(self, core: Core, boxes: np.ndarray) -> np.ndarray:
-        """Clearances (mm) of one link's core to the Box obstacles ``boxes``."""
+    def _boxes_clearance(
+        self, core: Core, boxes: np.ndarray, refine_below_mm: np.ndarray | None = None
+    ) -> np.ndarray:
+        """Clearances (mm) of one link's core to the Box obstacles ``boxes``; where a cheap
+        lower bound is ≥ ``refine_below_mm`` (rows, len(boxes)), that bound."""
         centres = np.array([self.obstacles[k].center_mm for k in boxes])
         halves = np.array([self.obstacles[k].size_mm for k in boxes]) / 2.0  # type: ignore[union-attr]
         if isinstance(core, Bounds):
             gap = np.abs(centres[None] - core.centre_mm[:, None]) - core.half_mm[:, None]
             return _box_distance(gap - halves[None]) - self.margin_mm
         p0, p1, radius = core
-        d = boxes_segment_distance(centres, halves, p0, p1)
+        below: float | np.ndarray = REFINE_BELOW_MM
+        if refine_below_mm is not None:
+            below = np.minimum(below, refine_below_mm + radius + self.margin_mm)
+        d = boxes_segment_distance(centres, halves, p0, p1, below)
         return d - radius - self.margin_mm
 
     def core_clearance(

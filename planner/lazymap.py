@@ -12,9 +12,11 @@ bound r over the block's half-extent decide it for the whole block:
   open pairs are evaluated exactly.
 A state's value is the least contribution of its pairs: negative where it collides, its exact
 clearance where that is below the largest grid-move bound mb, and some value ≥ mb elsewhere, so
-``planner.collision.edge_ok`` decides every move on it as on the exact clearances. The values
-are stored per aligned chunk of ``CHUNK``³ states, allocated when a state of the chunk is first
-asked about: a plan pays for the part of the grid it touches, not for a full-grid array.
+``planner.collision.edge_ok`` decides every move on it as on the exact clearances. As in
+planner.cmap, a pair whose cheap lower bound (planner.collision's midpoint bound) is at least
+mb + TOL (+ r on a block) is far either way and gets that bound, not its exact clearance. The
+values are stored per aligned chunk of ``CHUNK``³ states, allocated when a state of the chunk is
+first asked about: a plan pays for the part of the grid it touches, not for a full-grid array.
 
 Blocks double as the HMDP's clusters: ``classify`` says which blocks of a level are *blocked*
 (a pair hits) and which are *free* (every pair's lower bound over the block ≥ mb / 2: every
@@ -51,6 +53,7 @@ class LazyMap:
         self.grid = grid
         self.checker = checker
         self.move_bound_mm = move_bound_mm
+        self._far_mm = move_bound_mm + TOL_MM  # a pair this clear decides nothing
         self.top = top
         self.shape = np.array(grid.shape)
         self._pairs: list[tuple[int, Obstacle]] = []  # the map's pairs: (link, obstacle)
@@ -195,10 +198,14 @@ class LazyMap:
             pending = lv.open[at, u:n]  # (L, P): the pairs still undecided, from u on
             asked = np.flatnonzero(pending.any(axis=0))
             pending = pending[:, asked]
-            c = self.checker.core_clearances(cores, self._index[u + asked], needed=pending)
             r = half_rad[live] @ self._lipschitz[u + asked].T
+            # a pair whose cheap lower bound is at least far + r is far either way: that
+            # bound will do (as planner.cmap)
+            c = self.checker.core_clearances(
+                cores, self._index[u + asked], pending, self._far_mm + r
+            )
             hit = pending & (c + r < -TOL_MM)
-            done = hit | (pending & (c - r >= self.move_bound_mm + TOL_MM))
+            done = hit | (pending & (c - r >= self._far_mm))
             lv.blocked[at] |= hit.any(axis=1)
             closed_value = np.where(hit, c + r, c - r)
             lv.closed[at] = np.minimum(lv.closed[at], _least(closed_value, done))
@@ -227,7 +234,8 @@ class LazyMap:
             asked = np.flatnonzero(open_.any(axis=0))
             open_ = open_[:, asked]
             cores = self.checker.cores(self.grid.to_deg(states[live]))
-            c = self.checker.core_clearances(cores, self._index[asked], needed=open_)
+            far = np.broadcast_to(self._far_mm, open_.shape)
+            c = self.checker.core_clearances(cores, self._index[asked], open_, far)
             value[live] = np.minimum(value[live], _least(c, open_))
         return value
 
