@@ -31,7 +31,7 @@ from planner.lazymap import GrowingMaps
 from planner.mdp import DenseGridMDP
 from planner.problem import PlanningProblem, PlanResult
 from planner.sampling import densify, rrtconnect
-from planner.search import SearchResult, dense_cut_moves, exact_search, shortest_path
+from planner.search import CutCheck, SearchResult, dense_cut_moves, exact_search, shortest_path
 from planner.verify import verify_path
 
 METHODS = ("hmdp", "mdp", "mdp-label", "astar", "rrtconnect")
@@ -141,10 +141,13 @@ def _run(
         stats["refined"] = result.refined
         if result.path is not None:
             return result.path
-        if result.proof is not None:
-            _explain_wall(problem, grid, checker, start, result.proof.walls)
-            check = f", proven on {result.proof.block_deg:g}° clusters"
-            _raise_blocked(problem, grid, checker, result.proof.border_deg, check)
+        proof = result.proof
+        if proof is not None:
+            if proof.cut is not None and proof.cut.passed:
+                _raise_conservative(grid, proof.cut, f"the start's {proof.clusters}")
+            _explain_wall(problem, grid, checker, start, proof.walls)
+            check = f", proven on {proof.clusters}{proof.check}"
+            _raise_blocked(problem, grid, checker, proof.border_deg, check)
         stats["fallback"] = 1.0
     if method == "mdp-label":
         nodes, _ = shortest_path(problem, GridFields(grid, problem.robot, checker), start, goal)
@@ -234,25 +237,32 @@ def _explain(
     conservative check found none. Only the border states' pairs are evaluated.
     """
     free = collision_map(problem, checker, kind="states").free
-    res = f"{grid.resolution_deg:g}°"
     if found.proof == "states":
         _explain_wall(problem, grid, checker, start, walls_between(free, start, goal))
     elif problem.move_check == "conservative" and found.region is not None:
         cut = dense_cut_moves(problem, found.region)
         if cut.passed:
-            raise _NoPath(
-                f"no path on the {res} grid under the conservative move check; a dense check"
-                f" passes {cut.passed} of the first {cut.checked} of the {cut.total} moves it"
-                " rejected out of the start's region (try --move-check dense)",
-                None,
-                proven=False,
-            )
+            _raise_conservative(grid, cut)
     region = found.region if found.region is not None else np.zeros(grid.shape, dtype=bool)
     border = ndimage.binary_dilation(region, structure=np.ones((3, 3, 3))) & ~region
     blocked = border & ~free
     cells = np.argwhere(blocked if blocked.any() else border)
     check = "" if found.proof == "states" else f", {problem.move_check} move check"
     _raise_blocked(problem, grid, checker, grid.to_deg(cells), check)
+
+
+def _raise_conservative(
+    grid: JointGrid, cut: CutCheck, region: str = "the start's region"
+) -> NoReturn:
+    """Raise the unproven _NoPath of a region closed only under the conservative move check
+    (``cut``: the dense check of the moves it rejected out of the region)."""
+    raise _NoPath(
+        f"no path on the {grid.resolution_deg:g}° grid under the conservative move check; a"
+        f" dense check passes {cut.passed} of the first {cut.checked} of the {cut.total} moves"
+        f" it rejected out of {region} (try --move-check dense)",
+        None,
+        proven=False,
+    )
 
 
 def _raise_blocked(

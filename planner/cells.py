@@ -21,6 +21,7 @@ that verdict to the exact search, which explains it.
 from __future__ import annotations
 
 import itertools
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,8 +32,21 @@ from planner.collision import edge_ok
 from planner.grid import JointGrid, index_box, predecessor_chain
 from planner.kinematics import Palletizer
 from planner.lazymap import LazyMap
+from planner.search import CutCheck
 
 KIDS = np.array(list(itertools.product((0, 1), repeat=3)))
+
+
+@dataclass
+class CellSeparation:
+    """What the cells say when no route joins the start's cell to the goal's: the centre
+    configurations (deg) of the dropped cells (blocked blocks, colliding states) that touch the
+    cells the start reaches, and the moves out of those cells that the certificate refused
+    (grid states, from inside to outside): the only ways out a denser check could add."""
+
+    border_deg: np.ndarray
+    cut_from: np.ndarray
+    cut_to: np.ndarray
 
 
 @dataclass
@@ -45,6 +59,8 @@ class CellRoute:
     rounds: int
     cells: int
     length_mm: float | None = None
+    separation: CellSeparation | None = None  # set when no route is left at all
+    refused_cut: CutCheck | None = None  # then: the dense check of its refused moves out
 
 
 class CellGraph:
@@ -77,6 +93,9 @@ class CellGraph:
         self.alive = np.zeros(0, dtype=bool)
         self.edges = np.zeros((0, 2), dtype=np.int64)
         self.weights = np.zeros((0, 2))  # per edge: cost into its second cell, into its first
+        self.refused = np.zeros((0, 2), dtype=np.int64)  # single states: moves not certified
+        self._dropped: list[tuple[np.ndarray, np.ndarray]] = []  # (lo, hi) of dropped cells
+        self._reached = np.zeros(0, dtype=bool)  # the cells the last search reached
         self._found: dict[tuple[int, ...], int] = {}  # the cell _locate found per state
         top = lazy.top
         ext = -(-self.shape // (1 << top))
@@ -84,11 +103,20 @@ class CellGraph:
         self._join(first, first)
 
     def route(
-        self, start: np.ndarray, goal: np.ndarray, max_cells: int, max_work: int
+        self,
+        start: np.ndarray,
+        goal: np.ndarray,
+        max_cells: int,
+        max_work: int,
+        dense: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
     ) -> CellRoute:
         """Refine until the route holds no mixed block; None without a route or past the
         budgets: ``max_cells`` blocks at once, ``max_work`` blocks searched over all rounds
-        (each round's Dijkstra and split cost about as much as the blocks it holds)."""
+        (each round's Dijkstra and split cost about as much as the blocks it holds).
+
+        When no route is left, ``separation`` says why, and ``dense`` (grid states a, b
+        (M, 3) → whether each move a → b passes a dense check), if given, checks the moves
+        out of the start's cells that the certificate refused (``refused_cut``)."""
         work, rounds, length = 0, 0, None
         while work <= max_work:
             rounds += 1
@@ -96,7 +124,12 @@ class CellGraph:
             work += cells
             path = self._shortest(start, goal)
             if path is None:
-                return CellRoute(None, rounds, cells)
+                separation = self._separation(start)
+                cut = None
+                if dense is not None and len(separation.cut_from):
+                    passed = int(dense(separation.cut_from, separation.cut_to).sum())
+                    cut = CutCheck(passed, len(separation.cut_from), len(separation.cut_from))
+                return CellRoute(None, rounds, cells, length, separation, cut)
             length = float(np.linalg.norm(np.diff(self.ee[path], axis=0), axis=1).sum())
             if cells > max_cells:
                 return CellRoute(None, rounds, cells, length)
@@ -120,6 +153,7 @@ class CellGraph:
         else:
             blocked, free = self.lazy.classify(level, blocks)
             keep, mixed, value = ~blocked, ~free, np.full(len(blocks), np.inf)
+        self._dropped.append((lo[~keep], hi[~keep]))
         lo, hi, mixed, value = lo[keep], hi[keep], mixed[keep], value[keep]
         ids = np.arange(len(self.level), len(self.level) + len(lo))
         self.level = np.concatenate([self.level, np.full(len(lo), level)])
@@ -151,6 +185,8 @@ class CellGraph:
             offsets = self.lo[dst[rows]] - self.lo[src[rows]] + 1
             bounds = self.bounds[tuple(offsets.T)]
             ok[rows] = edge_ok(self.value[src[rows]], self.value[dst[rows]], bounds)
+            refused = rows[~ok[rows] & np.isfinite(bounds)]  # moves the certificate refused
+            self.refused = np.vstack([self.refused, np.stack([src[refused], dst[refused]], -1)])
             src, dst = src[ok], dst[ok]
         chord = np.linalg.norm(self.ee[src] - self.ee[dst], axis=1) + 1e-9
         factor = np.where(self.mixed, self.entry_factor, 1.0)
@@ -199,14 +235,43 @@ class CellGraph:
         weight = np.concatenate([self.weights[:, 0], self.weights[:, 1]])
         graph = csr_matrix((weight, (rows, cols)), shape=(n, n))
         dist, pred = dijkstra(graph, indices=s, return_predecessors=True)
-        if not np.isfinite(dist[g]):
+        self._reached = np.isfinite(dist)
+        if not self._reached[g]:
             return None
         return predecessor_chain(pred, g, s)[::-1]
 
+    def _separation(self, start: np.ndarray) -> CellSeparation:
+        """The border and the refused moves of the cells the last search reached from the
+        start's cell (``CellSeparation``); the caller found that they hold no goal."""
+        reached = self._reached & self.alive
+        if self._locate(start) is None:  # the start's cell itself was dropped
+            reached[:] = False
+        lo = np.vstack([d[0] for d in self._dropped])
+        hi = np.vstack([d[1] for d in self._dropped])
+        region = self._mask(np.flatnonzero(reached))
+        wide_lo, wide_hi = np.maximum(lo - 1, 0), hi + 2  # a dropped cell, one state wider
+        touching = np.array(
+            [
+                region[a[0] : b[0], a[1] : b[1], a[2] : b[2]].any()
+                for a, b in zip(wide_lo, wide_hi, strict=True)
+            ],
+            dtype=bool,
+        )
+        border_deg = self.grid.to_deg((lo[touching] + hi[touching]) / 2.0)
+        a, b = self.refused.T
+        inside = reached[a] & ~reached[b]
+        outside = reached[b] & ~reached[a]
+        cut = np.vstack([self.refused[inside], self.refused[outside][:, ::-1]])
+        return CellSeparation(border_deg, self.lo[cut[:, 0]], self.lo[cut[:, 1]])
+
     def _states(self, path: np.ndarray) -> np.ndarray:
         """Every grid state inside the route's cells (S, 3)."""
+        return np.argwhere(self._mask(path))
+
+    def _mask(self, cells: np.ndarray) -> np.ndarray:
+        """The grid states inside cells (ids), as a bool grid."""
         mask = np.zeros(self.grid.shape, dtype=bool)
-        for c in path:
+        for c in cells:
             lo, hi = self.lo[c], self.hi[c] + 1
             mask[lo[0] : hi[0], lo[1] : hi[1], lo[2] : hi[2]] = True
-        return np.argwhere(mask)
+        return mask

@@ -93,7 +93,7 @@ import numpy as np
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
-from planner.cells import CellGraph
+from planner.cells import CellGraph, CellRoute
 from planner.collision import CollisionChecker
 from planner.grid import JointGrid, action_moves, index_box, walls_between
 from planner.lazymap import GrowingMaps, LazyMap
@@ -106,6 +106,7 @@ from planner.mdp import (
     solve_sparse,
 )
 from planner.problem import PlanningProblem
+from planner.search import CutCheck
 
 TOP_BLOCKS = 8
 MIXED_ENTRY_FACTOR = 2.0  # chord multiplier for entering a mixed cluster on a coarse level
@@ -140,16 +141,20 @@ class HierarchyResult:
 
 @dataclass
 class ClusterProof:
-    """Start and goal in different components of the blocks not certified blocked, on a level.
+    """Start and goal in different components of the clusters, on ``clusters`` (what the
+    answer says they were: one level's blocks, or the blocks refined along the route).
 
-    ``border_deg`` holds the centre configurations of the blocked blocks on the border of the
-    start's component; ``walls`` the (joint, grid index) of the middle of every slab of blocks
-    of one joint's value, between start and goal, in which every block is blocked."""
+    ``border_deg`` holds the centre configurations of the blocked clusters on the border of
+    the start's component; ``walls`` the (joint, grid index) of the middle of every slab of
+    blocks of one joint's value, between start and goal, in which every block is blocked;
+    ``cut``, when set, the dense check of the moves out of the start's component that the
+    certificate refused, some of which pass: no path under the certificate, not proven."""
 
-    level: int
-    block_deg: float
+    clusters: str
     border_deg: np.ndarray
     walls: list[tuple[int, int]]
+    cut: CutCheck | None = None
+    check: str = ""  # which move check the proof holds under, for the answer
 
 
 class Hierarchy:
@@ -284,7 +289,7 @@ def _prove_separated(
         ]
         block_deg = float(h.grid.step_deg.max() * size)
         border_deg = centre.reshape(*ext, 3)[border]
-        result.proof = ClusterProof(level, block_deg, border_deg, walls)
+        result.proof = ClusterProof(f"{block_deg:g}° clusters", border_deg, walls)
         result.stats["proof_level"] = float(level)
         return True
     return False
@@ -339,15 +344,42 @@ def reroute(
     moves = action_moves(h.problem.actions, h.problem.joint2_sense)
     graph = CellGraph(h.grid, h.problem.robot, h.lazy, moves, ROUTE_ENTRY_FACTOR)
     size = h.grid.size
-    route = graph.route(start, goal, int(REROUTE_CELLS * size), int(REROUTE_WORK * size))
+    grid, checker = h.grid, h.checker
+
+    def dense(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return checker.move_is_clear(grid.to_deg(a), grid.to_deg(b))
+
+    route = graph.route(start, goal, int(REROUTE_CELLS * size), int(REROUTE_WORK * size), dense)
     result.refined = route.rounds
     result.stats.update(reroute_rounds=route.rounds, reroute_cells=route.cells)
     if route.length_mm is not None:
         result.stats["route_mm"] = route.length_mm
+    _prove_by_cells(h, route, result)
     if route.states is None:
         return None
     path, mixed = _solve_level(h, 0, route.states, start, goal, result)
     return None if path is None else _straighten(h, 0, path, mixed, start, goal, result)[0]
+
+
+def _prove_by_cells(h: Hierarchy, route: CellRoute, result: HierarchyResult) -> None:
+    """Set ``result.proof`` when the reroute left no route (planner.cells).
+
+    Every grid path of certified moves runs through touching cells, so no route proves that
+    there is no path under the certificate; with no move out of the start's cells that a
+    dense check passes, under either check. If a dense check passes some, a problem that
+    checks moves conservatively is answered that there is no path under that check, not
+    proven (as the exact search would); under the dense check only the exact search can tell.
+    """
+    separation, cut = route.separation, route.refused_cut
+    if separation is None or (cut is not None and cut.passed and h.problem.move_check == "dense"):
+        return
+    clusters = "clusters refined along the route"
+    if cut is not None and cut.passed:
+        result.proof = ClusterProof(clusters, separation.border_deg, [], cut)
+    else:
+        check = "" if cut is None else f", {h.problem.move_check} move check"
+        result.proof = ClusterProof(clusters, separation.border_deg, [], check=check)
+    result.stats["cell_proof"] = 1.0
 
 
 def _straighten(

@@ -3,6 +3,8 @@ collision map and its rerouting on clusters refined along the route."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -11,7 +13,7 @@ from hypothesis import strategies as st
 from planner import PlanningProblem, plan
 from planner.cells import CellGraph
 from planner.cmap import collision_map
-from planner.collision import CollisionChecker
+from planner.collision import CollisionChecker, edge_ok
 from planner.grid import JointGrid, action_moves, path_cost_mm
 from planner.hmdp import (
     ROUTE_ENTRY_FACTOR,
@@ -221,6 +223,78 @@ def test_the_clusters_prove_the_paper_sphere_has_no_path_without_the_exact_searc
     for joint, k in proof.walls:
         assert not np.take(free, k, axis=joint).any()
         assert min(start[joint], goal[joint]) < k < max(start[joint], goal[joint])
+
+
+@settings(max_examples=8, deadline=None, derandomize=True)
+@given(st.integers(0, 40), st.sampled_from(["conservative", "dense"]))
+def test_a_reroute_left_without_a_route_answers_as_the_exact_search_does(seed, check) -> None:
+    """On the 3° grid the certificate closes many random cells. Where the clusters refined
+    along the route leave no route, the HMDP answers without the exact search: no path, as
+    the exact search says, proven only where it is (a dense check of the moves the certificate
+    refused out of the start's clusters passes none); under the dense check a passing move
+    sends it to the exact search instead. The blocked clusters it names all collide."""
+    pb = replace(random_cell(seed).problem(3.0), move_check=check)
+    grid = JointGrid.for_robot(ROBOT, 3.0)
+    checker = CollisionChecker(ROBOT, pb.obstacles, pb.margin_mm)
+    start, goal = grid.nearest(pb.start_deg), grid.nearest(pb.goal_deg)
+    solved = solve_hmdp(pb, grid, checker, start, goal)
+    hier, exact = plan(pb, "hmdp"), plan(pb, "astar")
+    assert hier.feasible == exact.feasible
+    if "cell_proof" not in hier.stats:
+        return
+    proof = solved.proof
+    assert proof is not None and solved.path is None and "fallback" not in hier.stats
+    assert not exact.feasible and (exact.proven or not hier.proven)
+    if proof.cut is not None:  # some refused move passes densely: no path under the certificate
+        assert check == "conservative" and not hier.proven and proof.cut.passed > 0
+        assert "conservative move check" in hier.reason and "dense" in hier.reason
+    else:
+        assert hier.proven and "proven on clusters refined along the route" in hier.reason
+        assert len(proof.border_deg) and checker.clearance(proof.border_deg).max() < 0
+
+
+def test_cells_left_without_a_route_name_colliding_borders_and_refused_moves_out() -> None:
+    """The paper's sphere on the 3° grid, rerouted with no budget: no route is left; the
+    dropped cells the separation names collide at their centres, and its cut holds only
+    moves of the action set between clear states that the certificate refuses, each counted
+    by the dense check it was given."""
+    obstacle = Sphere("sphere", (0.0, 320.0, 1300.0), 400.0)
+    pb = PlanningProblem(
+        ROBOT, (obstacle,), 50.0, (0, 150, 210), (120, 30, 330), resolution_deg=3.0
+    )
+    grid = JointGrid.for_robot(ROBOT, 3.0)
+    checker = CollisionChecker(ROBOT, pb.obstacles, pb.margin_mm)
+    h = Hierarchy(pb, grid, checker)
+    graph = CellGraph(grid, ROBOT, h.lazy, action_moves(), ROUTE_ENTRY_FACTOR)
+    asked = []
+
+    def dense(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        asked.append(len(a))
+        return checker.move_is_clear(grid.to_deg(a), grid.to_deg(b))
+
+    route = graph.route(
+        grid.nearest(pb.start_deg), grid.nearest(pb.goal_deg), grid.size, 10**12, dense
+    )
+    sep, cut = route.separation, route.refused_cut
+    assert route.states is None and sep is not None and cut is not None
+    assert len(sep.border_deg) and checker.clearance(sep.border_deg).max() < 0
+    a, b = grid.to_deg(sep.cut_from), grid.to_deg(sep.cut_to)
+    step = sep.cut_to - sep.cut_from
+    assert len(step) and np.all(np.abs(step).max(axis=1) == 1)
+    ca, cb = checker.clearance(a), checker.clearance(b)
+    assert np.all(ca >= 0) and np.all(cb >= 0)
+    assert not edge_ok(ca, cb, checker.displacement_bound_mm(b - a)).any()
+    assert asked == [cut.total] and cut.passed == int(checker.move_is_clear(a, b).sum())
+
+
+def test_a_no_path_cell_is_answered_by_the_reroute_without_the_exact_search() -> None:
+    """random-23 on the 1° grid: neither descent finds a corridor, the coarse levels do not
+    separate start and goal, and the reroute leaves no route: the answer comes from the
+    cells, without the exact search's full map (0.2 s against its 0.7 s)."""
+    pb = random_cell(23).problem()
+    hier = plan(pb, "hmdp")
+    assert not hier.feasible and "cell_proof" in hier.stats and "fallback" not in hier.stats
+    assert "under the conservative move check" in hier.reason and hier.proven is False
 
 
 def test_a_corridor_that_closes_on_a_passable_scene_is_not_taken_for_a_proof() -> None:
