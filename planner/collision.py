@@ -202,8 +202,37 @@ def _box_penetration(a: np.ndarray, b: np.ndarray, half: np.ndarray) -> np.ndarr
     return np.maximum(u, w).max(axis=(-2, -1))
 
 
+@dataclass(frozen=True)
+class CylinderRows:
+    """Vertical cylinders, one per row: centres (N, 3), radii and half heights (N,), mm (one
+    search for segments against several cylinders at once)."""
+
+    centre_mm: np.ndarray
+    radius_mm: np.ndarray
+    half_height_mm: np.ndarray
+
+    @classmethod
+    def of(cls, cylinder: Cylinder, n: int) -> CylinderRows:
+        centre = np.broadcast_to(np.asarray(cylinder.center_mm, dtype=float), (n, 3))
+        return cls(centre, np.full(n, cylinder.radius_mm), np.full(n, cylinder.height_mm / 2.0))
+
+    @classmethod
+    def stack(cls, parts: list[CylinderRows]) -> CylinderRows:
+        return cls(
+            np.concatenate([c.centre_mm for c in parts]),
+            np.concatenate([c.radius_mm for c in parts]),
+            np.concatenate([c.half_height_mm for c in parts]),
+        )
+
+    def take(self, rows: np.ndarray) -> CylinderRows:
+        return CylinderRows(self.centre_mm[rows], self.radius_mm[rows], self.half_height_mm[rows])
+
+
 def segment_cylinder_distance(
-    cylinder: Cylinder, p0: np.ndarray, seg: np.ndarray, tolerance_mm: float = CYLINDER_TOL_MM
+    cylinder: Cylinder | CylinderRows,
+    p0: np.ndarray,
+    seg: np.ndarray,
+    tolerance_mm: float = CYLINDER_TOL_MM,
 ) -> np.ndarray:
     """Signed distance (mm) from segments p0 + t·seg, t in [0, 1] (N, 3), to a vertical
     cylinder: a certified lower bound within ``tolerance_mm`` of the true minimum.
@@ -218,12 +247,17 @@ def segment_cylinder_distance(
     the midpoint (the bracket halves at least that often) and the step before it at the
     tangents' crossing (fast at a kink), and keeps the side whose slope changes sign, until
     U − L ≤ ``tolerance_mm``; as |g| ≤ |seg|, U − L ≤ |seg|·(b − a), which
-    ``CYLINDER_STEPS`` steps bring below 2^-40 |seg|. Returns L.
+    ``CYLINDER_STEPS`` steps bring below 2^-40 |seg|. Returns L. ``cylinder`` may be one per
+    segment (``CylinderRows``).
     """
+    if isinstance(cylinder, Cylinder):
+        cylinder = CylinderRows.of(cylinder, len(p0))
     t_all = _cylinder_knots(cylinder, p0, seg)  # (N, K), sorted, from 0 to 1
     n, k = t_all.shape
     points = (p0[:, None, :] + t_all[..., None] * seg[:, None, :]).reshape(-1, 3)
-    f_all, g_all = _cylinder_distance_and_slope(cylinder, points, np.repeat(seg, k, axis=0))
+    f_all, g_all = _cylinder_distance_and_slope(
+        _repeat_rows(cylinder, k), points, np.repeat(seg, k, axis=0)
+    )
     f_all, g_all = f_all.reshape(n, k), g_all.reshape(n, k)
     rising = g_all > 0.0
     first = np.argmax(rising, axis=1)  # the first point where f rises: the minimum is before it
@@ -260,7 +294,7 @@ def segment_cylinder_distance(
         else:  # the root of the slope's secant (regula falsi, Illinois against stagnation)
             t = (a * wb - b * wa) / (wb - wa)
         fm, gm = _cylinder_distance_and_slope(
-            cylinder, p0[rows] + t[:, None] * seg[rows], seg[rows]
+            cylinder.take(rows), p0[rows] + t[:, None] * seg[rows], seg[rows]
         )
         upper = np.minimum(upper, fm)
         right = gm > 0.0
@@ -274,33 +308,41 @@ def segment_cylinder_distance(
     return out
 
 
-def _cylinder_knots(cylinder: Cylinder, p0: np.ndarray, seg: np.ndarray) -> np.ndarray:
+def _repeat_rows(cylinders: CylinderRows, k: int) -> CylinderRows:
+    return CylinderRows(
+        np.repeat(cylinders.centre_mm, k, axis=0),
+        np.repeat(cylinders.radius_mm, k),
+        np.repeat(cylinders.half_height_mm, k),
+    )
+
+
+def _cylinder_knots(cylinder: CylinderRows, p0: np.ndarray, seg: np.ndarray) -> np.ndarray:
     """Per segment (N, 5), sorted in [0, 1]: its ends, its point nearest the axis and its
     crossings of the two cap planes (the pieces of f between them are one closed form each), so
     the first bracket of the search is already tight (a side's minimum is one of them)."""
-    d0 = p0 - np.asarray(cylinder.center_mm, dtype=float)
+    d0 = p0 - cylinder.centre_mm
     flat = seg[:, 0] ** 2 + seg[:, 1] ** 2
     level = np.abs(seg[:, 2]) < FLAT_MM
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):  # clipped to [0, 1]
         axis = np.where(flat > 0.0, -(d0[:, 0] * seg[:, 0] + d0[:, 1] * seg[:, 1]) / flat, 0.0)
         caps = [
             np.where(level, 0.0, (z - d0[:, 2]) / seg[:, 2])
-            for z in (-cylinder.height_mm / 2.0, cylinder.height_mm / 2.0)
+            for z in (-cylinder.half_height_mm, cylinder.half_height_mm)
         ]
     ends = np.zeros(len(p0)), np.ones(len(p0))
     return np.sort(np.clip(np.stack([*ends, axis, *caps], axis=-1), 0.0, 1.0), axis=-1)
 
 
 def _cylinder_distance_and_slope(
-    cylinder: Cylinder, p_mm: np.ndarray, direction: np.ndarray
+    cylinder: CylinderRows, p_mm: np.ndarray, direction: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The cylinder's signed distance at points p (N, 3) and its slope along ``direction``
+    """The cylinders' signed distance at points p (N, 3) and its slope along ``direction``
     (N, 3): the gradient's projection where f is smooth, one active piece's at a kink (a
     subgradient: the tangent never rises above the convex f)."""
-    d = p_mm - np.asarray(cylinder.center_mm, dtype=float)
+    d = p_mm - cylinder.centre_mm
     r = np.hypot(d[:, 0], d[:, 1])
     qr = r - cylinder.radius_mm
-    qz = np.abs(d[:, 2]) - cylinder.height_mm / 2.0
+    qz = np.abs(d[:, 2]) - cylinder.half_height_mm
     with np.errstate(divide="ignore", invalid="ignore"):
         slope_r = np.where(
             r > 0.0, (d[:, 0] * direction[:, 0] + d[:, 1] * direction[:, 1]) / r, 0.0
@@ -351,6 +393,18 @@ class Bounds:
 
 
 Core = tuple[np.ndarray, np.ndarray | None, float] | Bounds
+
+
+@dataclass(frozen=True)
+class _CylinderSearch:
+    """One pair's segments still to search against its cylinder: column, rows, segments."""
+
+    col: int
+    rows: np.ndarray
+    p0: np.ndarray
+    seg: np.ndarray
+    cylinders: CylinderRows
+    radius_mm: float
 
 
 @dataclass(frozen=True)
@@ -470,6 +524,7 @@ class CollisionChecker:
         first = cores[0]
         n_rows = len(first.centre_mm if isinstance(first, Bounds) else first[0])
         out = np.empty((n_rows, len(pairs)))
+        searches: list[_CylinderSearch] = []  # the cylinder pairs' searches, run as one
         is_box = np.array([isinstance(self.obstacles[k], Box) for k in pairs % n_obs], dtype=bool)
         links = pairs // n_obs
         for link in np.unique(links):
@@ -480,13 +535,60 @@ class CollisionChecker:
                 below = None if refine_below_mm is None else refine_below_mm[:, boxed]
                 out[:, boxed] = self._boxes_clearance(cores[link], pairs[boxed] % n_obs, below)
             for col in np.flatnonzero((links == link) & ~boxed):
-                want = slice(None) if needed is None else np.flatnonzero(needed[:, col])
+                want = np.arange(n_rows) if needed is None else np.flatnonzero(needed[:, col])
                 below = None if refine_below_mm is None else refine_below_mm[want, col]
                 out[:, col] = np.inf
+                core, obstacle = cores[link], self.obstacles[int(pairs[col]) % n_obs]
+                if (
+                    isinstance(obstacle, Cylinder)
+                    and not isinstance(core, Bounds)
+                    and core[1] is not None
+                ):
+                    searches.append(self._cylinder_bound(out, col, core, obstacle, want, below))
+                    continue
                 out[want, col] = self.core_clearance(
                     cores, int(pairs[col]), want, refine_below_mm=below
                 )
+        self._search_cylinders(out, searches)
         return out
+
+    def _cylinder_bound(
+        self,
+        out: np.ndarray,
+        col: int,
+        core: tuple[np.ndarray, np.ndarray | None, float],
+        cylinder: Cylinder,
+        rows: np.ndarray,
+        refine_below_mm: np.ndarray | None,
+    ) -> _CylinderSearch:
+        """``core_clearance`` of a segment core and a cylinder, but for the search: out[rows,
+        col] gets the midpoint bound, and the rows it is too low for are returned to search."""
+        p0, p1, radius = core
+        assert p1 is not None
+        a, seg = p0[rows], p1[rows] - p0[rows]
+        bound = point_signed_distance(cylinder, a + 0.5 * seg) - 0.5 * np.linalg.norm(seg, axis=-1)
+        below: float | np.ndarray = REFINE_BELOW_MM
+        if refine_below_mm is not None:
+            below = np.minimum(below, refine_below_mm + radius + self.margin_mm)
+        out[rows, col] = bound - radius - self.margin_mm
+        near = np.flatnonzero(bound < below)
+        return _CylinderSearch(
+            col, rows[near], a[near], seg[near], CylinderRows.of(cylinder, len(near)), radius
+        )
+
+    def _search_cylinders(self, out: np.ndarray, searches: list[_CylinderSearch]) -> None:
+        """Run the segment-cylinder searches of several pairs as one (``out`` in place)."""
+        searches = [c for c in searches if len(c.rows)]
+        if not searches:
+            return
+        d = segment_cylinder_distance(
+            CylinderRows.stack([c.cylinders for c in searches]),
+            np.concatenate([c.p0 for c in searches]),
+            np.concatenate([c.seg for c in searches]),
+        )
+        at = np.cumsum([0] + [len(c.rows) for c in searches])
+        for k, c in enumerate(searches):
+            out[c.rows, c.col] = d[at[k] : at[k + 1]] - c.radius_mm - self.margin_mm
 
     def _boxes_clearance(
         self, core: Core, boxes: np.ndarray, refine_below_mm: np.ndarray | None = None
