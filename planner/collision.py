@@ -233,9 +233,12 @@ def segment_cylinder_distance(
     p0: np.ndarray,
     seg: np.ndarray,
     tolerance_mm: float = CYLINDER_TOL_MM,
+    decisions_mm: np.ndarray | None = None,
 ) -> np.ndarray:
     """Signed distance (mm) from segments p0 + t·seg, t in [0, 1] (N, 3), to a vertical
-    cylinder: a certified lower bound within ``tolerance_mm`` of the true minimum.
+    cylinder: a certified lower bound within ``tolerance_mm`` of the true minimum, or, with
+    ``decisions_mm`` (N, T), one that is on the same side of each threshold of its row as the
+    true value (≥ it or below it), whichever comes first.
 
     The signed distance f(t) of a convex body is convex along a segment, and its slope g
     (``_cylinder_distance_and_slope``, a subgradient where f has a kink) bounds it from below
@@ -274,6 +277,9 @@ def segment_cylinder_distance(
         cross = (fb - fa + ga * a - gb * b) / (ga - gb)  # where the two tangents cross
         lower = fa + ga * (cross - a)
         done = upper - lower <= tolerance_mm
+        if decisions_mm is not None:  # L decides as the true value does: no threshold in (L, U]
+            at = decisions_mm[rows]
+            done |= ~np.any((lower[:, None] < at) & (at <= upper[:, None]), axis=1)
         fresh = done & ~finished
         out[rows[fresh]] = lower[fresh]
         finished |= done
@@ -405,6 +411,7 @@ class _CylinderSearch:
     seg: np.ndarray
     cylinders: CylinderRows
     radius_mm: float
+    decisions_mm: np.ndarray | None = None  # (rows, T) thresholds on the distance
 
 
 @dataclass(frozen=True)
@@ -512,13 +519,17 @@ class CollisionChecker:
         pairs: np.ndarray,
         needed: np.ndarray | None = None,
         refine_below_mm: np.ndarray | None = None,
+        decisions_mm: np.ndarray | None = None,
     ) -> np.ndarray:
         """Clearances (mm) of several pairs (indices into ``pairs``) from precomputed
         ``cores``, shape (rows, len(pairs)): ``core_clearance`` of each, with the boxes of one
         link measured at once (``boxes_segment_distance``) in batches of at most
         BATCH_BOXES_BELOW rows. ``needed`` (rows, len(pairs)): the entries wanted; a pair
         measured on its own is measured there only (+inf elsewhere). ``refine_below_mm``
-        (rows, len(pairs)): ``core_clearance``'s, per entry (default: its own)."""
+        (rows, len(pairs)): ``core_clearance``'s, per entry (default: its own). With
+        ``decisions_mm`` (rows, len(pairs), T), a cylinder's search stops as soon as its lower
+        bound is on the same side of each of its entry's T thresholds as the true clearance
+        (``segment_cylinder_distance``): values that decide those, not exact ones."""
         pairs = np.asarray(pairs, dtype=int)
         n_obs = len(self.obstacles)
         first = cores[0]
@@ -541,10 +552,11 @@ class CollisionChecker:
                 core, obstacle = cores[link], self.obstacles[int(pairs[col]) % n_obs]
                 if (
                     isinstance(obstacle, Cylinder)
-                    and not isinstance(core, Bounds)
+                    and isinstance(core, tuple)
                     and core[1] is not None
                 ):
-                    searches.append(self._cylinder_bound(out, col, core, obstacle, want, below))
+                    at = None if decisions_mm is None else decisions_mm[want, col]
+                    searches.append(self._cylinder_bound(out, col, core, obstacle, want, below, at))
                     continue
                 out[want, col] = self.core_clearance(
                     cores, int(pairs[col]), want, refine_below_mm=below
@@ -560,9 +572,11 @@ class CollisionChecker:
         cylinder: Cylinder,
         rows: np.ndarray,
         refine_below_mm: np.ndarray | None,
+        decisions_mm: np.ndarray | None,
     ) -> _CylinderSearch:
         """``core_clearance`` of a segment core and a cylinder, but for the search: out[rows,
-        col] gets the midpoint bound, and the rows it is too low for are returned to search."""
+        col] gets the midpoint bound, and the rows it is too low for are returned to search
+        (with their thresholds, if any)."""
         p0, p1, radius = core
         assert p1 is not None
         a, seg = p0[rows], p1[rows] - p0[rows]
@@ -572,19 +586,26 @@ class CollisionChecker:
             below = np.minimum(below, refine_below_mm + radius + self.margin_mm)
         out[rows, col] = bound - radius - self.margin_mm
         near = np.flatnonzero(bound < below)
-        return _CylinderSearch(
-            col, rows[near], a[near], seg[near], CylinderRows.of(cylinder, len(near)), radius
-        )
+        at = None
+        if decisions_mm is not None:  # the thresholds on the distance, not the clearance
+            at = decisions_mm[near] + radius + self.margin_mm
+        cylinders = CylinderRows.of(cylinder, len(near))
+        return _CylinderSearch(col, rows[near], a[near], seg[near], cylinders, radius, at)
 
     def _search_cylinders(self, out: np.ndarray, searches: list[_CylinderSearch]) -> None:
         """Run the segment-cylinder searches of several pairs as one (``out`` in place)."""
         searches = [c for c in searches if len(c.rows)]
         if not searches:
             return
+        thresholds = [c.decisions_mm for c in searches]
+        decisions = None
+        if all(t is not None for t in thresholds):
+            decisions = np.concatenate(thresholds)  # type: ignore[arg-type]
         d = segment_cylinder_distance(
             CylinderRows.stack([c.cylinders for c in searches]),
             np.concatenate([c.p0 for c in searches]),
             np.concatenate([c.seg for c in searches]),
+            decisions_mm=decisions,
         )
         at = np.cumsum([0] + [len(c.rows) for c in searches])
         for k, c in enumerate(searches):

@@ -201,8 +201,11 @@ class LazyMap:
             r = half_rad[live] @ self._lipschitz[u + asked].T
             # a pair whose cheap lower bound is at least far + r is far either way: that
             # bound will do (as planner.cmap)
+            # the thresholds below on c: a cylinder's search may stop where it decides them
+            decisions = np.stack([-TOL_MM - r, self._far_mm + r, self.move_bound_mm / 2 + r], -1)
+            decisions = np.concatenate([decisions, np.zeros((*r.shape, 1))], axis=-1)
             c = self.checker.core_clearances(
-                cores, self._index[u + asked], pending, self._far_mm + r
+                cores, self._index[u + asked], pending, self._far_mm + r, decisions
             )
             hit = pending & (c + r < -TOL_MM)
             done = hit | (pending & (c - r >= self._far_mm))

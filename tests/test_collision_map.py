@@ -14,6 +14,7 @@ from planner.cmap import add_obstacle, cache_key, clear_cache, collision_map
 from planner.collision import (
     CYLINDER_TOL_MM,
     CollisionChecker,
+    CylinderRows,
     edge_ok,
     point_signed_distance,
     segment_box_distance,
@@ -155,6 +156,38 @@ def test_cylinder_distance_matches_a_dense_reference(centre, radius, height, end
     sampled, spacing = dense_segment_distance(cylinder, p0, p1)
     assert np.all(got <= sampled + 1e-9)  # a lower bound: never above any point of the segment
     assert np.all(got >= sampled - spacing - CYLINDER_TOL_MM - 1e-9)  # and within tolerance
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    st.tuples(*[st.floats(-2000, 2000)] * 3),
+    st.floats(1, 800),
+    st.floats(1, 2000),
+    st.lists(segment_ends, min_size=1, max_size=8),
+    st.lists(st.floats(-500, 1500), min_size=1, max_size=4),
+)
+def test_a_cylinder_search_stopped_at_its_decisions_decides_them_as_the_exact_one(
+    centre, radius, height, ends, thresholds
+) -> None:
+    """Several cylinders at once (one per row) and thresholds per row: the search may stop
+    early, but its lower bound is on the same side of every threshold as the exact search's
+    value (up to that one's tolerance), and never above it."""
+    p0 = np.array([e[0] for e in ends], dtype=float)
+    p1 = np.array([e[1] for e in ends], dtype=float)
+    n = len(p0)
+    radii = radius * np.linspace(0.5, 1.5, n)
+    cylinders = CylinderRows(np.tile(np.array(centre), (n, 1)), radii, np.full(n, height / 2.0))
+    at = np.tile(np.array(thresholds), (n, 1))
+    fast = segment_cylinder_distance(cylinders, p0, p1 - p0, decisions_mm=at)
+    exact = np.array(
+        [
+            segment_cylinder_distance(Cylinder("c", centre, r, height), a[None], (b - a)[None])[0]
+            for r, a, b in zip(radii, p0, p1, strict=True)
+        ]
+    )
+    assert np.all(fast <= exact + CYLINDER_TOL_MM + 1e-9)
+    settled = np.abs(exact[:, None] - at) > CYLINDER_TOL_MM + 1e-9  # not within the tolerance
+    assert np.array_equal((fast[:, None] >= at)[settled], (exact[:, None] >= at)[settled])
 
 
 def test_cylinder_distance_by_hand_through_along_the_axis_and_past_the_rim() -> None:
