@@ -36,7 +36,7 @@ from __future__ import annotations
 import numpy as np
 
 from planner.cmap import TOL_MM
-from planner.collision import CollisionChecker
+from planner.collision import CollisionChecker, is_exact
 from planner.grid import JointGrid
 from planner.obstacles import Obstacle
 
@@ -87,6 +87,7 @@ class LazyMap:
         where = {obs: k for k, obs in enumerate(checker.obstacles)}
         self._index = np.array([link * n_obs + where[obs] for link, obs in self._pairs], dtype=int)
         self._lipschitz = checker.pair_lipschitz_mm_per_rad[self._index]
+        self._searched = np.array([not is_exact(obs) for _, obs in self._pairs], dtype=bool)
         self.n_pairs = len(self._pairs)
         for lv in self._levels.values():
             lv.grow(self.n_pairs)
@@ -201,9 +202,10 @@ class LazyMap:
             r = half_rad[live] @ self._lipschitz[u + asked].T
             # a pair whose cheap lower bound is at least far + r is far either way: that
             # bound will do (as planner.cmap)
-            # the thresholds below on c: a cylinder's search may stop where it decides them
-            decisions = np.stack([-TOL_MM - r, self._far_mm + r, self.move_bound_mm / 2 + r], -1)
-            decisions = np.concatenate([decisions, np.zeros((*r.shape, 1))], axis=-1)
+            decisions = None  # the thresholds below on c: a cylinder's search may stop there
+            if self._searched[u + asked].any():
+                edges = (-TOL_MM - r, self._far_mm + r, self.move_bound_mm / 2 + r, 0.0 * r)
+                decisions = np.stack(edges, axis=-1)
             c = self.checker.core_clearances(
                 cores, self._index[u + asked], pending, self._far_mm + r, decisions
             )
