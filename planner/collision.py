@@ -546,7 +546,7 @@ class CollisionChecker:
                 below = None if refine_below_mm is None else refine_below_mm[:, boxed]
                 out[:, boxed] = self._boxes_clearance(cores[link], pairs[boxed] % n_obs, below)
             for col in np.flatnonzero((links == link) & ~boxed):
-                want = np.arange(n_rows) if needed is None else np.flatnonzero(needed[:, col])
+                want = slice(None) if needed is None else np.flatnonzero(needed[:, col])
                 below = None if refine_below_mm is None else refine_below_mm[want, col]
                 out[:, col] = np.inf
                 core, obstacle = cores[link], self.obstacles[int(pairs[col]) % n_obs]
@@ -556,7 +556,8 @@ class CollisionChecker:
                     and core[1] is not None
                 ):
                     at = None if decisions_mm is None else decisions_mm[want, col]
-                    searches.append(self._cylinder_bound(out, col, core, obstacle, want, below, at))
+                    rows = np.arange(n_rows) if needed is None else want
+                    searches.append(self._cylinder_bound(out, col, core, obstacle, rows, below, at))
                     continue
                 out[want, col] = self.core_clearance(
                     cores, int(pairs[col]), want, refine_below_mm=below
