@@ -14,8 +14,9 @@ follows the route: where an obstacle closes it, the blocks there shrink until th
 elsewhere, so the work grows with the passages tried, not with the grid.
 
 Every path of certified grid moves runs through touching blocks of any such partition, so no
-route between the start's and the goal's block means there is no path; the HMDP still leaves
-that verdict to the exact search, which explains it.
+route between the start's and the goal's block means there is no path under the certificate;
+the route then says what the start's blocks touch (``CellSeparation``: the dropped blocks on
+their border, the moves out of them that the certificate refused), for the HMDP's answer.
 """
 
 from __future__ import annotations

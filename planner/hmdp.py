@@ -74,13 +74,17 @@ component's border name what blocks it (``HierarchyResult.proof``).
 Rerouting. If the second descent fails too, the route is searched again on clusters of mixed
 sizes, split only where the route runs (``reroute``, planner.cells): the work follows the
 passages the route tries, not the grid. Its route's states are solved at level 0 and
-straightened. Past a budget (``REROUTE_CELLS`` and ``REROUTE_WORK``, fractions of the grid's
-states), or when the clusters leave no route, the planner falls back to the exact search
-(planner.search), which finds the path or proves and explains that there is none
-(``stats["fallback"]``): the HMDP's answers about feasibility are the proof's or the exact
-search's, and its extra work is bounded. The exact search then starts its cost bound at the
-last route's length through the clusters' centres (``stats["route_mm"]``) where that is above
-its own start: the rounds below it would rarely end the search.
+straightened. When the clusters leave no route, there is no path under the move certificate
+(every certified grid path runs through touching clusters): the moves out of the start's
+clusters that the certificate refused are checked densely, and the answer is "no path",
+proven if none passes, else not proven (no path under the conservative check; under the dense
+check the exact search decides) (``_prove_by_cells``, ``stats["cell_proof"]``). Past a budget
+(``REROUTE_CELLS`` and ``REROUTE_WORK``, fractions of the grid's states) the planner falls
+back to the exact search (planner.search), which finds the path or proves and explains that
+there is none (``stats["fallback"]``): the HMDP's answers about feasibility are its proofs' or
+the exact search's, and its extra work is bounded. The exact search then starts its cost
+bound at the last route's length through the clusters' centres (``stats["route_mm"]``) where
+that is above its own start: the rounds below it would rarely end the search.
 """
 
 from __future__ import annotations
