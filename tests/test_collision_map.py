@@ -141,13 +141,17 @@ def test_closed_form_box_distance_matches_a_dense_reference(centre, size, ends) 
     assert np.allclose(segment_box_distance(p0 - np.array(centre), p1 - p0, halves), got)
 
 
-@settings(max_examples=150, deadline=None)
-@given(
+# a cylinder (centre, radius, height, mm) and segments (their ends) to measure against it
+CYLINDER_CASE = (
     st.tuples(*[st.floats(-2000, 2000)] * 3),
     st.floats(1, 800),
     st.floats(1, 2000),
     st.lists(segment_ends, min_size=1, max_size=8),
 )
+
+
+@settings(max_examples=150, deadline=None)
+@given(*CYLINDER_CASE)
 def test_cylinder_distance_matches_a_dense_reference(centre, radius, height, ends) -> None:
     cylinder = Cylinder("c", centre, radius, height)
     p0 = np.array([e[0] for e in ends], dtype=float)
@@ -159,13 +163,7 @@ def test_cylinder_distance_matches_a_dense_reference(centre, radius, height, end
 
 
 @settings(max_examples=100, deadline=None)
-@given(
-    st.tuples(*[st.floats(-2000, 2000)] * 3),
-    st.floats(1, 800),
-    st.floats(1, 2000),
-    st.lists(segment_ends, min_size=1, max_size=8),
-    st.lists(st.floats(-500, 1500), min_size=1, max_size=4),
-)
+@given(*CYLINDER_CASE, st.lists(st.floats(-500, 1500), min_size=1, max_size=4))
 def test_a_cylinder_search_stopped_at_its_decisions_decides_them_as_the_exact_one(
     centre, radius, height, ends, thresholds
 ) -> None:

@@ -7,7 +7,7 @@ from collections.abc import Iterator
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 import drivers
@@ -72,9 +72,12 @@ def test_a_command_not_after_the_previous_one_is_refused() -> None:
     st.floats(0.001, 0.1),
 )
 def test_check_refuses_exactly_the_commands_over_a_limit(frac: list[float], dt_s: float) -> None:
-    """Offset by frac × (max step in dt): passes iff every |frac| ≤ tolerance and limits hold."""
+    """Offset by frac × (max step in dt): passes iff every |frac| ≤ tolerance and limits hold.
+    A |frac| within 1e-9 of the speed tolerance is left out: there the guard's speed (the
+    step over dt) may round to either side of it (hypothesis found 1.05 at dt 0.078125 s)."""
     q = START + np.asarray(frac) * V_MAX * dt_s
     g = guard()
+    assume(np.all(np.abs(np.abs(np.asarray(frac)) - g.speed_tolerance) > 1e-9))
     tol = g.limit_tolerance_rad
     within_limits = np.all(q >= ROBOT.lower_rad - tol) and np.all(q <= ROBOT.upper_rad + tol)
     slow_enough = np.all(np.abs(frac) <= g.speed_tolerance)
