@@ -33,7 +33,7 @@ from planner.collision import edge_ok
 from planner.grid import JointGrid, index_box, predecessor_chain
 from planner.kinematics import Palletizer
 from planner.lazymap import LazyMap
-from planner.search import CutCheck
+from planner.search import CutCheck, check_cut
 
 KIDS = np.array(list(itertools.product((0, 1), repeat=3)))
 
@@ -117,7 +117,8 @@ class CellGraph:
 
         When no route is left, ``separation`` says why, and ``dense`` (grid states a, b
         (M, 3) → whether each move a → b passes a dense check), if given, checks the moves
-        out of the start's cells that the certificate refused (``refused_cut``)."""
+        out of the start's cells that the certificate refused (``refused_cut``, in batches
+        until one passes: ``planner.search.check_cut``)."""
         work, rounds, length = 0, 0, None
         while work <= max_work:
             rounds += 1
@@ -128,8 +129,7 @@ class CellGraph:
                 separation = self._separation(start)
                 cut = None
                 if dense is not None and len(separation.cut_from):
-                    passed = int(dense(separation.cut_from, separation.cut_to).sum())
-                    cut = CutCheck(passed, len(separation.cut_from), len(separation.cut_from))
+                    cut = check_cut(dense, separation.cut_from, separation.cut_to)
                 return CellRoute(None, rounds, cells, length, separation, cut)
             length = float(np.linalg.norm(np.diff(self.ee[path], axis=0), axis=1).sum())
             if cells > max_cells:

@@ -39,6 +39,7 @@ moves out of the region the start reaches, in batches, until one passes.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -326,11 +327,23 @@ def dense_cut_moves(problem: PlanningProblem, region: np.ndarray) -> CutCheck:
         offsets.append(np.broadcast_to(off, out.shape))
     a, off = np.concatenate(starts), np.concatenate(offsets)
     grid = cmap.grid
+
+    def passes(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return cmap.checker.move_is_clear(grid.to_deg(a), grid.to_deg(b))
+
+    return check_cut(passes, a, a + off)
+
+
+def check_cut(
+    passes: Callable[[np.ndarray, np.ndarray], np.ndarray], a: np.ndarray, b: np.ndarray
+) -> CutCheck:
+    """The moves a → b (M, 3, grid states) that the certificate rejected out of a region,
+    checked by ``passes`` (whether each move passes a dense check) in batches of
+    ``DENSE_BATCH`` until a batch has one that passes."""
     passed = checked = 0
     while checked < len(a) and not passed:
         batch = slice(checked, checked + DENSE_BATCH)
-        ends = grid.to_deg(a[batch]), grid.to_deg(a[batch] + off[batch])
-        passed += int(np.sum(cmap.checker.move_is_clear(*ends)))
+        passed += int(np.sum(passes(a[batch], b[batch])))
         checked = min(len(a), checked + DENSE_BATCH)
     return CutCheck(passed, checked, len(a))
 

@@ -256,8 +256,8 @@ def test_a_reroute_left_without_a_route_answers_as_the_exact_search_does(seed, c
 def test_cells_left_without_a_route_name_colliding_borders_and_refused_moves_out() -> None:
     """The paper's sphere on the 3° grid, rerouted with no budget: no route is left; the
     dropped cells the separation names collide at their centres, and its cut holds only
-    moves of the action set between clear states that the certificate refuses, each counted
-    by the dense check it was given."""
+    moves of the action set between clear states that the certificate refuses, counted by
+    the dense check it was given (in batches, until one has a move that passes)."""
     obstacle = Sphere("sphere", (0.0, 320.0, 1300.0), 400.0)
     pb = PlanningProblem(
         ROBOT, (obstacle,), 50.0, (0, 150, 210), (120, 30, 330), resolution_deg=3.0
@@ -284,7 +284,8 @@ def test_cells_left_without_a_route_name_colliding_borders_and_refused_moves_out
     ca, cb = checker.clearance(a), checker.clearance(b)
     assert np.all(ca >= 0) and np.all(cb >= 0)
     assert not edge_ok(ca, cb, checker.displacement_bound_mm(b - a)).any()
-    assert asked == [cut.total] and cut.passed == int(checker.move_is_clear(a, b).sum())
+    assert sum(asked) == cut.checked and cut.total == len(a)  # checked in batches
+    assert cut.passed == int(checker.move_is_clear(a[: cut.checked], b[: cut.checked]).sum())
 
 
 def test_a_no_path_cell_is_answered_by_the_reroute_without_the_exact_search() -> None:
