@@ -107,17 +107,16 @@ def segment_signed_distance(
     p0 = np.asarray(p0, dtype=float)
     p1 = np.asarray(p1, dtype=float)
     seg = p1 - p0
-    length = np.linalg.norm(seg, axis=-1)
     if isinstance(obstacle, Sphere):
         c = np.asarray(obstacle.center_mm, dtype=float)
         denom = np.maximum(np.sum(seg * seg, axis=-1), 1e-12)
         t = np.clip(np.sum((c - p0) * seg, axis=-1) / denom, 0.0, 1.0)
         return point_signed_distance(obstacle, p0 + t[..., None] * seg)
 
-    # 1-Lipschitz lower bound from the midpoint; refine only where it is small enough to matter.
-    lead = length.shape
-    p0, seg, length = p0.reshape(-1, 3), seg.reshape(-1, 3), length.reshape(-1)
-    out = point_signed_distance(obstacle, p0 + 0.5 * seg) - 0.5 * length
+    # refine the midpoint bound only where it is small enough to matter
+    lead = seg.shape[:-1]
+    p0, seg = p0.reshape(-1, 3), seg.reshape(-1, 3)
+    out = _midpoint_bound(obstacle, p0, seg)
     near = out < np.reshape(refine_below_mm, (-1,))
     if near.any() and isinstance(obstacle, Box):
         centre, half = np.asarray(obstacle.center_mm), np.asarray(obstacle.size_mm) / 2.0
@@ -125,6 +124,12 @@ def segment_signed_distance(
     elif near.any() and isinstance(obstacle, Cylinder):
         out[near] = segment_cylinder_distance(obstacle, p0[near], seg[near], tolerance_mm)
     return out.reshape(lead)
+
+
+def _midpoint_bound(obstacle: Obstacle, p0: np.ndarray, seg: np.ndarray) -> np.ndarray:
+    """A lower bound (mm) of the signed distance from segments p0 + t·seg (N, 3): the distance
+    at the midpoint less half the length (the distance is 1-Lipschitz)."""
+    return point_signed_distance(obstacle, p0 + 0.5 * seg) - 0.5 * np.linalg.norm(seg, axis=-1)
 
 
 def is_exact(obstacle: Obstacle) -> bool:
@@ -581,10 +586,8 @@ class CollisionChecker:
         p0, p1, radius = core
         assert p1 is not None
         a, seg = p0[rows], p1[rows] - p0[rows]
-        bound = point_signed_distance(cylinder, a + 0.5 * seg) - 0.5 * np.linalg.norm(seg, axis=-1)
-        below: float | np.ndarray = REFINE_BELOW_MM
-        if refine_below_mm is not None:
-            below = np.minimum(below, refine_below_mm + radius + self.margin_mm)
+        bound = _midpoint_bound(cylinder, a, seg)
+        below = self._refine_distance_mm(refine_below_mm, radius)
         out[rows, col] = bound - radius - self.margin_mm
         near = np.flatnonzero(bound < below)
         at = None
@@ -623,11 +626,19 @@ class CollisionChecker:
             gap = np.abs(centres[None] - core.centre_mm[:, None]) - core.half_mm[:, None]
             return _box_distance(gap - halves[None]) - self.margin_mm
         p0, p1, radius = core
-        below: float | np.ndarray = REFINE_BELOW_MM
-        if refine_below_mm is not None:
-            below = np.minimum(below, refine_below_mm + radius + self.margin_mm)
-        d = boxes_segment_distance(centres, halves, p0, p1, below)
+        d = boxes_segment_distance(
+            centres, halves, p0, p1, self._refine_distance_mm(refine_below_mm, radius)
+        )
         return d - radius - self.margin_mm
+
+    def _refine_distance_mm(
+        self, refine_below_mm: float | np.ndarray | None, radius_mm: float
+    ) -> float | np.ndarray:
+        """The segment distance below which a cheap bound is refined: REFINE_BELOW_MM, or less
+        where a clearance of ``refine_below_mm`` (a link of ``radius_mm``) is all that is asked."""
+        if refine_below_mm is None:
+            return REFINE_BELOW_MM
+        return np.minimum(REFINE_BELOW_MM, np.asarray(refine_below_mm) + radius_mm + self.margin_mm)
 
     def core_clearance(
         self,
@@ -650,9 +661,7 @@ class CollisionChecker:
         if p1 is None:
             d = point_signed_distance(obs, p0[rows])
         else:
-            below = REFINE_BELOW_MM
-            if refine_below_mm is not None:
-                below = np.minimum(below, np.asarray(refine_below_mm) + radius + self.margin_mm)
+            below = self._refine_distance_mm(refine_below_mm, radius)
             d = segment_signed_distance(obs, p0[rows], p1[rows], tolerance_mm, below)
         return d - radius - self.margin_mm
 

@@ -200,9 +200,10 @@ class LazyMap:
             asked = np.flatnonzero(pending.any(axis=0))
             pending = pending[:, asked]
             r = half_rad[live] @ self._lipschitz[u + asked].T
-            # a pair whose cheap lower bound is at least far + r is far either way: that
-            # bound will do (as planner.cmap)
-            decisions = None  # the thresholds below on c: a cylinder's search may stop there
+            # a pair whose cheap lower bound is at least far + r is far either way: that bound
+            # will do (as planner.cmap); a cylinder's search may stop where it decides the
+            # thresholds below on c (hit, far, free, centre hit)
+            decisions = None
             if self._searched[u + asked].any():
                 edges = (-TOL_MM - r, self._far_mm + r, self.move_bound_mm / 2 + r, 0.0 * r)
                 decisions = np.stack(edges, axis=-1)
