@@ -110,7 +110,7 @@ from planner.mdp import (
     solve_sparse,
 )
 from planner.problem import PlanningProblem
-from planner.search import CutCheck
+from planner.search import CutCheck, dense_check
 
 TOP_BLOCKS = 8
 MIXED_ENTRY_FACTOR = 2.0  # chord multiplier for entering a mixed cluster on a coarse level
@@ -348,11 +348,7 @@ def reroute(
     moves = action_moves(h.problem.actions, h.problem.joint2_sense)
     graph = CellGraph(h.grid, h.problem.robot, h.lazy, moves, ROUTE_ENTRY_FACTOR)
     size = h.grid.size
-    grid, checker = h.grid, h.checker
-
-    def dense(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        return checker.move_is_clear(grid.to_deg(a), grid.to_deg(b))
-
+    dense = dense_check(h.checker, h.grid)
     route = graph.route(start, goal, int(REROUTE_CELLS * size), int(REROUTE_WORK * size), dense)
     result.refined = route.rounds
     result.stats.update(reroute_rounds=route.rounds, reroute_cells=route.cells)

@@ -326,12 +326,18 @@ def dense_cut_moves(problem: PlanningProblem, region: np.ndarray) -> CutCheck:
         starts.append(out)
         offsets.append(np.broadcast_to(off, out.shape))
     a, off = np.concatenate(starts), np.concatenate(offsets)
-    grid = cmap.grid
+    return check_cut(dense_check(cmap.checker, cmap.grid), a, a + off)
+
+
+def dense_check(
+    checker: CollisionChecker, grid: JointGrid
+) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+    """Whether each grid move a → b (grid states (M, 3)) passes ``move_is_clear``."""
 
     def passes(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        return cmap.checker.move_is_clear(grid.to_deg(a), grid.to_deg(b))
+        return checker.move_is_clear(grid.to_deg(a), grid.to_deg(b))
 
-    return check_cut(passes, a, a + off)
+    return passes
 
 
 def check_cut(
@@ -352,8 +358,7 @@ def _dense_pass(cmap: CollisionMap, a: np.ndarray, off: np.ndarray) -> np.ndarra
     """Whether the moves a → a + off (grid indices) pass ``move_is_clear``."""
     if len(a) == 0:
         return np.zeros(0, dtype=bool)
-    grid = cmap.grid
-    return cmap.checker.move_is_clear(grid.to_deg(a), grid.to_deg(a + off))
+    return dense_check(cmap.checker, cmap.grid)(a, a + off)
 
 
 _EE_CACHE: dict[tuple[object, ...], np.ndarray] = {}
