@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from planner.collision import CollisionChecker
@@ -141,8 +141,7 @@ def test_label_setting_on_the_move_graph_finds_the_mdps_greedy_path_cost(
         checker = CollisionChecker(ROBOT, pb.obstacles, pb.margin_mm, pb.collision)
         clearance = checker.clearance(q)
         free, factor, extra = clearance >= 0, np.ones(len(coords)), (clearance, checker, None)
-        if not (free[start] and free[goal]):
-            return
+        assume(free[start] and free[goal])
     else:
         free = np.ones(len(coords), dtype=bool)
         factor = rng.choice([1.0, 2.0, 6.0], len(coords))
