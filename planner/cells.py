@@ -11,7 +11,15 @@ that); two single states are joined only by a certified move of the action set. 
 Dijkstra (scipy, in C) from the start's block to the goal's and splits the mixed blocks on the
 route into their children; a route that holds no mixed block ends the refinement. The split
 follows the route: where an obstacle closes it, the blocks there shrink until the route moves
-elsewhere, so the work grows with the passages tried, not with the grid.
+elsewhere, so the work grows with the passages tried, not with the grid. Past ``BAND_AFTER``
+rounds (the passage is not where the first routes went) a round also splits the mixed blocks
+of level ≥ ``BAND_LEVEL`` on routes within ``BAND`` of the route's cost (a second Dijkstra, from
+the goal's block on the reversed graph): the near-equal passages are then tried together, in
+fewer rounds (random-13 of ``twin bench plan``: 99 rounds instead of 224).
+
+Which live block holds each state is kept in a grid (``owner``): a new block finds the blocks
+it touches among the owners of the states one step around it (a large block by comparing
+boxes), and the start's block is one lookup.
 
 Every path of certified grid moves runs through touching blocks of any such partition, so no
 route between the start's and the goal's block means there is no path under the certificate;
@@ -35,6 +43,10 @@ from planner.kinematics import Palletizer
 from planner.lazymap import LazyMap
 from planner.search import CutCheck, check_cut
 
+BAND = 0.01  # of the route's cost: the mixed blocks on routes this close are split with it,
+BAND_LEVEL = 2  # those of this level or coarser,
+BAND_AFTER = 50  # past this many rounds
+SHELL_LEVELS = 3  # blocks finer than this find what they touch on their shell, coarser by box
 KIDS = np.array(list(itertools.product((0, 1), repeat=3)))
 
 
@@ -97,11 +109,12 @@ class CellGraph:
         self.refused = np.zeros((0, 2), dtype=np.int64)  # single states: moves not certified
         self._dropped: list[tuple[np.ndarray, np.ndarray]] = []  # (lo, hi) of dropped cells
         self._reached = np.zeros(0, dtype=bool)  # the cells the last search reached
-        self._found: dict[tuple[int, ...], int] = {}  # the cell _locate found per state
         top = lazy.top
         ext = -(-self.shape // (1 << top))
-        first = self._add(top, index_box(ext))
-        self._join(first, first)
+        # the live cell per state (-1: dropped), on the grid padded to whole top blocks
+        self.owner = np.full(tuple(ext << top), -1, dtype=np.int32)
+        self._shells: dict[int, np.ndarray] = {}
+        self._join(self._add(top, index_box(ext)))
 
     def route(
         self,
@@ -137,6 +150,8 @@ class CellGraph:
             split = path[self.mixed[path]]
             if len(split) == 0:
                 return CellRoute(self._states(path), rounds, cells, length)
+            if rounds > BAND_AFTER:
+                split = np.union1d(split, self._band(goal))
             self._split(split)
         return CellRoute(None, rounds, int(self.alive.sum()), length)
 
@@ -164,20 +179,42 @@ class CellGraph:
         self.value = np.concatenate([self.value, value])
         self.ee = np.vstack([self.ee, self.robot.forward_deg(self.grid.to_deg((lo + hi) / 2.0))])
         self.alive = np.concatenate([self.alive, np.ones(len(lo), dtype=bool)])
+        view = self.owner.reshape(
+            self.owner.shape[0] // size, size, self.owner.shape[1] // size, size, -1, size
+        )
+        mine = np.full(len(blocks), -1, dtype=np.int32)
+        mine[keep] = ids
+        view[blocks[:, 0], :, blocks[:, 1], :, blocks[:, 2], :] = mine[:, None, None, None]
         return ids
 
-    def _join(self, new: np.ndarray, candidates: np.ndarray) -> None:
-        """Add the edges between new cells and candidate cells that touch (each pair once)."""
-        if len(new) == 0 or len(candidates) == 0:
+    def _join(self, new: np.ndarray) -> None:
+        """Add the edges between new cells and the live cells they touch (each pair once):
+        for small cells the owners of the states one step around them, for large ones (whose
+        shells hold more states than there are cells) the live cells whose boxes touch."""
+        if len(new) == 0:
             return
-        a, b = new[:, None], candidates[None, :]
-        touch = np.all((self.lo[a] <= self.hi[b] + 1) & (self.lo[b] <= self.hi[a] + 1), axis=-1) & (
-            a != b
-        )
-        i, j = np.nonzero(touch)
-        src, dst = new[i], candidates[j]
-        both_new = np.isin(dst, new)
-        keep = ~both_new | (src < dst)
+        n = np.int64(len(self.level))
+        pairs = []
+        live = np.flatnonzero(self.alive)
+        for level in np.unique(self.level[new]):
+            cells = new[self.level[new] == level]
+            if level >= SHELL_LEVELS:
+                a, b = cells[:, None], live[None, :]
+                touch = (self.lo[a] <= self.hi[b] + 1) & (self.lo[b] <= self.hi[a] + 1)
+                i, j = np.nonzero(touch.all(axis=-1))
+                pairs.append(cells[i] * n + live[j])
+                continue
+            coords = self.lo[cells][:, None, :] + self._shell(int(level))
+            inside = np.all((coords >= 0) & (coords < self.shape), axis=-1)
+            owner = np.full(inside.shape, -1, dtype=np.int64)
+            owner[inside] = self.owner[tuple(coords[inside].T)]
+            rows = np.broadcast_to(cells[:, None], owner.shape)
+            pairs.append(rows[owner >= 0] * n + owner[owner >= 0])
+        key = np.unique(np.concatenate(pairs))
+        src, dst = key // n, key % n
+        fresh = np.zeros(len(self.level), dtype=bool)
+        fresh[new] = True
+        keep = (src != dst) & (~fresh[dst] | (src < dst))
         src, dst = src[keep], dst[keep]
         single = (self.level[src] == 0) & (self.level[dst] == 0)
         if single.any():
@@ -197,12 +234,8 @@ class CellGraph:
 
     def _split(self, cells: np.ndarray) -> None:
         """Replace mixed blocks by their non-blocked children and join those in."""
-        hit = np.zeros(len(self.level), dtype=bool)
-        hit[cells] = True
-        ends = hit[self.edges]
-        around = np.unique(self.edges[ends[:, ::-1] & ~ends])  # the other end of touching edges
         self.alive[cells] = False
-        keep = ~ends.any(axis=1)
+        keep = self.alive[self.edges].all(axis=1)
         self.edges, self.weights = self.edges[keep], self.weights[keep]
         kids = []
         for level in np.unique(self.level[cells]):
@@ -210,36 +243,55 @@ class CellGraph:
             blocks = self.lo[parents] // (1 << int(level))
             children = (blocks[:, None, :] * 2 + KIDS).reshape(-1, 3)
             kids.append(self._add(int(level) - 1, children))
-        new = np.concatenate(kids)
-        self._join(new, np.concatenate([around, new]))
+        self._join(np.concatenate(kids))
+
+    def _shell(self, level: int) -> np.ndarray:
+        """The offsets (K, 3) from a block's low corner to the states one step around it."""
+        if level not in self._shells:
+            size = 1 << level
+            box = index_box(np.full(3, size + 2)) - 1
+            outside = np.any((box < 0) | (box >= size), axis=1)
+            self._shells[level] = box[outside]
+        return self._shells[level]
 
     def _locate(self, state: np.ndarray) -> int | None:
-        """The live cell holding a grid state (the one found before, while it is not split)."""
-        key = tuple(int(v) for v in state)
-        known = self._found.get(key)
-        if known is not None and self.alive[known]:
-            return known
-        inside = np.all((self.lo <= state) & (state <= self.hi), axis=1) & self.alive
-        hit = np.flatnonzero(inside)
-        if not len(hit):
-            return None
-        self._found[key] = int(hit[0])
-        return int(hit[0])
+        """The live cell holding a grid state."""
+        cell = int(self.owner[tuple(state)])
+        return None if cell < 0 else cell
 
     def _shortest(self, start: np.ndarray, goal: np.ndarray) -> np.ndarray | None:
+        """The route's cells (ids) from the start's cell to the goal's, or None."""
         s, g = self._locate(start), self._locate(goal)
         if s is None or g is None:
             return None
-        n = len(self.level)
-        rows = np.concatenate([self.edges[:, 0], self.edges[:, 1]])
-        cols = np.concatenate([self.edges[:, 1], self.edges[:, 0]])
-        weight = np.concatenate([self.weights[:, 0], self.weights[:, 1]])
-        graph = csr_matrix((weight, (rows, cols)), shape=(n, n))
-        dist, pred = dijkstra(graph, indices=s, return_predecessors=True)
+        dist, pred = dijkstra(self._graph(0), indices=s, return_predecessors=True)
+        self._dist = dist
         self._reached = np.isfinite(dist)
         if not self._reached[g]:
             return None
         return predecessor_chain(pred, g, s)[::-1]
+
+    def _graph(self, into: int) -> csr_matrix:
+        """The directed cell graph: an edge's weight is the cost of entering its head
+        (``into`` = 0), or of leaving it (1: the reversed graph). Both share one pattern."""
+        n = len(self.level)
+        if into == 0:
+            rows = np.concatenate([self.edges[:, 0], self.edges[:, 1]])
+            cols = np.concatenate([self.edges[:, 1], self.edges[:, 0]])
+            order = np.arange(1, 2 * len(self.edges) + 1, dtype=np.float64)
+            self._pattern = csr_matrix((order, (rows, cols)), shape=(n, n))
+        pattern = self._pattern
+        slot = pattern.data.astype(np.int64) - 1
+        weight = np.concatenate([self.weights[:, into], self.weights[:, 1 - into]])
+        return csr_matrix((weight[slot], pattern.indices, pattern.indptr), shape=(n, n))
+
+    def _band(self, goal: np.ndarray) -> np.ndarray:
+        """The mixed cells of level ≥ BAND_LEVEL on routes within BAND of the route's cost:
+        split with the route's own, they are the passages the next rounds would try."""
+        g = self._locate(goal)
+        back = dijkstra(self._graph(1), indices=g)
+        near = self._dist + back <= (1.0 + BAND) * self._dist[g]
+        return np.flatnonzero(near & self.mixed & self.alive & (self.level >= BAND_LEVEL))
 
     def _separation(self, start: np.ndarray) -> CellSeparation:
         """The border and the refused moves of the cells the last search reached from the
@@ -272,7 +324,11 @@ class CellGraph:
     def _mask(self, cells: np.ndarray) -> np.ndarray:
         """The grid states inside cells (ids), as a bool grid."""
         mask = np.zeros(self.grid.shape, dtype=bool)
-        for c in cells:
-            lo, hi = self.lo[c], self.hi[c] + 1
-            mask[lo[0] : hi[0], lo[1] : hi[1], lo[2] : hi[2]] = True
+        if len(cells) == 0:
+            return mask
+        chosen = np.zeros(len(self.level) + 1, dtype=bool)
+        chosen[cells] = True
+        lo, hi = self.lo[cells].min(axis=0), self.hi[cells].max(axis=0) + 1
+        box = tuple(slice(int(a), int(b)) for a, b in zip(lo, hi, strict=True))
+        mask[box] = chosen[self.owner[box]]
         return mask

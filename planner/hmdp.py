@@ -121,7 +121,7 @@ STRAIGHTEN_ROUNDS = 16
 STRAIGHTEN_GAIN = 0.004
 COARSE_STRAIGHTEN_LEVEL = 1  # the descent re-solves its route on this level once in a tube
 REROUTE_CELLS = 0.02  # of the grid's states: past this many clusters the exact search is cheaper
-REROUTE_WORK = 0.25  # of the grid's states: clusters searched, summed over the rounds
+REROUTE_WORK = 0.375  # of the grid's states: clusters searched, summed over the rounds
 ROUTE_ENTRY_FACTOR = 1.5  # chord multiplier for entering a mixed block while rerouting
 PROOF_BLOCKS = 4096  # levels with at most this many blocks are classified whole for the proof
 NEIGHBOURS = np.array([m for m in itertools.product((-1, 0, 1), repeat=3) if any(m)])

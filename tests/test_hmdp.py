@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from planner import PlanningProblem, plan
+from planner import PlanningProblem, cells, plan
 from planner.cells import CellGraph
 from planner.cmap import collision_map
 from planner.collision import CollisionChecker, edge_ok
@@ -177,6 +177,44 @@ def test_clusters_refined_along_the_route_leave_no_route_only_when_there_is_no_p
     else:
         inside = {tuple(s) for s in route.states}
         assert tuple(start) in inside and tuple(goal) in inside
+
+
+@settings(max_examples=6, deadline=None, derandomize=True)
+@given(st.sampled_from([random_cell, wall_scene]), st.integers(0, 40), st.sampled_from([0, 1000]))
+def test_the_refined_cells_keep_their_owner_grid_and_exactly_the_touching_edges(
+    make, seed, band_after
+) -> None:
+    """After the rounds (with the band of near routes split from the first round, or never),
+    the owner grid holds each live cell on its box and nothing else, and the edges are exactly
+    the touching live pairs of the brute-force box test, single states joined only by moves
+    the certificate passes."""
+    pb = make(seed).problem(3.0)
+    grid = JointGrid.for_robot(ROBOT, 3.0)
+    checker = CollisionChecker(ROBOT, pb.obstacles, pb.margin_mm)
+    start, goal = grid.nearest(pb.start_deg), grid.nearest(pb.goal_deg)
+    h = Hierarchy(pb, grid, checker)
+    graph = CellGraph(grid, ROBOT, h.lazy, action_moves(), ROUTE_ENTRY_FACTOR)
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(cells, "BAND_AFTER", band_after)
+        graph.route(start, goal, grid.size, 10**12)
+    live = np.flatnonzero(graph.alive)
+    n0, n1, n2 = grid.shape
+    expected = np.full(grid.shape, -1)
+    for c in live:
+        lo, hi = graph.lo[c], graph.hi[c] + 1
+        expected[lo[0] : hi[0], lo[1] : hi[1], lo[2] : hi[2]] = c
+    assert np.array_equal(graph.owner[:n0, :n1, :n2], expected)
+    a, b = np.triu_indices(len(live), 1)
+    a, b = live[a], live[b]
+    touch = np.all((graph.lo[a] <= graph.hi[b] + 1) & (graph.lo[b] <= graph.hi[a] + 1), axis=1)
+    single = (graph.level[a] == 0) & (graph.level[b] == 0)
+    offset = np.clip(graph.lo[b] - graph.lo[a] + 1, 0, 2)  # a touching pair's is in 0..2
+    bounds = graph.bounds[tuple(offset.T)]
+    passes = edge_ok(graph.value[a], graph.value[b], bounds) & np.isfinite(bounds)
+    keep = touch & (~single | passes)
+    want = {(int(x), int(y)) for x, y in zip(a[keep], b[keep], strict=True)}
+    have = {(int(min(x, y)), int(max(x, y))) for x, y in graph.edges}
+    assert len(have) == len(graph.edges) and have == want
 
 
 def test_a_closed_corridor_is_passed_by_the_second_descent_without_the_exact_search() -> None:
