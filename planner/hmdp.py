@@ -71,7 +71,15 @@ member), so different components prove that there is no path, at a cost of a few
 cluster evaluations instead of the exact search's full map; the blocked blocks on the start's
 component's border name what blocks it (``HierarchyResult.proof``).
 
-Rerouting. If the second descent fails too, the route is searched again on clusters of mixed
+Proof on a pocket. If the second descent fails too, the start's and the goal's free states
+are flooded in a growing box (planner.pocket, at most ``POCKET_STATES`` of the grid's states
+per end, decided top down from the lazy map's level-``POCKET_LEVEL`` blocks): an end whose
+26-connected free states close inside the box without the other end has no path to it, under
+any move check (the exact search's states proof, on one component: random-26's goal pocket of
+4,089 states in 0.09 s, where the states map of the whole grid takes about 0.9 s; an open end
+costs at most the box, 10-100 ms on the bench's rerouted cells) (``stats["pocket_states"]``).
+
+Rerouting. Otherwise the route is searched again on clusters of mixed
 sizes, split only where the route runs (``reroute``, planner.cells): the work follows the
 passages the route tries, not the grid. Its route's states are solved at level 0 and
 straightened. When the clusters leave no route, there is no path under the move certificate
@@ -109,6 +117,7 @@ from planner.mdp import (
     label_setting_path,
     solve_sparse,
 )
+from planner.pocket import closed_pocket
 from planner.problem import PlanningProblem
 from planner.search import CutCheck, dense_check
 
@@ -123,6 +132,8 @@ COARSE_STRAIGHTEN_LEVEL = 1  # the descent re-solves its route on this level onc
 REROUTE_CELLS = 0.02  # of the grid's states: past this many clusters the exact search is cheaper
 REROUTE_WORK = 0.375  # of the grid's states: clusters searched, summed over the rounds
 ROUTE_ENTRY_FACTOR = 1.5  # chord multiplier for entering a mixed block while rerouting
+POCKET_STATES = 0.02  # of the grid's states: the box a closed pocket is looked for in
+POCKET_LEVEL = 3  # its blocks of this level decide their states where they can
 PROOF_BLOCKS = 4096  # levels with at most this many blocks are classified whole for the proof
 NEIGHBOURS = np.array([m for m in itertools.product((-1, 0, 1), repeat=3) if any(m)])
 
@@ -265,6 +276,8 @@ def solve_hmdp(
             return result
         if result.top_failed:
             return result
+    if _prove_pocket(h, start, goal, result):
+        return result
     result.path = reroute(h, start, goal, result)
     return result
 
@@ -297,6 +310,27 @@ def _prove_separated(
         result.stats["proof_level"] = float(level)
         return True
     return False
+
+
+def _prove_pocket(
+    h: Hierarchy, start: np.ndarray, goal: np.ndarray, result: HierarchyResult
+) -> bool:
+    """Whether the start's or the goal's free states form a closed pocket without the other
+    end, found in a box of at most POCKET_STATES of the grid's states (planner.pocket)."""
+    level = min(POCKET_LEVEL, h.top)
+    pocket = closed_pocket(
+        lambda lo, hi: h.lazy.free_states(lo, hi, level),
+        h.grid.shape,
+        start,
+        goal,
+        int(POCKET_STATES * h.grid.size),
+    )
+    if pocket is None:
+        return False
+    clusters = f"the {pocket.end}'s closed pocket of {len(pocket.states)} free states"
+    result.proof = ClusterProof(clusters, h.grid.to_deg(pocket.border), [])
+    result.stats["pocket_states"] = float(len(pocket.states))
+    return True
 
 
 def _descend(

@@ -37,10 +37,11 @@ import numpy as np
 
 from planner.cmap import TOL_MM
 from planner.collision import CollisionChecker, is_exact
-from planner.grid import JointGrid
+from planner.grid import JointGrid, index_box
 from planner.obstacles import Obstacle
 
 CHUNK = 8  # the values are stored per aligned chunk of 8³ states, allocated when first asked
+_KIDS = np.array([(i, j, k) for i in (0, 1) for j in (0, 1) for k in (0, 1)])
 SPARE_PAIRS = 64  # room for this many more pairs per block (16 placed boxes of a job's stack)
 
 
@@ -145,6 +146,30 @@ class LazyMap:
         lv = self._levels[level]
         blocked = lv.blocked[keys]
         return blocked, ~blocked & (lv.low[keys] >= self.move_bound_mm / 2.0)
+
+    def free_states(self, lo: np.ndarray, hi: np.ndarray, level: int) -> np.ndarray:
+        """Whether each grid state lo ≤ s < hi collides not (bool, over the box), decided top
+        down from the blocks of ``level``: a blocked block's states collide, a block whose
+        lower bound is ≥ 0 has only free states, the others are decided by their children
+        (at level 0 by the states' values)."""
+        free = np.zeros(tuple(hi - lo), dtype=bool)
+        first, last = lo >> level, ((hi - 1) >> level) + 1
+        blocks = index_box(last - first) + first
+        for at in range(level, 0, -1):
+            blocked, _ = self.classify(at, blocks)
+            keys = np.ravel_multi_index(tuple(blocks.T), tuple(self._extent(at)))
+            clear = ~blocked & (self._levels[at].low[keys] >= 0)
+            size = 1 << at
+            for b in blocks[clear]:
+                a, z = np.maximum(b * size, lo) - lo, np.minimum((b + 1) * size, hi) - lo
+                free[a[0] : z[0], a[1] : z[1], a[2] : z[2]] = True
+            kids = (blocks[~blocked & ~clear][:, None, :] * 2 + _KIDS).reshape(-1, 3)
+            inside = np.all((kids + 1) * (size // 2) > lo, axis=1)
+            inside &= np.all(kids * (size // 2) < hi, axis=1)
+            blocks = kids[inside]
+        if len(blocks):
+            free[tuple((blocks - lo).T)] = self.values(blocks) >= 0
+        return free
 
     def centre_hit(self, level: int, blocks: np.ndarray) -> np.ndarray:
         """Whether the centre configuration of blocks (B, 3) of a level ≥ 1 collides (after
