@@ -158,6 +158,16 @@ def test_lazy_map_values_decide_every_state_and_move_like_the_exact_clearance(ma
     assert np.array_equal(h.state_clearance(states), v)  # remembered, not re-evaluated
 
 
+def _cells_on_3_degrees(pb: PlanningProblem) -> tuple:
+    """The 3° grid, checker, start and goal nodes and a fresh cell graph of a problem."""
+    grid = JointGrid.for_robot(ROBOT, 3.0)
+    checker = CollisionChecker(ROBOT, pb.obstacles, pb.margin_mm)
+    start, goal = grid.nearest(pb.start_deg), grid.nearest(pb.goal_deg)
+    h = Hierarchy(pb, grid, checker)
+    graph = CellGraph(grid, ROBOT, h.lazy, action_moves(), ROUTE_ENTRY_FACTOR)
+    return grid, checker, start, goal, graph
+
+
 @pytest.mark.slow
 @settings(max_examples=6, deadline=None, derandomize=True)
 @given(st.sampled_from([random_cell, wall_scene]), st.integers(0, 20))
@@ -165,11 +175,7 @@ def test_clusters_refined_along_the_route_leave_no_route_only_when_there_is_no_p
     make, seed
 ) -> None:
     pb = make(seed).problem(3.0)
-    grid = JointGrid.for_robot(ROBOT, 3.0)
-    checker = CollisionChecker(ROBOT, pb.obstacles, pb.margin_mm)
-    start, goal = grid.nearest(pb.start_deg), grid.nearest(pb.goal_deg)
-    h = Hierarchy(pb, grid, checker)
-    graph = CellGraph(grid, ROBOT, h.lazy, action_moves(), ROUTE_ENTRY_FACTOR)
+    grid, checker, start, goal, graph = _cells_on_3_degrees(pb)
     route = graph.route(start, goal, grid.size, 10**12)  # no budget: it ends on its own
     exact = exact_search(pb, start, goal, checker)
     if route.states is None:
@@ -189,11 +195,7 @@ def test_the_refined_cells_keep_their_owner_grid_and_exactly_the_touching_edges(
     the touching live pairs of the brute-force box test, single states joined only by moves
     the certificate passes."""
     pb = make(seed).problem(3.0)
-    grid = JointGrid.for_robot(ROBOT, 3.0)
-    checker = CollisionChecker(ROBOT, pb.obstacles, pb.margin_mm)
-    start, goal = grid.nearest(pb.start_deg), grid.nearest(pb.goal_deg)
-    h = Hierarchy(pb, grid, checker)
-    graph = CellGraph(grid, ROBOT, h.lazy, action_moves(), ROUTE_ENTRY_FACTOR)
+    grid, _, start, goal, graph = _cells_on_3_degrees(pb)
     with pytest.MonkeyPatch.context() as patch:
         patch.setattr(cells, "BAND_AFTER", band_after)
         graph.route(start, goal, grid.size, 10**12)
@@ -300,19 +302,14 @@ def test_cells_left_without_a_route_name_colliding_borders_and_refused_moves_out
     pb = PlanningProblem(
         ROBOT, (obstacle,), 50.0, (0, 150, 210), (120, 30, 330), resolution_deg=3.0
     )
-    grid = JointGrid.for_robot(ROBOT, 3.0)
-    checker = CollisionChecker(ROBOT, pb.obstacles, pb.margin_mm)
-    h = Hierarchy(pb, grid, checker)
-    graph = CellGraph(grid, ROBOT, h.lazy, action_moves(), ROUTE_ENTRY_FACTOR)
+    grid, checker, start, goal, graph = _cells_on_3_degrees(pb)
     asked = []
 
     def dense(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         asked.append(len(a))
         return checker.move_is_clear(grid.to_deg(a), grid.to_deg(b))
 
-    route = graph.route(
-        grid.nearest(pb.start_deg), grid.nearest(pb.goal_deg), grid.size, 10**12, dense
-    )
+    route = graph.route(start, goal, grid.size, 10**12, dense)
     sep, cut = route.separation, route.refused_cut
     assert route.states is None and sep is not None and cut is not None
     assert len(sep.border_deg) and checker.clearance(sep.border_deg).max() < 0
