@@ -46,7 +46,7 @@ from planner.search import CutCheck, check_cut
 BAND = 0.01  # of the route's cost: the mixed blocks on routes this close are split with it,
 BAND_LEVEL = 2  # those of this level or coarser,
 BAND_AFTER = 50  # past this many rounds
-SHELL_LEVELS = 3  # blocks finer than this find what they touch on their shell, coarser by box
+SHELL_LEVELS = 4  # blocks finer than this find what they touch on their shell, coarser by box
 KIDS = np.array(list(itertools.product((0, 1), repeat=3)))
 
 
@@ -273,17 +273,12 @@ class CellGraph:
 
     def _graph(self, into: int) -> csr_matrix:
         """The directed cell graph: an edge's weight is the cost of entering its head
-        (``into`` = 0), or of leaving it (1: the reversed graph). Both share one pattern."""
+        (``into`` = 0), or of leaving it (1: the reversed graph)."""
         n = len(self.level)
-        if into == 0:
-            rows = np.concatenate([self.edges[:, 0], self.edges[:, 1]])
-            cols = np.concatenate([self.edges[:, 1], self.edges[:, 0]])
-            order = np.arange(1, 2 * len(self.edges) + 1, dtype=np.float64)
-            self._pattern = csr_matrix((order, (rows, cols)), shape=(n, n))
-        pattern = self._pattern
-        slot = pattern.data.astype(np.int64) - 1
+        rows = np.concatenate([self.edges[:, 0], self.edges[:, 1]])
+        cols = np.concatenate([self.edges[:, 1], self.edges[:, 0]])
         weight = np.concatenate([self.weights[:, into], self.weights[:, 1 - into]])
-        return csr_matrix((weight[slot], pattern.indices, pattern.indptr), shape=(n, n))
+        return csr_matrix((weight, (rows, cols)), shape=(n, n))
 
     def _band(self, goal: np.ndarray) -> np.ndarray:
         """The mixed cells of level ≥ BAND_LEVEL on routes within BAND of the route's cost:
