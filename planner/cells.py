@@ -29,7 +29,6 @@ their border, the moves out of them that the certificate refused), for the HMDP'
 
 from __future__ import annotations
 
-import itertools
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -38,7 +37,7 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from planner.collision import edge_ok
-from planner.grid import JointGrid, index_box, predecessor_chain
+from planner.grid import JointGrid, child_blocks, index_box, predecessor_chain
 from planner.kinematics import Palletizer
 from planner.lazymap import LazyMap
 from planner.search import CutCheck, check_cut
@@ -47,7 +46,6 @@ BAND = 0.01  # of the route's cost: the mixed blocks on routes this close are sp
 BAND_LEVEL = 2  # those of this level or coarser,
 BAND_AFTER = 50  # past this many rounds
 SHELL_LEVELS = 4  # blocks finer than this find what they touch on their shell, coarser by box
-KIDS = np.array(list(itertools.product((0, 1), repeat=3)))
 
 
 @dataclass
@@ -241,8 +239,7 @@ class CellGraph:
         for level in np.unique(self.level[cells]):
             parents = cells[self.level[cells] == level]
             blocks = self.lo[parents] // (1 << int(level))
-            children = (blocks[:, None, :] * 2 + KIDS).reshape(-1, 3)
-            kids.append(self._add(int(level) - 1, children))
+            kids.append(self._add(int(level) - 1, child_blocks(blocks)))
         self._join(np.concatenate(kids))
 
     def _shell(self, level: int) -> np.ndarray:

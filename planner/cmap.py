@@ -40,7 +40,7 @@ from scipy import ndimage
 
 from planner import cmap_store
 from planner.collision import CYLINDER_TOL_MM, CollisionChecker, is_exact
-from planner.grid import JointGrid, action_moves, index_box
+from planner.grid import JointGrid, action_moves, child_blocks, index_box
 from planner.obstacles import Obstacle
 from planner.problem import PlanningProblem
 
@@ -258,8 +258,7 @@ def build_map(
         if level == 0:
             break
         go_on = ~blocked & near.any(axis=1)
-        kids = np.array(list(np.ndindex(2, 2, 2)))
-        child = (blocks[go_on][:, None, :] * 2 + kids).reshape(-1, 3)
+        child = child_blocks(blocks[go_on])
         child_near = np.repeat(near[go_on], 8, axis=0)
         inside = np.all(child * (size // 2) < shape, axis=1)
         blocks, near = child[inside], child_near[inside]

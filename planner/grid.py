@@ -111,6 +111,15 @@ def index_box(extent: np.ndarray) -> np.ndarray:
     return np.stack(np.meshgrid(*(np.arange(n) for n in extent), indexing="ij"), -1).reshape(-1, 3)
 
 
+_CHILD_OFFSETS = index_box(np.full(3, 2))
+
+
+def child_blocks(blocks: np.ndarray) -> np.ndarray:
+    """The 8 aligned blocks one level finer inside each block (B, 3): (8B, 3), block by block
+    (some may lie past the grid's end)."""
+    return (np.asarray(blocks)[:, None, :] * 2 + _CHILD_OFFSETS).reshape(-1, 3)
+
+
 def walls_between(free: np.ndarray, start: np.ndarray, goal: np.ndarray) -> list[tuple[int, int]]:
     """(joint, index) of every index strictly between start and goal along a joint where the
     3-D mask ``free`` has no True entry at all: a value every path from start to goal crosses."""

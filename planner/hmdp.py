@@ -76,8 +76,8 @@ are flooded in a growing box (planner.pocket, at most ``POCKET_STATES`` of the g
 per end, decided top down from the lazy map's level-``POCKET_LEVEL`` blocks): an end whose
 26-connected free states close inside the box without the other end has no path to it, under
 any move check (the exact search's states proof, on one component: random-26's goal pocket of
-4,089 states in 0.09 s, where the states map of the whole grid takes about 0.9 s; an open end
-costs at most the box, 10-100 ms on the bench's rerouted cells) (``stats["pocket_states"]``).
+4,089 states in 0.09 s, where the states map of the whole grid takes 0.5-0.9 s; an open end
+costs at most the box, 10-150 ms on the bench's rerouted cells) (``stats["pocket_states"]``).
 
 Rerouting. Otherwise the route is searched again on clusters of mixed
 sizes, split only where the route runs (``reroute``, planner.cells): the work follows the
@@ -107,7 +107,7 @@ from scipy.spatial import cKDTree
 
 from planner.cells import CellGraph, CellRoute
 from planner.collision import CollisionChecker
-from planner.grid import JointGrid, action_moves, index_box, walls_between
+from planner.grid import JointGrid, action_moves, child_blocks, index_box, walls_between
 from planner.lazymap import GrowingMaps, LazyMap
 from planner.mdp import (
     Shaping,
@@ -157,7 +157,8 @@ class HierarchyResult:
 @dataclass
 class ClusterProof:
     """Start and goal in different components of the clusters, on ``clusters`` (what the
-    answer says they were: one level's blocks, or the blocks refined along the route).
+    answer says they were: one level's blocks, the blocks refined along the route, or the
+    free states of a closed pocket around one end).
 
     ``border_deg`` holds the centre configurations of the blocked clusters on the border of
     the start's component; ``walls`` the (joint, grid index) of the middle of every slab of
@@ -233,8 +234,7 @@ class Hierarchy:
 
     def children(self, level: int, blocks: np.ndarray) -> np.ndarray:
         """The level−1 blocks inside distinct blocks (B, 3) of a level that lie in the grid."""
-        kids = blocks[:, None, :] * 2 + np.array(list(itertools.product((0, 1), repeat=3)))
-        kids = kids.reshape(-1, 3)
+        kids = child_blocks(blocks)
         return kids[np.all(kids < self.extent(level - 1), axis=1)]
 
     def neighbours(self, level: int, blocks: np.ndarray) -> np.ndarray:

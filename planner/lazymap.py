@@ -37,11 +37,10 @@ import numpy as np
 
 from planner.cmap import TOL_MM
 from planner.collision import CollisionChecker, is_exact
-from planner.grid import JointGrid, index_box
+from planner.grid import JointGrid, child_blocks, index_box
 from planner.obstacles import Obstacle
 
 CHUNK = 8  # the values are stored per aligned chunk of 8³ states, allocated when first asked
-_KIDS = np.array([(i, j, k) for i in (0, 1) for j in (0, 1) for k in (0, 1)])
 SPARE_PAIRS = 64  # room for this many more pairs per block (16 placed boxes of a job's stack)
 
 
@@ -163,7 +162,7 @@ class LazyMap:
             for b in blocks[clear]:
                 a, z = np.maximum(b * size, lo) - lo, np.minimum((b + 1) * size, hi) - lo
                 free[a[0] : z[0], a[1] : z[1], a[2] : z[2]] = True
-            kids = (blocks[~blocked & ~clear][:, None, :] * 2 + _KIDS).reshape(-1, 3)
+            kids = child_blocks(blocks[~blocked & ~clear])
             inside = np.all((kids + 1) * (size // 2) > lo, axis=1)
             inside &= np.all(kids * (size // 2) < hi, axis=1)
             blocks = kids[inside]
