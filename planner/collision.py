@@ -264,7 +264,7 @@ def segment_cylinder_distance(
     n, k = t_all.shape
     points = (p0[:, None, :] + t_all[..., None] * seg[:, None, :]).reshape(-1, 3)
     f_all, g_all = _cylinder_distance_and_slope(
-        _repeat_rows(cylinder, k), points, np.repeat(seg, k, axis=0)
+        cylinder.take(np.repeat(np.arange(n), k)), points, np.repeat(seg, k, axis=0)
     )
     f_all, g_all = f_all.reshape(n, k), g_all.reshape(n, k)
     rising = g_all > 0.0
@@ -317,14 +317,6 @@ def segment_cylinder_distance(
     # only for segments longer than 2^40 × tolerance_mm: the bound above, still a lower one
     out[rows] = np.minimum(fa, fb) - np.linalg.norm(seg[rows], axis=-1) * (b - a)
     return out
-
-
-def _repeat_rows(cylinders: CylinderRows, k: int) -> CylinderRows:
-    return CylinderRows(
-        np.repeat(cylinders.centre_mm, k, axis=0),
-        np.repeat(cylinders.radius_mm, k),
-        np.repeat(cylinders.half_height_mm, k),
-    )
 
 
 def _cylinder_knots(cylinder: CylinderRows, p0: np.ndarray, seg: np.ndarray) -> np.ndarray:
