@@ -26,8 +26,8 @@ from scipy import ndimage
 from planner.cmap import collision_map
 from planner.collision import CollisionChecker
 from planner.grid import GridFields, JointGrid, path_cost_mm, walls_between
+from planner.growing import GrowingScene
 from planner.hmdp import solve_hmdp
-from planner.lazymap import GrowingMaps
 from planner.mdp import DenseGridMDP
 from planner.problem import PlanningProblem, PlanResult
 from planner.sampling import densify, rrtconnect
@@ -44,15 +44,16 @@ class _NoPath(Exception):
 
 
 def plan(
-    problem: PlanningProblem, method: str = "hmdp", maps: GrowingMaps | None = None
+    problem: PlanningProblem, method: str = "hmdp", scene: GrowingScene | None = None
 ) -> PlanResult:
     """Plan with one method (``METHODS``).
 
     "mdp" is the flat MDP solved by value-iteration sweeps (the paper's way), "mdp-label" the
     same flat model on its own full-grid map solved by label-setting (Dijkstra in C, as the
     HMDP solves its levels; deterministic transitions only), "astar" the exact search.
-    ``maps`` lets the HMDP carry its lazy collision map over from earlier problems of a scene
-    that only grows (``planner.lazymap.GrowingMaps``).
+    ``scene`` lets the HMDP carry its lazy collision maps and the paths found over from earlier
+    problems of a scene that only grows (``planner.growing.GrowingScene``); every verified path
+    planned with it, by any method, is remembered there.
     """
     if method not in METHODS:
         raise ValueError(f"unknown planner {method!r} (allowed: {', '.join(METHODS)})")
@@ -87,7 +88,7 @@ def plan(
         if method == "rrtconnect":
             inner = _rrtconnect(problem, grid, checker, start_deg, goal_deg, stats, info)
         else:
-            nodes = _run(method, problem, grid, checker, start_node, goal_node, stats, info, maps)
+            nodes = _run(method, problem, grid, checker, start_node, goal_node, stats, info, scene)
             inner = grid.to_deg(nodes)
     except _NoPath as no:
         elapsed = time.perf_counter() - t0
@@ -103,6 +104,8 @@ def plan(
     if not verdict.ok:
         reason = "the path failed verification: " + "; ".join(verdict.failures)
         return _infeasible(method, reason, None, info, elapsed, stats, False)
+    if scene is not None:
+        scene.paths.add(problem, path)
     return PlanResult(
         planner=method,
         feasible=True,
@@ -128,11 +131,11 @@ def _run(
     goal: np.ndarray,
     stats: dict[str, float],
     info: dict[str, object],
-    maps: GrowingMaps | None = None,
+    scene: GrowingScene | None = None,
 ) -> np.ndarray:
     """Grid node path (N, 3) from start to goal with one method, or raise _NoPath."""
     if method == "hmdp":
-        result = solve_hmdp(problem, grid, checker, start, goal, maps)
+        result = solve_hmdp(problem, grid, checker, start, goal, scene)
         info.update(states=result.states, clusters=result.top_clusters)
         info["sequence"] = result.cluster_sequence
         stats.update(result.stats)

@@ -63,6 +63,15 @@ level-0 corridor then runs nearer the shorter line and the grid path has less to
 round takes a job's median transfer to 0.85× the time, in alternating processes; rounds until
 the 0.4 % gain cost more there than they save).
 
+Warm start. A problem of a growing scene (planner.growing: a palletizing job's transfers, one
+pick after another) whose ends lie within ``WARM_SHIFT_DEG`` of a path found before on the scene
+(the nearest of those with the same robot description and grid) is first solved at level 0 in
+the tube of ``WARM_TUBE`` states around that path moved to the new ends
+(planner.known_paths.warped_nodes), then straightened: no descent. Where the moved path runs
+into the new box the tube has no path, and the hierarchy runs as usual. On the built-in jobs'
+transfers this takes a pick to 0.61-0.85× the time, side by side, at the same costs (≤ 1.02× the
+grid optimum); what is left is mostly the collision map's block decisions along the tube.
+
 Proof on clusters. When the first descent fails, every block of the coarse levels with at most
 ``PROOF_BLOCKS`` blocks (the top level and the one below on the 1° grid) is classified, and the
 start's and the goal's blocks are labelled by 26-connected components of the blocks that are
@@ -108,6 +117,8 @@ from scipy.spatial import cKDTree
 from planner.cells import CellGraph, CellRoute
 from planner.collision import CollisionChecker
 from planner.grid import JointGrid, action_moves, child_blocks, index_box, walls_between
+from planner.growing import GrowingScene
+from planner.known_paths import KnownPaths, warped_nodes
 from planner.lazymap import GrowingMaps, LazyMap
 from planner.mdp import (
     Shaping,
@@ -134,6 +145,8 @@ REROUTE_WORK = 1.0  # of the grid's states: clusters searched over all rounds (a
 ROUTE_ENTRY_FACTOR = 1.5  # chord multiplier for entering a mixed block while rerouting
 POCKET_STATES = 0.02  # of the grid's states: the box a closed pocket is looked for in
 POCKET_LEVEL = 3  # its blocks of this level decide their states where they can
+WARM_SHIFT_DEG = 16.0  # a known path starts a problem whose ends are at most this far from its
+WARM_TUBE = 1  # states around the moved known path that level 0 is first solved in
 PROOF_BLOCKS = 4096  # levels with at most this many blocks are classified whole for the proof
 NEIGHBOURS = np.array([m for m in itertools.product((-1, 0, 1), repeat=3) if any(m)])
 
@@ -253,33 +266,59 @@ def solve_hmdp(
     checker: CollisionChecker,
     start: np.ndarray,
     goal: np.ndarray,
-    maps: GrowingMaps | None = None,
+    scene: GrowingScene | None = None,
 ) -> HierarchyResult:
     """Plan from grid node start to grid node goal through the hierarchy (module docstring).
 
-    ``maps`` carries the lazy collision map over from earlier problems of a growing scene.
+    ``scene`` carries the lazy collision maps and the paths found over from earlier problems
+    of a growing scene: a problem whose ends lie within ``WARM_SHIFT_DEG`` of a known path's
+    starts from it (``_warm_start``).
 
     ``result.path`` is None when the clusters prove that there is no path
     (``result.proof`` is set) or when the rerouting finds none; in the second case
     the caller runs the exact search.
     """
-    h = Hierarchy(problem, grid, checker, maps)
+    h = Hierarchy(problem, grid, checker, None if scene is None else scene.maps)
     result = HierarchyResult(None, 0, [], 0, h.top + 1)
+    if scene is None or not _warm_start(h, scene.paths, start, goal, result):
+        _solve(h, start, goal, result)
+    return result
+
+
+def _warm_start(
+    h: Hierarchy, known: KnownPaths, start: np.ndarray, goal: np.ndarray, result: HierarchyResult
+) -> bool:
+    """Whether level 0, solved in the tube of ``WARM_TUBE`` states around the nearest known
+    path moved to the new ends (planner.known_paths), holds a path; it is then straightened
+    (``stats["warm_start"]``: 1, or 0 when the tube closed and the hierarchy ran)."""
+    near = known.nearest(h.problem, WARM_SHIFT_DEG)
+    if near is None:
+        return False
+    line = warped_nodes(h.grid, near, start, goal)
+    path, mixed = _solve_level(h, 0, _tube(h, 0, line, WARM_TUBE), start, goal, result)
+    result.stats["warm_start"] = float(path is not None)
+    if path is None:
+        return False
+    result.path = _straighten(h, 0, path, mixed, start, goal, result)[0]
+    return True
+
+
+def _solve(h: Hierarchy, start: np.ndarray, goal: np.ndarray, result: HierarchyResult) -> None:
+    """The descents, the proofs and the reroute (module docstring), into ``result``."""
     for attempt, deep_factor in enumerate((DEEP_ENTRY_FACTOR, MIXED_ENTRY_FACTOR)):
         path = _descend(h, start, goal, result, deep_factor)
         if path is not None:
             result.stats["descents"] = attempt + 1.0
             level_0 = np.zeros(len(path), dtype=bool)  # no block of level 0 is mixed
             result.path = _straighten(h, 0, path, level_0, start, goal, result)[0]
-            return result
+            return
         if attempt == 0 and _prove_separated(h, start, goal, result):
-            return result
+            return
         if result.top_failed:
-            return result
+            return
     if _prove_pocket(h, start, goal, result):
-        return result
+        return
     result.path = reroute(h, start, goal, result)
-    return result
 
 
 def _prove_separated(
@@ -433,16 +472,12 @@ def _straighten(
     ``max_rounds`` rounds): close to a local optimum of the level. On a coarse level the tube
     is solved with the descent's prices, and a round is kept only if the route it gives is
     shorter."""
-    span = np.arange(-TUBE_STATES, TUBE_STATES + 1)
-    ball = np.stack(np.meshgrid(span, span, span, indexing="ij"), -1).reshape(-1, 3)
     cost = _level_cost(h, level, path)
     ahead = path[:0]  # one step further where the last round moved the path
     rounds = 0
     while rounds < max_rounds:
         rounds += 1
-        centres = np.vstack([path, ahead])
-        tube = _unique_rows((centres[:, None, :] + ball).reshape(-1, 3))
-        tube = tube[np.all((tube >= 0) & (tube < h.extent(level)), axis=1)]
+        tube = _tube(h, level, np.vstack([path, ahead]), TUBE_STATES)
         better, better_mixed = _solve_level(h, level, tube, start, goal, result, deep_factor)
         if better is None:
             break
@@ -457,6 +492,14 @@ def _straighten(
     key = "straighten_rounds" if level == 0 else f"straighten_rounds_level{level}"
     result.stats[key] = result.stats.get(key, 0.0) + rounds
     return path, mixed
+
+
+def _tube(h: Hierarchy, level: int, centres: np.ndarray, radius: int) -> np.ndarray:
+    """The blocks of a level within ``radius`` of any of ``centres`` (B, 3), per joint."""
+    span = np.arange(-radius, radius + 1)
+    ball = np.stack(np.meshgrid(span, span, span, indexing="ij"), -1).reshape(-1, 3)
+    tube = _unique_rows((centres[:, None, :] + ball).reshape(-1, 3))
+    return tube[np.all((tube >= 0) & (tube < h.extent(level)), axis=1)]
 
 
 def _level_cost(h: Hierarchy, level: int, path: np.ndarray) -> float:

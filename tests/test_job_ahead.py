@@ -46,8 +46,8 @@ def assert_same_cycles(first: list[BoxCycle], got: list[BoxCycle]) -> None:
 def test_a_killed_worker_costs_only_time_the_job_plans_the_rest_itself(tmp_path: Path) -> None:
     job = small_job(tmp_path)
     plan = refuse_unbuildable(job).placements
-    cycles = CyclePlanner(job, plan)
-    first = cycles.job_cycles(plan, cycles.above_pick_deg)
+    cycles = CyclePlanner(job, plan)  # a planner of its own: it starts from the paths it knows
+    first = CyclePlanner(job, plan).job_cycles(plan, cycles.above_pick_deg)
     with PlannedAhead(cycles, plan, cycles.above_pick_deg, worker=True) as ahead:
         assert ahead._process is not None
         ahead._process.kill()  # as a hostile user or the OOM killer would

@@ -5,6 +5,7 @@ test_job_modbus.py)."""
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 import pytest
@@ -118,11 +119,15 @@ def test_the_gripper_over_tcp_waits_for_the_vacuum_and_refuses_unarmed(tmp_path:
         polls: list[int] = []
         assert armed.link is not None
         armed.link.reset_gaps(1e-9)  # every station is now "late" at its next query
+        t0 = time.monotonic()
         waited = gripper.grip(lambda: polls.append(1))
+        took_s = time.monotonic() - t0  # from the valve's write, when the vacuum starts to build
         silent = armed.link.silence_over_limit()  # the I/O station is no drive: not watched
         assert silent is None or silent[0] in (1, 2, 3)
         assert gripper.vacuum() and emulator.status()["gripper"]["valve"]
-        assert waited >= emulator.gripper.binding.vacuum_delay_s and polls  # it waited, reading
+        # it waited, reading (the wait counts from the valve's read-back, one round trip later)
+        assert took_s >= emulator.gripper.binding.vacuum_delay_s and 0.0 < waited <= took_s
+        assert polls
         gripper.release(lambda: None)
         assert not gripper.vacuum()
         emulator.gripper.vacuum_fails = True  # no box under the pad

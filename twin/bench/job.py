@@ -3,7 +3,8 @@
 The problems are a job's own transfers (carrying the box to above its place, then back empty
 to above the pick), in build order, against the stack as it is before each box. Every planner
 runs on the same sequence side by side: the HMDP carrying its lazy collision maps from pick
-to pick (``planner.lazymap.GrowingMaps``), the HMDP from scratch, Dijkstra (the grid optimum)
+to pick and starting each transfer from the nearest path it found before
+(``planner.growing.GrowingScene``), the HMDP from scratch, Dijkstra (the grid optimum)
 and RRTConnect with simplification. A pick's planning time is its two transfers'; path costs
 are divided by Dijkstra's on the same problem. ``--run`` then runs the whole job on the sim four
 times, each box's cycle planned in a worker while the one before runs or every cycle planned
@@ -45,7 +46,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def measure(job_name: str, boxes: int) -> dict[str, object]:
     import planner
     from planner.cmap import clear_cache
-    from planner.lazymap import GrowingMaps
+    from planner.growing import GrowingScene
     from twin.errors import InputError
     from twin.job.cycle import CyclePlanner
     from twin.job.layout import refuse_unbuildable
@@ -57,16 +58,18 @@ def measure(job_name: str, boxes: int) -> dict[str, object]:
         raise InputError(f"--boxes {boxes} is outside [1, {len(plan)}]")
     poses = CyclePlanner(job, plan)
     problems = [(p, name, prob) for p in plan[:boxes] for name, prob in poses.transfers(p)]
-    maps = GrowingMaps()
+    scene = GrowingScene()
     rows = []
     for p, name, problem in problems:
         row: dict[str, object] = {"box": p.number, "layer": p.layer, "move": name}
         for method, reusing in RUNS:
             clear_cache()  # each planner builds its own collision maps (cold)
-            result = planner.plan(problem, method, maps=maps if reusing else None)
+            result = planner.plan(problem, method, scene=scene if reusing else None)
             key = f"{method}_reuse" if reusing else method
             row[f"{key}_ms"] = 1000.0 * result.planning_time_s if result.feasible else None
             row[f"{key}_cost_mm"] = result.path_cost_mm
+            if reusing:  # 1: started from a known path; 0: its tube closed; None: none near
+                row["warm_start"] = result.stats.get("warm_start")
         rows.append(row)
     figures: dict[str, object] = {"job": job.name, "boxes": boxes, "moves": rows}
     for method, reusing in RUNS:
@@ -87,7 +90,10 @@ def measure(job_name: str, boxes: int) -> dict[str, object]:
         }
     scratch, reused = figures["hmdp"]["job_s"], figures["hmdp_reuse"]["job_s"]  # type: ignore[index]
     figures["reuse_speedup"] = scratch / reused if reused else None
-    figures["maps_extended"], figures["maps_built"] = maps.extended, maps.built
+    figures["maps_extended"], figures["maps_built"] = scene.maps.extended, scene.maps.built
+    starts = [r["warm_start"] for r in rows]
+    figures["warm_starts"] = starts.count(1.0)
+    figures["warm_tries"] = len(starts) - starts.count(None)
     return figures
 
 
@@ -243,7 +249,9 @@ def run(args: argparse.Namespace) -> int:
     print(
         f"reuse speed-up over from scratch: {_num(speed)}× (the lazy maps extended"
         f" {figures['maps_extended']} times, built {figures['maps_built']}: one per robot"
-        f" description and stack that only grew); goals: HMDP median ≤ {GOAL_HMDP_MS:g} ms per"
+        f" description and stack that only grew; {figures['warm_starts']} of"
+        f" {len(figures['moves'])} transfers started from a known path, of"
+        f" {figures['warm_tries']} tried); goals: HMDP median ≤ {GOAL_HMDP_MS:g} ms per"
         f" pick (its two transfers), cost ≤ {GOAL_RATIO}× optimum"
     )
     if args.run:

@@ -5,8 +5,10 @@ On the drives every cycle is planned and verified before anything moves
 the first box here and the others, in build order, in a worker process while the boxes
 before them run (nothing waits on it but the simulated loop, and the planner's work takes the
 machine's other core). Each cycle starts where the one before ends, and the cycles are the ones
-``job_cycles`` makes (``CyclePlanner`` is deterministic): the worker's first start is the first
-cycle's end, sent to it once planned.
+``job_cycles`` makes (``CyclePlanner`` is deterministic, and each transfer starts from the
+nearest path of those before it): the first cycle is sent to the worker once planned (its end
+is the worker's first start, its transfers known paths there), and each cycle the worker sends
+back becomes known here too (``CyclePlanner.remember``).
 
 A box without a path raises its ``NoPathError`` when the job reaches it, the boxes before it
 placed. A worker that dies (killed, out of memory) costs only time: the job plans the rest
@@ -61,8 +63,8 @@ class PlannedAhead:
             self._link.send((c.job, c.plan, c.method, c.seed, [p.number for p in self.boxes[1:]]))
         try:
             self._ready = [self.cycles.box_cycle(self.boxes[0], self.q_start)]
-            if self._link is not None:
-                self._link.send(self._ready[0].segments[-1].path_deg[-1])
+            if self._link is not None:  # where to start, and its transfers' paths
+                self._link.send(self._ready[0])
         except BaseException:
             self.__exit__(None, None, None)
             raise
@@ -91,6 +93,8 @@ class PlannedAhead:
             if item is None:  # the worker is gone (killed?): the rest is planned here
                 self.worker_lost_at = self.worker_lost_at or box.number
                 item = self.cycles.box_cycle(box, q)
+            elif isinstance(item, BoxCycle):  # its paths, as if planned here
+                self.cycles.remember(item)
             self.waited_s += time.perf_counter() - t0
             if isinstance(item, BaseException):
                 raise item
@@ -123,13 +127,15 @@ def _start_worker() -> tuple[Connection, subprocess.Popen[bytes]]:
 
 
 def _work(link: Connection) -> None:
-    """The worker: the job, then the start; plan box after box and send each cycle (or the
+    """The worker: the job, then the first cycle; plan box after box and send each cycle (or the
     error that stops the job, and no more)."""
     try:
         job, plan, method, seed, numbers = link.recv()
         cycles = CyclePlanner(job, plan, method, seed)
         by_number = {p.number: p for p in plan}
-        q = link.recv()
+        first = link.recv()
+        cycles.remember(first)
+        q = first.segments[-1].path_deg[-1]
         for n in numbers:
             try:
                 cycle = cycles.box_cycle(by_number[n], q)

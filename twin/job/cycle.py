@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 import planner
+from planner.growing import GrowingScene
 from planner.kinematics import Palletizer
 from planner.obstacles import Obstacle
 from planner.problem import PlanningProblem
@@ -175,6 +176,9 @@ class CyclePlanner:
         # the pick's moves recur per box: each timed move, and the obstacles it was verified
         # against (the stack only grows: the next box checks it against the new ones only)
         self._timed: dict[tuple[str, bytes, bool, tuple[str, ...]], Known] = {}
+        # the transfers' growing scene: the lazy maps extended box by box, and the paths found
+        # (a transfer starts from the nearest known one; planner.growing)
+        self.scene = GrowingScene()
         q = pick_deg(job)
         if q is None:
             raise NoPathError("the pick is out of reach")
@@ -239,7 +243,7 @@ class CyclePlanner:
     ) -> Segment:
         job = self.job
         problem = transfer_problem(job, q_from, q_to, obstacles, carrying, self.seed)
-        result = planner.plan(problem, self.method)
+        result = planner.plan(problem, self.method, scene=self.scene)
         if not result.feasible:
             error = no_path_error(result)
             raise type(error)(f"{who}: {name}: {error}")
@@ -256,6 +260,16 @@ class CyclePlanner:
             path_cost_mm=result.path_cost_mm,
             bound_s=motion_bound_s(job.robot, result.path_deg),
         )
+
+    def remember(self, cycle: BoxCycle) -> None:
+        """Take the transfers of a cycle planned by another CyclePlanner of the same job (the
+        other side of ``PlannedAhead``) into the known paths, as if planned here: both then
+        start the next transfers from the same paths and plan the same cycles."""
+        for seg in cycle.segments:
+            if seg.planner is not None:
+                q_from, q_to = seg.path_deg[0], seg.path_deg[-1]
+                problem = transfer_problem(self.job, q_from, q_to, (), seg.carrying, self.seed)
+                self.scene.paths.add(problem, seg.path_deg)
 
     def transfers(self, p: Placement) -> list[tuple[str, PlanningProblem]]:
         """Box p's two planning problems (carrying, then empty), as its cycle poses them."""

@@ -1,0 +1,89 @@
+"""Paths found on a scene that only grows, to start the next similar problem from.
+
+A palletizing job plans the same two transfers again and again: from above the pick to above a
+place next to the last one, and back, around a stack that has grown by one box. The path of
+the nearest problem solved before, with the same robot description and grid, runs close to
+the new optimum once its ends are moved to the new ones: ``warped_nodes`` shifts each node by
+the ends' shifts, blended along the path, and steps it out into single grid moves. The HMDP
+solves level 0 in the tube around that line instead of descending its hierarchy
+(planner.hmdp); where the line runs into the new box the tube closes, and the hierarchy runs
+as usual. Nothing here is trusted: the tube's moves are certified like any other, and the path
+is verified before it is returned.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from planner.grid import JointGrid
+from planner.problem import PlanningProblem
+
+
+@dataclass(frozen=True)
+class KnownPath:
+    """A feasible path (N, 3) in degrees from its start to its goal."""
+
+    path_deg: np.ndarray
+
+    def shift_deg(self, start_deg: np.ndarray, goal_deg: np.ndarray) -> float:
+        """The largest joint shift (degrees) of either end to a new start and goal."""
+        return float(
+            max(
+                np.max(np.abs(self.path_deg[0] - start_deg)),
+                np.max(np.abs(self.path_deg[-1] - goal_deg)),
+            )
+        )
+
+
+@dataclass
+class KnownPaths:
+    """The feasible paths planned on one growing scene, kept per robot description, grid
+    resolution, margin and collision model (the problems whose paths can stand in for each
+    other's; the obstacles only grow)."""
+
+    _paths: dict[tuple[object, ...], list[KnownPath]] = field(default_factory=dict)
+
+    @staticmethod
+    def _key(problem: PlanningProblem) -> tuple[object, ...]:
+        return (problem.robot, problem.resolution_deg, problem.margin_mm, problem.collision)
+
+    def add(self, problem: PlanningProblem, path_deg: np.ndarray) -> None:
+        """Remember a path planned (and verified) for ``problem``."""
+        known = KnownPath(np.array(path_deg, dtype=float))
+        self._paths.setdefault(self._key(problem), []).append(known)
+
+    def nearest(self, problem: PlanningProblem, within_deg: float) -> KnownPath | None:
+        """The remembered path of the problem's kind whose ends are nearest the problem's
+        (``KnownPath.shift_deg``), if no farther than ``within_deg``; the first of equals."""
+        start, goal = np.array(problem.start_deg), np.array(problem.goal_deg)
+        paths = self._paths.get(self._key(problem), [])
+        shifts = [p.shift_deg(start, goal) for p in paths]
+        if not shifts or min(shifts) > within_deg:
+            return None
+        return paths[int(np.argmin(shifts))]
+
+    def __len__(self) -> int:
+        return sum(len(paths) for paths in self._paths.values())
+
+
+def warped_nodes(
+    grid: JointGrid, known: KnownPath, start: np.ndarray, goal: np.ndarray
+) -> np.ndarray:
+    """The known path's nodes moved to new end nodes (N', 3): node k of n shifted by the
+    start's shift times (1 − k/n) plus the goal's times k/n, rounded, clipped into the grid,
+    and stepped out so that consecutive nodes differ by at most one step per joint."""
+    nodes = grid.to_index(known.path_deg)
+    t = np.linspace(0.0, 1.0, len(nodes))[:, None]
+    moved = nodes + (1.0 - t) * (start - nodes[0]) + t * (goal - nodes[-1])
+    moved = np.clip(np.floor(moved + 0.5), 0, np.array(grid.shape) - 1).astype(np.int64)
+    delta = np.diff(moved, axis=0)
+    steps = np.abs(delta).max(axis=1)
+    keep = steps > 0
+    first, delta, steps = moved[:-1][keep], delta[keep], steps[keep]
+    # segment i is stepped out in steps[i] single moves: fractions j / steps[i], j = 1 … steps[i]
+    seg = np.repeat(np.arange(len(steps)), steps)
+    j = np.arange(len(seg)) - np.repeat(np.cumsum(steps) - steps, steps) + 1
+    inner = first[seg] + np.floor(delta[seg] * (j / steps[seg])[:, None] + 0.5).astype(np.int64)
+    return np.vstack([moved[:1], inner])
