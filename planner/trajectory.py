@@ -68,12 +68,20 @@ class Trajectory:
 
     def sample(self, t_s: float | np.ndarray) -> np.ndarray:
         """Joint positions (rad) at time t, clamped to the ends; shape (J,) or (len(t), J)."""
+        if isinstance(t_s, float | int):  # one time (the control loop's, twice a cycle)
+            k, tau = self._locate_one(t_s)
+            return self.q0_rad[k] + self.v0_rad_s[k] * tau + 0.5 * self.a_rad_s2[k] * (tau * tau)
         k, tau = self._locate(t_s)
-        q = self.q0_rad[k] + self.v0_rad_s[k] * tau + 0.5 * self.a_rad_s2[k] * tau**2
+        q = self.q0_rad[k] + self.v0_rad_s[k] * tau + 0.5 * self.a_rad_s2[k] * (tau * tau)
         return self._out(q, t_s)
 
     def velocity(self, t_s: float | np.ndarray) -> np.ndarray:
         """Joint velocities (rad/s) at time t (zero outside the trajectory)."""
+        if isinstance(t_s, float | int):
+            if t_s < 0.0 or t_s >= self.duration_s:
+                return np.zeros(self.q0_rad.shape[1])
+            k, tau = self._locate_one(t_s)
+            return self.v0_rad_s[k] + self.a_rad_s2[k] * tau
         k, tau = self._locate(t_s)
         v = self.v0_rad_s[k] + self.a_rad_s2[k] * tau
         return self._out(np.where(self._outside(t_s), 0.0, v), t_s)
@@ -87,6 +95,13 @@ class Trajectory:
         t = np.clip(np.atleast_1d(np.asarray(t_s, dtype=float)), 0.0, self.duration_s)
         k = np.clip(np.searchsorted(self.knots_s, t, side="right") - 1, 0, len(self.q0_rad) - 1)
         return k, (t - self.knots_s[k])[:, None]
+
+    def _locate_one(self, t_s: float) -> tuple[int, float]:
+        """``_locate`` for one time, in plain floats: the loop's samples build no arrays."""
+        t = min(max(float(t_s), 0.0), self.duration_s)
+        k = int(np.searchsorted(self.knots_s, t, side="right")) - 1
+        k = min(max(k, 0), len(self.q0_rad) - 1)
+        return k, t - float(self.knots_s[k])
 
     def _outside(self, t_s: float | np.ndarray) -> np.ndarray:
         t = np.atleast_1d(np.asarray(t_s, dtype=float))

@@ -52,6 +52,22 @@ def test_limits_and_ends_hold_for_any_grid_path(moves: list[tuple[int, int, int]
     assert np.all(np.abs(np.diff(v, axis=0)) <= A_MAX * dt * (1 + 1e-6) + 1e-12)
 
 
+@settings(max_examples=40, deadline=None)
+@given(moves_strategy, st.lists(st.floats(-1.0, 1.1), min_size=1, max_size=20))
+def test_one_time_samples_as_a_batch_of_times_does(
+    moves: list[tuple[int, int, int]], fractions: list[float]
+) -> None:
+    traj = retime(grid_walk(moves), V_MAX, A_MAX)
+    times = [f * traj.duration_s for f in fractions] + [0.0, traj.duration_s, 0]  # an int too
+    batch_q, batch_v = traj.sample(np.array(times)), traj.velocity(np.array(times))
+    for k, t in enumerate(times):  # the loop's one-time path, bit for bit
+        np.testing.assert_array_equal(traj.sample(t), batch_q[k])
+        np.testing.assert_array_equal(traj.velocity(t), batch_v[k])
+    for knot in traj.knots_s:
+        np.testing.assert_array_equal(traj.sample(float(knot)), traj.sample(np.array([knot]))[0])
+        np.testing.assert_array_equal(traj.velocity(float(knot)), traj.velocity(knot[None])[0])
+
+
 @settings(max_examples=25, deadline=None)
 @given(moves_strategy)
 def test_without_a_check_the_path_geometry_is_kept(moves: list[tuple[int, int, int]]) -> None:
