@@ -27,14 +27,13 @@ class KnownPath:
 
     path_deg: np.ndarray
 
-    def shift_deg(self, start_deg: np.ndarray, goal_deg: np.ndarray) -> float:
-        """The largest joint shift (degrees) of either end to a new start and goal."""
-        return float(
-            max(
-                np.max(np.abs(self.path_deg[0] - start_deg)),
-                np.max(np.abs(self.path_deg[-1] - goal_deg)),
-            )
-        )
+
+@dataclass
+class _Kind:
+    """The known paths of one kind of problem, and their ends (n, 6: start, goal) in degrees."""
+
+    paths: list[KnownPath] = field(default_factory=list)
+    ends_deg: np.ndarray = field(default_factory=lambda: np.zeros((0, 6)))
 
 
 @dataclass
@@ -43,7 +42,7 @@ class KnownPaths:
     resolution, margin and collision model (the problems whose paths can stand in for each
     other's; the obstacles only grow)."""
 
-    _paths: dict[tuple[object, ...], list[KnownPath]] = field(default_factory=dict)
+    _kinds: dict[tuple[object, ...], _Kind] = field(default_factory=dict)
 
     @staticmethod
     def _key(problem: PlanningProblem) -> tuple[object, ...]:
@@ -52,20 +51,25 @@ class KnownPaths:
     def add(self, problem: PlanningProblem, path_deg: np.ndarray) -> None:
         """Remember a path planned (and verified) for ``problem``."""
         known = KnownPath(np.array(path_deg, dtype=float))
-        self._paths.setdefault(self._key(problem), []).append(known)
+        kind = self._kinds.setdefault(self._key(problem), _Kind())
+        kind.paths.append(known)
+        ends = np.concatenate([known.path_deg[0], known.path_deg[-1]])
+        kind.ends_deg = np.vstack([kind.ends_deg, ends])
 
     def nearest(self, problem: PlanningProblem, within_deg: float) -> KnownPath | None:
         """The remembered path of the problem's kind whose ends are nearest the problem's
-        (``KnownPath.shift_deg``), if no farther than ``within_deg``; the first of equals."""
-        start, goal = np.array(problem.start_deg), np.array(problem.goal_deg)
-        paths = self._paths.get(self._key(problem), [])
-        shifts = [p.shift_deg(start, goal) for p in paths]
-        if not shifts or min(shifts) > within_deg:
+        (the largest joint shift of either end, degrees), if no farther than ``within_deg``;
+        the first of equals."""
+        kind = self._kinds.get(self._key(problem))
+        if kind is None:
             return None
-        return paths[int(np.argmin(shifts))]
+        asked = np.concatenate([problem.start_deg, problem.goal_deg])
+        shifts = np.abs(kind.ends_deg - asked).max(axis=1)
+        k = int(np.argmin(shifts))
+        return kind.paths[k] if shifts[k] <= within_deg else None
 
     def __len__(self) -> int:
-        return sum(len(paths) for paths in self._paths.values())
+        return sum(len(kind.paths) for kind in self._kinds.values())
 
 
 def warped_nodes(
