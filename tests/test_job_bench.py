@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import statistics
 from pathlib import Path
 
 import pytest
 
 from tests.test_job_run import small_job
-from twin.bench.job import run_figures
+from twin.bench.job import measure, run_figures
 
 
 @pytest.mark.slow
@@ -37,4 +38,32 @@ def test_the_run_figures_come_from_a_real_run_and_both_checks(tmp_path: Path) ->
     )
     assert figures["check_cpu_speedup"] == pytest.approx(
         figures["check_cpu_us_pairs"] / figures["check_cpu_us_merged"]
+    )
+
+
+@pytest.mark.slow
+def test_the_planning_figures_come_from_each_planners_own_runs(tmp_path: Path) -> None:
+    small_job(tmp_path)
+    figures = measure(str(tmp_path / "three.toml"), 3)
+    rows = figures["moves"]
+    assert [(r["box"], r["move"]) for r in rows] == [
+        (b, m) for b in (1, 2, 3) for m in ("transfer", "return")
+    ]
+    for key in ("hmdp_reuse", "hmdp", "astar", "rrtconnect"):
+        picks = [sum(r[f"{key}_ms"] for r in rows if r["box"] == b) for b in (1, 2, 3)]
+        f = figures[key]
+        assert f["pick_ms_median"] == pytest.approx(statistics.median(picks))
+        assert f["pick_ms_max"] == pytest.approx(max(picks))
+        assert f["job_s"] == pytest.approx(sum(picks) / 1000.0)
+        ratios = [r[f"{key}_cost_mm"] / r["astar_cost_mm"] for r in rows]
+        assert f["cost_ratio_max"] == pytest.approx(max(ratios))
+    assert figures["astar"]["cost_ratio_max"] == 1.0
+    assert figures["hmdp_reuse"]["cost_ratio_max"] <= 1.05
+    starts = [r["warm_start"] for r in rows]
+    assert starts[:2] == [None, None]  # box 1: nothing known yet, of either kind
+    assert all(s in (0.0, 1.0) for s in starts[2:])  # then both kinds are known and near
+    assert (figures["warm_starts"], figures["warm_tries"]) == (starts.count(1.0), 4)
+    assert figures["warm_starts"] >= 1
+    assert figures["reuse_speedup"] == pytest.approx(
+        figures["hmdp"]["job_s"] / figures["hmdp_reuse"]["job_s"]
     )
