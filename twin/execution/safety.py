@@ -245,7 +245,9 @@ class MotionMonitor:
     - cycle time: dt ≤ G (``MonitorBounds.max_gap_s``: a longer gap leaves the arm
       unwatched longer than the drive itself allows its master to be silent);
     - swept collision: poses interpolated from q_prev to q at ``resolution_deg`` (whole-arm
-      model, the world's margin); the cycle's clearance is the minimum over them;
+      model, the world's margin), unless the clearances at q_prev and q exceed, together, how
+      far any point can move between them (``World.travel_bound_mm``: no pose between can then
+      be inside the margin); the cycle's clearance is the minimum over the poses checked;
     - following error against the trajectory's profile at the measurement time,
       |q_j − q_plan_j(tau)| ≤ v_j · (D + T + t_r) + e_static: a set-point is sent one period
       ahead, the drive may trail it by its response time t_r, and the plan moved on for
@@ -292,6 +294,7 @@ class MotionMonitor:
         self._path_segments = (self._path_rad[:-1], ab, np.where(length2 > 0, length2, 1.0))
         self.bounds = self._derive_bounds(response_s, max_unwatched_s)
         self._previous: _Sample | None = None
+        self._checked_end: tuple[np.ndarray, float, int] | None = None  # pose, clearance, revision
         self._last_command_rad: np.ndarray | None = None
         self._command_step_rad = np.zeros(len(self.v_max_rad_s))
         self._debt_s = 0.0
@@ -426,20 +429,39 @@ class MotionMonitor:
     def _swept_clearance(
         self, q_from: np.ndarray, q_to: np.ndarray
     ) -> tuple[float | None, Clearance | None]:
-        """The closest (link, obstacle) over poses from ``q_from`` to ``q_to`` (both included)."""
+        """The closest (link, obstacle) over the poses checked from ``q_from`` to ``q_to``: the
+        end, and the poses between at ``resolution_deg`` unless the ends' clearances cover the
+        motion. Every point moves at most b = ``World.travel_bound_mm(q_to − q_from)`` along it,
+        so a pose between keeps at least (c_from + c_to − b) / 2 of clearance: with c_from +
+        c_to > b (c_from measured at this very pose, on the same world, the cycle before)
+        none of them can be inside the margin, and only the end is asked."""
         if not self.world.obstacles:
             return None, None
+        self.world.set_joint_positions(q_to)
+        end = self.world.min_clearance("body")
+        closest = end
         resolution = math.radians(self.limits.resolution_deg)
         n = max(1, math.ceil(float(np.max(np.abs(q_to - q_from))) / resolution))
-        closest: Clearance | None = None
-        for s in np.linspace(0.0, 1.0, n + 1)[1:] if n > 1 else (1.0,):
-            self.world.set_joint_positions(q_from + (q_to - q_from) * s)
-            c = self.world.min_clearance("body")
-            if c is not None and (closest is None or c.clearance_mm < closest.clearance_mm):
-                closest = c
-        if n > 1:  # the start pose was the previous cycle's end: checked then
+        if n > 1 and not self._covered(q_from, q_to, end):
+            for s in np.linspace(0.0, 1.0, n + 1)[1:-1]:  # the start was checked the cycle before
+                self.world.set_joint_positions(q_from + (q_to - q_from) * s)
+                c = self.world.min_clearance("body")
+                if c is not None and (closest is None or c.clearance_mm < closest.clearance_mm):
+                    closest = c
             self.world.set_joint_positions(q_to)
+        if end is not None:
+            self._checked_end = (q_to.copy(), end.clearance_mm, self.world.revision)
         return (None if closest is None else closest.clearance_mm), closest
+
+    def _covered(self, q_from: np.ndarray, q_to: np.ndarray, end: Clearance | None) -> bool:
+        """Whether the clearances at both ends exceed, together, the travel bound of the move
+        (``_swept_clearance``)."""
+        known = self._checked_end
+        if end is None or known is None or known[2] != self.world.revision:
+            return False
+        if not np.array_equal(known[0], q_from):
+            return False
+        return known[1] + end.clearance_mm > self.world.travel_bound_mm(q_to - q_from)
 
     def _path_deviation(self, q: np.ndarray, skew_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The nearest point of the checked polyline, and q's offset from it (rad) beyond what

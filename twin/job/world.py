@@ -9,9 +9,11 @@ included), except to the surfaces it rests on while it is set down or picked up 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import replace
 
 import numpy as np
 
+from planner.collision import CollisionChecker
 from planner.kinematics import Payload
 from planner.obstacles import Obstacle
 from twin.model.urdf import SHAPE_LINKS
@@ -43,6 +45,7 @@ class JobWorld(World):
         self.obstacles = (*self.obstacles, obstacle)
         self.obstacle_ids.append(self._add_obstacle(obstacle))
         self._unmerge()
+        self.revision += 1
 
     def _unmerge(self) -> None:
         for body in self._merged:
@@ -113,6 +116,7 @@ class JobWorld(World):
         self.client.setCollisionFilterGroupMask(body, -1, 0, 0)
         self._payload = (payload, body)
         self.supports = frozenset(supports)
+        self.revision += 1
         self._follow(self.joint_positions())
 
     def release(self) -> None:
@@ -120,10 +124,18 @@ class JobWorld(World):
             self.client.removeBody(self._payload[1])
             self._payload = None
         self.supports = frozenset()
+        self.revision += 1
 
     @property
     def carrying(self) -> bool:
         return self._payload is not None
+
+    def _lipschitz_mm_per_rad(self) -> np.ndarray:
+        """The arm's bound, and while carrying the box's as one more link (its turn with θ1)."""
+        robot = (
+            self.robot if self._payload is None else replace(self.robot, payload=self._payload[0])
+        )
+        return CollisionChecker(robot, (), 0.0, "body").lipschitz_mm_per_rad
 
     def set_joint_positions(self, q_rad: Sequence[float]) -> None:
         super().set_joint_positions(q_rad)

@@ -17,6 +17,7 @@ from typing import Any, Literal
 import numpy as np
 
 from drivers.native_output import suppress_native_output
+from planner.collision import CollisionChecker
 from planner.kinematics import Palletizer
 from planner.obstacles import Box, Cylinder, Obstacle, Sphere
 from twin.model.urdf import SHAPE_LINKS, urdf_path
@@ -90,6 +91,7 @@ class World:
         self.obstacle_ids = [self._add_obstacle(o) for o in self.obstacles]
         self._probe_id = self._add_probe()
         self._closed = False
+        self.revision = 0  # counts changes of what is checked (a job's world grows, grips)
 
     # ---------------------------------------------------------------- lifecycle
     def close(self) -> None:
@@ -191,6 +193,15 @@ class World:
                 d = self._distance_m(self.body_id, index, oid) / MM
                 out.append(Clearance(shape_name, obstacle.name, d - self.margin_mm))
         return out
+
+    def travel_bound_mm(self, dq_rad: np.ndarray) -> float:
+        """An upper bound (mm) on how far any point of the checked volumes moves over a
+        straight joint move of ``dq_rad``: the planner's Lipschitz bound on the same link
+        shapes (planner.collision), so no clearance changes by more along the move."""
+        return float(np.abs(np.asarray(dq_rad, dtype=float)) @ self._lipschitz_mm_per_rad())
+
+    def _lipschitz_mm_per_rad(self) -> np.ndarray:
+        return CollisionChecker(self.robot, (), 0.0, "body").lipschitz_mm_per_rad
 
     def min_clearance(self, model: CollisionModel = "body") -> Clearance | None:
         """The closest (link, obstacle) pair, or None when there are no obstacles."""
