@@ -29,6 +29,8 @@ from twin.model.world import Clearance, CollisionModel, World
 # None if the configuration (radians) keeps its clearance, else a one-line description.
 Violation = Callable[[np.ndarray], str | None]
 
+SWEEP_SLACK_MM = 1.0  # beyond the travel bound before a sweep is skipped: the queries' rounding
+
 
 class SafetyStop(Exception):
     """A run must stop now; ``reason`` is the short tag, ``str(exc)`` the one-line message."""
@@ -461,7 +463,8 @@ class MotionMonitor:
             return False
         if not np.array_equal(known[0], q_from):
             return False
-        return known[1] + end.clearance_mm > self.world.travel_bound_mm(q_to - q_from)
+        bound = self.world.travel_bound_mm(q_to - q_from) + SWEEP_SLACK_MM
+        return known[1] + end.clearance_mm > bound
 
     def _path_deviation(self, q: np.ndarray, skew_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The nearest point of the checked polyline, and q's offset from it (rad) beyond what
