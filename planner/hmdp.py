@@ -145,7 +145,7 @@ REROUTE_WORK = 1.0  # of the grid's states: clusters searched over all rounds (a
 ROUTE_ENTRY_FACTOR = 1.5  # chord multiplier for entering a mixed block while rerouting
 POCKET_STATES = 0.02  # of the grid's states: the box a closed pocket is looked for in
 POCKET_LEVEL = 3  # its blocks of this level decide their states where they can
-WARM_SHIFT_DEG = 16.0  # a known path starts a problem whose ends are at most this far from its
+WARM_SHIFT_DEG = 16.0  # a known path starts problems whose ends lie this near its own (per joint)
 WARM_TUBE = 1  # states around the moved known path that level 0 is first solved in
 PROOF_BLOCKS = 4096  # levels with at most this many blocks are classified whole for the proof
 NEIGHBOURS = np.array([m for m in itertools.product((-1, 0, 1), repeat=3) if any(m)])
