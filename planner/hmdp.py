@@ -496,8 +496,7 @@ def _straighten(
 
 def _tube(h: Hierarchy, level: int, centres: np.ndarray, radius: int) -> np.ndarray:
     """The blocks of a level within ``radius`` of any of ``centres`` (B, 3), per joint."""
-    span = np.arange(-radius, radius + 1)
-    ball = np.stack(np.meshgrid(span, span, span, indexing="ij"), -1).reshape(-1, 3)
+    ball = index_box(np.full(3, 2 * radius + 1)) - radius
     tube = _unique_rows((centres[:, None, :] + ball).reshape(-1, 3))
     return tube[np.all((tube >= 0) & (tube < h.extent(level)), axis=1)]
 

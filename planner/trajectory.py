@@ -68,22 +68,18 @@ class Trajectory:
 
     def sample(self, t_s: float | np.ndarray) -> np.ndarray:
         """Joint positions (rad) at time t, clamped to the ends; shape (J,) or (len(t), J)."""
-        if isinstance(t_s, float | int):  # one time (the control loop's, twice a cycle)
-            k, tau = self._locate_one(t_s)
-            return self.q0_rad[k] + self.v0_rad_s[k] * tau + 0.5 * self.a_rad_s2[k] * (tau * tau)
-        k, tau = self._locate(t_s)
+        one = isinstance(t_s, float | int)  # one time (the control loop's, twice a cycle)
+        k, tau = self._locate_one(t_s) if one else self._locate(t_s)
         q = self.q0_rad[k] + self.v0_rad_s[k] * tau + 0.5 * self.a_rad_s2[k] * (tau * tau)
-        return self._out(q, t_s)
+        return q if one else self._out(q, t_s)
 
     def velocity(self, t_s: float | np.ndarray) -> np.ndarray:
         """Joint velocities (rad/s) at time t (zero outside the trajectory)."""
-        if isinstance(t_s, float | int):
-            if t_s < 0.0 or t_s >= self.duration_s:
-                return np.zeros(self.q0_rad.shape[1])
-            k, tau = self._locate_one(t_s)
-            return self.v0_rad_s[k] + self.a_rad_s2[k] * tau
-        k, tau = self._locate(t_s)
+        one = isinstance(t_s, float | int)
+        k, tau = self._locate_one(t_s) if one else self._locate(t_s)
         v = self.v0_rad_s[k] + self.a_rad_s2[k] * tau
+        if one:
+            return np.zeros_like(v) if t_s < 0.0 or t_s >= self.duration_s else v
         return self._out(np.where(self._outside(t_s), 0.0, v), t_s)
 
     def acceleration(self, t_s: float | np.ndarray) -> np.ndarray:
