@@ -107,6 +107,7 @@ class CellGraph:
         self.refused = np.zeros((0, 2), dtype=np.int64)  # single states: moves not certified
         self._dropped: list[tuple[np.ndarray, np.ndarray]] = []  # (lo, hi) of dropped cells
         self._reached = np.zeros(0, dtype=bool)  # the cells the last search reached
+        self._dist = np.zeros(0)  # the last search's cost to each cell from the start's
         top = lazy.top
         ext = -(-self.shape // (1 << top))
         # the live cell per state (-1: dropped), on the grid padded to whole top blocks

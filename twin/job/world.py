@@ -99,6 +99,7 @@ class JobWorld(World):
         self.obstacles = tuple(o for o, _ in keep)
         self.obstacle_ids = [i for _, i in keep]
         self._unmerge()
+        self.revision += 1
         have = {o.name for o in self.obstacles}
         for o in obstacles:
             if o.name not in have:

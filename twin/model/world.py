@@ -92,6 +92,7 @@ class World:
         self._probe_id = self._add_probe()
         self._closed = False
         self.revision = 0  # counts changes of what is checked (a job's world grows, grips)
+        self._bound: tuple[int, np.ndarray] | None = None  # (revision, Lipschitz mm/rad)
 
     # ---------------------------------------------------------------- lifecycle
     def close(self) -> None:
@@ -198,7 +199,9 @@ class World:
         """An upper bound (mm) on how far any point of the checked volumes moves over a
         straight joint move of ``dq_rad``: the planner's Lipschitz bound on the same link
         shapes (planner.collision), so no clearance changes by more along the move."""
-        return float(np.abs(np.asarray(dq_rad, dtype=float)) @ self._lipschitz_mm_per_rad())
+        if self._bound is None or self._bound[0] != self.revision:  # once per change
+            self._bound = (self.revision, self._lipschitz_mm_per_rad())
+        return float(np.abs(np.asarray(dq_rad, dtype=float)) @ self._bound[1])
 
     def _lipschitz_mm_per_rad(self) -> np.ndarray:
         return CollisionChecker(self.robot, (), 0.0, "body").lipschitz_mm_per_rad
