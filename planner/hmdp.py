@@ -65,7 +65,7 @@ the 0.4 % gain cost more there than they save).
 
 Warm start. A problem of a growing scene (planner.growing: a palletizing job's transfers, one
 pick after another) whose ends lie within ``WARM_SHIFT_DEG`` of a path found before on the scene
-(the nearest of those with the same robot description and grid) is first solved at level 0 in
+(the nearest of those for the same arm and grid, either way round) is first solved at level 0 in
 the tube of ``WARM_TUBE`` states around that path moved to the new ends
 (planner.known_paths.warped_nodes), then straightened: no descent. Where the moved path runs
 into the new box the tube has no path, and the hierarchy runs as usual. On the built-in jobs'

@@ -2,18 +2,19 @@
 
 A palletizing job plans the same two transfers again and again: from above the pick to above a
 place next to the last one, and back, around a stack that has grown by one box. The path of
-the nearest problem solved before, with the same robot description and grid, runs close to
-the new optimum once its ends are moved to the new ones: ``warped_nodes`` shifts each node by
-the ends' shifts, blended along the path, and steps it out into single grid moves. The HMDP
-solves level 0 in the tube around that line instead of descending its hierarchy
-(planner.hmdp); where the line runs into the new box the tube closes, and the hierarchy runs
-as usual. Nothing here is trusted: the tube's moves are certified like any other, and the path
-is verified before it is returned.
+the nearest problem solved before, with the same arm and grid, runs close to the new optimum
+once its ends are moved to the new ones: ``warped_nodes`` shifts each node by the ends'
+shifts, blended along the path, and steps it out into single grid moves. A path counts either
+way round and with or without the carried box: a transfer's path, reversed, starts its return
+(the same ends, the empty arm). The HMDP solves level 0 in the tube around that line instead
+of descending its hierarchy (planner.hmdp); where the line runs into the new box the tube
+closes, and the hierarchy runs as usual. Nothing here is trusted: the tube's moves are
+certified like any other, and the path is verified before it is returned.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -38,15 +39,17 @@ class _Kind:
 
 @dataclass
 class KnownPaths:
-    """The feasible paths planned on one growing scene, kept per robot description, grid
-    resolution, margin and collision model (the problems whose paths can stand in for each
-    other's; the obstacles only grow)."""
+    """The feasible paths planned on one growing scene, kept per arm (the robot description
+    without its carried box), grid resolution, margin and collision model: the problems whose
+    paths can stand in for each other's (the obstacles only grow, and a path that does not
+    hold for the box it carries now only closes its tube)."""
 
     _kinds: dict[tuple[object, ...], _Kind] = field(default_factory=dict)
 
     @staticmethod
     def _key(problem: PlanningProblem) -> tuple[object, ...]:
-        return (problem.robot, problem.resolution_deg, problem.margin_mm, problem.collision)
+        arm = replace(problem.robot, payload=None)
+        return (arm, problem.resolution_deg, problem.margin_mm, problem.collision)
 
     def add(self, problem: PlanningProblem, path_deg: np.ndarray) -> None:
         """Remember a path planned (and verified) for ``problem``."""
@@ -58,14 +61,19 @@ class KnownPaths:
 
     def nearest(self, problem: PlanningProblem, within_deg: float) -> KnownPath | None:
         """The remembered path of the problem's kind whose ends are nearest the problem's
-        (the largest joint shift of either end, degrees), if no farther than ``within_deg``;
-        the first of equals."""
+        (the largest joint shift of either end, degrees), run backwards if its goal and start
+        are nearer the problem's start and goal, if no farther than ``within_deg``; the first
+        of equals, forwards before backwards."""
         kind = self._kinds.get(self._key(problem))
         if kind is None:
             return None
         asked = np.concatenate([problem.start_deg, problem.goal_deg])
+        backwards = np.concatenate([problem.goal_deg, problem.start_deg])
         shifts = np.abs(kind.ends_deg - asked).max(axis=1)
-        k = int(np.argmin(shifts))
+        back = np.abs(kind.ends_deg - backwards).max(axis=1)
+        k, j = int(np.argmin(shifts)), int(np.argmin(back))
+        if back[j] < shifts[k]:
+            return KnownPath(kind.paths[j].path_deg[::-1]) if back[j] <= within_deg else None
         return kind.paths[k] if shifts[k] <= within_deg else None
 
     def __len__(self) -> int:

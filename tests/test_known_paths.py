@@ -1,7 +1,8 @@
 """Paths found on a growing scene start the next similar problem (planner.known_paths): the
 moved path is a line of single grid moves between the new ends, the nearest path of the same
-kind is offered, and the HMDP started from one finds what the exact search finds, or runs its
-hierarchy where the known path is blocked now."""
+kind is offered (either way round, with or without a carried box), and the HMDP started from
+one finds what the exact search finds, or runs its hierarchy where the known path is blocked
+now."""
 
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ from hypothesis import strategies as st
 from planner import plan
 from planner.grid import JointGrid
 from planner.growing import GrowingScene
+from planner.kinematics import Payload
 from planner.known_paths import KnownPath, KnownPaths, warped_nodes
 from planner.obstacles import Sphere
 from planner.scenes import random_cell
@@ -63,6 +65,23 @@ def test_the_nearest_known_path_of_the_same_kind_is_offered_within_its_reach() -
     assert known.nearest(asked, 1.5) is None  # b's ends are 2° away
     assert known.nearest(replace(asked, margin_mm=SCENE.margin_mm + 5.0), 5.0) is None
     assert len(known) == 2
+
+
+def test_a_known_path_is_offered_backwards_and_to_the_arm_with_or_without_its_box() -> None:
+    """A job's return runs its transfer's way back, without the box it carried there: the
+    transfer's path, reversed, is the nearest known path of the return (its tube is checked
+    as any other, so the carried box's path stands for the empty arm's and back)."""
+    known = KnownPaths()
+    loaded = replace(SCENE.robot, payload=Payload((300.0, 300.0, 200.0), 0.0))
+    there = np.array([[0.0, 90.0, 200.0], [5.0, 91.0, 200.0], [10.0, 92.0, 200.0]])
+    known.add(replace(SCENE, robot=loaded), there)
+    back = replace(SCENE, start_deg=(10.0, 92.0, 200.0), goal_deg=(0.5, 90.0, 200.0))
+    near = known.nearest(back, 1.0)
+    assert near is not None and np.array_equal(near.path_deg, there[::-1])
+    forth = replace(SCENE, start_deg=(0.0, 90.0, 200.0), goal_deg=(11.0, 92.0, 200.0))
+    near = known.nearest(forth, 1.0)
+    assert near is not None and np.array_equal(near.path_deg, there)
+    assert known.nearest(replace(back, goal_deg=(3.0, 90.0, 200.0)), 1.0) is None
 
 
 def _goal_moved(deg: tuple[float, float, float]) -> tuple[float, float, float]:
