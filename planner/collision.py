@@ -31,6 +31,7 @@ c(a) ≥ 0, c(b) ≥ 0 and c(a) + c(b) ≥ bound (the clearance along it is at l
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -370,21 +371,32 @@ def boxes_segment_distance(
 ) -> np.ndarray:
     """Signed distance (N, K) from points p0 (p1 None) or segments p0→p1 (N, 3) to K
     axis-aligned boxes (centres, halves (K, 3)): ``segment_signed_distance`` for K boxes at once
-    (the same midpoint bound, refined by ``segment_box_distance`` over every pair where it is
-    below ``refine_below_mm``: one for all, or (N, K))."""
+    (``box_entries_distance`` over every pair; ``refine_below_mm`` one for all, or (N, K))."""
     n, k = len(p0), len(centres)
     rows, boxes = np.repeat(np.arange(n), k), np.tile(np.arange(k), n)
-    rel = p0[rows] - centres[boxes]
     if p1 is None:
-        return _box_distance(np.abs(rel) - halves[boxes]).reshape(n, k)
+        return _box_distance(np.abs(p0[rows] - centres[boxes]) - halves[boxes]).reshape(n, k)
+    below = np.broadcast_to(refine_below_mm, (n, k)).reshape(-1)
     seg = (p1 - p0)[rows]
-    length = np.linalg.norm(p1 - p0, axis=-1)
-    mid = p0[rows] + 0.5 * seg - centres[boxes]  # as segment_signed_distance rounds it
-    out = _box_distance(np.abs(mid) - halves[boxes]) - 0.5 * length[rows]
-    near = out < np.broadcast_to(refine_below_mm, (n, k)).reshape(-1)
+    return box_entries_distance(p0[rows], seg, centres[boxes], halves[boxes], below).reshape(n, k)
+
+
+def box_entries_distance(
+    p0: np.ndarray,
+    seg: np.ndarray,
+    centres: np.ndarray,
+    halves: np.ndarray,
+    refine_below_mm: float | np.ndarray,
+) -> np.ndarray:
+    """Signed distance (M,) from segments p0 + t·seg to axis-aligned boxes (centres, halves),
+    entry by entry (M, 3) each: ``segment_signed_distance``'s midpoint bound, refined by
+    ``segment_box_distance`` where it is below ``refine_below_mm`` (one, or (M,))."""
+    mid = p0 + 0.5 * seg - centres  # as segment_signed_distance rounds it
+    d = _box_distance(np.abs(mid) - halves) - 0.5 * np.linalg.norm(seg, axis=-1)
+    near = d < refine_below_mm
     if near.any():
-        out[near] = segment_box_distance(rel[near], seg[near], halves[boxes[near]])
-    return out.reshape(n, k)
+        d[near] = segment_box_distance(p0[near] - centres[near], seg[near], halves[near])
+    return d
 
 
 @dataclass(frozen=True)
@@ -520,9 +532,10 @@ class CollisionChecker:
     ) -> np.ndarray:
         """Clearances (mm) of several pairs (indices into ``pairs``) from precomputed
         ``cores``, shape (rows, len(pairs)): ``core_clearance`` of each, with the boxes of one
-        link measured at once (``boxes_segment_distance``) in batches of at most
-        BATCH_BOXES_BELOW rows. ``needed`` (rows, len(pairs)): the entries wanted; a pair
-        measured on its own is measured there only (+inf elsewhere). ``refine_below_mm``
+        link measured at once (``boxes_segment_distance``), without ``needed`` in batches of
+        at most BATCH_BOXES_BELOW rows. ``needed`` (rows, len(pairs)): the entries wanted, the
+        only ones measured (+inf elsewhere): the lazy map asks for its few undecided pairs of
+        many, and a batch of boxes then costs what its needed entries do. ``refine_below_mm``
         (rows, len(pairs)): ``core_clearance``'s, per entry (default: its own). With
         ``decisions_mm`` (rows, len(pairs), T), a cylinder's search stops as soon as its lower
         bound is on the same side of each of its entry's T thresholds as the true clearance
@@ -535,11 +548,13 @@ class CollisionChecker:
         searches: list[_CylinderSearch] = []  # the cylinder pairs' searches, run as one
         is_box = np.array([isinstance(self.obstacles[k], Box) for k in pairs % n_obs], dtype=bool)
         links = pairs // n_obs
+        if needed is not None and is_box.any():  # every link's boxes at once, where needed
+            self._boxes_where(out, cores, pairs, np.flatnonzero(is_box), needed, refine_below_mm)
         for link in np.unique(links):
             boxed = (links == link) & is_box
-            if n_rows > BATCH_BOXES_BELOW or boxed.sum() < 2:
+            if needed is None and (n_rows > BATCH_BOXES_BELOW or boxed.sum() < 2):
                 boxed[:] = False
-            if boxed.any():
+            if needed is None and boxed.any():
                 below = None if refine_below_mm is None else refine_below_mm[:, boxed]
                 out[:, boxed] = self._boxes_clearance(cores[link], pairs[boxed] % n_obs, below)
             for col in np.flatnonzero((links == link) & ~boxed):
@@ -612,8 +627,7 @@ class CollisionChecker:
     ) -> np.ndarray:
         """Clearances (mm) of one link's core to the Box obstacles ``boxes``; where a cheap
         lower bound is ≥ ``refine_below_mm`` (rows, len(boxes)), that bound."""
-        centres = np.array([self.obstacles[k].center_mm for k in boxes])
-        halves = np.array([self.obstacles[k].size_mm for k in boxes]) / 2.0  # type: ignore[union-attr]
+        centres, halves = self._box_centres_mm[boxes], self._box_halves_mm[boxes]
         if isinstance(core, Bounds):
             gap = np.abs(centres[None] - core.centre_mm[:, None]) - core.half_mm[:, None]
             return _box_distance(gap - halves[None]) - self.margin_mm
@@ -622,6 +636,65 @@ class CollisionChecker:
             centres, halves, p0, p1, self._refine_distance_mm(refine_below_mm, radius)
         )
         return d - radius - self.margin_mm
+
+    def _boxes_where(
+        self,
+        out: np.ndarray,
+        cores: list[Core],
+        pairs: np.ndarray,
+        cols: np.ndarray,
+        needed: np.ndarray,
+        refine_below_mm: np.ndarray | None,
+    ) -> None:
+        """``out[:, cols]`` for the Box pairs ``pairs[cols]`` of any links: their clearances
+        (as ``_boxes_clearance``) where ``needed``, +inf elsewhere; every link's entries
+        measured at once, per kind of core (segment, point, carried box's bounds)."""
+        n_obs = len(self.obstacles)
+        out[:, cols] = np.inf
+        rows, k = np.nonzero(needed[:, cols])
+        col = cols[k]
+        link, obstacle = pairs[col] // n_obs, pairs[col] % n_obs
+        centres, halves = self._box_centres_mm[obstacle], self._box_halves_mm[obstacle]
+        kinds = [(0 if isinstance(c, Bounds) else 1 if c[1] is None else 2) for c in cores]
+        kind = np.array(kinds)[link]
+        for which in np.unique(kind):
+            at = np.flatnonzero(kind == which)
+            members = [j for j, kd in enumerate(kinds) if kd == which]
+            slot = np.zeros(len(cores), dtype=int)
+            slot[members] = np.arange(len(members))
+            r, s = rows[at], slot[link[at]]
+            if which == 0:
+                centre = np.stack([cores[j].centre_mm for j in members])[s, r]  # type: ignore[union-attr]
+                half = np.stack([cores[j].half_mm for j in members])[s, r]  # type: ignore[union-attr]
+                gap = np.abs(centres[at] - centre) - half
+                d = _box_distance(gap - halves[at]) - self.margin_mm
+            else:
+                p0 = np.stack([cores[j][0] for j in members])[s, r]  # type: ignore[index]
+                radius = np.array([cores[j][2] for j in members])[s]  # type: ignore[index]
+                if which == 1:
+                    d = _box_distance(np.abs(p0 - centres[at]) - halves[at])
+                else:
+                    seg = np.stack([cores[j][1] for j in members])[s, r] - p0  # type: ignore[index]
+                    below = None if refine_below_mm is None else refine_below_mm[r, col[at]]
+                    refine = self._refine_distance_mm(below, radius)
+                    d = box_entries_distance(p0, seg, centres[at], halves[at], refine)
+                d = d - radius - self.margin_mm
+            out[r, col[at]] = d
+
+    @cached_property
+    def _box_centres_mm(self) -> np.ndarray:
+        """Centre (mm) of each obstacle (K, 3), for the boxes measured at once."""
+        return np.array([obstacle.center_mm for obstacle in self.obstacles], dtype=float)
+
+    @cached_property
+    def _box_halves_mm(self) -> np.ndarray:
+        """Half extents (mm) of each Box obstacle (K, 3); zeros for the other kinds."""
+        return np.array(
+            [
+                np.array(o.size_mm) / 2.0 if isinstance(o, Box) else np.zeros(3)
+                for o in self.obstacles
+            ]
+        )
 
     def _refine_distance_mm(
         self, refine_below_mm: float | np.ndarray | None, radius_mm: float

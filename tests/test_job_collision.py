@@ -58,8 +58,8 @@ def test_boxes_measured_at_once_equal_pair_by_pair(robot, monkeypatch) -> None:
 @pytest.mark.parametrize("robot", [JOB.robot, LOADED])
 def test_several_pairs_at_once_equal_each_alone_where_needed(robot) -> None:
     """``core_clearances`` on boxes, a cylinder and a sphere: every pair's values are its own
-    ``core_clearance``'s where they are needed, and a pair measured alone is left at +inf
-    where not (the lazy map asks only for its undecided pairs)."""
+    ``core_clearance``'s where they are needed, and +inf where not (the lazy map asks only
+    for its undecided pairs, and the boxes of every link are measured at once there)."""
     drum = Cylinder("drum", (900.0, 900.0, 300.0), 250.0, 900.0)
     others = (drum, Sphere("ball", (0.0, 1500.0, 800.0), 300.0))
     checker = CollisionChecker(robot, (*STACK, *others), JOB.margin_mm)
@@ -72,9 +72,7 @@ def test_several_pairs_at_once_equal_each_alone_where_needed(robot) -> None:
     for col, pair in enumerate(pairs):
         alone = checker.core_clearance(cores, int(pair))
         np.testing.assert_allclose(together[needed[:, col], col], alone[needed[:, col]], atol=1e-9)
-        kind = type(checker.obstacles[pair % len(checker.obstacles)])
-        if kind is not Box:
-            assert np.all(np.isinf(together[~needed[:, col], col]))
+        assert np.all(np.isinf(together[~needed[:, col], col]))
 
 
 @settings(max_examples=40, deadline=None)
