@@ -189,26 +189,35 @@ class LazyMap:
         if level < self.top:
             parent = self._levels[level + 1]
             self._visit(level + 1, np.unique(self._parents(level, todo)))
-        n = self.n_pairs
-        for u in np.unique(lv.upto[todo]):
-            new = todo[lv.upto[todo] == u]
-            blocks = np.stack(np.unravel_index(new, tuple(lv.extent)), axis=-1)
-            if level < self.top:
-                up = self._parents(level, new)
-                lv.open[new, u:n] = parent.open[up, u:n] & ~parent.blocked[up, None]
-                lv.blocked[new] |= parent.blocked[up]
-                lv.closed[new] = np.minimum(lv.closed[new], parent.closed[up])
-            else:
-                lv.open[new, u:n] = True
-            self._decide(level, lv, new, blocks, u)
-            lv.upto[new] = self.n_pairs
+        n, upto = self.n_pairs, lv.upto[todo]
+        u = int(upto.min())  # one decision for every block, each for its own new pairs
+        new_pair = np.arange(u, n)[None, :] >= upto[:, None]  # (T, n − u)
+        inherited: np.ndarray | bool = True
+        if level < self.top:
+            up = self._parents(level, todo)
+            inherited = parent.open[up, u:n] & ~parent.blocked[up, None]
+            lv.blocked[todo] |= parent.blocked[up]
+            lv.closed[todo] = np.minimum(lv.closed[todo], parent.closed[up])
+        lv.open[todo, u:n] = np.where(new_pair, inherited, lv.open[todo, u:n])
+        blocks = np.stack(np.unravel_index(todo, tuple(lv.extent)), axis=-1)
+        self._decide(level, lv, todo, blocks, u, new_pair)
+        lv.upto[todo] = n
 
     def _parents(self, level: int, keys: np.ndarray) -> np.ndarray:
         blocks = np.stack(np.unravel_index(keys, tuple(self._levels[level].extent)), axis=-1)
         return np.ravel_multi_index(tuple((blocks >> 1).T), tuple(self._levels[level + 1].extent))
 
-    def _decide(self, level: int, lv: _Level, new: np.ndarray, blocks: np.ndarray, u: int) -> None:
-        """Decide pairs u… of blocks ``new`` (hit / far / open) from their centre clearance."""
+    def _decide(
+        self,
+        level: int,
+        lv: _Level,
+        new: np.ndarray,
+        blocks: np.ndarray,
+        u: int,
+        new_pair: np.ndarray,
+    ) -> None:
+        """Decide the open pairs u… of blocks ``new`` that ``new_pair`` (blocks, n − u) marks
+        as not decided before (hit / far / open) from their centre clearance."""
         size = 1 << level
         lo = blocks * size
         hi = np.minimum(lo + size, self.shape) - 1
@@ -216,11 +225,12 @@ class LazyMap:
         low = np.minimum(lv.low[new], lv.closed[new])
         centre = np.full(len(new), np.inf)
         n = self.n_pairs
-        live = np.flatnonzero(lv.open[new, u:n].any(axis=1))
+        undecided = lv.open[new, u:n] & new_pair
+        live = np.flatnonzero(undecided.any(axis=1))
         if len(live):
             at = new[live]
             cores = self.checker.cores(self.grid.to_deg((lo[live] + hi[live]) / 2.0))
-            pending = lv.open[at, u:n]  # (L, P): the pairs still undecided, from u on
+            pending = undecided[live]  # (L, P): the pairs still undecided, from u on
             asked = np.flatnonzero(pending.any(axis=0))
             pending = pending[:, asked]
             r = half_rad[live] @ self._lipschitz[u + asked].T
@@ -239,7 +249,8 @@ class LazyMap:
             lv.blocked[at] |= hit.any(axis=1)
             closed_value = np.where(hit, c + r, c - r)
             lv.closed[at] = np.minimum(lv.closed[at], _least(closed_value, done))
-            lv.open[at[:, None], u + asked] = pending & ~done
+            cols = at[:, None], u + asked
+            lv.open[cols] = np.where(new_pair[live][:, asked], pending & ~done, lv.open[cols])
             low[live] = np.minimum(low[live], _least(c - r, pending))
             centre[live] = _least(c, pending)
         lv.low[new] = low
