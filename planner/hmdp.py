@@ -495,9 +495,14 @@ def _straighten(
 
 
 def _tube(h: Hierarchy, level: int, centres: np.ndarray, radius: int) -> np.ndarray:
-    """The blocks of a level within ``radius`` of any of ``centres`` (B, 3), per joint."""
-    ball = index_box(np.full(3, 2 * radius + 1)) - radius
-    tube = _unique_rows((centres[:, None, :] + ball).reshape(-1, 3))
+    """The blocks of a level within ``radius`` of any of ``centres`` (B, 3), per joint, in
+    key order: one integer key per block of the centres' bounding box padded by ``radius``."""
+    ball = index_box(np.full(3, 2 * radius + 1))  # offsets + radius, in [0, 2 radius]
+    lo = centres.min(axis=0) - radius
+    dims = centres.max(axis=0) + radius - lo + 1
+    strides = np.array([dims[1] * dims[2], dims[2], 1])
+    keys = np.unique((((centres - lo - radius) @ strides)[:, None] + ball @ strides).ravel())
+    tube = np.stack([keys // strides[0], keys // strides[1] % dims[1], keys % dims[2]], -1) + lo
     return tube[np.all((tube >= 0) & (tube < h.extent(level)), axis=1)]
 
 
@@ -574,5 +579,7 @@ def _unique_rows(rows: np.ndarray) -> np.ndarray:
 
 
 def _index_of(blocks: np.ndarray, block: np.ndarray) -> int | None:
-    hit = np.flatnonzero(np.all(blocks == block, axis=1))
+    hit = np.flatnonzero(
+        (blocks[:, 0] == block[0]) & (blocks[:, 1] == block[1]) & (blocks[:, 2] == block[2])
+    )
     return int(hit[0]) if len(hit) else None

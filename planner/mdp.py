@@ -235,7 +235,8 @@ def _moves(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Per state of ``coords`` (S, 3) and offset (U, 3): the index of state + offset among
     the states (−1 if absent) and whether that move may be taken (both ends free; with
-    ``clearance``, certified by ``edge_ok``)."""
+    ``clearance``, certified by ``edge_ok``, which passes only moves between clear states:
+    ``free`` is then ``clearance ≥ 0`` and not looked at)."""
     coords = np.asarray(coords, dtype=np.int64)
     lo = coords.min(axis=0) - 1
     dims = coords.max(axis=0) - lo + 2
@@ -244,11 +245,11 @@ def _moves(
     j = _lookup(key, offsets @ strides, int(np.prod(dims)))
     other = np.maximum(j, 0)
     ok = j >= 0
-    if not free.all():
-        ok &= free[:, None] & free[other]
     if clearance is not None and checker is not None:
         bound = checker.displacement_bound_mm(offsets * _step(problem))
         ok &= edge_ok(clearance[:, None], clearance[other], bound)
+    elif not free.all():
+        ok &= free[:, None] & free[other]
     return j, ok
 
 
