@@ -33,7 +33,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.sparse import csr_matrix
+from scipy.sparse import coo_matrix, csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from planner.collision import edge_ok
@@ -276,7 +276,9 @@ class CellGraph:
         rows = np.concatenate([self.edges[:, 0], self.edges[:, 1]])
         cols = np.concatenate([self.edges[:, 1], self.edges[:, 0]])
         weight = np.concatenate([self.weights[:, into], self.weights[:, 1 - into]])
-        return csr_matrix((weight, (rows, cols)), shape=(n, n))
+        graph = coo_matrix((weight, (rows, cols)), shape=(n, n))
+        graph.has_canonical_format = True  # each pair once: no duplicates to sum (nor sort)
+        return graph.tocsr()
 
     def _band(self, goal: np.ndarray) -> np.ndarray:
         """The mixed cells of level ≥ BAND_LEVEL on routes within BAND of the route's cost:
