@@ -82,9 +82,7 @@ def plan(
                 pair = checker.closest_pair(q)
                 raise _NoPath(f"the {label} is in collision: {pair[0]} hits {pair[1]}", pair)
         if method != "rrtconnect":
-            start_node, goal_node = (
-                _join(grid, checker, q, label, clearances[label]) for label, q in ends.items()
-            )
+            start_node, goal_node = _join(grid, checker, ends, clearances)
         if method == "rrtconnect":
             inner = _rrtconnect(problem, grid, checker, start_deg, goal_deg, stats, info)
         else:
@@ -194,33 +192,57 @@ def _rrtconnect(
 
 
 def _join(
-    grid: JointGrid, checker: CollisionChecker, q_deg: np.ndarray, label: str, clearance: float
-) -> np.ndarray:
-    """The grid node an exact configuration is joined to (see the module docstring).
+    grid: JointGrid,
+    checker: CollisionChecker,
+    ends: dict[str, np.ndarray],
+    clearances: dict[str, float],
+) -> list[np.ndarray]:
+    """The grid node each exact configuration is joined to (see the module docstring), in
+    the order of ``ends``.
 
-    The caller has checked that q_deg itself is clear (``clearance``, mm), so a node needs no
-    joining move.
+    The caller has checked that each configuration itself is clear (``clearances``, mm), so a
+    node needs no joining move. Every end's nearest corner is tried first, in one query (most
+    ends join there), then the other corners of the ends not joined yet.
     """
+    corners = {label: _corners(grid, q) for label, q in ends.items()}
+    nodes = {label: grid.nearest(q) for label, q in ends.items() if not len(corners[label])}
+    for take in (slice(0, 1), slice(1, None)):
+        todo = [label for label in ends if label not in nodes]
+        if not todo:
+            break
+        owner = np.concatenate([np.full(len(corners[lab][take]), k) for k, lab in enumerate(todo)])
+        targets = np.vstack([corners[lab][take] for lab in todo])
+        if not len(targets):
+            break
+        q = np.array([ends[todo[k]] for k in owner]).reshape(-1, 3)
+        here = np.array([clearances[todo[k]] for k in owner])
+        target_deg = grid.to_deg(targets)
+        clear = checker.move_is_clear(
+            q, target_deg, ends_clearance=(here, checker.clearance(target_deg))
+        )
+        for k, label in enumerate(todo):
+            joined = np.flatnonzero((owner == k) & clear)
+            if len(joined):
+                nodes[label] = targets[joined[0]]
+    for label, q in ends.items():
+        if label not in nodes:
+            pair = checker.closest_pair(q)
+            raise _NoPath(
+                f"the {label} cannot be joined to the grid without a collision", pair, proven=False
+            )
+    return [nodes[label] for label in ends]
+
+
+def _corners(grid: JointGrid, q_deg: np.ndarray) -> np.ndarray:
+    """The grid nodes of the cell around an exact configuration (C, 3), nearest first; none
+    if it is a node itself."""
     if grid.is_node(q_deg):
-        return grid.nearest(q_deg)
+        return np.zeros((0, 3), dtype=np.int64)
     base = np.floor(grid.to_index(q_deg) + 1e-9).astype(np.int64)
     corners = np.array([base + np.array(c) for c in itertools.product((0, 1), repeat=3)])
     corners = np.unique(np.clip(corners, 0, np.array(grid.shape) - 1), axis=0)
     order = np.argsort(np.linalg.norm(grid.to_deg(corners) - q_deg, axis=1))
-    corners = corners[order]
-    ends = grid.to_deg(corners)
-    here = np.full(len(ends), clearance)
-    clear = checker.move_is_clear(
-        np.repeat(q_deg[None], len(ends), axis=0),
-        ends,
-        ends_clearance=(here, checker.clearance(ends)),
-    )
-    if not clear.any():
-        pair = checker.closest_pair(q_deg)
-        raise _NoPath(
-            f"the {label} cannot be joined to the grid without a collision", pair, proven=False
-        )
-    return corners[int(np.argmax(clear))]
+    return corners[order]
 
 
 def _explain(

@@ -546,7 +546,7 @@ class CollisionChecker:
         n_rows = len(first.centre_mm if isinstance(first, Bounds) else first[0])
         out = np.empty((n_rows, len(pairs)))
         searches: list[_CylinderSearch] = []  # the cylinder pairs' searches, run as one
-        is_box = np.array([isinstance(self.obstacles[k], Box) for k in pairs % n_obs], dtype=bool)
+        is_box = self._is_box[pairs % n_obs]
         links = pairs // n_obs
         if needed is not None and is_box.any():  # every link's boxes at once, where needed
             self._boxes_where(out, cores, pairs, np.flatnonzero(is_box), needed, refine_below_mm)
@@ -680,6 +680,11 @@ class CollisionChecker:
                     d = box_entries_distance(p0, seg, centres[at], halves[at], refine)
                 d = d - radius - self.margin_mm
             out[r, col[at]] = d
+
+    @cached_property
+    def _is_box(self) -> np.ndarray:
+        """Whether each obstacle is a Box (K,)."""
+        return np.array([isinstance(obstacle, Box) for obstacle in self.obstacles], dtype=bool)
 
     @cached_property
     def _box_centres_mm(self) -> np.ndarray:
