@@ -55,7 +55,7 @@ def point_signed_distance(obstacle: Obstacle, p_mm: np.ndarray) -> np.ndarray:
     c = np.asarray(obstacle.center_mm, dtype=float)
     d = np.asarray(p_mm, dtype=float) - c
     if isinstance(obstacle, Sphere):
-        return np.linalg.norm(d, axis=-1) - obstacle.radius_mm
+        return _length(d) - obstacle.radius_mm
     if isinstance(obstacle, Box):
         return _box_distance(np.abs(d) - np.asarray(obstacle.size_mm, dtype=float) / 2.0)
     if isinstance(obstacle, Cylinder):
@@ -87,7 +87,12 @@ def bounds_signed_distance(
 
 def _box_distance(q: np.ndarray) -> np.ndarray:
     """Signed distance of a point from a box, given |p − c| − half per axis (..., 3)."""
-    return np.linalg.norm(np.maximum(q, 0.0), axis=-1) + np.minimum(np.max(q, axis=-1), 0.0)
+    return _length(np.maximum(q, 0.0)) + np.minimum(np.max(q, axis=-1), 0.0)
+
+
+def _length(v: np.ndarray) -> np.ndarray:
+    """Euclidean length over the last axis (..., 3): one einsum, not norm's several passes."""
+    return np.sqrt(np.einsum("...i,...i->...", v, v))
 
 
 def segment_signed_distance(
@@ -130,7 +135,7 @@ def segment_signed_distance(
 def _midpoint_bound(obstacle: Obstacle, p0: np.ndarray, seg: np.ndarray) -> np.ndarray:
     """A lower bound (mm) of the signed distance from segments p0 + t·seg (N, 3): the distance
     at the midpoint less half the length (the distance is 1-Lipschitz)."""
-    return point_signed_distance(obstacle, p0 + 0.5 * seg) - 0.5 * np.linalg.norm(seg, axis=-1)
+    return point_signed_distance(obstacle, p0 + 0.5 * seg) - 0.5 * _length(seg)
 
 
 def is_exact(obstacle: Obstacle) -> bool:
@@ -392,7 +397,7 @@ def box_entries_distance(
     entry by entry (M, 3) each: ``segment_signed_distance``'s midpoint bound, refined by
     ``segment_box_distance`` where it is below ``refine_below_mm`` (one, or (M,))."""
     mid = p0 + 0.5 * seg - centres  # as segment_signed_distance rounds it
-    d = _box_distance(np.abs(mid) - halves) - 0.5 * np.linalg.norm(seg, axis=-1)
+    d = _box_distance(np.abs(mid) - halves) - 0.5 * _length(seg)
     near = d < refine_below_mm
     if near.any():
         d[near] = segment_box_distance(p0[near] - centres[near], seg[near], halves[near])
@@ -550,6 +555,8 @@ class CollisionChecker:
         links = pairs // n_obs
         if needed is not None and is_box.any():  # every link's boxes at once, where needed
             self._boxes_where(out, cores, pairs, np.flatnonzero(is_box), needed, refine_below_mm)
+            if is_box.all():
+                return out
         for link in np.unique(links):
             boxed = (links == link) & is_box
             if needed is None and (n_rows > BATCH_BOXES_BELOW or boxed.sum() < 2):
