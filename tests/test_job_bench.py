@@ -60,9 +60,10 @@ def test_the_planning_figures_come_from_each_planners_own_runs(tmp_path: Path) -
     assert figures["astar"]["cost_ratio_max"] == 1.0
     assert figures["hmdp_reuse"]["cost_ratio_max"] <= 1.05
     starts = [r["warm_start"] for r in rows]
-    assert starts[:2] == [None, None]  # box 1: nothing known yet, of either kind
+    assert starts[0] is None  # box 1's transfer: nothing known yet
+    assert starts[1] == 1.0  # its return: the transfer's path, run backwards without the box
     assert all(s in (0.0, 1.0) for s in starts[2:])  # then both kinds are known and near
-    assert (figures["warm_starts"], figures["warm_tries"]) == (starts.count(1.0), 4)
+    assert (figures["warm_starts"], figures["warm_tries"]) == (starts.count(1.0), 5)
     assert figures["warm_starts"] >= 1
     assert figures["reuse_speedup"] == pytest.approx(
         figures["hmdp"]["job_s"] / figures["hmdp_reuse"]["job_s"]
