@@ -264,8 +264,8 @@ def _lookup(keys: np.ndarray, offsets: np.ndarray, key_space: int) -> np.ndarray
     try:
         table[keys] = np.arange(len(keys))
         queries = keys[:, None] + offsets
-        if queries.min() >= 0 and queries.max() < key_space:  # a padded box: always
-            return table[queries]
+        if keys.min() + offsets.min() >= 0 and keys.max() + offsets.max() < key_space:
+            return table[queries]  # a padded box: always
         inside = (queries >= 0) & (queries < key_space)
         found = np.full(queries.shape, -1, dtype=table.dtype)
         found[inside] = table[queries[inside]]
