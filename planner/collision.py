@@ -82,12 +82,20 @@ def bounds_signed_distance(
         other = np.array([obstacle.radius_mm, obstacle.radius_mm, obstacle.height_mm / 2.0])
     else:
         raise TypeError(f"unknown obstacle type {type(obstacle).__name__}")
-    return _box_distance(np.abs(np.asarray(obstacle.center_mm) - centre) - half - other)
+    return _boxes_gap(np.asarray(obstacle.center_mm, dtype=float), other, centre, half)
 
 
 def _box_distance(q: np.ndarray) -> np.ndarray:
     """Signed distance of a point from a box, given |p − c| − half per axis (..., 3)."""
     return _length(np.maximum(q, 0.0)) + np.minimum(np.max(q, axis=-1), 0.0)
+
+
+def _boxes_gap(
+    centres: np.ndarray, halves: np.ndarray, other_centres: np.ndarray, other_halves: np.ndarray
+) -> np.ndarray:
+    """Signed distance (mm) between axis-aligned boxes and other ones (broadcast, (..., 3)
+    each): an obstacle box and the carried box's bounds."""
+    return _box_distance(np.abs(centres - other_centres) - other_halves - halves)
 
 
 def _length(v: np.ndarray) -> np.ndarray:
@@ -636,8 +644,10 @@ class CollisionChecker:
         lower bound is ≥ ``refine_below_mm`` (rows, len(boxes)), that bound."""
         centres, halves = self._box_centres_mm[boxes], self._box_halves_mm[boxes]
         if isinstance(core, Bounds):
-            gap = np.abs(centres[None] - core.centre_mm[:, None]) - core.half_mm[:, None]
-            return _box_distance(gap - halves[None]) - self.margin_mm
+            gap = _boxes_gap(
+                centres[None], halves[None], core.centre_mm[:, None], core.half_mm[:, None]
+            )
+            return gap - self.margin_mm
         p0, p1, radius = core
         d = boxes_segment_distance(
             centres, halves, p0, p1, self._refine_distance_mm(refine_below_mm, radius)
@@ -673,8 +683,7 @@ class CollisionChecker:
             if which == 0:
                 centre = np.stack([cores[j].centre_mm for j in members])[s, r]  # type: ignore[union-attr]
                 half = np.stack([cores[j].half_mm for j in members])[s, r]  # type: ignore[union-attr]
-                gap = np.abs(centres[at] - centre) - half
-                d = _box_distance(gap - halves[at]) - self.margin_mm
+                d = _boxes_gap(centres[at], halves[at], centre, half) - self.margin_mm
             else:
                 p0 = np.stack([cores[j][0] for j in members])[s, r]  # type: ignore[index]
                 radius = np.array([cores[j][2] for j in members])[s]  # type: ignore[index]
