@@ -13,8 +13,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from planner.collision import CollisionChecker
-from planner.kinematics import Payload
+from planner.kinematics import Palletizer, Payload
 from planner.obstacles import Obstacle
 from twin.model.urdf import SHAPE_LINKS
 from twin.model.world import MM, Clearance, CollisionModel, World, pybullet, shape_of
@@ -131,12 +130,11 @@ class JobWorld(World):
     def carrying(self) -> bool:
         return self._payload is not None
 
-    def _lipschitz_mm_per_rad(self) -> np.ndarray:
-        """The arm's bound, and while carrying the box's as one more link (its turn with θ1)."""
-        robot = (
+    def _checked_robot(self) -> Palletizer:
+        """The arm, and while carrying the box as one more link (it turns with θ1)."""
+        return (
             self.robot if self._payload is None else replace(self.robot, payload=self._payload[0])
         )
-        return CollisionChecker(robot, (), 0.0, "body").lipschitz_mm_per_rad
 
     def set_joint_positions(self, q_rad: Sequence[float]) -> None:
         super().set_joint_positions(q_rad)

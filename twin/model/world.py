@@ -200,11 +200,13 @@ class World:
         straight joint move of ``dq_rad``: the planner's Lipschitz bound on the same link
         shapes (planner.collision), so no clearance changes by more along the move."""
         if self._bound is None or self._bound[0] != self.revision:  # once per change
-            self._bound = (self.revision, self._lipschitz_mm_per_rad())
+            lipschitz = CollisionChecker(self._checked_robot(), (), 0.0, "body")
+            self._bound = (self.revision, lipschitz.lipschitz_mm_per_rad)
         return float(np.abs(np.asarray(dq_rad, dtype=float)) @ self._bound[1])
 
-    def _lipschitz_mm_per_rad(self) -> np.ndarray:
-        return CollisionChecker(self.robot, (), 0.0, "body").lipschitz_mm_per_rad
+    def _checked_robot(self) -> Palletizer:
+        """The robot description whose volumes are checked (a job's world adds its box)."""
+        return self.robot
 
     def min_clearance(self, model: CollisionModel = "body") -> Clearance | None:
         """The closest (link, obstacle) pair, or None when there are no obstacles."""
