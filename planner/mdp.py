@@ -41,7 +41,8 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from planner.collision import CollisionChecker, edge_ok
-from planner.grid import GridFields, JointGrid, action_moves, predecessor_chain, shift_slices
+from planner.grid import GridFields, JointGrid, action_moves, shift_slices
+from planner.labels import shortest_to_goal
 from planner.problem import PlanningProblem
 
 CLOSER_REWARD = 10.0
@@ -202,27 +203,33 @@ def label_setting_path(
     Value iteration in label-setting order run on the move graph itself: with the shaping
     removed every step costs its chord (times the entry factor) ≥ 0, so V(s) = φ(goal) − φ(s) −
     the cost to go, and backing each state up once in the order its value becomes final is
-    Dijkstra from the goal over the reversed moves (scipy, in C). Its predecessor tree is the
-    greedy policy: each state's successor on a least-cost move. Building the reversed graph
-    row by row (the moves into a state are its lookups at the negated offsets; the certificate
-    is symmetric) skips the MDP's per-action tables, its second sweep and the transpose: the
-    same path cost (ties may pick another path) in less time."""
+    Dijkstra from the goal over the reversed moves (``planner.labels``, compiled), which may
+    stop once the start's value is final. Its tree is the greedy policy: each state's
+    successor on a least-cost move. Looking the moves into each settled state up as it is
+    backed up (the certificate is symmetric) skips the MDP's per-action tables, its second
+    sweep and the transpose: the same path cost (ties may pick another path) in less time."""
     if model.probs.shape[1] != 1 or not np.all(model.probs == 1.0):
         raise ValueError("label_setting_path solves the deterministic transition model only")
-    ee = problem.robot.forward_deg(config_deg)
-    into, ok = _moves(coords, -model.moves, free, problem, clearance, checker)  # (S, A)
-    came_from = into[ok]  # row-major: grouped by the state moved into, as CSR rows
-    cost = _chords(ee, np.maximum(into, 0))[ok] + 1e-12  # no zero weights for scipy
-    per_row = ok.sum(axis=1)
-    if entry_factor is not None:
-        cost *= np.repeat(entry_factor, per_row)
-    n = len(coords)
-    indptr = np.concatenate([[0], np.cumsum(per_row)])
-    reversed_moves = csr_matrix((cost, came_from, indptr), shape=(n, n))
-    dist, pred = dijkstra(reversed_moves, indices=goal, return_predecessors=True)
-    if not np.isfinite(dist[start]):
-        return None
-    return predecessor_chain(pred, start, goal).tolist()
+    keys, strides, key_space = _keys(coords)
+    if clearance is not None and checker is not None:
+        clear = np.asarray(clearance, dtype=float)
+        bound = checker.displacement_bound_mm(model.moves * _step(problem))
+    else:
+        clear = np.where(free, np.inf, -1.0)
+        bound = np.zeros(len(model.moves))
+    factor = np.ones(len(keys)) if entry_factor is None else entry_factor
+    path = shortest_to_goal(
+        keys,
+        np.ascontiguousarray(model.moves @ strides, dtype=np.int64),
+        _table(key_space),
+        np.ascontiguousarray(problem.robot.forward_deg(config_deg), dtype=float),
+        np.ascontiguousarray(clear, dtype=float),
+        np.ascontiguousarray(bound, dtype=float),
+        np.ascontiguousarray(factor, dtype=float),
+        start,
+        goal,
+    )
+    return path.tolist() if len(path) else None
 
 
 def _moves(
@@ -237,12 +244,8 @@ def _moves(
     the states (−1 if absent) and whether that move may be taken (both ends free; with
     ``clearance``, certified by ``edge_ok``, which passes only moves between clear states:
     ``free`` is then ``clearance ≥ 0`` and not looked at)."""
-    coords = np.asarray(coords, dtype=np.int64)
-    lo = coords.min(axis=0) - 1
-    dims = coords.max(axis=0) - lo + 2
-    strides = np.array([dims[1] * dims[2], dims[2], 1])
-    key = (coords - lo) @ strides
-    j = _lookup(key, offsets @ strides, int(np.prod(dims)))
+    key, strides, key_space = _keys(coords)
+    j = _lookup(key, offsets @ strides, key_space)
     other = np.maximum(j, 0)
     ok = j >= 0
     if clearance is not None and checker is not None:
@@ -251,6 +254,16 @@ def _moves(
     elif not free.all():
         ok &= free[:, None] & free[other]
     return j, ok
+
+
+def _keys(coords: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """One integer key per state of ``coords`` (S, 3) in the box around them padded by one
+    state (a single move off the box never wraps onto a key), its strides and its size."""
+    coords = np.asarray(coords, dtype=np.int64)
+    lo = coords.min(axis=0) - 1
+    dims = coords.max(axis=0) - lo + 2
+    strides = np.array([dims[1] * dims[2], dims[2], 1])
+    return np.ascontiguousarray((coords - lo) @ strides), strides, int(np.prod(dims))
 
 
 def _lookup(keys: np.ndarray, offsets: np.ndarray, key_space: int) -> np.ndarray:

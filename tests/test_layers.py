@@ -1,4 +1,5 @@
-"""Dependency direction: planner and drivers know nothing of twin; planner uses numpy/scipy."""
+"""Dependency direction: planner and drivers know nothing of twin; planner uses numpy/scipy
+(and numba, behind one module)."""
 
 from __future__ import annotations
 
@@ -11,11 +12,15 @@ REPO = Path(__file__).resolve().parent.parent
 STDLIB_OK = {"__future__"}
 RULES = {
     # package: third-party/top-level modules it may import (plus the standard library)
-    "planner": {"numpy", "scipy", "ompl", "planner"},
+    "planner": {"numpy", "scipy", "numba", "ompl", "planner"},
     "drivers": {"numpy", "pybullet", "pybullet_utils", "pymodbus", "serial", "drivers"},
 }
-# pymodbus and pybullet each stay behind one module of drivers.
-SINGLE_HOME = {"pymodbus": "drivers/modbus_link.py", "pybullet": "drivers/sim.py"}
+# pymodbus and pybullet each stay behind one module of drivers, numba behind one of planner.
+SINGLE_HOME = {
+    "pymodbus": "drivers/modbus_link.py",
+    "pybullet": "drivers/sim.py",
+    "numba": "planner/labels.py",
+}
 
 
 def imported_top_levels(path: Path) -> set[str]:
@@ -50,7 +55,7 @@ def test_package_imports_follow_the_rules(package: str) -> None:
 def test_heavy_libraries_stay_behind_one_module(module: str, home: str) -> None:
     users = [
         str(p.relative_to(REPO))
-        for p in sorted((REPO / "drivers").rglob("*.py"))
+        for p in sorted((REPO / home.split("/")[0]).rglob("*.py"))
         if module in imported_top_levels(p)
     ]
     assert users in ([], [home]), f"{module} imported by {users}, expected only {home}"
