@@ -35,6 +35,7 @@ from functools import cached_property
 
 import numpy as np
 
+from planner.kernels import box_entries
 from planner.kinematics import Palletizer
 from planner.obstacles import Box, Cylinder, Obstacle, Sphere
 
@@ -57,7 +58,7 @@ def point_signed_distance(obstacle: Obstacle, p_mm: np.ndarray) -> np.ndarray:
     if isinstance(obstacle, Sphere):
         return _length(d) - obstacle.radius_mm
     if isinstance(obstacle, Box):
-        return _box_distance(np.abs(d) - np.asarray(obstacle.size_mm, dtype=float) / 2.0)
+        return box_entries_distance(p_mm, _ZERO, c, np.asarray(obstacle.size_mm) / 2.0)
     if isinstance(obstacle, Cylinder):
         qr = np.hypot(d[..., 0], d[..., 1]) - obstacle.radius_mm
         qz = np.abs(d[..., 2]) - obstacle.height_mm / 2.0
@@ -74,28 +75,17 @@ def bounds_signed_distance(
     centre = np.asarray(centre_mm, dtype=float)
     half = np.asarray(half_mm, dtype=float)
     if isinstance(obstacle, Sphere):
-        q = np.abs(np.asarray(obstacle.center_mm) - centre) - half
-        return _box_distance(q) - obstacle.radius_mm
+        sphere = np.asarray(obstacle.center_mm, dtype=float)
+        return (
+            box_entries_distance(sphere, _ZERO, centre, _ZERO, grown_mm=half) - obstacle.radius_mm
+        )
     if isinstance(obstacle, Box):
         other = np.asarray(obstacle.size_mm, dtype=float) / 2.0
     elif isinstance(obstacle, Cylinder):
         other = np.array([obstacle.radius_mm, obstacle.radius_mm, obstacle.height_mm / 2.0])
     else:
         raise TypeError(f"unknown obstacle type {type(obstacle).__name__}")
-    return _boxes_gap(np.asarray(obstacle.center_mm, dtype=float), other, centre, half)
-
-
-def _box_distance(q: np.ndarray) -> np.ndarray:
-    """Signed distance of a point from a box, given |p − c| − half per axis (..., 3)."""
-    return _length(np.maximum(q, 0.0)) + np.minimum(np.max(q, axis=-1), 0.0)
-
-
-def _boxes_gap(
-    centres: np.ndarray, halves: np.ndarray, other_centres: np.ndarray, other_halves: np.ndarray
-) -> np.ndarray:
-    """Signed distance (mm) between axis-aligned boxes and other ones (broadcast, (..., 3)
-    each): an obstacle box and the carried box's bounds."""
-    return _box_distance(np.abs(centres - other_centres) - other_halves - halves)
+    return box_entries_distance(centre, _ZERO, np.asarray(obstacle.center_mm), other, grown_mm=half)
 
 
 def _length(v: np.ndarray) -> np.ndarray:
@@ -130,12 +120,13 @@ def segment_signed_distance(
     # refine the midpoint bound only where it is small enough to matter
     lead = seg.shape[:-1]
     p0, seg = p0.reshape(-1, 3), seg.reshape(-1, 3)
+    if isinstance(obstacle, Box):
+        centre, half = np.asarray(obstacle.center_mm), np.asarray(obstacle.size_mm) / 2.0
+        below = np.reshape(refine_below_mm, (-1,))
+        return box_entries_distance(p0, seg, centre, half, below).reshape(lead)
     out = _midpoint_bound(obstacle, p0, seg)
     near = out < np.reshape(refine_below_mm, (-1,))
-    if near.any() and isinstance(obstacle, Box):
-        centre, half = np.asarray(obstacle.center_mm), np.asarray(obstacle.size_mm) / 2.0
-        out[near] = segment_box_distance(p0[near] - centre, seg[near], half)
-    elif near.any() and isinstance(obstacle, Cylinder):
+    if near.any() and isinstance(obstacle, Cylinder):
         out[near] = segment_cylinder_distance(obstacle, p0[near], seg[near], tolerance_mm)
     return out.reshape(lead)
 
@@ -153,72 +144,9 @@ def is_exact(obstacle: Obstacle) -> bool:
 
 def segment_box_distance(a: np.ndarray, b: np.ndarray, half: np.ndarray) -> np.ndarray:
     """Exact signed distance (mm) from segments a + t·b, t in [0, 1] (N, 3), given relative to
-    the centres of axis-aligned boxes with half extents ``half`` ((N, 3) or (3,)).
-
-    A segment that touches the box gets its penetration (``_box_penetration``); else the root
-    of D²'s derivative, D² the squared distance outside (``_box_outside_squared``).
-    """
-    out = np.sqrt(_box_outside_squared(a, b, half))
-    touching = out == 0.0
-    if touching.any():
-        h = half if np.ndim(half) == 1 else half[touching]
-        out[touching] = _box_penetration(a[touching], b[touching], h)
-    return out
-
-
-def _box_outside_squared(a: np.ndarray, b: np.ndarray, half: np.ndarray) -> np.ndarray:
-    """min over t in [0, 1] of D²(t), the squared distance from a + t·b to the box.
-
-    Axis j is inside its slab while t is in [lo_j, hi_j], so D²(t) = Σ_j b_j²·dist(t, [lo_j,
-    hi_j])² (+ a constant for axes with b_j ≈ 0): convex, with a derivative that is monotone
-    and piecewise linear between the six slab crossings. The minimiser is its root, found by
-    one linear interpolation between the crossings (or ends) that bracket it.
-    """
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        enter, leave = (-half - a) / b, (half - a) / b
-    # Axes along which the segment moves less than FLAT_MM keep a constant excess (at most
-    # FLAT_MM low); dividing by so small a b_j would lose D²'s precision.
-    flat = np.abs(b) < FLAT_MM
-    beta = np.where(flat, 0.0, b * b)
-    lo = np.where(flat, 0.0, np.fmin(enter, leave))
-    hi = np.where(flat, 1.0, np.fmax(enter, leave))
-    ends = np.broadcast_to(np.array([0.0, 1.0]), (*a.shape[:-1], 2))
-    knots = np.concatenate([np.clip(lo, 0.0, 1.0), np.clip(hi, 0.0, 1.0), ends], axis=-1)
-    k = knots[..., :, None]
-    after = np.maximum(k - hi[..., None, :], 0.0) - np.maximum(lo[..., None, :] - k, 0.0)
-    slope = np.sum(beta[..., None, :] * after, axis=-1)
-    falling = slope <= 0.0
-    t_lo = np.where(falling, knots, 0.0).max(axis=-1)
-    s_lo = np.where(falling, slope, -np.inf).max(axis=-1)
-    t_hi = np.where(falling, 1.0, knots).min(axis=-1)
-    s_hi = np.where(falling, np.inf, slope).min(axis=-1)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = t_lo - s_lo * (t_hi - t_lo) / (s_hi - s_lo)
-    t = np.where(np.isfinite(s_lo), t, 0.0)[..., None]  # rising from t = 0 on: minimum there
-    gap = np.maximum(t - hi, 0.0) + np.maximum(lo - t, 0.0)
-    still = np.where(flat, np.maximum(np.abs(a) - half - FLAT_MM, 0.0), 0.0)
-    return np.sum(beta * gap * gap + still * still, axis=-1)
-
-
-def _box_penetration(a: np.ndarray, b: np.ndarray, half: np.ndarray) -> np.ndarray:
-    """min over t in [0, 1] of max_i |a_i + b_i·t| − h_i: the signed distance of a segment
-    that touches the box (≤ 0), where it equals the box's signed distance.
-
-    The max of three rising lines u_i = |b_i|·t + σ_i·a_i − h_i and three falling ones
-    w_j = −|b_j|·t − σ_j·a_j − h_j (σ = sign b); by Helly's theorem in one dimension its
-    minimum is the largest of the nine pairwise minima of max(u_i, w_j), each at the pair's
-    crossing clipped into [0, 1].
-    """
-    slope = np.abs(b)
-    sign = np.where(b >= 0.0, 1.0, -1.0)
-    rise, fall = sign * a - half, -sign * a - half
-    den = slope[..., :, None] + slope[..., None, :]
-    num = fall[..., None, :] - rise[..., :, None]
-    with np.errstate(over="ignore"):  # a tiny den overflows to ±inf, clipped like any t
-        t = np.clip(np.divide(num, den, out=np.zeros_like(num), where=den > 0.0), 0.0, 1.0)
-    u = rise[..., :, None] + slope[..., :, None] * t
-    w = fall[..., None, :] - slope[..., None, :] * t
-    return np.maximum(u, w).max(axis=(-2, -1))
+    the centres of axis-aligned boxes with half extents ``half`` ((N, 3) or (3,)):
+    ``box_entries_distance`` refined everywhere."""
+    return box_entries_distance(a, b, _ZERO, half, np.inf)
 
 
 @dataclass(frozen=True)
@@ -375,41 +303,42 @@ def _cylinder_distance_and_slope(
     return f, g
 
 
-def boxes_segment_distance(
-    centres: np.ndarray,
-    halves: np.ndarray,
-    p0: np.ndarray,
-    p1: np.ndarray | None,
-    refine_below_mm: float | np.ndarray = REFINE_BELOW_MM,
-) -> np.ndarray:
-    """Signed distance (N, K) from points p0 (p1 None) or segments p0→p1 (N, 3) to K
-    axis-aligned boxes (centres, halves (K, 3)): ``segment_signed_distance`` for K boxes at once
-    (``box_entries_distance`` over every pair; ``refine_below_mm`` one for all, or (N, K))."""
-    n, k = len(p0), len(centres)
-    rows, boxes = np.repeat(np.arange(n), k), np.tile(np.arange(k), n)
-    if p1 is None:
-        return _box_distance(np.abs(p0[rows] - centres[boxes]) - halves[boxes]).reshape(n, k)
-    below = np.broadcast_to(refine_below_mm, (n, k)).reshape(-1)
-    seg = (p1 - p0)[rows]
-    return box_entries_distance(p0[rows], seg, centres[boxes], halves[boxes], below).reshape(n, k)
-
-
 def box_entries_distance(
     p0: np.ndarray,
     seg: np.ndarray,
     centres: np.ndarray,
     halves: np.ndarray,
-    refine_below_mm: float | np.ndarray,
+    refine_below_mm: float | np.ndarray = -np.inf,
+    grown_mm: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Signed distance (M,) from segments p0 + t·seg to axis-aligned boxes (centres, halves),
-    entry by entry (M, 3) each: ``segment_signed_distance``'s midpoint bound, refined by
-    ``segment_box_distance`` where it is below ``refine_below_mm`` (one, or (M,))."""
-    mid = p0 + 0.5 * seg - centres  # as segment_signed_distance rounds it
-    d = _box_distance(np.abs(mid) - halves) - 0.5 * _length(seg)
-    near = d < refine_below_mm
-    if near.any():
-        d[near] = segment_box_distance(p0[near] - centres[near], seg[near], halves[near])
-    return d
+    """Signed distance (mm) from segments p0 + t·seg (points where seg is zero) to axis-aligned
+    boxes (centres, half extents, grown by ``grown_mm``: the gap to boxes of those half extents
+    centred at p0), broadcast (..., 3) each: ``segment_signed_distance``'s midpoint bound,
+    refined where it is below ``refine_below_mm`` (one, or (...)) to the exact distance.
+
+    Exact: the square root of min over t of D²(t), the squared distance from p0 + t·seg to the
+    box. Axis j is inside its slab while t is in [lo_j, hi_j], so D²(t) = Σ_j seg_j²·dist(t,
+    [lo_j, hi_j])² (+ a constant for axes along which the segment moves less than FLAT_MM:
+    dividing by so small a seg_j would lose D²'s precision; their excess is at most FLAT_MM
+    low). D² is convex, with a derivative that is monotone and piecewise linear between the six
+    slab crossings; the minimiser is its root, found by one linear interpolation between the
+    crossings (or ends) that bracket it. A segment that touches the box gets its penetration,
+    min over t of max_i |a_i + seg_i·t| − h_i (a = p0 − centre): the max of three rising lines
+    and three falling ones, whose minimum is, by Helly's theorem in one dimension, the largest
+    of the nine pairwise minima of max(rise_i, fall_j), each at the pair's crossing clipped
+    into [0, 1]. Compiled (``planner.kernels.box_entries``): the lazy map measures a few
+    entries at a time, thousands of times a plan, and every box distance is this one.
+    """
+    parts = [np.asarray(x, dtype=float) for x in (p0, seg, centres, halves)]
+    parts.append(_ZERO if grown_mm is None else np.asarray(grown_mm, dtype=float))
+    shape = np.broadcast_shapes(*(x.shape for x in parts))
+    rows = [np.require(np.broadcast_to(x, shape).reshape(-1, 3), float, "CW") for x in parts]
+    below = np.broadcast_to(np.asarray(refine_below_mm, dtype=float), shape[:-1]).reshape(-1)
+    out = box_entries(*rows, np.require(below, float, "CW"), FLAT_MM)
+    return out.reshape(shape[:-1])
+
+
+_ZERO = np.zeros(3)
 
 
 @dataclass(frozen=True)
@@ -421,6 +350,28 @@ class Bounds:
 
 
 Core = tuple[np.ndarray, np.ndarray | None, float] | Bounds
+
+
+def _core_arrays(
+    cores: list[Core],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Every core as a segment with a radius, grown by a box: starts, displacements (zero for a
+    point or a carried box's bounds) and the bounds' half extents (zero for the others), each
+    (links, rows, 3), the radii (links,) and whether each is a segment (links,)."""
+    starts, segs, grown, radii, moving = [], [], [], [], []
+    for core in cores:
+        if isinstance(core, Bounds):
+            start, seg, half, radius = core.centre_mm, None, core.half_mm, 0.0
+        else:
+            start, end, radius = core
+            seg, half = (None if end is None else end - start), None
+        zeros = np.zeros_like(start)
+        starts.append(start)
+        segs.append(zeros if seg is None else seg)
+        grown.append(zeros if half is None else half)
+        radii.append(radius)
+        moving.append(seg is not None)
+    return np.stack(starts), np.stack(segs), np.stack(grown), np.array(radii), np.array(moving)
 
 
 @dataclass(frozen=True)
@@ -640,19 +591,20 @@ class CollisionChecker:
     def _boxes_clearance(
         self, core: Core, boxes: np.ndarray, refine_below_mm: np.ndarray | None = None
     ) -> np.ndarray:
-        """Clearances (mm) of one link's core to the Box obstacles ``boxes``; where a cheap
-        lower bound is ≥ ``refine_below_mm`` (rows, len(boxes)), that bound."""
-        centres, halves = self._box_centres_mm[boxes], self._box_halves_mm[boxes]
-        if isinstance(core, Bounds):
-            gap = _boxes_gap(
-                centres[None], halves[None], core.centre_mm[:, None], core.half_mm[:, None]
-            )
-            return gap - self.margin_mm
-        p0, p1, radius = core
-        d = boxes_segment_distance(
-            centres, halves, p0, p1, self._refine_distance_mm(refine_below_mm, radius)
+        """Clearances (mm) of one link's core to the Box obstacles ``boxes``, (rows,
+        len(boxes)); where a cheap lower bound is ≥ ``refine_below_mm`` (rows, len(boxes)),
+        that bound."""
+        start, seg, grown, radius, moving = _core_arrays([core])
+        refine = self._refine_distance_mm(refine_below_mm, radius[0]) if moving[0] else -np.inf
+        d = box_entries_distance(
+            start[0][:, None],
+            seg[0][:, None],
+            self._box_centres_mm[boxes][None],
+            self._box_halves_mm[boxes][None],
+            refine,
+            grown[0][:, None],
         )
-        return d - radius - self.margin_mm
+        return d - radius[0] - self.margin_mm
 
     def _boxes_where(
         self,
@@ -665,37 +617,24 @@ class CollisionChecker:
     ) -> None:
         """``out[:, cols]`` for the Box pairs ``pairs[cols]`` of any links: their clearances
         (as ``_boxes_clearance``) where ``needed``, +inf elsewhere; every link's entries
-        measured at once, per kind of core (segment, point, carried box's bounds)."""
+        measured at once."""
         n_obs = len(self.obstacles)
         out[:, cols] = np.inf
         rows, k = np.nonzero(needed[:, cols])
         col = cols[k]
         link, obstacle = pairs[col] // n_obs, pairs[col] % n_obs
-        centres, halves = self._box_centres_mm[obstacle], self._box_halves_mm[obstacle]
-        kinds = [(0 if isinstance(c, Bounds) else 1 if c[1] is None else 2) for c in cores]
-        kind = np.array(kinds)[link]
-        for which in np.unique(kind):
-            at = np.flatnonzero(kind == which)
-            members = [j for j, kd in enumerate(kinds) if kd == which]
-            slot = np.zeros(len(cores), dtype=int)
-            slot[members] = np.arange(len(members))
-            r, s = rows[at], slot[link[at]]
-            if which == 0:
-                centre = np.stack([cores[j].centre_mm for j in members])[s, r]  # type: ignore[union-attr]
-                half = np.stack([cores[j].half_mm for j in members])[s, r]  # type: ignore[union-attr]
-                d = _boxes_gap(centres[at], halves[at], centre, half) - self.margin_mm
-            else:
-                p0 = np.stack([cores[j][0] for j in members])[s, r]  # type: ignore[index]
-                radius = np.array([cores[j][2] for j in members])[s]  # type: ignore[index]
-                if which == 1:
-                    d = _box_distance(np.abs(p0 - centres[at]) - halves[at])
-                else:
-                    seg = np.stack([cores[j][1] for j in members])[s, r] - p0  # type: ignore[index]
-                    below = None if refine_below_mm is None else refine_below_mm[r, col[at]]
-                    refine = self._refine_distance_mm(below, radius)
-                    d = box_entries_distance(p0, seg, centres[at], halves[at], refine)
-                d = d - radius - self.margin_mm
-            out[r, col[at]] = d
+        start, seg, grown, radius, moving = _core_arrays(cores)
+        below = None if refine_below_mm is None else refine_below_mm[rows, col]
+        refine = np.where(moving[link], self._refine_distance_mm(below, radius[link]), -np.inf)
+        d = box_entries_distance(
+            start[link, rows],
+            seg[link, rows],
+            self._box_centres_mm[obstacle],
+            self._box_halves_mm[obstacle],
+            refine,
+            grown[link, rows],
+        )
+        out[rows, col] = d - radius[link] - self.margin_mm
 
     @cached_property
     def _is_box(self) -> np.ndarray:

@@ -42,7 +42,7 @@ from scipy.sparse.csgraph import dijkstra
 
 from planner.collision import CollisionChecker, edge_ok
 from planner.grid import GridFields, JointGrid, action_moves, shift_slices
-from planner.labels import shortest_to_goal
+from planner.kernels import shortest_to_goal
 from planner.problem import PlanningProblem
 
 CLOSER_REWARD = 10.0
@@ -203,7 +203,7 @@ def label_setting_path(
     Value iteration in label-setting order run on the move graph itself: with the shaping
     removed every step costs its chord (times the entry factor) ≥ 0, so V(s) = φ(goal) − φ(s) −
     the cost to go, and backing each state up once in the order its value becomes final is
-    Dijkstra from the goal over the reversed moves (``planner.labels``, compiled), which may
+    Dijkstra from the goal over the reversed moves (``planner.kernels``, compiled), which may
     stop once the start's value is final. Its tree is the greedy policy: each state's
     successor on a least-cost move. Looking the moves into each settled state up as it is
     backed up (the certificate is symmetric) skips the MDP's per-action tables, its second
@@ -220,12 +220,12 @@ def label_setting_path(
     factor = np.ones(len(keys)) if entry_factor is None else entry_factor
     path = shortest_to_goal(
         keys,
-        np.ascontiguousarray(model.moves @ strides, dtype=np.int64),
+        np.require(model.moves @ strides, np.int64, "CW"),
         _table(key_space),
-        np.ascontiguousarray(problem.robot.forward_deg(config_deg), dtype=float),
-        np.ascontiguousarray(clear, dtype=float),
-        np.ascontiguousarray(bound, dtype=float),
-        np.ascontiguousarray(factor, dtype=float),
+        *(
+            np.require(x, float, "CW")
+            for x in (problem.robot.forward_deg(config_deg), clear, bound, factor)
+        ),
         start,
         goal,
     )
@@ -263,7 +263,7 @@ def _keys(coords: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
     lo = coords.min(axis=0) - 1
     dims = coords.max(axis=0) - lo + 2
     strides = np.array([dims[1] * dims[2], dims[2], 1])
-    return np.ascontiguousarray((coords - lo) @ strides), strides, int(np.prod(dims))
+    return np.require((coords - lo) @ strides, np.int64, "CW"), strides, int(np.prod(dims))
 
 
 def _lookup(keys: np.ndarray, offsets: np.ndarray, key_space: int) -> np.ndarray:

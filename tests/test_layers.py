@@ -19,7 +19,7 @@ RULES = {
 SINGLE_HOME = {
     "pymodbus": "drivers/modbus_link.py",
     "pybullet": "drivers/sim.py",
-    "numba": "planner/labels.py",
+    "numba": "planner/kernels.py",
 }
 
 

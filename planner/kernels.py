@@ -1,0 +1,199 @@
+"""The planner's compiled inner loops (numba): each the only implementation of what it computes.
+
+They run on small batches, thousands of times a plan, where numpy's cost per call would exceed
+the work itself. Compiled at import (explicit signatures) and cached on disk beside this file,
+so a plan's timing never includes a compilation.
+
+- ``shortest_to_goal``: label-setting on a level's move graph, the HMDP's solve
+  (planner.mdp.label_setting_path): Dijkstra from the goal over the moves into each settled
+  state, on a set of grid states given by integer keys (``planner.mdp._keys``). The moves are
+  found by looking the keys up in a table, each one certified as it is relaxed, and cost the
+  end effector's chord times the entry factor of the state moved into; the search stops when
+  the start is settled. (Building the move table in numpy and handing it to scipy cost about
+  1.6 ms on a job's tube of 1,300 states, this 0.3 ms.)
+- ``box_entries``: the signed distance of segments, points and boxes from axis-aligned boxes,
+  entry by entry: every box obstacle's pairs (planner.collision.box_entries_distance, whose
+  docstring gives the method).
+"""
+
+from __future__ import annotations
+
+import heapq
+
+import numpy as np
+from numba import njit
+
+_SIGNATURE = (
+    "int64[::1](int64[::1], int64[::1], int32[::1], float64[:, ::1], float64[::1],"
+    " float64[::1], float64[::1], int64, int64)"
+)
+
+
+@njit(_SIGNATURE, cache=True, nogil=True)
+def shortest_to_goal(
+    keys: np.ndarray,
+    move_keys: np.ndarray,
+    table: np.ndarray,
+    ee_mm: np.ndarray,
+    clearance_mm: np.ndarray,
+    bound_mm: np.ndarray,
+    factor: np.ndarray,
+    start: int,
+    goal: int,
+) -> np.ndarray:
+    """A least-cost path (state indices) from ``start`` to ``goal``, empty if there is none.
+
+    ``keys`` (S,): each state's key, unique, with every key ± ``move_keys`` (A,) that lands on
+    a state's key meaning that move; ``table``: −1 over the key space, returned so. A move
+    s → t is taken when both clearances are ≥ 0 and their sum ≥ ``bound_mm`` of the move
+    (``planner.collision.edge_ok``; free states without clearances: +inf, blocked: −1) and
+    costs ‖ee[t] − ee[s]‖ · factor[t]."""
+    n = len(keys)
+    size = len(table)
+    for i in range(n):
+        table[keys[i]] = i
+    dist = np.full(n, np.inf)
+    toward = np.full(n, -1, dtype=np.int64)  # each reached state's next state to the goal
+    settled = np.zeros(n, dtype=np.bool_)
+    dist[goal] = 0.0
+    heap = [(0.0, goal)]
+    while len(heap) > 0:
+        d, t = heapq.heappop(heap)
+        if settled[t]:
+            continue
+        settled[t] = True
+        if t == start:
+            break
+        ct = clearance_mm[t]
+        for a in range(len(move_keys)):
+            q = keys[t] - move_keys[a]
+            if q < 0 or q >= size:
+                continue
+            s = np.int64(table[q])
+            if s < 0 or settled[s]:
+                continue
+            cs = clearance_mm[s]
+            if cs < 0.0 or ct < 0.0 or cs + ct < bound_mm[a]:
+                continue
+            dx = ee_mm[t, 0] - ee_mm[s, 0]
+            dy = ee_mm[t, 1] - ee_mm[s, 1]
+            dz = ee_mm[t, 2] - ee_mm[s, 2]
+            through = d + np.sqrt(dx * dx + dy * dy + dz * dz) * factor[t]
+            if through < dist[s]:
+                dist[s] = through
+                toward[s] = t
+                heapq.heappush(heap, (through, s))
+    for i in range(n):
+        table[keys[i]] = -1
+    if not settled[start]:
+        return np.empty(0, dtype=np.int64)
+    steps = 1
+    at = start
+    while at != goal:
+        at = toward[at]
+        steps += 1
+    path = np.empty(steps, dtype=np.int64)
+    at = start
+    for k in range(steps):
+        path[k] = at
+        at = toward[at]
+    return path
+
+
+@njit(
+    "float64(float64[::1], float64[::1], float64[::1])", cache=True, nogil=True, error_model="numpy"
+)
+def _penetration(a: np.ndarray, b: np.ndarray, half: np.ndarray) -> float:
+    """min over t in [0, 1] of max_j |a_j + b_j·t| − h_j (≤ 0 for a segment touching the
+    box): the largest of the nine minima of max(rise_i, fall_j), each at the pair's crossing
+    clipped into [0, 1] (planner.collision.box_entries_distance's argument)."""
+    deepest = -np.inf
+    for i in range(3):
+        sign_i = 1.0 if b[i] >= 0.0 else -1.0
+        rise = sign_i * a[i] - half[i]
+        for j in range(3):
+            sign_j = 1.0 if b[j] >= 0.0 else -1.0
+            fall = -sign_j * a[j] - half[j]
+            den = abs(b[i]) + abs(b[j])
+            t = min(max((fall - rise) / den, 0.0), 1.0) if den > 0.0 else 0.0
+            deepest = max(deepest, max(rise + abs(b[i]) * t, fall - abs(b[j]) * t))
+    return deepest
+
+
+_BOX_SIGNATURE = (
+    "float64[::1](float64[:, ::1], float64[:, ::1], float64[:, ::1], float64[:, ::1],"
+    " float64[:, ::1], float64[::1], float64)"
+)
+
+
+@njit(_BOX_SIGNATURE, cache=True, nogil=True, error_model="numpy")
+def box_entries(
+    p0: np.ndarray,
+    seg: np.ndarray,
+    centres: np.ndarray,
+    halves: np.ndarray,
+    grown: np.ndarray,
+    refine: np.ndarray,
+    flat_mm: float,
+) -> np.ndarray:
+    """Signed distance (N,) of each segment p0 + t·seg, t in [0, 1] (a point where seg is
+    zero), from its axis-aligned box (centre, half extents, grown by ``grown`` per axis: the
+    gap to a box of those half extents centred at p0), all (N, 3): the distance at the
+    midpoint less half the length, replaced by the exact distance where it is below
+    ``refine`` (N,). An axis along which the segment moves less than ``flat_mm`` keeps a
+    constant excess in the exact distance (at most ``flat_mm`` low)."""
+    n = p0.shape[0]
+    out = np.empty(n)
+    a = np.empty(3)
+    b = np.empty(3)
+    half = np.empty(3)
+    lo = np.empty(3)
+    hi = np.empty(3)
+    beta = np.empty(3)
+    still = np.empty(3)
+    knots = np.empty(8)
+    for i in range(n):
+        outside, deepest, length = 0.0, -np.inf, 0.0
+        for j in range(3):
+            q = abs(p0[i, j] + 0.5 * seg[i, j] - centres[i, j]) - grown[i, j] - halves[i, j]
+            outside += max(q, 0.0) * max(q, 0.0)
+            deepest = max(deepest, q)
+            length += seg[i, j] * seg[i, j]
+        out[i] = np.sqrt(outside) + min(deepest, 0.0) - 0.5 * np.sqrt(length)
+        if not out[i] < refine[i]:
+            continue
+        for j in range(3):
+            a[j], b[j], half[j] = p0[i, j] - centres[i, j], seg[i, j], halves[i, j] + grown[i, j]
+            if abs(b[j]) < flat_mm:
+                beta[j], lo[j], hi[j] = 0.0, 0.0, 1.0
+                still[j] = max(abs(a[j]) - half[j] - flat_mm, 0.0)
+            else:
+                enter, leave = (-half[j] - a[j]) / b[j], (half[j] - a[j]) / b[j]
+                beta[j], lo[j], hi[j], still[j] = (
+                    b[j] * b[j],
+                    min(enter, leave),
+                    max(enter, leave),
+                    0.0,
+                )
+            knots[j] = min(max(lo[j], 0.0), 1.0)
+            knots[3 + j] = min(max(hi[j], 0.0), 1.0)
+        knots[6], knots[7] = 0.0, 1.0
+        # D²'s derivative at the knots (times 1/2): its last fall and first rise bracket the root
+        t_lo, s_lo, t_hi, s_hi = 0.0, -np.inf, 1.0, np.inf
+        for k in range(8):
+            slope = 0.0
+            for j in range(3):
+                slope += beta[j] * (max(knots[k] - hi[j], 0.0) - max(lo[j] - knots[k], 0.0))
+            if slope <= 0.0:
+                t_lo, s_lo = max(t_lo, knots[k]), max(s_lo, slope)
+            else:
+                t_hi, s_hi = min(t_hi, knots[k]), min(s_hi, slope)
+        t = t_lo - s_lo * (t_hi - t_lo) / (s_hi - s_lo) if np.isfinite(s_lo) else 0.0
+        squared = 0.0
+        for j in range(3):
+            gap = max(t - hi[j], 0.0) + max(lo[j] - t, 0.0)
+            squared += beta[j] * gap * gap + still[j] * still[j]
+        out[i] = np.sqrt(squared)
+        if out[i] == 0.0:
+            out[i] = _penetration(a, b, half)
+    return out
