@@ -331,11 +331,20 @@ def box_entries_distance(
     """
     parts = [np.asarray(x, dtype=float) for x in (p0, seg, centres, halves)]
     parts.append(_ZERO if grown_mm is None else np.asarray(grown_mm, dtype=float))
-    shape = np.broadcast_shapes(*(x.shape for x in parts))
-    rows = [np.require(np.broadcast_to(x, shape).reshape(-1, 3), float, "CW") for x in parts]
-    below = np.broadcast_to(np.asarray(refine_below_mm, dtype=float), shape[:-1]).reshape(-1)
-    out = box_entries(*rows, np.require(below, float, "CW"), FLAT_MM)
+    below = np.asarray(refine_below_mm, dtype=float)
+    shape = np.broadcast_shapes(*(x.shape for x in parts), (*below.shape, 3))
+    rows = [_entries(x, shape, 2) for x in parts]
+    out = box_entries(*rows, _entries(below, shape[:-1], 1), FLAT_MM)
     return out.reshape(shape[:-1])
+
+
+def _entries(x: np.ndarray, shape: tuple[int, ...], ndim: int) -> np.ndarray:
+    """x broadcast to ``shape``, flat over its leading axes to ``ndim`` axes (the compiled
+    kernel's arrays: contiguous, writeable), without a copy when it is so already (the lazy
+    map's entries)."""
+    if x.shape != shape or not (x.flags.c_contiguous and x.flags.writeable):
+        x = np.array(np.broadcast_to(x, shape), order="C")
+    return x.reshape(-1, 3) if ndim == 2 else x.reshape(-1)
 
 
 _ZERO = np.zeros(3)
@@ -495,11 +504,12 @@ class CollisionChecker:
         decisions_mm: np.ndarray | None = None,
     ) -> np.ndarray:
         """Clearances (mm) of several pairs (indices into ``pairs``) from precomputed
-        ``cores``, shape (rows, len(pairs)): ``core_clearance`` of each, with the boxes of one
-        link measured at once (``boxes_segment_distance``), without ``needed`` in batches of
-        at most BATCH_BOXES_BELOW rows. ``needed`` (rows, len(pairs)): the entries wanted, the
-        only ones measured (+inf elsewhere): the lazy map asks for its few undecided pairs of
-        many, and a batch of boxes then costs what its needed entries do. ``refine_below_mm``
+        ``cores``, shape (rows, len(pairs)): ``core_clearance`` of each, with the Box pairs of
+        every link measured at once (``_boxes_where``; without ``needed``, for at most
+        BATCH_BOXES_BELOW rows, else pair by pair). ``needed`` (rows, len(pairs)): the entries
+        wanted, the only ones measured (+inf elsewhere): the lazy map asks for its few
+        undecided pairs of many, and a batch of boxes then costs what its needed entries do.
+        ``refine_below_mm``
         (rows, len(pairs)): ``core_clearance``'s, per entry (default: its own). With
         ``decisions_mm`` (rows, len(pairs), T), a cylinder's search stops as soon as its lower
         bound is on the same side of each of its entry's T thresholds as the true clearance
@@ -512,17 +522,14 @@ class CollisionChecker:
         searches: list[_CylinderSearch] = []  # the cylinder pairs' searches, run as one
         is_box = self._is_box[pairs % n_obs]
         links = pairs // n_obs
-        if needed is not None and is_box.any():  # every link's boxes at once, where needed
-            self._boxes_where(out, cores, pairs, np.flatnonzero(is_box), needed, refine_below_mm)
-            if is_box.all():
+        if needed is None and n_rows <= BATCH_BOXES_BELOW:
+            needed = np.ones((n_rows, len(pairs)), dtype=bool)
+        boxed = is_box & (needed is not None)
+        if boxed.any():  # every link's boxes at once, where needed
+            self._boxes_where(out, cores, pairs, np.flatnonzero(boxed), needed, refine_below_mm)
+            if boxed.all():
                 return out
         for link in np.unique(links):
-            boxed = (links == link) & is_box
-            if needed is None and (n_rows > BATCH_BOXES_BELOW or boxed.sum() < 2):
-                boxed[:] = False
-            if needed is None and boxed.any():
-                below = None if refine_below_mm is None else refine_below_mm[:, boxed]
-                out[:, boxed] = self._boxes_clearance(cores[link], pairs[boxed] % n_obs, below)
             for col in np.flatnonzero((links == link) & ~boxed):
                 want = slice(None) if needed is None else np.flatnonzero(needed[:, col])
                 below = None if refine_below_mm is None else refine_below_mm[want, col]
@@ -588,24 +595,6 @@ class CollisionChecker:
         for k, c in enumerate(searches):
             out[c.rows, c.col] = d[at[k] : at[k + 1]] - c.radius_mm - self.margin_mm
 
-    def _boxes_clearance(
-        self, core: Core, boxes: np.ndarray, refine_below_mm: np.ndarray | None = None
-    ) -> np.ndarray:
-        """Clearances (mm) of one link's core to the Box obstacles ``boxes``, (rows,
-        len(boxes)); where a cheap lower bound is ≥ ``refine_below_mm`` (rows, len(boxes)),
-        that bound."""
-        start, seg, grown, radius, moving = _core_arrays([core])
-        refine = self._refine_distance_mm(refine_below_mm, radius[0]) if moving[0] else -np.inf
-        d = box_entries_distance(
-            start[0][:, None],
-            seg[0][:, None],
-            self._box_centres_mm[boxes][None],
-            self._box_halves_mm[boxes][None],
-            refine,
-            grown[0][:, None],
-        )
-        return d - radius[0] - self.margin_mm
-
     def _boxes_where(
         self,
         out: np.ndarray,
@@ -616,7 +605,7 @@ class CollisionChecker:
         refine_below_mm: np.ndarray | None,
     ) -> None:
         """``out[:, cols]`` for the Box pairs ``pairs[cols]`` of any links: their clearances
-        (as ``_boxes_clearance``) where ``needed``, +inf elsewhere; every link's entries
+        where ``needed`` (as ``core_clearance``'s), +inf elsewhere; every link's entries
         measured at once."""
         n_obs = len(self.obstacles)
         out[:, cols] = np.inf

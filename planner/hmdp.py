@@ -148,6 +148,7 @@ POCKET_STATES = 0.02  # of the grid's states: the box a closed pocket is looked 
 POCKET_LEVEL = 3  # its blocks of this level decide their states where they can
 WARM_SHIFT_DEG = 16.0  # a known path starts problems whose ends lie this near its own (per joint)
 WARM_TUBE = 1  # states around the moved known path that level 0 is first solved in
+TUBE_MASK_FACTOR = 16  # a tube's blocks by a mask over its box while that box is this small
 PROOF_BLOCKS = 4096  # levels with at most this many blocks are classified whole for the proof
 NEIGHBOURS = np.array([m for m in itertools.product((-1, 0, 1), repeat=3) if any(m)])
 
@@ -497,12 +498,20 @@ def _straighten(
 
 def _tube(h: Hierarchy, level: int, centres: np.ndarray, radius: int) -> np.ndarray:
     """The blocks of a level within ``radius`` of any of ``centres`` (B, 3), per joint, in
-    key order: one integer key per block of the centres' bounding box padded by ``radius``."""
+    key order: one integer key per block of the centres' bounding box padded by ``radius``,
+    collected in a mask over that box while it holds at most ``TUBE_MASK_FACTOR`` keys per
+    candidate (half the time of sorting them on a job's tube), else sorted."""
     ball = index_box(np.full(3, 2 * radius + 1))  # offsets + radius, in [0, 2 radius]
     lo = centres.min(axis=0) - radius
     dims = centres.max(axis=0) + radius - lo + 1
     strides = np.array([dims[1] * dims[2], dims[2], 1])
-    keys = np.unique((((centres - lo - radius) @ strides)[:, None] + ball @ strides).ravel())
+    near = (((centres - lo - radius) @ strides)[:, None] + ball @ strides).ravel()
+    if np.prod(dims) <= TUBE_MASK_FACTOR * len(near):  # a mask over the box, or a sort
+        inside = np.zeros(int(np.prod(dims)), dtype=bool)
+        inside[near] = True
+        keys = np.flatnonzero(inside)
+    else:
+        keys = np.unique(near)
     tube = np.stack([keys // strides[0], keys // strides[1] % dims[1], keys % dims[2]], -1) + lo
     return tube[np.all((tube >= 0) & (tube < h.extent(level)), axis=1)]
 
