@@ -10,9 +10,10 @@ between consecutive joint states. The MDPs' reward is the paper's eq. 9 (+10 for
 the target, as a potential-based term that cannot change the best path; −20 for a stopped
 colliding move) minus this step cost, so their best policy is the shortest end-effector path.
 
-Pure numpy/scipy (OMPL optional, imported lazily): this package imports nothing from
-``drivers`` or ``twin``. ``plan``, ``PlanningProblem`` and ``PlanResult`` are loaded on first
-use, so importing ``planner.kinematics`` stays light.
+numpy/scipy, with numba for the inner loops of planner.kernels (OMPL optional, imported
+lazily): this package imports nothing from ``drivers`` or ``twin``. ``plan``,
+``PlanningProblem`` and ``PlanResult`` are loaded on first use, so importing
+``planner.kinematics`` stays light (numba loads with the collision checks).
 """
 
 from __future__ import annotations

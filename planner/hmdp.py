@@ -70,8 +70,9 @@ the tube of ``WARM_TUBE`` states around that path moved to the new ends
 (planner.known_paths.warped_nodes), then straightened: no descent. Where the moved path runs
 into the new box the tube has no path, and the hierarchy runs as usual. On the built-in jobs'
 transfers this takes a pick to 0.61-0.85× the time, side by side, at the same costs (≤ 1.02× the
-grid optimum); what is left is the collision map's decisions along the tube (about 45 % of a
-transfer) and the tube's three or four label-setting solves (about 30 %).
+grid optimum); what is left is the collision map's decisions along the tube (about half a
+transfer, mostly numpy's cost per call) and the tube's three or four label-setting solves
+(about 15 %, compiled).
 
 Proof on clusters. When the first descent fails, every block of the coarse levels with at most
 ``PROOF_BLOCKS`` blocks (the top level and the one below on the 1° grid) is classified, and the
