@@ -3,6 +3,7 @@ collision map and its rerouting on clusters refined along the route."""
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import replace
 
 import numpy as np
@@ -10,7 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from planner import PlanningProblem, cells, plan
+from planner import PlanningProblem, cells, hmdp, plan
 from planner.cells import CellGraph
 from planner.cmap import collision_map
 from planner.collision import CollisionChecker, edge_ok
@@ -20,6 +21,7 @@ from planner.hmdp import (
     Hierarchy,
     HierarchyResult,
     _straighten,
+    _tube,
     reroute,
     solve_hmdp,
 )
@@ -368,3 +370,31 @@ def test_straightening_slides_a_joint_by_joint_path_to_the_optimum_of_a_free_cel
     assert np.array_equal(straight[0], start) and np.array_equal(straight[-1], goal)
     assert verify_path(pb, grid.to_deg(straight)).ok
     assert cost <= path_cost_mm(ROBOT, grid.to_deg(path)) and cost <= 1.01 * optimum
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    st.lists(st.tuples(*[st.integers(-1, 1)] * 3), min_size=1, max_size=40),
+    st.tuples(*[st.integers(0, 60)] * 3),
+    st.integers(0, 2),
+    st.integers(0, 2),
+    st.sampled_from([0, 10**9]),
+)
+def test_a_tube_holds_the_blocks_near_its_centres_in_key_order(
+    steps, first, level, radius, mask_factor
+) -> None:
+    """Every block of the level within ``radius`` (per joint) of a centre, inside the level,
+    each once, sorted by key, whether collected by the mask over the box or by sorting."""
+    pb = PlanningProblem(ROBOT, (), 50.0, (0, 150, 210), (120, 30, 330), resolution_deg=2.0)
+    h = Hierarchy(pb, JointGrid.for_robot(ROBOT, 2.0), CollisionChecker(ROBOT, (), 50.0))
+    ext = h.extent(level)
+    centres = np.clip(np.array(first) + np.cumsum(steps, axis=0), 0, ext - 1)
+    near = {
+        tuple(int(v) for v in c + d)
+        for c in centres
+        for d in itertools.product(range(-radius, radius + 1), repeat=3)
+    }
+    expected = sorted(b for b in near if all(0 <= v < n for v, n in zip(b, ext, strict=True)))
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(hmdp, "TUBE_MASK_FACTOR", mask_factor)
+        assert [tuple(b) for b in _tube(h, level, centres, radius).tolist()] == expected
