@@ -9,8 +9,8 @@ so a plan's timing never includes a compilation.
   state, on a set of grid states given by integer keys (``planner.mdp._keys``). The moves are
   found by looking the keys up in a table, each one certified as it is relaxed, and cost the
   end effector's chord times the entry factor of the state moved into; the search stops when
-  the start is settled. (Building the move table in numpy and handing it to scipy cost about
-  1.6 ms on a job's tube of 1,300 states, this 0.3 ms.)
+  the start is settled. (The whole solve on a job's tube of about 1,300 states: 0.6 ms,
+  against 1.6 ms for a move table in numpy handed to scipy.)
 - ``box_entries``: the signed distance of segments, points and boxes from axis-aligned boxes,
   entry by entry: every box obstacle's pairs (planner.collision.box_entries_distance, whose
   docstring gives the method).
