@@ -20,6 +20,6 @@ fi
 python3 -m venv .venv
 .venv/bin/python -m pip install -q --upgrade pip
 .venv/bin/python -m pip install -q -e '.[dev]'
-# numba compiles the planner's inner loops when they are first imported and caches it on disk
+# numba compiles the planner's inner loops when they are first imported and caches them on disk
 .venv/bin/python -c 'import planner.kernels'
 echo "bootstrap: ready (.venv/bin/twin)" >&2

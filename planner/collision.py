@@ -509,8 +509,8 @@ class CollisionChecker:
         BATCH_BOXES_BELOW rows, else pair by pair). ``needed`` (rows, len(pairs)): the entries
         wanted, the only ones measured (+inf elsewhere): the lazy map asks for its few
         undecided pairs of many, and a batch of boxes then costs what its needed entries do.
-        ``refine_below_mm``
-        (rows, len(pairs)): ``core_clearance``'s, per entry (default: its own). With
+        ``refine_below_mm`` (rows, len(pairs)): ``core_clearance``'s, per entry (default: its
+        own). With
         ``decisions_mm`` (rows, len(pairs), T), a cylinder's search stops as soon as its lower
         bound is on the same side of each of its entry's T thresholds as the true clearance
         (``segment_cylinder_distance``): values that decide those, not exact ones."""
@@ -529,24 +529,19 @@ class CollisionChecker:
             self._boxes_where(out, cores, pairs, np.flatnonzero(boxed), needed, refine_below_mm)
             if boxed.all():
                 return out
-        for link in np.unique(links):
-            for col in np.flatnonzero((links == link) & ~boxed):
-                want = slice(None) if needed is None else np.flatnonzero(needed[:, col])
-                below = None if refine_below_mm is None else refine_below_mm[want, col]
-                out[:, col] = np.inf
-                core, obstacle = cores[link], self.obstacles[int(pairs[col]) % n_obs]
-                if (
-                    isinstance(obstacle, Cylinder)
-                    and isinstance(core, tuple)
-                    and core[1] is not None
-                ):
-                    at = None if decisions_mm is None else decisions_mm[want, col]
-                    rows = np.arange(n_rows) if needed is None else want
-                    searches.append(self._cylinder_bound(out, col, core, obstacle, rows, below, at))
-                    continue
-                out[want, col] = self.core_clearance(
-                    cores, int(pairs[col]), want, refine_below_mm=below
-                )
+        for col in np.flatnonzero(~boxed):
+            want = slice(None) if needed is None else np.flatnonzero(needed[:, col])
+            below = None if refine_below_mm is None else refine_below_mm[want, col]
+            out[:, col] = np.inf
+            core, obstacle = cores[links[col]], self.obstacles[int(pairs[col]) % n_obs]
+            if isinstance(obstacle, Cylinder) and isinstance(core, tuple) and core[1] is not None:
+                at = None if decisions_mm is None else decisions_mm[want, col]
+                rows = np.arange(n_rows) if needed is None else want
+                searches.append(self._cylinder_bound(out, col, core, obstacle, rows, below, at))
+                continue
+            out[want, col] = self.core_clearance(
+                cores, int(pairs[col]), want, refine_below_mm=below
+            )
         self._search_cylinders(out, searches)
         return out
 

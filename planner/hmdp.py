@@ -507,8 +507,9 @@ def _tube(h: Hierarchy, level: int, centres: np.ndarray, radius: int) -> np.ndar
     dims = centres.max(axis=0) + radius - lo + 1
     strides = np.array([dims[1] * dims[2], dims[2], 1])
     near = (((centres - lo - radius) @ strides)[:, None] + ball @ strides).ravel()
-    if np.prod(dims) <= TUBE_MASK_FACTOR * len(near):  # a mask over the box, or a sort
-        inside = np.zeros(int(np.prod(dims)), dtype=bool)
+    size = int(np.prod(dims))
+    if size <= TUBE_MASK_FACTOR * len(near):  # a mask over the box, or a sort
+        inside = np.zeros(size, dtype=bool)
         inside[near] = True
         keys = np.flatnonzero(inside)
     else:

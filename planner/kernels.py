@@ -65,6 +65,8 @@ def shortest_to_goal(
         if t == start:
             break
         ct = clearance_mm[t]
+        if not ct >= 0.0:  # no certified move into a blocked (or NaN) state
+            continue
         for a in range(len(move_keys)):
             q = keys[t] - move_keys[a]
             if q < 0 or q >= size:
@@ -73,7 +75,7 @@ def shortest_to_goal(
             if s < 0 or settled[s]:
                 continue
             cs = clearance_mm[s]
-            if cs < 0.0 or ct < 0.0 or cs + ct < bound_mm[a]:
+            if not (cs >= 0.0 and cs + ct >= bound_mm[a]):  # edge_ok's form: NaN fails
                 continue
             dx = ee_mm[t, 0] - ee_mm[s, 0]
             dy = ee_mm[t, 1] - ee_mm[s, 1]
