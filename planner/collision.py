@@ -35,7 +35,7 @@ from functools import cached_property
 
 import numpy as np
 
-from planner.kernels import box_entries
+from planner.kernels import box_entries, cylinder_entries
 from planner.kinematics import Palletizer
 from planner.obstacles import Box, Cylinder, Obstacle, Sphere
 
@@ -188,9 +188,11 @@ def segment_cylinder_distance(
     true value (≥ it or below it), whichever comes first.
 
     The signed distance f(t) of a convex body is convex along a segment, and its slope g
-    (``_cylinder_distance_and_slope``, a subgradient where f has a kink) bounds it from below
-    on both sides of a bracket [a, b] with g(a) ≤ 0 < g(b) holding the minimiser (the first
-    one: between two of ``_cylinder_knots`` where g changes sign; none: an end): the two
+    (the gradient's projection where f is smooth, one active piece's at a kink: a
+    subgradient) bounds it from below on both sides of a bracket [a, b] with g(a) ≤ 0 < g(b)
+    holding the minimiser (the first one: between two knots where g changes sign, the knots
+    being the ends, the point nearest the axis and the cap planes' crossings, between which f
+    is one closed form each; none: an end): the two
     tangents cross above no value of f, so their crossing L is a lower bound, and the least f
     evaluated, U, an upper one. The steps evaluate f where the secant of g crosses zero (regula
     falsi with the Illinois rule: fast where f is smooth), but every ``BISECT_EVERY``-th step at
@@ -198,109 +200,20 @@ def segment_cylinder_distance(
     tangents' crossing (fast at a kink), and keeps the side whose slope changes sign, until
     U − L ≤ ``tolerance_mm``; as |g| ≤ |seg|, U − L ≤ |seg|·(b − a), which
     ``CYLINDER_STEPS`` steps bring below 2^-40 |seg|. Returns L. ``cylinder`` may be one per
-    segment (``CylinderRows``).
+    segment (``CylinderRows``). Compiled, segment by segment (``planner.kernels.cylinder_entries``):
+    the lazy map searches a few segments at a time, thousands of times a plan.
     """
     if isinstance(cylinder, Cylinder):
         cylinder = CylinderRows.of(cylinder, len(p0))
-    t_all = _cylinder_knots(cylinder, p0, seg)  # (N, K), sorted, from 0 to 1
-    n, k = t_all.shape
-    points = (p0[:, None, :] + t_all[..., None] * seg[:, None, :]).reshape(-1, 3)
-    f_all, g_all = _cylinder_distance_and_slope(
-        cylinder.take(np.repeat(np.arange(n), k)), points, np.repeat(seg, k, axis=0)
+    at = np.empty((len(p0), 0)) if decisions_mm is None else decisions_mm
+    rows = (p0, seg, cylinder.centre_mm, cylinder.radius_mm, cylinder.half_height_mm, at)
+    return cylinder_entries(
+        *(np.require(x, float, "CW") for x in rows),  # the kernel's arrays: contiguous, writeable
+        tolerance_mm,
+        FLAT_MM,
+        CYLINDER_STEPS,
+        BISECT_EVERY,
     )
-    f_all, g_all = f_all.reshape(n, k), g_all.reshape(n, k)
-    rising = g_all > 0.0
-    first = np.argmax(rising, axis=1)  # the first point where f rises: the minimum is before it
-    out = np.where(rising.any(axis=1), f_all[np.arange(n), first], f_all[:, -1])
-    rows = np.flatnonzero(first > 0)
-    lo, hi = first[rows] - 1, first[rows]
-    a, b = t_all[rows, lo], t_all[rows, hi]
-    fa, ga, fb, gb = f_all[rows, lo], g_all[rows, lo], f_all[rows, hi], g_all[rows, hi]
-    upper = f_all[rows].min(axis=1)
-    wa, wb = ga.copy(), gb.copy()  # the slopes the secant step uses (Illinois: halved)
-    kept_a = np.zeros(len(rows), dtype=bool)  # whether the last step kept a (moved b)
-    finished = np.zeros(len(rows), dtype=bool)  # rows whose value is out already
-    for step in range(CYLINDER_STEPS):
-        cross = (fb - fa + ga * a - gb * b) / (ga - gb)  # where the two tangents cross
-        lower = fa + ga * (cross - a)
-        done = upper - lower <= tolerance_mm
-        if decisions_mm is not None:  # L decides as the true value does: no threshold in (L, U]
-            at = decisions_mm[rows]
-            done |= ~np.any((lower[:, None] < at) & (at <= upper[:, None]), axis=1)
-        fresh = done & ~finished
-        out[rows[fresh]] = lower[fresh]
-        finished |= done
-        if finished.all():
-            return out
-        if 2 * finished.sum() >= len(rows):  # drop the finished rows (not at every step: cost)
-            keep = ~finished
-            rows, a, b, wa, wb, kept_a, cross = (
-                x[keep] for x in (rows, a, b, wa, wb, kept_a, cross)
-            )
-            fa, ga, fb, gb, upper, finished = (x[keep] for x in (fa, ga, fb, gb, upper, finished))
-        if step % BISECT_EVERY == BISECT_EVERY - 1:
-            t = 0.5 * (a + b)
-        elif (
-            step % BISECT_EVERY == BISECT_EVERY - 2
-        ):  # the tangents' crossing: a kink's place at once
-            t = cross
-        else:  # the root of the slope's secant (regula falsi, Illinois against stagnation)
-            t = (a * wb - b * wa) / (wb - wa)
-        fm, gm = _cylinder_distance_and_slope(
-            cylinder.take(rows), p0[rows] + t[:, None] * seg[rows], seg[rows]
-        )
-        upper = np.minimum(upper, fm)
-        right = gm > 0.0
-        wa = np.where(right & kept_a, 0.5 * wa, np.where(right, wa, gm))
-        wb = np.where(~right & ~kept_a, 0.5 * wb, np.where(right, gm, wb))
-        b, fb, gb = np.where(right, t, b), np.where(right, fm, fb), np.where(right, gm, gb)
-        a, fa, ga = np.where(right, a, t), np.where(right, fa, fm), np.where(right, ga, gm)
-        kept_a = right
-    # only for segments longer than 2^40 × tolerance_mm: the bound above, still a lower one
-    out[rows] = np.minimum(fa, fb) - np.linalg.norm(seg[rows], axis=-1) * (b - a)
-    return out
-
-
-def _cylinder_knots(cylinder: CylinderRows, p0: np.ndarray, seg: np.ndarray) -> np.ndarray:
-    """Per segment (N, 5), sorted in [0, 1]: its ends, its point nearest the axis and its
-    crossings of the two cap planes (the pieces of f between them are one closed form each), so
-    the first bracket of the search is already tight (a side's minimum is one of them)."""
-    d0 = p0 - cylinder.centre_mm
-    flat = seg[:, 0] ** 2 + seg[:, 1] ** 2
-    level = np.abs(seg[:, 2]) < FLAT_MM
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):  # clipped to [0, 1]
-        axis = np.where(flat > 0.0, -(d0[:, 0] * seg[:, 0] + d0[:, 1] * seg[:, 1]) / flat, 0.0)
-        caps = [
-            np.where(level, 0.0, (z - d0[:, 2]) / seg[:, 2])
-            for z in (-cylinder.half_height_mm, cylinder.half_height_mm)
-        ]
-    ends = np.zeros(len(p0)), np.ones(len(p0))
-    return np.sort(np.clip(np.stack([*ends, axis, *caps], axis=-1), 0.0, 1.0), axis=-1)
-
-
-def _cylinder_distance_and_slope(
-    cylinder: CylinderRows, p_mm: np.ndarray, direction: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """The cylinders' signed distance at points p (N, 3) and its slope along ``direction``
-    (N, 3): the gradient's projection where f is smooth, one active piece's at a kink (a
-    subgradient: the tangent never rises above the convex f)."""
-    d = p_mm - cylinder.centre_mm
-    r = np.hypot(d[:, 0], d[:, 1])
-    qr = r - cylinder.radius_mm
-    qz = np.abs(d[:, 2]) - cylinder.half_height_mm
-    with np.errstate(divide="ignore", invalid="ignore"):
-        slope_r = np.where(
-            r > 0.0, (d[:, 0] * direction[:, 0] + d[:, 1] * direction[:, 1]) / r, 0.0
-        )
-    slope_z = np.sign(d[:, 2]) * direction[:, 2]
-    mr, mz = np.maximum(qr, 0.0), np.maximum(qz, 0.0)
-    outside = (qr > 0.0) | (qz > 0.0)
-    f_out = np.hypot(mr, mz)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        g_out = (mr * slope_r + mz * slope_z) / f_out
-    f = np.where(outside, f_out, np.maximum(qr, qz))
-    g = np.where(outside, g_out, np.where(qr >= qz, slope_r, slope_z))
-    return f, g
 
 
 def box_entries_distance(
