@@ -33,11 +33,12 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.sparse import coo_matrix, csr_matrix
+from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from planner.collision import edge_ok
 from planner.grid import JointGrid, child_blocks, index_box, predecessor_chain
+from planner.kernels import cell_neighbours, live_graph
 from planner.kinematics import Palletizer
 from planner.lazymap import LazyMap
 from planner.search import CutCheck, check_cut
@@ -108,11 +109,11 @@ class CellGraph:
         self._dropped: list[tuple[np.ndarray, np.ndarray]] = []  # (lo, hi) of dropped cells
         self._reached = np.zeros(0, dtype=bool)  # the cells the last search reached
         self._dist = np.zeros(0)  # the last search's cost to each cell from the start's
+        self._live_edges = 0  # how many edges join two live cells (at the last search)
         top = lazy.top
         ext = -(-self.shape // (1 << top))
         # the live cell per state (-1: dropped), on the grid padded to whole top blocks
         self.owner = np.full(tuple(ext << top), -1, dtype=np.int32)
-        self._shells: dict[int, np.ndarray] = {}
         self._join(self._add(top, index_box(ext)))
 
     def route(
@@ -195,21 +196,17 @@ class CellGraph:
         n = np.int64(len(self.level))
         pairs = []
         live = np.flatnonzero(self.alive)
-        for level in np.unique(self.level[new]):
-            cells = new[self.level[new] == level]
-            if level >= SHELL_LEVELS:
-                a, b = cells[:, None], live[None, :]
-                touch = (self.lo[a] <= self.hi[b] + 1) & (self.lo[b] <= self.hi[a] + 1)
-                i, j = np.nonzero(touch.all(axis=-1))
-                pairs.append(cells[i] * n + live[j])
-                continue
-            coords = self.lo[cells][:, None, :] + self._shell(int(level))
-            inside = np.all((coords >= 0) & (coords < self.shape), axis=-1)
-            owner = np.full(inside.shape, -1, dtype=np.int64)
-            owner[inside] = self.owner[tuple(coords[inside].T)]
-            rows = np.broadcast_to(cells[:, None], owner.shape)
-            pairs.append(rows[owner >= 0] * n + owner[owner >= 0])
-        key = np.unique(np.concatenate(pairs))
+        small = new[self.level[new] < SHELL_LEVELS]
+        if len(small):
+            shape = np.asarray(self.shape, dtype=np.int64)
+            pairs.append(cell_neighbours(small, self.lo, self.level, self.owner, shape, n))
+        large = new[self.level[new] >= SHELL_LEVELS]
+        if len(large):
+            a, b = large[:, None], live[None, :]
+            touch = (self.lo[a] <= self.hi[b] + 1) & (self.lo[b] <= self.hi[a] + 1)
+            i, j = np.nonzero(touch.all(axis=-1))
+            pairs.append(large[i] * n + live[j])
+        key = pairs[0] if len(pairs) == 1 else np.unique(np.concatenate(pairs))
         src, dst = key // n, key % n
         fresh = np.zeros(len(self.level), dtype=bool)
         fresh[new] = True
@@ -232,25 +229,18 @@ class CellGraph:
         self.weights = np.vstack([self.weights, weights])
 
     def _split(self, cells: np.ndarray) -> None:
-        """Replace mixed blocks by their non-blocked children and join those in."""
+        """Replace mixed blocks by their non-blocked children and join those in (the edges of
+        dead cells are left out of the graph, and dropped once they are most of the list)."""
         self.alive[cells] = False
-        keep = self.alive[self.edges].all(axis=1)
-        self.edges, self.weights = self.edges[keep], self.weights[keep]
+        if len(self.edges) > 2 * self._live_edges:
+            keep = self.alive[self.edges[:, 0]] & self.alive[self.edges[:, 1]]
+            self.edges, self.weights = self.edges[keep], self.weights[keep]
         kids = []
         for level in np.unique(self.level[cells]):
             parents = cells[self.level[cells] == level]
             blocks = self.lo[parents] // (1 << int(level))
             kids.append(self._add(int(level) - 1, child_blocks(blocks)))
         self._join(np.concatenate(kids))
-
-    def _shell(self, level: int) -> np.ndarray:
-        """The offsets (K, 3) from a block's low corner to the states one step around it."""
-        if level not in self._shells:
-            size = 1 << level
-            box = index_box(np.full(3, size + 2)) - 1
-            outside = np.any((box < 0) | (box >= size), axis=1)
-            self._shells[level] = box[outside]
-        return self._shells[level]
 
     def _locate(self, state: np.ndarray) -> int | None:
         """The live cell holding a grid state."""
@@ -272,20 +262,19 @@ class CellGraph:
     def _graph(self, into: int) -> csr_matrix:
         """The directed cell graph: an edge's weight is the cost of entering its head
         (``into`` = 0), or of leaving it (1: the reversed graph)."""
-        n = len(self.level)
-        rows = np.concatenate([self.edges[:, 0], self.edges[:, 1]])
-        cols = np.concatenate([self.edges[:, 1], self.edges[:, 0]])
-        weight = np.concatenate([self.weights[:, into], self.weights[:, 1 - into]])
-        graph = coo_matrix((weight, (rows, cols)), shape=(n, n))
-        graph.has_canonical_format = True  # each pair once: no duplicates to sum (nor sort)
-        return graph.tocsr()
+        indptr, indices, data = live_graph(
+            len(self.level), self.edges, self.weights, self.alive, into
+        )
+        self._live_edges = len(indices) // 2
+        return csr_matrix((data, indices, indptr), shape=(len(self.level),) * 2)
 
     def _band(self, goal: np.ndarray) -> np.ndarray:
         """The mixed cells of level ≥ BAND_LEVEL on routes within BAND of the route's cost:
         split with the route's own, they are the passages the next rounds would try."""
         g = self._locate(goal)
-        back = dijkstra(self._graph(1), indices=g)
-        near = self._dist + back <= (1.0 + BAND) * self._dist[g]
+        limit = (1.0 + BAND) * self._dist[g]  # no cell past it is near
+        back = dijkstra(self._graph(1), indices=g, limit=limit)
+        near = self._dist + back <= limit
         return np.flatnonzero(near & self.mixed & self.alive & (self.level >= BAND_LEVEL))
 
     def _separation(self, start: np.ndarray) -> CellSeparation:

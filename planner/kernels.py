@@ -22,9 +22,42 @@ so a plan's timing never includes a compilation.
 from __future__ import annotations
 
 import heapq
+import warnings
+from collections.abc import Callable
+from functools import cache
+from typing import Any
 
 import numpy as np
 from numba import njit
+
+
+def _compiled(signature: str) -> Callable[[Callable[..., Any]], Any]:
+    """Compile a function for ``signature`` at import, cached on disk where numba can write
+    (beside this file, else its user-wide cache directory); where it can write nowhere (a
+    read-only install without a writable home), compiled in memory at every import instead
+    of failing, with one warning that says how to keep the cache."""
+
+    def compile_one(function: Callable[..., Any]) -> Any:
+        options = {"nogil": True, "error_model": "numpy"}
+        try:
+            return njit(signature, cache=True, **options)(function)
+        except RuntimeError:  # numba found no writable cache location
+            _warn_uncached()
+            return njit(signature, **options)(function)
+
+    return compile_one
+
+
+@cache
+def _warn_uncached() -> None:
+    warnings.warn(
+        "planner.kernels: numba can write its cache neither beside this module nor in its"
+        " user-wide cache directory, so the kernels are compiled at every import (seconds):"
+        " set NUMBA_CACHE_DIR to a writable directory to keep them",
+        RuntimeWarning,
+        stacklevel=4,
+    )
+
 
 _SIGNATURE = (
     "int64[::1](int64[::1], int64[::1], int32[::1], float64[:, ::1], float64[::1],"
@@ -32,7 +65,7 @@ _SIGNATURE = (
 )
 
 
-@njit(_SIGNATURE, cache=True, nogil=True)
+@_compiled(_SIGNATURE)
 def shortest_to_goal(
     keys: np.ndarray,
     move_keys: np.ndarray,
@@ -105,9 +138,7 @@ def shortest_to_goal(
     return path
 
 
-@njit(
-    "float64(float64[::1], float64[::1], float64[::1])", cache=True, nogil=True, error_model="numpy"
-)
+@_compiled("float64(float64[::1], float64[::1], float64[::1])")
 def _penetration(a: np.ndarray, b: np.ndarray, half: np.ndarray) -> float:
     """min over t in [0, 1] of max_j |a_j + b_j·t| − h_j (≤ 0 for a segment touching the
     box): the largest of the nine minima of max(rise_i, fall_j), each at the pair's crossing
@@ -131,7 +162,7 @@ _BOX_SIGNATURE = (
 )
 
 
-@njit(_BOX_SIGNATURE, cache=True, nogil=True, error_model="numpy")
+@_compiled(_BOX_SIGNATURE)
 def box_entries(
     p0: np.ndarray,
     seg: np.ndarray,
@@ -204,12 +235,7 @@ def box_entries(
     return out
 
 
-@njit(
-    "UniTuple(float64, 2)(float64, float64, float64, float64[::1], float64, float64)",
-    cache=True,
-    nogil=True,
-    error_model="numpy",
-)
+@_compiled("UniTuple(float64, 2)(float64, float64, float64, float64[::1], float64, float64)")
 def _cylinder_at(
     x: float, y: float, z: float, seg: np.ndarray, radius: float, half_height: float
 ) -> tuple[float, float]:
@@ -235,7 +261,7 @@ _CYLINDER_SIGNATURE = (
 )
 
 
-@njit(_CYLINDER_SIGNATURE, cache=True, nogil=True, error_model="numpy")
+@_compiled(_CYLINDER_SIGNATURE)
 def cylinder_entries(
     p0: np.ndarray,
     seg: np.ndarray,
@@ -322,3 +348,85 @@ def cylinder_entries(
         if not found:  # only for segments longer than 2^40 × tolerance_mm: still a lower bound
             out[i] = min(fa, fb) - np.sqrt(s[0] * s[0] + s[1] * s[1] + s[2] * s[2]) * (b - a)
     return out
+
+
+@_compiled("int64[::1](int64[::1], int64[:, ::1], int64[::1], int32[:, :, ::1], int64[::1], int64)")
+def cell_neighbours(
+    cells: np.ndarray,
+    lo: np.ndarray,
+    level: np.ndarray,
+    owner: np.ndarray,
+    shape: np.ndarray,
+    n_cells: int,
+) -> np.ndarray:
+    """The live cells touching each of ``cells`` (ascending ids), as keys cell · n_cells +
+    other, ascending: the owners (``owner``: the live cell per grid state, −1 where none) of
+    the grid states (inside ``shape``) one step around each cell, the cube of 2^level states
+    from ``lo``."""
+    room = 0
+    for c in cells:
+        size = np.int64(1) << level[c]
+        room += (size + 2) ** 3 - size**3
+    keys = np.empty(room, dtype=np.int64)
+    seen = np.full(n_cells, -1, dtype=np.int64)  # the last cell each other was found for
+    found = np.empty(n_cells, dtype=np.int64)
+    used = 0
+    for c in cells:
+        size = np.int64(1) << level[c]
+        count = 0
+        for i in range(lo[c, 0] - 1, lo[c, 0] + size + 1):
+            if i < 0 or i >= shape[0]:
+                continue
+            edge_i = i < lo[c, 0] or i >= lo[c, 0] + size
+            for j in range(lo[c, 1] - 1, lo[c, 1] + size + 1):
+                if j < 0 or j >= shape[1]:
+                    continue
+                edge_j = edge_i or j < lo[c, 1] or j >= lo[c, 1] + size
+                for k in range(lo[c, 2] - 1, lo[c, 2] + size + 1):
+                    if k < 0 or k >= shape[2]:
+                        continue
+                    if not (edge_j or k < lo[c, 2] or k >= lo[c, 2] + size):
+                        continue  # inside the cell
+                    other = np.int64(owner[i, j, k])
+                    if other >= 0 and seen[other] != c:
+                        seen[other] = c
+                        found[count] = other
+                        count += 1
+        mine = np.sort(found[:count])
+        for m in range(count):
+            keys[used + m] = c * n_cells + mine[m]
+        used += count
+    return keys[:used]
+
+
+@_compiled(
+    "Tuple((int32[::1], int32[::1], float64[::1]))(int64, int64[:, ::1], float64[:, ::1],"
+    " boolean[::1], int64)"
+)
+def live_graph(
+    n: int, edges: np.ndarray, weights: np.ndarray, alive: np.ndarray, into: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The directed graph over ``n`` cells in CSR form (indptr, indices, data) of the edges
+    (E, 2) whose cells are both alive, each both ways: a → b weighted weights[:, into], then
+    b → a weighted weights[:, 1 − into], each row in the order of the edges (as scipy's COO to
+    CSR of those entries)."""
+    indptr = np.zeros(n + 1, dtype=np.int32)
+    for e in range(edges.shape[0]):
+        a, b = edges[e, 0], edges[e, 1]
+        if alive[a] and alive[b]:
+            indptr[a + 1] += 1
+            indptr[b + 1] += 1
+    for v in range(n):
+        indptr[v + 1] += indptr[v]
+    nnz = indptr[n]
+    indices = np.empty(nnz, dtype=np.int32)
+    data = np.empty(nnz)
+    fill = indptr[:n].copy()
+    for side in range(2):
+        for e in range(edges.shape[0]):
+            a, b = edges[e, side], edges[e, 1 - side]
+            if alive[a] and alive[b]:
+                indices[fill[a]] = b
+                data[fill[a]] = weights[e, into if side == 0 else 1 - into]
+                fill[a] += 1
+    return indptr, indices, data

@@ -193,9 +193,9 @@ def test_the_refined_cells_keep_their_owner_grid_and_exactly_the_touching_edges(
     make, seed, band_after
 ) -> None:
     """After the rounds (with the band of near routes split from the first round, or never),
-    the owner grid holds each live cell on its box and nothing else, and the edges are exactly
-    the touching live pairs of the brute-force box test, single states joined only by moves
-    the certificate passes."""
+    the owner grid holds each live cell on its box and nothing else, and the searched graph's
+    edges are exactly the touching live pairs of the brute-force box test, both ways, single
+    states joined only by moves the certificate passes."""
     pb = make(seed).problem(3.0)
     grid, _, start, goal, graph = _cells_on_3_degrees(pb)
     with pytest.MonkeyPatch.context() as patch:
@@ -217,8 +217,10 @@ def test_the_refined_cells_keep_their_owner_grid_and_exactly_the_touching_edges(
     passes = edge_ok(graph.value[a], graph.value[b], bounds) & np.isfinite(bounds)
     keep = touch & (~single | passes)
     want = {(int(x), int(y)) for x, y in zip(a[keep], b[keep], strict=True)}
-    have = {(int(min(x, y)), int(max(x, y))) for x, y in graph.edges}
-    assert len(have) == len(graph.edges) and have == want
+    rows, cols = graph._graph(0).nonzero()  # the graph the search runs on: live cells only
+    have = {(int(x), int(y)) for x, y in zip(rows, cols, strict=True)}
+    assert len(have) == len(rows) == 2 * len(want)  # each pair once, both ways
+    assert {(x, y) for x, y in have if x < y} == want
 
 
 def test_a_closed_corridor_is_passed_by_the_second_descent_without_the_exact_search() -> None:
