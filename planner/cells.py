@@ -37,7 +37,7 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from planner.collision import edge_ok
-from planner.grid import JointGrid, child_blocks, index_box, predecessor_chain
+from planner.grid import JointGrid, child_blocks, index_box, predecessor_chain, unique_keys
 from planner.kernels import cell_neighbours, live_graph
 from planner.kinematics import Palletizer
 from planner.lazymap import LazyMap
@@ -206,7 +206,7 @@ class CellGraph:
             touch = (self.lo[a] <= self.hi[b] + 1) & (self.lo[b] <= self.hi[a] + 1)
             i, j = np.nonzero(touch.all(axis=-1))
             pairs.append(large[i] * n + live[j])
-        key = pairs[0] if len(pairs) == 1 else np.unique(np.concatenate(pairs))
+        key = pairs[0] if len(pairs) == 1 else unique_keys(np.concatenate(pairs))
         src, dst = key // n, key % n
         fresh = np.zeros(len(self.level), dtype=bool)
         fresh[new] = True

@@ -118,7 +118,14 @@ from scipy.spatial import cKDTree
 
 from planner.cells import CellGraph, CellRoute
 from planner.collision import CollisionChecker
-from planner.grid import JointGrid, action_moves, child_blocks, index_box, walls_between
+from planner.grid import (
+    JointGrid,
+    action_moves,
+    child_blocks,
+    index_box,
+    unique_keys,
+    walls_between,
+)
 from planner.growing import GrowingScene
 from planner.known_paths import KnownPaths, warped_nodes
 from planner.lazymap import GrowingMaps, LazyMap
@@ -258,7 +265,7 @@ class Hierarchy:
         ext = self.extent(level) + 2  # keys of the grid padded by one block on each side
         strides = np.array([ext[1] * ext[2], ext[2], 1])
         keys = ((blocks + 1) @ strides)[:, None] + np.concatenate([[0], NEIGHBOURS @ strides])
-        keys = np.unique(keys)
+        keys = unique_keys(keys)
         near = np.stack([keys // strides[0], keys // strides[1] % ext[1], keys % ext[2]], -1) - 1
         return near[np.all((near >= 0) & (near < self.extent(level)), axis=1)]
 
@@ -513,7 +520,7 @@ def _tube(h: Hierarchy, level: int, centres: np.ndarray, radius: int) -> np.ndar
         inside[near] = True
         keys = np.flatnonzero(inside)
     else:
-        keys = np.unique(near)
+        keys = unique_keys(near)
     tube = np.stack([keys // strides[0], keys // strides[1] % dims[1], keys % dims[2]], -1) + lo
     return tube[np.all((tube >= 0) & (tube < h.extent(level)), axis=1)]
 
@@ -586,7 +593,7 @@ def _unique_rows(rows: np.ndarray) -> np.ndarray:
         return rows
     lo = rows.min(axis=0)
     dims = rows.max(axis=0) - lo + 1
-    keys = np.unique(np.ravel_multi_index(tuple((rows - lo).T), dims))
+    keys = unique_keys(np.ravel_multi_index(tuple((rows - lo).T), dims))
     return np.stack(np.unravel_index(keys, dims), axis=-1) + lo
 
 

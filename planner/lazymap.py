@@ -37,7 +37,7 @@ import numpy as np
 
 from planner.cmap import TOL_MM
 from planner.collision import CollisionChecker, is_exact
-from planner.grid import JointGrid, child_blocks, index_box
+from planner.grid import JointGrid, child_blocks, index_box, unique_keys
 from planner.obstacles import Obstacle
 
 CHUNK = 8  # the values are stored per aligned chunk of 8³ states, allocated when first asked
@@ -123,7 +123,7 @@ class LazyMap:
     def _cells(self, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(row, column) of states (S, 3) in the chunk store; rows are added for new chunks."""
         chunk = np.ravel_multi_index(tuple((states // CHUNK).T), tuple(self._chunks))
-        new = np.unique(chunk[self._slot[chunk] < 0])
+        new = unique_keys(chunk[self._slot[chunk] < 0])
         if len(new):
             used = self._used
             self._slot[new] = used + np.arange(len(new))
@@ -141,7 +141,7 @@ class LazyMap:
     def classify(self, level: int, blocks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(blocked, free) for blocks (B, 3) of a level ≥ 1 (module docstring)."""
         keys = np.ravel_multi_index(tuple(np.asarray(blocks).T), tuple(self._extent(level)))
-        self._visit(level, np.unique(keys))
+        self._visit(level, unique_keys(keys))
         lv = self._levels[level]
         blocked = lv.blocked[keys]
         return blocked, ~blocked & (lv.low[keys] >= self.move_bound_mm / 2.0)
@@ -188,7 +188,7 @@ class LazyMap:
         lv.seen[fresh] = True
         if level < self.top:
             parent = self._levels[level + 1]
-            self._visit(level + 1, np.unique(self._parents(level, todo)))
+            self._visit(level + 1, unique_keys(self._parents(level, todo)))
         n, upto = self.n_pairs, lv.upto[todo]
         u = int(upto.min())  # one decision for every block, each for its own new pairs
         new_pair = np.arange(u, n)[None, :] >= upto[:, None]  # (T, n − u)
@@ -265,7 +265,7 @@ class LazyMap:
         if self.top > 0:
             lv = self._levels[1]
             up = np.ravel_multi_index(tuple((states >> 1).T), tuple(lv.extent))
-            self._visit(1, np.unique(up))
+            self._visit(1, unique_keys(up))
             value = np.minimum(value, lv.closed[up])
             open_ = lv.open[up, : self.n_pairs] & ~lv.blocked[up, None]
         open_ &= np.arange(self.n_pairs)[None, :] >= upto[:, None]

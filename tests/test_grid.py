@@ -6,7 +6,14 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from planner.grid import JointGrid, action_moves, index_box, path_cost_mm, walls_between
+from planner.grid import (
+    JointGrid,
+    action_moves,
+    index_box,
+    path_cost_mm,
+    unique_keys,
+    walls_between,
+)
 from planner.kinematics import Palletizer
 
 ROBOT = Palletizer()
@@ -77,3 +84,12 @@ def test_index_box_lists_every_index_once_in_row_major_order() -> None:
     assert box.shape == (24, 3) and np.array_equal(box[0], [0, 0, 0])
     assert np.array_equal(box[-1], [1, 2, 3]) and len({tuple(b) for b in box}) == 24
     assert np.array_equal(box[1], [0, 0, 1])
+
+
+@given(st.lists(st.integers(-(2**62), 2**62), max_size=300), st.integers(1, 3))
+def test_unique_keys_are_numpys_unique_keys(keys: list[int], columns: int) -> None:
+    """Sorted, distinct, flat and int64 as np.unique's, for any shape (a 2-D array of keys per
+    block and neighbour, an empty one)."""
+    rows = np.array(keys[: len(keys) // columns * columns], dtype=np.int64).reshape(-1, columns)
+    got, want = unique_keys(rows), np.unique(rows)
+    assert got.dtype == want.dtype and np.array_equal(got, want)
