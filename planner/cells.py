@@ -110,6 +110,7 @@ class CellGraph:
         self._reached = np.zeros(0, dtype=bool)  # the cells the last search reached
         self._dist = np.zeros(0)  # the last search's cost to each cell from the start's
         self._live_edges = 0  # how many edges join two live cells (at the last search)
+        self._forward = csr_matrix((0, 0))  # the last search's graph
         top = lazy.top
         ext = -(-self.shape // (1 << top))
         # the live cell per state (-1: dropped), on the grid padded to whole top blocks
@@ -252,28 +253,28 @@ class CellGraph:
         s, g = self._locate(start), self._locate(goal)
         if s is None or g is None:
             return None
-        dist, pred = dijkstra(self._graph(0), indices=s, return_predecessors=True)
+        self._forward = self._graph()
+        dist, pred = dijkstra(self._forward, indices=s, return_predecessors=True)
         self._dist = dist
         self._reached = np.isfinite(dist)
         if not self._reached[g]:
             return None
         return predecessor_chain(pred, g, s)[::-1]
 
-    def _graph(self, into: int) -> csr_matrix:
-        """The directed cell graph: an edge's weight is the cost of entering its head
-        (``into`` = 0), or of leaving it (1: the reversed graph)."""
-        indptr, indices, data = live_graph(
-            len(self.level), self.edges, self.weights, self.alive, into
-        )
+    def _graph(self) -> csr_matrix:
+        """The directed cell graph of the live cells: an edge's weight is the cost of entering
+        its head."""
+        n = len(self.level)
+        indptr, indices, data = live_graph(n, self.edges, self.weights, self.alive)
         self._live_edges = len(indices) // 2
-        return csr_matrix((data, indices, indptr), shape=(len(self.level),) * 2)
+        return csr_matrix((data, indices, indptr), shape=(n, n))
 
     def _band(self, goal: np.ndarray) -> np.ndarray:
         """The mixed cells of level ≥ BAND_LEVEL on routes within BAND of the route's cost:
         split with the route's own, they are the passages the next rounds would try."""
         g = self._locate(goal)
         limit = (1.0 + BAND) * self._dist[g]  # no cell past it is near
-        back = dijkstra(self._graph(1), indices=g, limit=limit)
+        back = dijkstra(self._forward.T, indices=g, limit=limit)  # the reversed graph
         near = self._dist + back <= limit
         return np.flatnonzero(near & self.mixed & self.alive & (self.level >= BAND_LEVEL))
 

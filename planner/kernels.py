@@ -405,15 +405,15 @@ def cell_neighbours(
 
 @_compiled(
     "Tuple((int32[::1], int32[::1], float64[::1]))(int64, int64[:, ::1], float64[:, ::1],"
-    " boolean[::1], int64)"
+    " boolean[::1])"
 )
 def live_graph(
-    n: int, edges: np.ndarray, weights: np.ndarray, alive: np.ndarray, into: int
+    n: int, edges: np.ndarray, weights: np.ndarray, alive: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The directed graph over ``n`` cells in CSR form (indptr, indices, data) of the edges
-    (E, 2) whose cells are both alive, each both ways: a → b weighted weights[:, into], then
-    b → a weighted weights[:, 1 − into], each row in the order of the edges (as scipy's COO to
-    CSR of those entries)."""
+    (E, 2) whose cells are both alive, each both ways: a → b weighted weights[:, 0], then
+    b → a weighted weights[:, 1], each row in the order of the edges (as scipy's COO to CSR
+    of those entries)."""
     indptr = np.zeros(n + 1, dtype=np.int32)
     for e in range(edges.shape[0]):
         a, b = edges[e, 0], edges[e, 1]
@@ -431,6 +431,6 @@ def live_graph(
             a, b = edges[e, side], edges[e, 1 - side]
             if alive[a] and alive[b]:
                 indices[fill[a]] = b
-                data[fill[a]] = weights[e, into if side == 0 else 1 - into]
+                data[fill[a]] = weights[e, side]
                 fill[a] += 1
     return indptr, indices, data

@@ -217,7 +217,7 @@ def test_the_refined_cells_keep_their_owner_grid_and_exactly_the_touching_edges(
     passes = edge_ok(graph.value[a], graph.value[b], bounds) & np.isfinite(bounds)
     keep = touch & (~single | passes)
     want = {(int(x), int(y)) for x, y in zip(a[keep], b[keep], strict=True)}
-    rows, cols = graph._graph(0).nonzero()  # the graph the search runs on: live cells only
+    rows, cols = graph._graph().nonzero()  # the graph the search runs on: live cells only
     have = {(int(x), int(y)) for x, y in zip(rows, cols, strict=True)}
     assert len(have) == len(rows) == 2 * len(want)  # each pair once, both ways
     assert {(x, y) for x, y in have if x < y} == want
