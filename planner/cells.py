@@ -19,7 +19,9 @@ fewer rounds (random-13 of ``twin bench plan``: 99 rounds instead of 224).
 
 Which live block holds each state is kept in a grid (``owner``): a new block finds the blocks
 it touches among the owners of the states one step around it (a large block by comparing
-boxes), and the start's block is one lookup.
+boxes), and the start's block is one lookup. Blocks that are split stay in the edge list; each
+round's graph is built from the edges between live blocks (``planner.kernels``: the shells'
+owners and the graph's CSR are compiled loops), and the band searches its transpose.
 
 Every path of certified grid moves runs through touching blocks of any such partition, so no
 route between the start's and the goal's block means there is no path under the certificate;
