@@ -171,9 +171,6 @@ class CylinderRows:
             np.concatenate([c.half_height_mm for c in parts]),
         )
 
-    def take(self, rows: np.ndarray) -> CylinderRows:
-        return CylinderRows(self.centre_mm[rows], self.radius_mm[rows], self.half_height_mm[rows])
-
 
 def segment_cylinder_distance(
     cylinder: Cylinder | CylinderRows,
