@@ -49,6 +49,8 @@ BAND = 0.01  # of the route's cost: the mixed blocks on routes this close are sp
 BAND_LEVEL = 2  # those of this level or coarser,
 BAND_AFTER = 50  # past this many rounds
 SHELL_LEVELS = 4  # blocks finer than this find what they touch on their shell, coarser by box
+ALONG_STATES = 8  # a route runs along a path while each of its cells is this near to it
+_AROUND = index_box(np.full(3, 3)) - 1  # a block and its 26 neighbours, as index offsets
 
 
 @dataclass
@@ -126,10 +128,16 @@ class CellGraph:
         max_cells: int,
         max_work: int,
         dense: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
+        cap_mm: float = np.inf,
+        along: np.ndarray | None = None,
     ) -> CellRoute:
-        """Refine until the route holds no mixed block; None without a route or past the
-        budgets: ``max_cells`` blocks at once, ``max_work`` blocks searched over all rounds
-        (each round's Dijkstra and split cost about as much as the blocks it holds).
+        """Refine until the route holds no mixed block; None without a route, past the
+        budgets (``max_cells`` blocks at once, ``max_work`` blocks searched over all rounds:
+        each round's Dijkstra and split cost about as much as the blocks it holds) or once the
+        route through the centres is ``cap_mm`` long or longer (a route that long is of no
+        use to the caller; the length is an estimate, so this is no bound on the path), or
+        once every cell of the route lies within ``ALONG_STATES`` of a state of ``along``
+        (grid states (P, 3) of a path: the route then runs the path's way).
 
         When no route is left, ``separation`` says why, and ``dense`` (grid states a, b
         (M, 3) → whether each move a → b passes a dense check), if given, checks the moves
@@ -148,7 +156,7 @@ class CellGraph:
                     cut = check_cut(dense, separation.cut_from, separation.cut_to)
                 return CellRoute(None, rounds, cells, length, separation, cut)
             length = float(np.linalg.norm(np.diff(self.ee[path], axis=0), axis=1).sum())
-            if cells > max_cells:
+            if cells > max_cells or length >= cap_mm or self._runs_along(path, along):
                 return CellRoute(None, rounds, cells, length)
             split = path[self.mixed[path]]
             if len(split) == 0:
@@ -157,6 +165,15 @@ class CellGraph:
                 split = np.union1d(split, self._band(goal))
             self._split(split)
         return CellRoute(None, rounds, int(self.alive.sum()), length)
+
+    def _runs_along(self, cells: np.ndarray, along: np.ndarray | None) -> bool:
+        """Whether every cell (ids) lies within ``ALONG_STATES`` (per joint) of a state of
+        ``along`` (P, 3)."""
+        if along is None:
+            return False
+        lo, hi = self.lo[cells] - ALONG_STATES, self.hi[cells] + ALONG_STATES
+        inside = (along[None] >= lo[:, None]) & (along[None] <= hi[:, None])
+        return bool(inside.all(axis=-1).any(axis=1).all())
 
     def _add(self, level: int, blocks: np.ndarray) -> np.ndarray:
         """Add the non-blocked blocks (B, 3) of a level; returns their cell ids."""
@@ -205,10 +222,7 @@ class CellGraph:
             pairs.append(cell_neighbours(small, self.lo, self.level, self.owner, shape, n))
         large = new[self.level[new] >= SHELL_LEVELS]
         if len(large):
-            a, b = large[:, None], live[None, :]
-            touch = (self.lo[a] <= self.hi[b] + 1) & (self.lo[b] <= self.hi[a] + 1)
-            i, j = np.nonzero(touch.all(axis=-1))
-            pairs.append(large[i] * n + live[j])
+            pairs.append(self._touching(large, live, n))
         key = pairs[0] if len(pairs) == 1 else unique_keys(np.concatenate(pairs))
         src, dst = key // n, key % n
         fresh = np.zeros(len(self.level), dtype=bool)
@@ -230,6 +244,24 @@ class CellGraph:
         weights = np.stack([chord * factor[dst], chord * factor[src]], axis=-1)
         self.edges = np.vstack([self.edges, np.stack([src, dst], axis=-1)])
         self.weights = np.vstack([self.weights, weights])
+
+    def _touching(self, large: np.ndarray, live: np.ndarray, n: np.int64) -> np.ndarray:
+        """Keys (a·n + b) of the large new cells a and the live cells b they touch: while every
+        live cell is a block of the new cells' level (the first partition), the blocks at most
+        one index away; else by comparing boxes."""
+        level = int(self.level[large[0]])
+        if np.all(self.level[live] == level) and np.all(self.level[large] == level):
+            blocks = self.lo[live] >> level
+            index = np.full(tuple(blocks.max(axis=0) + 3), -1, dtype=np.int64)
+            index[tuple((blocks + 1).T)] = live
+            near = (self.lo[large] >> level)[:, None, :] + 1 + _AROUND
+            touched = index[near[..., 0], near[..., 1], near[..., 2]]
+            i, j = np.nonzero(touched >= 0)
+            return large[i] * n + touched[i, j]
+        a, b = large[:, None], live[None, :]
+        touch = (self.lo[a] <= self.hi[b] + 1) & (self.lo[b] <= self.hi[a] + 1)
+        i, j = np.nonzero(touch.all(axis=-1))
+        return large[i] * n + live[j]
 
     def _split(self, cells: np.ndarray) -> None:
         """Replace mixed blocks by their non-blocked children and join those in (the edges of

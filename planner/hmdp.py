@@ -50,6 +50,18 @@ the lazy map): that route may pass close to a core where the first could not. Th
 keeping off the cores is the path's cost where the optimum passes close to one: the route may go
 round an obstacle on its longer side, which straightening cannot undo.
 
+Route check. A straightened path of a descent is the best of its corridor, not of the grid:
+the coarse levels may have sent it round an obstacle on the longer side, which no tube can
+undo (random-2, -16 and -37 of ``twin bench plan`` came out 1.05-1.11x the grid optimum). So
+the route is searched once more on clusters refined along the route (planner.cells, entering
+mixed blocks at ``CHECK_ENTRY_FACTOR`` times the chord, as the reroute below does), until the
+route holds no mixed cluster, runs along the path (each cluster within
+``planner.cells.ALONG_STATES`` of it: the same way round), or is no longer ``CHECK_GAIN``
+shorter than the path through the clusters' centres. A finished route is solved at level 0
+and straightened, and kept if it is shorter (those three came out at 1.00x, at 0.1-0.3 s). It
+is a search for a better way round, not a proof that there is none: most checks end in their
+first round (2-3 ms), a few after tens of rounds (40-60 ms).
+
 Straightening. A found path is re-solved in the tube of states within ``TUBE_STATES`` (1) of it
 per joint while a round shortens it by more than ``STRAIGHTEN_GAIN`` (at most
 ``STRAIGHTEN_ROUNDS`` rounds): a thin tube re-solved more often costs less than a wide one for
@@ -152,6 +164,9 @@ COARSE_STRAIGHTEN_LEVEL = 1  # the descent re-solves its route on this level onc
 REROUTE_CELLS = 0.02  # of the grid's states: past this many clusters the exact search is cheaper
 REROUTE_WORK = 1.0  # of the grid's states: clusters searched over all rounds (as the exact search)
 ROUTE_ENTRY_FACTOR = 1.5  # chord multiplier for entering a mixed block while rerouting
+CHECK_ENTRY_FACTOR = 1.2  # and while checking a descent's path for a shorter route
+CHECK_GAIN = 0.03  # the check looks for a route this much shorter than the path
+CHECK_WORK = 1.0  # of the grid's states: clusters the check may search over all rounds
 POCKET_STATES = 0.02  # of the grid's states: the box a closed pocket is looked for in
 POCKET_LEVEL = 3  # its blocks of this level decide their states where they can
 WARM_SHIFT_DEG = 16.0  # a known path starts problems whose ends lie this near its own (per joint)
@@ -320,7 +335,8 @@ def _solve(h: Hierarchy, start: np.ndarray, goal: np.ndarray, result: HierarchyR
         if path is not None:
             result.stats["descents"] = attempt + 1.0
             level_0 = np.zeros(len(path), dtype=bool)  # no block of level 0 is mixed
-            result.path = _straighten(h, 0, path, level_0, start, goal, result)[0]
+            path = _straighten(h, 0, path, level_0, start, goal, result)[0]
+            result.path = _check_route(h, start, goal, path, result)
             return
         if attempt == 0 and _prove_separated(h, start, goal, result):
             return
@@ -428,8 +444,7 @@ def reroute(
     h: Hierarchy, start: np.ndarray, goal: np.ndarray, result: HierarchyResult
 ) -> np.ndarray | None:
     """A path through blocks refined along the route (planner.cells), or None past the budget."""
-    moves = action_moves(h.problem.actions, h.problem.joint2_sense)
-    graph = CellGraph(h.grid, h.problem.robot, h.lazy, moves, ROUTE_ENTRY_FACTOR)
+    graph = _cell_graph(h, ROUTE_ENTRY_FACTOR)
     size = h.grid.size
     dense = dense_check(h.checker, h.grid)
     route = graph.route(start, goal, int(REROUTE_CELLS * size), int(REROUTE_WORK * size), dense)
@@ -442,6 +457,41 @@ def reroute(
         return None
     path, mixed = _solve_level(h, 0, route.states, start, goal, result)
     return None if path is None else _straighten(h, 0, path, mixed, start, goal, result)[0]
+
+
+def _check_route(
+    h: Hierarchy, start: np.ndarray, goal: np.ndarray, path: np.ndarray, result: HierarchyResult
+) -> np.ndarray:
+    """The descent's path, or a shorter one the clusters refined along the route find
+    (planner.cells, entering mixed blocks at ``CHECK_ENTRY_FACTOR`` times the chord): the
+    refinement stops once its route through the centres is within ``CHECK_GAIN`` of the
+    path's cost (module docstring). ``stats["check_rounds"]``, ``stats["check_kept"]``."""
+    cost = _level_cost(h, 0, path)
+    size = h.grid.size
+    route = _cell_graph(h, CHECK_ENTRY_FACTOR).route(
+        start,
+        goal,
+        int(REROUTE_CELLS * size),
+        int(CHECK_WORK * size),
+        cap_mm=cost / (1 + CHECK_GAIN),
+        along=path,
+    )
+    result.stats["check_rounds"] = route.rounds
+    kept = 0.0
+    if route.states is not None:
+        better, mixed = _solve_level(h, 0, route.states, start, goal, result)
+        if better is not None:
+            better = _straighten(h, 0, better, mixed, start, goal, result)[0]
+            if _level_cost(h, 0, better) < cost:
+                path, kept = better, 1.0
+    result.stats["check_kept"] = kept
+    return path
+
+
+def _cell_graph(h: Hierarchy, entry_factor: float) -> CellGraph:
+    """The top level's blocks as the cells of a route search (planner.cells)."""
+    moves = action_moves(h.problem.actions, h.problem.joint2_sense)
+    return CellGraph(h.grid, h.problem.robot, h.lazy, moves, entry_factor)
 
 
 def _prove_by_cells(h: Hierarchy, route: CellRoute, result: HierarchyResult) -> None:

@@ -346,6 +346,42 @@ def test_a_corridor_that_closes_on_a_passable_scene_is_not_taken_for_a_proof() -
     assert "proof_level" not in hier.stats
 
 
+def test_the_route_check_takes_the_shorter_way_round_the_obstacles() -> None:
+    """random-37: the descent goes round the obstacles on the longer side (1.11x the grid
+    optimum, which no straightening undoes); the clusters refined along the route find the
+    shorter way, and it is kept."""
+    pb = random_cell(37).problem()
+    hier, exact = plan(pb, "hmdp"), plan(pb, "astar")
+    assert hier.feasible and hier.stats["descents"] == 1 and hier.stats["check_kept"] == 1.0
+    assert verify_path(pb, hier.path_deg).ok
+    assert exact.path_cost_mm - 1e-6 <= hier.path_cost_mm <= 1.05 * exact.path_cost_mm
+
+
+def test_a_route_search_ends_where_its_route_runs_along_a_given_path_or_grows_too_long() -> None:
+    """The free 3° cell: refined to the end, the route holds no mixed cell; asked for a route
+    the other way than the straight path, or shorter than nothing, it ends in its first round
+    without states."""
+    grid = JointGrid.for_robot(ROBOT, 3.0)
+    start, goal = grid.nearest((0, 150, 210)), grid.nearest((120, 30, 330))
+    pb = PlanningProblem(ROBOT, (), 50.0, (0, 150, 210), (120, 30, 330), resolution_deg=3.0)
+    checker = CollisionChecker(ROBOT, (), 50.0)
+    h = Hierarchy(pb, grid, checker)
+    moves = action_moves(pb.actions, pb.joint2_sense)
+    straight = np.round(np.linspace(start, goal, 60)).astype(int)
+
+    def route(**limits: object) -> cells.CellRoute:
+        graph = CellGraph(grid, ROBOT, h.lazy, moves, ROUTE_ENTRY_FACTOR)
+        return graph.route(start, goal, grid.size, grid.size, **limits)  # type: ignore[arg-type]
+
+    full = route()
+    assert full.states is not None and full.length_mm is not None
+    along, short = route(along=straight), route(cap_mm=full.length_mm)
+    assert along.states is None and along.rounds == 1 and along.separation is None
+    assert short.states is None and short.rounds == 1
+    far = straight + np.array([0, 0, cells.ALONG_STATES + 20])  # a path nowhere near the route
+    assert route(along=far).states is not None
+
+
 def test_straightening_slides_a_joint_by_joint_path_to_the_optimum_of_a_free_cell() -> None:
     """The paper's move as three single-joint sweeps (1.99× the optimum) on the free 3° grid:
     reaching one state further where a round moved the path, the straightening slides it all
