@@ -37,6 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
+from scipy.spatial import cKDTree
 
 from planner.collision import edge_ok
 from planner.grid import JointGrid, child_blocks, index_box, predecessor_chain, unique_keys
@@ -117,8 +118,9 @@ class CellGraph:
         self._forward = csr_matrix((0, 0))  # the last search's graph
         top = lazy.top
         ext = -(-self.shape // (1 << top))
-        # the live cell per state (-1: dropped), on the grid padded to whole top blocks
-        self.owner = np.full(tuple(ext << top), -1, dtype=np.int32)
+        # the live cell per state (-1: dropped), on the grid padded to whole top blocks: every
+        # entry is written by the first partition's _add (a top block each, -1 if blocked)
+        self.owner = np.empty(tuple(ext << top), dtype=np.int32)
         self._join(self._add(top, index_box(ext)))
 
     def route(
@@ -136,14 +138,16 @@ class CellGraph:
         each round's Dijkstra and split cost about as much as the blocks it holds) or once the
         route through the centres is ``cap_mm`` long or longer (a route that long is of no
         use to the caller; the length is an estimate, so this is no bound on the path), or
-        once every cell of the route lies within ``ALONG_STATES`` of a state of ``along``
-        (grid states (P, 3) of a path: the route then runs the path's way).
+        once the route runs along ``along`` (grid states (P, 3) of a path: the centre of each
+        of its cells lies within the cell's half-extent plus ``ALONG_STATES`` of one of them,
+        per joint), the path's way.
 
         When no route is left, ``separation`` says why, and ``dense`` (grid states a, b
         (M, 3) → whether each move a → b passes a dense check), if given, checks the moves
         out of the start's cells that the certificate refused (``refused_cut``, in batches
         until one passes: ``planner.search.check_cut``)."""
         work, rounds, length = 0, 0, None
+        near = None if along is None else cKDTree(along)
         while work <= max_work:
             rounds += 1
             cells = int(self.alive.sum())
@@ -156,7 +160,7 @@ class CellGraph:
                     cut = check_cut(dense, separation.cut_from, separation.cut_to)
                 return CellRoute(None, rounds, cells, length, separation, cut)
             length = float(np.linalg.norm(np.diff(self.ee[path], axis=0), axis=1).sum())
-            if cells > max_cells or length >= cap_mm or self._runs_along(path, along):
+            if cells > max_cells or length >= cap_mm or self._runs_along(path, near):
                 return CellRoute(None, rounds, cells, length)
             split = path[self.mixed[path]]
             if len(split) == 0:
@@ -166,14 +170,16 @@ class CellGraph:
             self._split(split)
         return CellRoute(None, rounds, int(self.alive.sum()), length)
 
-    def _runs_along(self, cells: np.ndarray, along: np.ndarray | None) -> bool:
-        """Whether every cell (ids) lies within ``ALONG_STATES`` (per joint) of a state of
-        ``along`` (P, 3)."""
-        if along is None:
+    def _runs_along(self, cells: np.ndarray, near: cKDTree | None) -> bool:
+        """Whether the centre of every cell (ids) lies within its half-extent plus
+        ``ALONG_STATES`` (per joint) of a point of the tree ``near``."""
+        if near is None:
             return False
-        lo, hi = self.lo[cells] - ALONG_STATES, self.hi[cells] + ALONG_STATES
-        inside = (along[None] >= lo[:, None]) & (along[None] <= hi[:, None])
-        return bool(inside.all(axis=-1).any(axis=1).all())
+        centre = (self.lo[cells] + self.hi[cells]) / 2.0
+        reach = (self.hi[cells] - self.lo[cells]).max(axis=1) / 2.0 + ALONG_STATES
+        return bool(
+            np.all(near.query(centre, p=np.inf, distance_upper_bound=reach.max() + 1)[0] <= reach)
+        )
 
     def _add(self, level: int, blocks: np.ndarray) -> np.ndarray:
         """Add the non-blocked blocks (B, 3) of a level; returns their cell ids."""
@@ -204,7 +210,11 @@ class CellGraph:
         )
         mine = np.full(len(blocks), -1, dtype=np.int32)
         mine[keep] = ids
-        view[blocks[:, 0], :, blocks[:, 1], :, blocks[:, 2], :] = mine[:, None, None, None]
+        whole = np.array(view.shape[::2])  # the level's blocks on the padded grid
+        if len(blocks) == np.prod(whole) and np.array_equal(blocks, index_box(whole)):
+            view[...] = mine.reshape(tuple(whole))[:, None, :, None, :, None]  # the first
+        else:  # partition in one broadcast, the children of split blocks block by block
+            view[blocks[:, 0], :, blocks[:, 1], :, blocks[:, 2], :] = mine[:, None, None, None]
         return ids
 
     def _join(self, new: np.ndarray) -> None:
