@@ -80,6 +80,16 @@ class CellRoute:
     refused_cut: CutCheck | None = None  # then: the dense check of its refused moves out
 
 
+def runs_along(lo: np.ndarray, hi: np.ndarray, near: cKDTree) -> bool:
+    """Whether the centre of every box (lo, hi inclusive grid indices (B, 3)) lies within its
+    half-extent plus ``ALONG_STATES`` (per joint) of a point of the tree ``near``: a route of
+    those boxes runs along the path of those points, the same way round."""
+    centre = (lo + hi) / 2.0
+    reach = (hi - lo).max(axis=1) / 2.0 + ALONG_STATES
+    d = near.query(centre, p=np.inf, distance_upper_bound=reach.max() + 1)[0]
+    return bool(np.all(d <= reach))
+
+
 class CellGraph:
     """The partition, its touching pairs and the route search (module docstring)."""
 
@@ -131,23 +141,21 @@ class CellGraph:
         max_work: int,
         dense: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
         cap_mm: float = np.inf,
-        along: np.ndarray | None = None,
+        along: cKDTree | None = None,
     ) -> CellRoute:
         """Refine until the route holds no mixed block; None without a route, past the
         budgets (``max_cells`` blocks at once, ``max_work`` blocks searched over all rounds:
         each round's Dijkstra and split cost about as much as the blocks it holds) or once the
         route through the centres is ``cap_mm`` long or longer (a route that long is of no
         use to the caller; the length is an estimate, so this is no bound on the path), or
-        once the route runs along ``along`` (grid states (P, 3) of a path: the centre of each
-        of its cells lies within the cell's half-extent plus ``ALONG_STATES`` of one of them,
-        per joint), the path's way.
+        once the route runs along the path whose grid states the tree ``along`` holds
+        (``runs_along``).
 
         When no route is left, ``separation`` says why, and ``dense`` (grid states a, b
         (M, 3) → whether each move a → b passes a dense check), if given, checks the moves
         out of the start's cells that the certificate refused (``refused_cut``, in batches
         until one passes: ``planner.search.check_cut``)."""
         work, rounds, length = 0, 0, None
-        near = None if along is None else cKDTree(along)
         while work <= max_work:
             rounds += 1
             cells = int(self.alive.sum())
@@ -160,7 +168,11 @@ class CellGraph:
                     cut = check_cut(dense, separation.cut_from, separation.cut_to)
                 return CellRoute(None, rounds, cells, length, separation, cut)
             length = float(np.linalg.norm(np.diff(self.ee[path], axis=0), axis=1).sum())
-            if cells > max_cells or length >= cap_mm or self._runs_along(path, near):
+            if (
+                cells > max_cells
+                or length >= cap_mm
+                or (along is not None and runs_along(self.lo[path], self.hi[path], along))
+            ):
                 return CellRoute(None, rounds, cells, length)
             split = path[self.mixed[path]]
             if len(split) == 0:
@@ -169,17 +181,6 @@ class CellGraph:
                 split = np.union1d(split, self._band(goal))
             self._split(split)
         return CellRoute(None, rounds, int(self.alive.sum()), length)
-
-    def _runs_along(self, cells: np.ndarray, near: cKDTree | None) -> bool:
-        """Whether the centre of every cell (ids) lies within its half-extent plus
-        ``ALONG_STATES`` (per joint) of a point of the tree ``near``."""
-        if near is None:
-            return False
-        centre = (self.lo[cells] + self.hi[cells]) / 2.0
-        reach = (self.hi[cells] - self.lo[cells]).max(axis=1) / 2.0 + ALONG_STATES
-        return bool(
-            np.all(near.query(centre, p=np.inf, distance_upper_bound=reach.max() + 1)[0] <= reach)
-        )
 
     def _add(self, level: int, blocks: np.ndarray) -> np.ndarray:
         """Add the non-blocked blocks (B, 3) of a level; returns their cell ids."""

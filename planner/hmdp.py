@@ -55,12 +55,13 @@ the coarse levels may have sent it round an obstacle on the longer side, which n
 undo (random-2, -16 and -37 of ``twin bench plan`` came out 1.05-1.11x the grid optimum). So
 the route is searched once more on clusters refined along the route (planner.cells, entering
 mixed blocks at ``CHECK_ENTRY_FACTOR`` times the chord, as the reroute below does), until the
-route holds no mixed cluster, runs along the path (each cluster within
-``planner.cells.ALONG_STATES`` of it: the same way round), or is no longer ``CHECK_GAIN``
-shorter than the path through the clusters' centres. A finished route is solved at level 0
-and straightened, and kept if it is shorter (those three came out at 1.00x, at 0.1-0.3 s). It
+route holds no mixed cluster, runs along the path (each cluster's centre within its
+half-extent plus ``planner.cells.ALONG_STATES`` of a path state, per joint: the same way
+round), or is no longer ``CHECK_GAIN`` shorter than the path through the clusters' centres
+(an estimate, not a bound), within ``CHECK_WORK``. A finished route is solved at level 0 and
+straightened, and kept if it is shorter (those three came out at 1.00x, in 0.15-0.4 s). It
 is a search for a better way round, not a proof that there is none: most checks end in their
-first round (2-3 ms), a few after tens of rounds (40-60 ms).
+first round (about 3 ms), a few after 15-30 rounds (50-70 ms) without a shorter route.
 
 Straightening. A found path is re-solved in the tube of states within ``TUBE_STATES`` (1) of it
 per joint while a round shortens it by more than ``STRAIGHTEN_GAIN`` (at most
@@ -128,7 +129,7 @@ import numpy as np
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
-from planner.cells import CellGraph, CellRoute
+from planner.cells import CellGraph, CellRoute, runs_along
 from planner.collision import CollisionChecker
 from planner.grid import (
     JointGrid,
@@ -462,10 +463,19 @@ def reroute(
 def _check_route(
     h: Hierarchy, start: np.ndarray, goal: np.ndarray, path: np.ndarray, result: HierarchyResult
 ) -> np.ndarray:
-    """The descent's path, or a shorter one the clusters refined along the route find
-    (planner.cells, entering mixed blocks at ``CHECK_ENTRY_FACTOR`` times the chord): the
-    refinement stops once its route through the centres is within ``CHECK_GAIN`` of the
-    path's cost (module docstring). ``stats["check_rounds"]``, ``stats["check_kept"]``."""
+    """The descent's path, or a shorter way round that clusters refined along the route find
+    (planner.cells, entering mixed blocks at ``CHECK_ENTRY_FACTOR`` times the chord), stopped
+    once the route runs along the path or is not ``CHECK_GAIN`` shorter than it (module
+    docstring). The first round is the top level's solve at those prices, which needs no cell
+    graph where it already runs along the path. ``stats["check_rounds"]``, ``["check_kept"]``."""
+    near = cKDTree(path)
+    top = index_box(h.extent(h.top))
+    first, _ = _solve_level(
+        h, h.top, top, start, goal, result, CHECK_ENTRY_FACTOR, CHECK_ENTRY_FACTOR
+    )
+    if first is not None and runs_along(*h.block_range(h.top, first), near):
+        result.stats.update(check_rounds=1, check_kept=0.0)  # round 1 on the top level alone
+        return path
     cost = _level_cost(h, 0, path)
     size = h.grid.size
     route = _cell_graph(h, CHECK_ENTRY_FACTOR).route(
@@ -474,7 +484,7 @@ def _check_route(
         int(REROUTE_CELLS * size),
         int(CHECK_WORK * size),
         cap_mm=cost / (1 + CHECK_GAIN),
-        along=path,
+        along=near,
     )
     result.stats["check_rounds"] = route.rounds
     kept = 0.0
@@ -591,6 +601,7 @@ def _solve_level(
     goal: np.ndarray,
     result: HierarchyResult,
     deep_factor: float = MIXED_ENTRY_FACTOR,
+    mixed_factor: float = MIXED_ENTRY_FACTOR,
 ) -> tuple[np.ndarray | None, np.ndarray]:
     """Value iteration over the given blocks of one level (blocked ones dropped): in
     label-setting order on the move graph for the deterministic model
@@ -612,7 +623,7 @@ def _solve_level(
         blocks, centre, mixed = blocks[keep], centre[keep], mixed[keep]
         free = np.ones(len(blocks), dtype=bool)
         deep = h.lazy.centre_hit(level, blocks)
-        factor = np.where(mixed, np.where(deep, deep_factor, MIXED_ENTRY_FACTOR), 1.0)
+        factor = np.where(mixed, np.where(deep, deep_factor, mixed_factor), 1.0)
     s = _index_of(blocks, start >> level)
     g = _index_of(blocks, goal >> level)
     result.states += len(blocks)

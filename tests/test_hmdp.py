@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from scipy.spatial import cKDTree
 
 from planner import PlanningProblem, cells, hmdp, plan
 from planner.cells import CellGraph
@@ -375,11 +376,11 @@ def test_a_route_search_ends_where_its_route_runs_along_a_given_path_or_grows_to
 
     full = route()
     assert full.states is not None and full.length_mm is not None
-    along, short = route(along=straight), route(cap_mm=full.length_mm)
+    along, short = route(along=cKDTree(straight)), route(cap_mm=full.length_mm)
     assert along.states is None and along.rounds == 1 and along.separation is None
     assert short.states is None and short.rounds == 1
     far = straight + np.array([0, 0, cells.ALONG_STATES + 20])  # a path nowhere near the route
-    assert route(along=far).states is not None
+    assert route(along=cKDTree(far)).states is not None
 
 
 def test_straightening_slides_a_joint_by_joint_path_to_the_optimum_of_a_free_cell() -> None:
