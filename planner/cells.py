@@ -50,7 +50,7 @@ BAND = 0.01  # of the route's cost: the mixed blocks on routes this close are sp
 BAND_LEVEL = 2  # those of this level or coarser,
 BAND_AFTER = 50  # past this many rounds
 SHELL_LEVELS = 4  # blocks finer than this find what they touch on their shell, coarser by box
-ALONG_STATES = 8  # a route runs along a path while each of its cells is this near to it
+ALONG_BLOCKS = 0.5  # of a top block: a route runs along a path while its cells are this near
 _AROUND = index_box(np.full(3, 3)) - 1  # a block and its 26 neighbours, as index offsets
 
 
@@ -80,12 +80,13 @@ class CellRoute:
     refused_cut: CutCheck | None = None  # then: the dense check of its refused moves out
 
 
-def runs_along(lo: np.ndarray, hi: np.ndarray, near: cKDTree) -> bool:
+def runs_along(lo: np.ndarray, hi: np.ndarray, near: cKDTree, top: int) -> bool:
     """Whether the centre of every box (lo, hi inclusive grid indices (B, 3)) lies within its
-    half-extent plus ``ALONG_STATES`` (per joint) of a point of the tree ``near``: a route of
-    those boxes runs along the path of those points, the same way round."""
+    half-extent plus ``ALONG_BLOCKS`` blocks of level ``top`` (per joint; 8 states on the 1°
+    grid) of a point of the tree ``near``: a route of those boxes runs along the path of those
+    points, the same way round."""
     centre = (lo + hi) / 2.0
-    reach = (hi - lo).max(axis=1) / 2.0 + ALONG_STATES
+    reach = (hi - lo).max(axis=1) / 2.0 + ALONG_BLOCKS * (1 << top)
     d = near.query(centre, p=np.inf, distance_upper_bound=reach.max() + 1)[0]
     return bool(np.all(d <= reach))
 
@@ -171,7 +172,10 @@ class CellGraph:
             if (
                 cells > max_cells
                 or length >= cap_mm
-                or (along is not None and runs_along(self.lo[path], self.hi[path], along))
+                or (
+                    along is not None
+                    and runs_along(self.lo[path], self.hi[path], along, self.lazy.top)
+                )
             ):
                 return CellRoute(None, rounds, cells, length)
             split = path[self.mixed[path]]

@@ -51,19 +51,19 @@ keeping off the cores is the path's cost where the optimum passes close to one: 
 round an obstacle on its longer side, which straightening cannot undo (the route check looks
 for the shorter way).
 
-Route check. A straightened path of a descent is the best of its corridor, not of the grid:
-the coarse levels may have sent it round an obstacle on the longer side, which no tube can
-undo (random-2, -16 and -37 of ``twin bench plan`` came out 1.05-1.11x the grid optimum). So
-the route is searched once more on clusters refined along the route (planner.cells, as the
-reroute below, but entering mixed blocks at ``CHECK_ENTRY_FACTOR`` times the chord), until the
-route holds no mixed cluster, runs along the path (each cluster's centre within its
-half-extent plus ``planner.cells.ALONG_STATES`` of a path state, per joint: the same way
-round), or is no longer ``CHECK_GAIN`` shorter than the path through the clusters' centres
-(an estimate, not a bound), within ``CHECK_WORK``. A finished route is solved at level 0 and
-straightened, and kept if it is shorter (those three came out at 1.00x, in 0.15-0.4 s). It
-is a search for a better way round, not a proof that there is none. Its first round is the
-top level's own solve at the check's prices: most checks end there (18 of the bench's 38) or
-in 2-3 rounds, a few after 15-30 rounds (50-70 ms) without a shorter route.
+Route check. A straightened path of a descent is the best of its corridor, not of the grid: the
+coarse levels may have sent it round an obstacle on the longer side, which no tube can undo
+(random-2, -16 and -37 of ``twin bench plan`` came out 1.05-1.11x the grid optimum). So the
+route is searched once more on clusters refined along the route (planner.cells, as the reroute
+below, but entering mixed blocks at ``CHECK_ENTRY_FACTOR`` times the chord), until the route
+holds no mixed cluster, runs along the path (each cluster's centre within its half-extent plus
+half a top block of a path state, per joint, ``planner.cells.runs_along``: the same way round),
+or is no longer ``CHECK_GAIN`` shorter than the path through the clusters' centres (an
+estimate, not a bound), within ``CHECK_WORK``. A finished route is solved at level 0 and
+straightened, and kept if it is shorter (those three came out at 1.00x, in 0.15-0.4 s). It is a
+search for a better way round, not a proof that there is none. Its first round is the top
+level's own solve at the check's prices: most checks end there (18 of the bench's 38) or in 2-3
+rounds, a few after 15-30 rounds (50-70 ms) without a shorter route.
 
 Straightening. A found path is re-solved in the tube of states within ``TUBE_STATES`` (1) of it
 per joint while a round shortens it by more than ``STRAIGHTEN_GAIN`` (at most
@@ -475,7 +475,7 @@ def _check_route(
     first, _ = _solve_level(
         h, h.top, top, start, goal, result, CHECK_ENTRY_FACTOR, CHECK_ENTRY_FACTOR
     )
-    if first is not None and runs_along(*h.block_range(h.top, first), near):
+    if first is not None and runs_along(*h.block_range(h.top, first), near, h.top):
         result.stats.update(check_rounds=1, check_kept=0.0)  # round 1 on the top level alone
         return path
     cost = _level_cost(h, 0, path)

@@ -358,17 +358,44 @@ def test_the_route_check_takes_the_shorter_way_round_the_obstacles() -> None:
     assert exact.path_cost_mm - 1e-6 <= hier.path_cost_mm <= 1.05 * exact.path_cost_mm
 
 
+@settings(max_examples=25, deadline=None, derandomize=True)
+@given(st.sampled_from([random_cell, wall_scene]), st.integers(0, 200))
+def test_the_route_check_returns_the_descents_path_or_a_shorter_certified_one(make, seed) -> None:
+    """On the 3° grid: whatever the check finds, the path it returns joins the same ends by
+    certified moves and is never longer than the descent's."""
+    pb = make(seed).problem(3.0)
+    grid = JointGrid.for_robot(ROBOT, 3.0)
+    checker = CollisionChecker(ROBOT, pb.obstacles, pb.margin_mm)
+    start, goal = grid.nearest(pb.start_deg), grid.nearest(pb.goal_deg)
+    h = Hierarchy(pb, grid, checker)
+    result = HierarchyResult(None, 0, [], 0, h.top + 1)
+    found = hmdp._descend(h, start, goal, result, hmdp.DEEP_ENTRY_FACTOR)
+    if found is None:
+        return  # no descent path to check on this scene
+    path, _ = _straighten(h, 0, found, np.zeros(len(found), bool), start, goal, result)
+    checked = hmdp._check_route(h, start, goal, path, result)
+    assert np.array_equal(checked[0], start) and np.array_equal(checked[-1], goal)
+    assert verify_path(
+        replace(pb, start_deg=tuple(grid.to_deg(start)), goal_deg=tuple(grid.to_deg(goal))),
+        grid.to_deg(checked),
+    ).ok
+    cost = path_cost_mm(ROBOT, grid.to_deg(path))
+    assert path_cost_mm(ROBOT, grid.to_deg(checked)) <= cost + 1e-6
+    assert (result.stats["check_kept"] == 1.0) == (not np.array_equal(checked, path))
+
+
 def test_a_route_search_ends_where_its_route_runs_along_a_given_path_or_grows_too_long() -> None:
     """The free 3° cell: refined to the end, the route holds no mixed cell; asked for a route
-    the other way than the straight path, or shorter than nothing, it ends in its first round
-    without states."""
+    another way than the HMDP's path, or shorter than nothing, it ends in its first round
+    without states; another way than a path far off, it is refined to the end."""
     grid = JointGrid.for_robot(ROBOT, 3.0)
     start, goal = grid.nearest((0, 150, 210)), grid.nearest((120, 30, 330))
     pb = PlanningProblem(ROBOT, (), 50.0, (0, 150, 210), (120, 30, 330), resolution_deg=3.0)
     checker = CollisionChecker(ROBOT, (), 50.0)
     h = Hierarchy(pb, grid, checker)
     moves = action_moves(pb.actions, pb.joint2_sense)
-    straight = np.round(np.linspace(start, goal, 60)).astype(int)
+    hmdp_path = solve_hmdp(pb, grid, checker, start, goal).path
+    assert hmdp_path is not None
 
     def route(**limits: object) -> cells.CellRoute:
         graph = CellGraph(grid, ROBOT, h.lazy, moves, ROUTE_ENTRY_FACTOR)
@@ -376,10 +403,10 @@ def test_a_route_search_ends_where_its_route_runs_along_a_given_path_or_grows_to
 
     full = route()
     assert full.states is not None and full.length_mm is not None
-    along, short = route(along=cKDTree(straight)), route(cap_mm=full.length_mm)
+    along, short = route(along=cKDTree(hmdp_path)), route(cap_mm=full.length_mm)
     assert along.states is None and along.rounds == 1 and along.separation is None
     assert short.states is None and short.rounds == 1
-    far = straight + np.array([0, 0, cells.ALONG_STATES + 20])  # a path nowhere near the route
+    far = hmdp_path + np.array([0, 0, 28])  # a path nowhere near the route
     assert route(along=cKDTree(far)).states is not None
 
 
