@@ -127,6 +127,7 @@ class CellGraph:
         self._dist = np.zeros(0)  # the last search's cost to each cell from the start's
         self._live_edges = 0  # how many edges join two live cells (at the last search)
         self._forward = csr_matrix((0, 0))  # the last search's graph
+        self._backward = csr_matrix((0, 0))  # and its reverse (the band searches it)
         top = lazy.top
         ext = -(-self.shape // (1 << top))
         # the live cell per state (-1: dropped), on the grid padded to whole top blocks: every
@@ -161,7 +162,7 @@ class CellGraph:
             rounds += 1
             cells = int(self.alive.sum())
             work += cells
-            path = self._shortest(start, goal)
+            path = self._shortest(start, goal, rounds > BAND_AFTER)
             if path is None:
                 separation = self._separation(start)
                 cut = None
@@ -297,12 +298,15 @@ class CellGraph:
         cell = int(self.owner[tuple(state)])
         return None if cell < 0 else cell
 
-    def _shortest(self, start: np.ndarray, goal: np.ndarray) -> np.ndarray | None:
-        """The route's cells (ids) from the start's cell to the goal's, or None."""
+    def _shortest(
+        self, start: np.ndarray, goal: np.ndarray, reverse: bool = False
+    ) -> np.ndarray | None:
+        """The route's cells (ids) from the start's cell to the goal's, or None; with
+        ``reverse`` the reversed graph is kept for the band."""
         s, g = self._locate(start), self._locate(goal)
         if s is None or g is None:
             return None
-        self._forward = self._graph()
+        self._forward, self._backward = self._graphs(reverse)
         dist, pred = dijkstra(self._forward, indices=s, return_predecessors=True)
         self._dist = dist
         self._reached = np.isfinite(dist)
@@ -310,20 +314,25 @@ class CellGraph:
             return None
         return predecessor_chain(pred, g, s)[::-1]
 
-    def _graph(self) -> csr_matrix:
-        """The directed cell graph of the live cells: an edge's weight is the cost of entering
-        its head."""
+    def _graphs(self, reverse: bool) -> tuple[csr_matrix, csr_matrix]:
+        """The directed cell graph of the live cells (an edge's weight is the cost of entering
+        its head) and, with ``reverse``, the reversed graph (else an empty one), in one
+        compiled pass: transposing took longer than a search on the reverse."""
         n = len(self.level)
-        indptr, indices, data = live_graph(n, self.edges, self.weights, self.alive)
+        graph = live_graph(n, self.edges, self.weights, self.alive, reverse)
+        indptr, indices, data, reversed_data = graph
         self._live_edges = len(indices) // 2
-        return csr_matrix((data, indices, indptr), shape=(n, n))
+        forward = csr_matrix((data, indices, indptr), shape=(n, n))
+        if not reverse:
+            return forward, csr_matrix((0, 0))
+        return forward, csr_matrix((reversed_data, indices, indptr), shape=(n, n))
 
     def _band(self, goal: np.ndarray) -> np.ndarray:
         """The mixed cells of level ≥ BAND_LEVEL on routes within BAND of the route's cost:
         split with the route's own, they are the passages the next rounds would try."""
         g = self._locate(goal)
         limit = (1.0 + BAND) * self._dist[g]  # no cell past it is near
-        back = dijkstra(self._forward.T, indices=g, limit=limit)  # the reversed graph
+        back = dijkstra(self._backward, indices=g, limit=limit)
         near = self._dist + back <= limit
         return np.flatnonzero(near & self.mixed & self.alive & (self.level >= BAND_LEVEL))
 

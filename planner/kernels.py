@@ -404,16 +404,18 @@ def cell_neighbours(
 
 
 @_compiled(
-    "Tuple((int32[::1], int32[::1], float64[::1]))(int64, int64[:, ::1], float64[:, ::1],"
-    " boolean[::1])"
+    "Tuple((int32[::1], int32[::1], float64[::1], float64[::1]))(int64, int64[:, ::1],"
+    " float64[:, ::1], boolean[::1], boolean)"
 )
 def live_graph(
-    n: int, edges: np.ndarray, weights: np.ndarray, alive: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    n: int, edges: np.ndarray, weights: np.ndarray, alive: np.ndarray, reverse: bool
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The directed graph over ``n`` cells in CSR form (indptr, indices, data) of the edges
     (E, 2) whose cells are both alive, each both ways: a → b weighted weights[:, 0], then
     b → a weighted weights[:, 1], each row in the order of the edges (as scipy's COO to CSR
-    of those entries)."""
+    of those entries); with ``reverse``, the reversed graph's data on the same indptr and
+    indices (every edge is in both rows, so only the weights swap: a → b weighted
+    weights[:, 1]), else an empty array."""
     indptr = np.zeros(n + 1, dtype=np.int32)
     for e in range(edges.shape[0]):
         a, b = edges[e, 0], edges[e, 1]
@@ -425,6 +427,7 @@ def live_graph(
     nnz = indptr[n]
     indices = np.empty(nnz, dtype=np.int32)
     data = np.empty(nnz)
+    reversed_data = np.empty(nnz if reverse else 0)
     fill = indptr[:n].copy()
     for side in range(2):
         for e in range(edges.shape[0]):
@@ -432,5 +435,7 @@ def live_graph(
             if alive[a] and alive[b]:
                 indices[fill[a]] = b
                 data[fill[a]] = weights[e, side]
+                if reverse:
+                    reversed_data[fill[a]] = weights[e, 1 - side]
                 fill[a] += 1
-    return indptr, indices, data
+    return indptr, indices, data, reversed_data

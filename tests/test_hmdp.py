@@ -218,10 +218,12 @@ def test_the_refined_cells_keep_their_owner_grid_and_exactly_the_touching_edges(
     passes = edge_ok(graph.value[a], graph.value[b], bounds) & np.isfinite(bounds)
     keep = touch & (~single | passes)
     want = {(int(x), int(y)) for x, y in zip(a[keep], b[keep], strict=True)}
-    rows, cols = graph._graph().nonzero()  # the graph the search runs on: live cells only
+    forward, backward = graph._graphs(True)  # the graphs the searches run on: live cells
+    rows, cols = forward.nonzero()
     have = {(int(x), int(y)) for x, y in zip(rows, cols, strict=True)}
     assert len(have) == len(rows) == 2 * len(want)  # each pair once, both ways
     assert {(x, y) for x, y in have if x < y} == want
+    assert (backward != forward.T).nnz == 0  # the reverse: every weight of the transpose
 
 
 def test_a_closed_corridor_is_passed_by_the_second_descent_without_the_exact_search() -> None:
