@@ -19,9 +19,14 @@ fewer rounds (random-13 of ``twin bench plan``: 99 rounds instead of 224).
 
 Which live block holds each state is kept in a grid (``owner``): a new block finds the blocks
 it touches among the owners of the states one step around it (a large block by comparing
-boxes), and the start's block is one lookup. Blocks that are split stay in the edge list; each
-round's graph is built from the edges between live blocks (``planner.kernels``: the shells'
-owners and the graph's CSR are compiled loops), and the band searches its transpose.
+boxes; the first partition's blocks by their block index), and the start's block is one
+lookup. Blocks that are split stay in the edge list; each round's graph is built from the edges
+between live blocks (``planner.kernels``: the shells' owners and the graph's CSR are compiled
+loops), and in the band's rounds its reverse in the same pass, which the band searches.
+
+The HMDP also uses the route search to check a descent's path for a shorter way round
+(``route``'s ``cap_mm`` and ``along``: it stops once the route is no shorter than the path, or
+runs along it, ``runs_along``).
 
 Every path of certified grid moves runs through touching blocks of any such partition, so no
 route between the start's and the goal's block means there is no path under the certificate;
@@ -216,10 +221,12 @@ class CellGraph:
         )
         mine = np.full(len(blocks), -1, dtype=np.int32)
         mine[keep] = ids
-        whole = np.array(view.shape[::2])  # the level's blocks on the padded grid
+        # the first partition (every block of the padded grid) in one broadcast, the children
+        # of split blocks block by block
+        whole = np.array(view.shape[::2])
         if len(blocks) == np.prod(whole) and np.array_equal(blocks, index_box(whole)):
-            view[...] = mine.reshape(tuple(whole))[:, None, :, None, :, None]  # the first
-        else:  # partition in one broadcast, the children of split blocks block by block
+            view[...] = mine.reshape(tuple(whole))[:, None, :, None, :, None]
+        else:
             view[blocks[:, 0], :, blocks[:, 1], :, blocks[:, 2], :] = mine[:, None, None, None]
         return ids
 

@@ -608,6 +608,8 @@ def _solve_level(
     """Value iteration over the given blocks of one level (blocked ones dropped): in
     label-setting order on the move graph for the deterministic model
     (``planner.mdp.label_setting_path``), by sweeps of the sparse MDP for the stochastic one.
+    On a coarse level, entering a mixed block costs ``deep_factor`` times its chord where its
+    centre collides, ``mixed_factor`` times elsewhere.
 
     Returns the greedy block path from the start's block to the goal's (or None) and, per
     path block, whether it is mixed.
