@@ -150,4 +150,8 @@ def test_bench_plan_on_generated_scenes_reports_per_class(twin_cli, tmp_path) ->
             r for r in report["rows"] if r["scene"] == row["scene"] and r["planner"] == "mdp-label"
         )
         assert row["over_plain"] == pytest.approx(row["time_s"] / plain["time_s"])
+    for (kind, planner), row in summary.items():  # paths the route check shortened
+        mine = [r for r in report["rows"] if r["class"] == kind and r["planner"] == planner]
+        assert row["shorter"] == sum(r["shorter"] for r in mine)
     assert "random" in res.stdout and "wall" in res.stdout and "/plain" in res.stdout
+    assert "shorter" in res.stdout

@@ -8,8 +8,9 @@ speed-up over each separates the hierarchy's effect from the solver's.
 cells and walls with a door), every planner once per scene, cold (the collision-map cache is
 emptied before every plan), and prints per scene class the median and worst planning time of
 each planner, its cost ratio to the exact search's optimum and whether its feasibility agrees
-with the exact search's, how often the HMDP rerouted a closed corridor (planner.cells) or fell
-back to the exact search, and on how many scenes a planner was slower than the exact search
+with the exact search's, how often the HMDP rerouted a closed corridor (planner.cells), found a
+shorter way round than its descent's with its route check ("shorter") or fell back to the
+exact search, and on how many scenes a planner was slower than the exact search
 (``--plain`` adds the plain state-checked full-grid Dijkstra, "mdp-label",
 the reference the exact search's speed is measured against: "/plain" is each planner's time
 over its time on the same scene, median and worst per class). Per class it also prints the
@@ -271,6 +272,7 @@ def _run_scenes(args: argparse.Namespace) -> int:
                         "ratio": ratio,
                         "fallback": bool(r.stats.get("fallback")),
                         "rerouted": bool(r.stats.get("reroute_rounds")),
+                        "shorter": bool(r.stats.get("check_kept")),
                         "slower_than_exact": r.planning_time_s > exact.planning_time_s,
                         "reason": r.reason,
                     }
@@ -310,6 +312,7 @@ def _scene_summary(rows: list[dict[str, object]]) -> list[dict[str, object]]:
                 "agree": sum(bool(r["agrees"]) for r in mine),
                 "fallbacks": sum(bool(r["fallback"]) for r in mine),
                 "rerouted": sum(bool(r["rerouted"]) for r in mine),
+                "shorter": sum(bool(r["shorter"]) for r in mine),
                 "slower_than_exact": sum(bool(r["slower_than_exact"]) for r in mine),
                 "median_s": statistics.median(times),
                 "worst_s": max(times),
@@ -327,7 +330,7 @@ def _scene_summary(rows: list[dict[str, object]]) -> list[dict[str, object]]:
 def _print_scenes(summary: list[dict[str, object]]) -> None:
     head = (
         f"{'class':<8}{'planner':<12}{'scenes':>7}{'feasible':>9}{'not found':>10}{'agree':>7}"
-        f"{'rerouted':>9}{'fallback':>9}{'slower':>7}{'median s':>10}{'worst s':>9}"
+        f"{'rerouted':>9}{'shorter':>8}{'fallback':>9}{'slower':>7}{'median s':>10}{'worst s':>9}"
         f"{'ratio med':>10}{'ratio max':>10}{'cpu med':>9}{'/plain med':>11}{'/plain max':>11}"
         f"{'no-path max':>12}"
     )
@@ -336,7 +339,8 @@ def _print_scenes(summary: list[dict[str, object]]) -> None:
     for r in summary:
         print(
             f"{r['class']:<8}{r['planner']:<12}{r['scenes']:>7}{r['feasible']:>9}"
-            f"{r['not_found']:>10}{r['agree']:>7}{r['rerouted']:>9}{r['fallbacks']:>9}"
+            f"{r['not_found']:>10}{r['agree']:>7}{r['rerouted']:>9}{r['shorter']:>8}"
+            f"{r['fallbacks']:>9}"
             f"{r['slower_than_exact']:>7}{r['median_s']:>10.3f}"
             f"{r['worst_s']:>9.3f}{_fmt(r['median_ratio'], '.3f'):>10}"
             f"{_fmt(r['worst_ratio'], '.3f'):>10}{r['median_cpu_s']:>9.3f}"
