@@ -167,7 +167,8 @@ class CellGraph:
             rounds += 1
             cells = int(self.alive.sum())
             work += cells
-            path = self._shortest(start, goal, rounds > BAND_AFTER)
+            band = rounds > BAND_AFTER  # this round also splits the near routes' clusters
+            path = self._shortest(start, goal, band)
             if path is None:
                 separation = self._separation(start)
                 cut = None
@@ -187,7 +188,7 @@ class CellGraph:
             split = path[self.mixed[path]]
             if len(split) == 0:
                 return CellRoute(self._states(path), rounds, cells, length)
-            if rounds > BAND_AFTER:
+            if band:
                 split = np.union1d(split, self._band(goal))
             self._split(split)
         return CellRoute(None, rounds, int(self.alive.sum()), length)
@@ -336,7 +337,8 @@ class CellGraph:
 
     def _band(self, goal: np.ndarray) -> np.ndarray:
         """The mixed cells of level ≥ BAND_LEVEL on routes within BAND of the route's cost:
-        split with the route's own, they are the passages the next rounds would try."""
+        split with the route's own, they are the passages the next rounds would try (after a
+        ``_shortest`` that kept the reversed graph)."""
         g = self._locate(goal)
         limit = (1.0 + BAND) * self._dist[g]  # no cell past it is near
         back = dijkstra(self._backward, indices=g, limit=limit)

@@ -469,7 +469,8 @@ def _check_route(
     (planner.cells, entering mixed blocks at ``CHECK_ENTRY_FACTOR`` times the chord), stopped
     once the route runs along the path or is not ``CHECK_GAIN`` shorter than it (module
     docstring). The first round is the top level's solve at those prices, which needs no cell
-    graph where it already runs along the path. ``stats["check_rounds"]``, ``["check_kept"]``."""
+    graph where it already runs along the path. Sets ``stats["check_rounds"]`` and
+    ``stats["check_kept"]`` (1 when the shorter path replaced the descent's)."""
     near = cKDTree(path)
     top = index_box(h.extent(h.top))
     first, _ = _solve_level(

@@ -19,8 +19,10 @@ so a plan's timing never includes a compilation.
   method). (20 segments: 14 µs, against 880 µs for the same search vectorised in numpy.)
 - ``cell_neighbours`` and ``live_graph``: the HMDP's reroute (planner.cells): the cells that
   touch new cells, found on the grid of owners one step around them, and the CSR graph of the
-  edges between live cells, rebuilt every round without filtering out the dead cells' edges.
-  (random-13 of ``twin bench plan``, 99 rounds: its reroute 0.75x, the same routes.)
+  edges between live cells, rebuilt every round without filtering out the dead cells' edges,
+  with the reversed graph's weights on the same rows when the band needs them. (random-13 of
+  ``twin bench plan``, 99 rounds: its reroute 0.75x, then 0.83x for the reversed graph, the
+  same routes.)
 """
 
 from __future__ import annotations
